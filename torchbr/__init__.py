@@ -1,0 +1,21 @@
+"""torchbr: robust control under state-estimation error through bounded rationality.
+
+Batched, differentiable torch modules for dynamics, costs, bounded-rational policies whose
+inverse temperature β is a tensor, closed-loop simulation with estimation error and exact
+linear-Gaussian analytics.
+"""
+
+from torchbr.analytic import closed_loop_moments, expected_cost, expected_kl
+from torchbr.costs import QuadraticCost
+from torchbr.estimation import GaussianError
+from torchbr.policies import LQBR, LQR, LinearGaussianPolicy, lqr_input_prior
+from torchbr.problem import Problem
+from torchbr.simulate import Trajectories, simulate
+from torchbr.systems import LinearSystem, PlanarQuadrotor, linearize
+
+__all__ = [
+    "PlanarQuadrotor", "LinearSystem", "linearize", "QuadraticCost", "Problem",
+    "LQR", "LQBR", "LinearGaussianPolicy", "lqr_input_prior", "GaussianError",
+    "expected_cost", "expected_kl", "closed_loop_moments", "simulate", "Trajectories",
+]
+__version__ = "0.1.0"

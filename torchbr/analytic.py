@@ -1,0 +1,82 @@
+"""Exact expected costs and KL divergences of linear-Gaussian policies on LQ problems."""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.estimation import GaussianError
+from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
+from torchbr.distributions import gaussian_kl
+from torchbr.problem import Problem
+
+
+def _check(problem: Problem, policy, x0, who: str) -> None:
+    problem.require_linear_quadratic(who)
+    if not isinstance(policy, LinearGaussianPolicy):
+        raise TypeError(f"policy: {who} needs a linear-Gaussian policy (LQR, LQBR), got {type(policy).__name__}")
+    if policy.horizon != problem.horizon:
+        raise ValueError(f"policy: expected horizon {problem.horizon}, got {policy.horizon}")
+    if not isinstance(x0, MultivariateNormal):
+        raise TypeError(f"x0: expected a torch.distributions.MultivariateNormal, got {type(x0).__name__}")
+    if tuple(x0.event_shape) != (problem.state_dim,):
+        raise ValueError(f"x0: expected event shape ({problem.state_dim},), got {tuple(x0.event_shape)}")
+
+
+def closed_loop_moments(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
+                        error: GaussianError | None = None) -> Moments:
+    """State and input moments of the closed loop in which the policy sees x̂ = x + e.
+
+    Batch dims broadcast the policy's, the error's and x₀'s batch shapes (right-aligned): β of
+    shape (B, 1) and σ² of shape (S,) give (B, S).
+    """
+    _check(problem, policy, x0, "closed_loop_moments")
+    dtype = policy.K.dtype
+    A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
+    error_cov = None if error is None else error.cov.to(dtype)
+    return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov)
+
+
+def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
+                  error: GaussianError | None = None) -> torch.Tensor:
+    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e.
+
+    E[½(x−x_r)ᵀQ(x−x_r)] = ½(m−x_r)ᵀQ(m−x_r) + ½tr(QC), and likewise for inputs and Q_f.
+    Without ``error`` this is the offline cost J_off, with it the online cost J_on. Shape: the
+    broadcast of the policy's, the error's and x₀'s batch shapes.
+    """
+    mom = closed_loop_moments(problem, policy, x0, error)
+    cost = problem.cost
+    dtype = policy.K.dtype
+    Q, R, Qf = cost.Q.to(dtype), cost.R.to(dtype), cost.Qf.to(dtype)
+
+    def quad(mean, cov, ref, W):
+        dev = mean - ref.to(dtype)
+        return 0.5 * ((dev @ W) * dev).sum(-1) + 0.5 * (W * cov).sum((-1, -2))
+
+    stage = (quad(mom.state_mean[..., :-1, :], mom.state_cov[..., :-1, :, :], cost.x_ref, Q)
+             + quad(mom.input_mean, mom.input_cov, cost.u_ref, R)).sum(-1)
+    return stage + quad(mom.state_mean[..., -1, :], mom.state_cov[..., -1, :, :], cost.x_ref, Qf)
+
+
+def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: MultivariateNormal,
+                x0: MultivariateNormal, error: GaussianError | None = None) -> torch.Tensor:
+    """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory.
+
+    The expectation is over the closed loop's x̂_t (x_t itself without ``error``); per step it is
+    the Gaussian KL at the mean plus ½tr(S_t⁻¹K_t Cov[x̂_t] K_tᵀ). Infinite where Σ_t is singular
+    (β = ∞). Shape as in :func:`expected_cost`.
+    """
+    mom = closed_loop_moments(problem, policy, x0, error)
+    dtype = policy.K.dtype
+    m = policy.K.shape[-2]
+    mean_at_mean = (policy.K @ mom.state_mean[..., :-1, :, None])[..., 0] + policy.eta_mean
+    spread = policy.K @ mom.estimate_cov @ policy.K.mT
+    singular = (policy.eta_scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any(-1)
+    eye = torch.eye(m, dtype=dtype, device=policy.K.device)
+    tril = torch.where(singular[..., None, None], eye, policy.eta_scale_tril)
+    prior_tril = torch.linalg.cholesky(prior.covariance_matrix.to(dtype))
+    kl = gaussian_kl(mean_at_mean, tril, prior.mean.to(dtype), prior_tril, extra_cov_p=spread)
+    kl = torch.where(singular, torch.full_like(kl, float("inf")), kl)
+    return kl.sum(-1)
+

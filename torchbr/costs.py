@@ -1,0 +1,62 @@
+"""Quadratic (LQR) costs with the ½ convention."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.checks import as_tensor, check_finite, check_shape, check_spd, common_dtype
+
+
+class QuadraticCost(nn.Module):
+    """c_t(x, u) = ½(x−x_r)ᵀQ(x−x_r) + ½(u−u_r)ᵀR(u−u_r), c_T(x) = ½(x−x_r)ᵀQ_f(x−x_r).
+
+    Q, Qf (n, n) and R (m, m) symmetric positive definite; x_ref (n,) and u_ref (m,) default to 0.
+    Plain numbers and lists become float64; all tensors are promoted to one dtype and kept as
+    buffers (a tensor that requires grad keeps its graph, so costs are differentiable in Q and R).
+    """
+
+    def __init__(self, Q, R, Qf, x_ref=None, u_ref=None):
+        super().__init__()
+        Q, R, Qf = as_tensor(Q, "Q"), as_tensor(R, "R"), as_tensor(Qf, "Qf")
+        check_shape(Q, "Q", (None, None))
+        n = Q.shape[0]
+        check_shape(Q, "Q", (n, n))
+        check_shape(Qf, "Qf", (n, n))
+        check_shape(R, "R", (None, None))
+        m = R.shape[0]
+        check_shape(R, "R", (m, m))
+        for name, mat in (("Q", Q), ("R", R), ("Qf", Qf)):
+            check_spd(mat, name)
+        x_ref = torch.zeros(n, dtype=Q.dtype, device=Q.device) if x_ref is None else as_tensor(x_ref, "x_ref")
+        u_ref = torch.zeros(m, dtype=R.dtype, device=Q.device) if u_ref is None else as_tensor(u_ref, "u_ref")
+        check_shape(x_ref, "x_ref", (n,))
+        check_shape(u_ref, "u_ref", (m,))
+        check_finite(x_ref, "x_ref")
+        check_finite(u_ref, "u_ref")
+        dtype = common_dtype(Q, R, Qf, x_ref, u_ref)
+        for name, t in (("Q", Q), ("R", R), ("Qf", Qf), ("x_ref", x_ref), ("u_ref", u_ref)):
+            self.register_buffer(name, t.to(dtype=dtype, device=Q.device))
+
+    @property
+    def state_dim(self) -> int:
+        return self.Q.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        return self.R.shape[0]
+
+    @staticmethod
+    def _half_quad(d: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+        return 0.5 * ((d @ W) * d).sum(-1)
+
+    def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """c_t(x, u), shape broadcast(x, u)[:-1]."""
+        check_shape(x, "x", (self.state_dim,), batch=True)
+        check_shape(u, "u", (self.input_dim,), batch=True)
+        return self._half_quad(x - self.x_ref, self.Q) + self._half_quad(u - self.u_ref, self.R)
+
+    def terminal(self, x: torch.Tensor) -> torch.Tensor:
+        """c_T(x), shape x.shape[:-1]."""
+        check_shape(x, "x", (self.state_dim,), batch=True)
+        return self._half_quad(x - self.x_ref, self.Qf)

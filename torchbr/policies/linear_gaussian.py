@@ -1,0 +1,119 @@
+"""Linear-Gaussian feedback policies u_t = K_t x̂ + η_t, η_t ~ N(η̄_t, Σ_t), and their moments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from torchbr.checks import check_shape, check_time
+from torchbr.distributions import symmetrize
+
+
+@dataclass
+class Moments:
+    """Mean and covariance of states and inputs along a linear-Gaussian closed loop.
+
+    ``state_mean`` (..., T+1, n), ``state_cov`` (..., T+1, n, n), ``input_mean`` (..., T, m),
+    ``input_cov`` (..., T, m, m); ``estimate_cov`` (..., T, n, n) is the covariance of the state
+    estimate x̂_t the policy sees (state covariance plus the error covariance).
+    """
+
+    state_mean: torch.Tensor
+    state_cov: torch.Tensor
+    input_mean: torch.Tensor
+    input_cov: torch.Tensor
+    estimate_cov: torch.Tensor
+
+
+def noise_shape(x_hat: torch.Tensor, batch_shape: torch.Size, event: int) -> tuple[int, ...]:
+    """Shape of a policy's random draw: x̂'s leading (sample) dims, 1 over the policy's batch.
+
+    The draw is shared across the policy's batch (common random numbers over β) and independent
+    over the dimensions of x̂ to the left of it (trials, samples).
+    """
+    lead = max(x_hat.dim() - 1 - len(batch_shape), 0)
+    return tuple(x_hat.shape[:lead]) + (1,) * (x_hat.dim() - 1 - lead) + (event,)
+
+
+class LinearGaussianPolicy(nn.Module):
+    """u_t = K_t x̂ + η_t, η_t ~ N(η̄_t, Σ_t): the form of LQR (Σ = 0) and LQBR policies.
+
+    ``K`` (..., T, m, n), ``eta_mean`` (..., T, m), ``eta_cov`` (..., T, m, m) positive
+    semi-definite; the leading dims are the policy's ``batch_shape`` and broadcast against the
+    leading dims of x̂ like torch tensors (right-aligned), so trial or sample dims go in front.
+    """
+
+    def __init__(self, K: torch.Tensor, eta_mean: torch.Tensor, eta_cov: torch.Tensor | None = None,
+                 eta_scale_tril: torch.Tensor | None = None):
+        super().__init__()
+        check_shape(K, "K", (None, None, None), batch=True)
+        T, m, n = K.shape[-3:]
+        check_shape(eta_mean, "eta_mean", (T, m), batch=True)
+        if eta_cov is None:
+            eta_cov = torch.zeros(eta_mean.shape + (m,), dtype=K.dtype, device=K.device)
+        check_shape(eta_cov, "eta_cov", (T, m, m), batch=True)
+        if eta_scale_tril is None:
+            eta_scale_tril = psd_sqrt(eta_cov, "eta_cov")
+        batch = torch.broadcast_shapes(K.shape[:-3], eta_mean.shape[:-2], eta_cov.shape[:-3])
+        self.register_buffer("K", K.expand(batch + K.shape[-3:]))
+        self.register_buffer("eta_mean", eta_mean.expand(batch + eta_mean.shape[-2:]))
+        self.register_buffer("eta_cov", eta_cov.expand(batch + eta_cov.shape[-3:]))
+        self.register_buffer("eta_scale_tril", eta_scale_tril.expand(batch + eta_cov.shape[-3:]))
+        self.stochastic = bool((eta_cov != 0).any())
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.K.shape[:-3]
+
+    @property
+    def horizon(self) -> int:
+        return self.K.shape[-3]
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t."""
+        t = check_time(t, self.horizon)
+        check_shape(x_hat, "x_hat", (self.K.shape[-1],), batch=True)
+        u = (self.K[..., t, :, :] @ x_hat[..., None])[..., 0] + self.eta_mean[..., t, :]
+        if self.stochastic:
+            xi = torch.randn(noise_shape(x_hat, self.batch_shape, self.K.shape[-2]), dtype=u.dtype,
+                             device=u.device, generator=generator)
+            u = u + (self.eta_scale_tril[..., t, :, :] @ xi[..., None])[..., 0]
+        return u
+
+    def moments(self, A: torch.Tensor, B: torch.Tensor, x0_mean: torch.Tensor, x0_cov: torch.Tensor,
+                error_cov: torch.Tensor | None = None) -> Moments:
+        """Exact moments of x_{t+1} = A x_t + B u_t, u_t = K_t(x_t + e_t) + η_t from x₀ ~ N(m₀, C₀).
+
+        ū = K m + η̄, C_u = K(C + Σ_e)Kᵀ + Σ_η, m' = (A+BK)m + Bη̄,
+        C' = (A+BK)C(A+BK)ᵀ + BKΣ_eKᵀBᵀ + BΣ_ηBᵀ. ``error_cov`` Σ_e (..., n, n) or None.
+        """
+        means, covs, u_means, u_covs, e_covs = [x0_mean], [x0_cov], [], [], []
+        for t in range(self.horizon):
+            K, m, C = self.K[..., t, :, :], means[-1], covs[-1]
+            Ce = C if error_cov is None else C + error_cov
+            u_mean = (K @ m[..., None])[..., 0] + self.eta_mean[..., t, :]
+            u_cov = symmetrize(K @ Ce @ K.mT + self.eta_cov[..., t, :, :])
+            cross = C @ K.mT
+            means.append((A @ m[..., None])[..., 0] + (B @ u_mean[..., None])[..., 0])
+            covs.append(symmetrize(A @ C @ A.mT + A @ cross @ B.mT + B @ cross.mT @ A.mT + B @ u_cov @ B.mT))
+            u_means.append(u_mean)
+            u_covs.append(u_cov)
+            e_covs.append(Ce)
+        return Moments(*(_stack(v, d) for v, d in ((means, 1), (covs, 2), (u_means, 1), (u_covs, 2), (e_covs, 2))))
+
+
+def _stack(tensors: list[torch.Tensor], event_ndim: int) -> torch.Tensor:
+    shape = torch.broadcast_shapes(*(t.shape for t in tensors))
+    return torch.stack([t.expand(shape) for t in tensors], dim=-event_ndim - 1)
+
+
+def psd_sqrt(cov: torch.Tensor, name: str) -> torch.Tensor:
+    """A lower factor L with LLᵀ = cov for positive semi-definite cov (..., k, k), zero where cov = 0."""
+    zero = (cov == 0).all(-1).all(-1)
+    eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+    tril, info = torch.linalg.cholesky_ex(torch.where(zero[..., None, None], eye, cov))
+    if bool((info != 0).any()):
+        raise ValueError(f"{name}: expected positive definite (or all-zero) covariance matrices")
+    return torch.where(zero[..., None, None], torch.zeros_like(tril), tril)

@@ -1,0 +1,85 @@
+"""Exact linear-quadratic policies: finite-horizon LQR and the bounded-rational LQBR policy."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import as_beta, check_spd
+from torchbr.policies.linear_gaussian import LinearGaussianPolicy
+from torchbr.policies.riccati import soft_riccati
+from torchbr.problem import Problem
+
+
+def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | None):
+    dyn, cost = problem.dynamics, problem.cost
+    dtype = torch.promote_types(dyn.A.dtype, cost.Q.dtype)
+    device = dyn.A.device
+    mats = [t.to(dtype=dtype, device=device) for t in (dyn.A, dyn.B, cost.Q, cost.R, cost.Qf, cost.x_ref, cost.u_ref)]
+    mean = cov = None
+    if prior is not None:
+        mean, cov = prior.mean.to(dtype=dtype, device=device), prior.covariance_matrix.to(dtype=dtype, device=device)
+    return soft_riccati(*mats, problem.horizon, beta.to(dtype=dtype, device=device), mean, cov)
+
+
+class LQR(LinearGaussianPolicy):
+    """Finite-horizon LQR u_t = K_t x̂ + k_t (the β = ∞ policy), K (T, m, n), k = ``eta_mean`` (T, m).
+
+    P_T = Q_f, K_t = −(R + BᵀPB)⁻¹BᵀPA, P ← Q + AᵀPA + AᵀPBK (reference offsets give k_t);
+    ``eta_cov`` is zero. ``P``, ``b``, ``d`` give the cost-to-go ½xᵀP_t x + b_tᵀx + d_t.
+    """
+
+    def __init__(self, problem: Problem):
+        problem.require_linear_quadratic("LQR")
+        sol = _solve(problem, torch.tensor(math.inf, dtype=problem.dynamics.A.dtype), None)
+        super().__init__(sol.K, sol.eta_mean, torch.zeros_like(sol.eta_cov), torch.zeros_like(sol.eta_cov))
+        self.register_buffer("P", sol.P)
+        self.register_buffer("b", sol.b)
+        self.register_buffer("d", sol.d)
+
+    @property
+    def k(self) -> torch.Tensor:
+        """Feed-forward term k_t (T, m), zero without reference offsets."""
+        return self.eta_mean
+
+
+class LQBR(LinearGaussianPolicy):
+    """Linear-quadratic bounded-rational policy: the exact minimiser of E[Σc] + KL(traj ‖ prior)/β.
+
+    π_t(u | x) = N(K_t x + η̄_t, Σ_t) from the soft Riccati recursion (see
+    :mod:`torchbr.policies.riccati`). ``prior`` is a ``MultivariateNormal`` with batch shape
+    (..., T) and event shape (m,); ``beta`` a float (0 and ``math.inf`` allowed) or a tensor whose
+    shape (broadcast with the prior's leading batch dims) becomes the batch shape: ``K``
+    (..., T, m, n), ``eta_mean`` (..., T, m), ``eta_cov`` (..., T, m, m). ``P``, ``b``, ``d`` give
+    the free energy V_t(x) = ½xᵀP_t x + b_tᵀx + d_t, the optimal objective from x at step t.
+    A tensor β that requires grad (or an ``nn.Parameter``) keeps the gains differentiable in β.
+    """
+
+    def __init__(self, problem: Problem, prior: MultivariateNormal, beta):
+        problem.require_linear_quadratic("LQBR")
+        if not isinstance(prior, MultivariateNormal):
+            raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
+        T, m = problem.horizon, problem.input_dim
+        if tuple(prior.event_shape) != (m,) or len(prior.batch_shape) < 1 or prior.batch_shape[-1] != T:
+            raise ValueError(f"prior: expected batch shape (..., {T}) and event shape ({m},), got batch shape "
+                             f"{tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}")
+        check_spd(prior.covariance_matrix, "prior covariance")
+        beta_t = as_beta(beta)
+        sol = _solve(problem, beta_t, prior)
+        super().__init__(sol.K, sol.eta_mean, sol.eta_cov, sol.eta_scale_tril)
+        self.stochastic = True
+        if isinstance(beta, nn.Parameter):
+            self.beta = beta
+        else:
+            self.register_buffer("beta", beta_t)
+        self.register_buffer("P", sol.P)
+        self.register_buffer("b", sol.b)
+        self.register_buffer("d", sol.d)
+
+    def free_energy(self, x: torch.Tensor, t: int = 0) -> torch.Tensor:
+        """V_t(x) = ½xᵀP_t x + b_tᵀx + d_t for x (..., n), batch dims broadcast."""
+        P, b, d = self.P[..., t, :, :], self.b[..., t, :], self.d[..., t]
+        return 0.5 * ((x[..., None, :] @ P @ x[..., None])[..., 0, 0]) + (b * x).sum(-1) + d

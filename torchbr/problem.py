@@ -1,0 +1,68 @@
+"""A finite-horizon optimal control problem: dynamics, cost and horizon."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.checks import check_shape
+from torchbr.costs import QuadraticCost
+from torchbr.systems.linear import LinearSystem
+
+
+class Problem(nn.Module):
+    """Minimise Σ_{t<T} c_t(x_t, u_t) + c_T(x_T) subject to x_{t+1} = f(x_t, u_t).
+
+    ``dynamics`` maps (x (..., n), u (..., m)) to (..., n); ``cost`` has ``stage(x, u)`` and
+    ``terminal(x)``; ``horizon`` T is the number of inputs.
+    """
+
+    def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int):
+        super().__init__()
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
+        for name, obj, attrs in (("dynamics", dynamics, ("forward",)), ("cost", cost, ("stage", "terminal"))):
+            if not all(callable(getattr(obj, a, None)) for a in attrs):
+                raise TypeError(f"{name}: expected an object with {', '.join(attrs)}, got {type(obj).__name__}")
+        for attr in ("state_dim", "input_dim"):
+            d, c = getattr(dynamics, attr, None), getattr(cost, attr, None)
+            if d is not None and c is not None and d != c:
+                raise ValueError(f"cost: expected {attr} {d} to match the dynamics, got {c}")
+        self.dynamics = dynamics
+        self.cost = cost
+        self.horizon = horizon
+
+    @property
+    def state_dim(self) -> int:
+        return self.dynamics.state_dim
+
+    @property
+    def input_dim(self) -> int:
+        return self.dynamics.input_dim
+
+    @property
+    def is_linear_quadratic(self) -> bool:
+        return isinstance(self.dynamics, LinearSystem) and isinstance(self.cost, QuadraticCost)
+
+    def require_linear_quadratic(self, who: str) -> None:
+        if not self.is_linear_quadratic:
+            raise TypeError(f"problem: {who} needs a LinearSystem with a QuadraticCost, got "
+                            f"{type(self.dynamics).__name__} with {type(self.cost).__name__}")
+
+    def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, t0: int = 0) -> torch.Tensor:
+        """States (..., S+1, n) from x0 (..., n) under inputs (..., S, m) applied from step t0."""
+        check_shape(x0, "x0", (self.state_dim,), batch=True)
+        check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
+        states = [x0]
+        for s in range(inputs.shape[-2]):
+            states.append(self.dynamics(states[-1], inputs[..., s, :]))
+        shape = torch.broadcast_shapes(*(x.shape for x in states))
+        return torch.stack([x.expand(shape) for x in states], dim=-2)
+
+    def cost_to_go(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).
+
+        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost.
+        """
+        states = self.rollout(x0, inputs)
+        return self.cost.stage(states[..., :-1, :], inputs).sum(-1) + self.cost.terminal(states[..., -1, :])

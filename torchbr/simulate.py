@@ -1,0 +1,67 @@
+"""Closed-loop simulation under state-estimation error: the plant runs on x, the policy sees x̂."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from torchbr.checks import check_shape
+from torchbr.problem import Problem
+
+
+@dataclass
+class Trajectories:
+    """Simulated closed loops; (...) is the broadcast batch of the policy and the error model.
+
+    ``states`` (..., N, T+1, n), ``estimates`` (..., N, T, n) the x̂_t the policy saw,
+    ``inputs`` (..., N, T, m), ``costs`` (..., N, T+1) per step with the terminal cost last.
+    """
+
+    states: torch.Tensor
+    estimates: torch.Tensor
+    inputs: torch.Tensor
+    costs: torch.Tensor
+
+    @property
+    def total_cost(self) -> torch.Tensor:
+        """Σ_t c_t + c_T per trial, shape (..., N)."""
+        return self.costs.sum(-1)
+
+
+def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
+             generator: torch.Generator | None = None) -> Trajectories:
+    """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
+
+    ``x0`` (N, n) initial states shared by every batch element. The estimation noise is drawn
+    up front, one standard-normal ξ of shape (T, N, n): independent per trial and per step and
+    shared across β, σ² and controllers (common random numbers), so two policies simulated with
+    the same seed meet the same errors. The policy draws its own randomness from ``generator``.
+    Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
+    """
+    check_shape(x0, "x0", (None, problem.state_dim))
+    T, N = problem.horizon, x0.shape[0]
+    batch = torch.broadcast_shapes(getattr(policy, "batch_shape", torch.Size()),
+                                   getattr(error, "batch_shape", torch.Size()))
+    x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
+    xi = None
+    if error is not None:
+        xi = torch.randn((T,) + tuple(x.shape), dtype=x0.dtype, device=x0.device, generator=generator)
+    states, estimates, inputs, costs = [x], [], [], []
+    for t in range(T):
+        x_hat = x if error is None else error.apply(x, xi[t])
+        u = policy(x_hat, t, generator=generator)
+        costs.append(problem.cost.stage(x, u))
+        x = problem.dynamics(x, u)
+        states.append(x)
+        estimates.append(x_hat)
+        inputs.append(u)
+    costs.append(problem.cost.terminal(x))
+    full = (N,) + tuple(torch.broadcast_shapes(batch, *(u.shape[1:-1] for u in inputs)))
+
+    def stack(seq, last):
+        return torch.stack([s.expand(full + last) for s in seq], dim=len(full)).movedim(0, len(full) - 1)
+
+    n, m = x0.shape[-1], inputs[0].shape[-1]
+    return Trajectories(stack(states, (n,)), stack(estimates, (n,)), stack(inputs, (m,)),
+                        torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2))

@@ -1,0 +1,61 @@
+"""Linear systems x_{t+1} = A x_t + B u_t and linearisation by autograd."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.checks import as_tensor, check_finite, check_shape, common_dtype
+
+
+class LinearSystem(nn.Module):
+    """x_{t+1} = A x_t + B u_t with A (n, n) and B (n, m); states (..., n), inputs (..., m).
+
+    Plain numbers, lists and arrays become float64; tensors keep their (promoted) dtype.
+    ``A`` and ``B`` are buffers, so ``.to(device, dtype)`` moves them.
+    """
+
+    def __init__(self, A, B):
+        super().__init__()
+        A = as_tensor(A, "A")
+        B = as_tensor(B, "B")
+        check_shape(A, "A", (None, None))
+        if A.shape[0] != A.shape[1]:
+            raise ValueError(f"A: expected a square (n, n) matrix, got shape {tuple(A.shape)}")
+        check_shape(B, "B", (A.shape[0], None))
+        check_finite(A, "A")
+        check_finite(B, "B")
+        dtype = common_dtype(A, B)
+        self.register_buffer("A", A.to(dtype))
+        self.register_buffer("B", B.to(dtype=dtype, device=A.device))
+
+    @property
+    def state_dim(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        return self.B.shape[1]
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """A x + B u, shape broadcast(x, u)[:-1] + (n,)."""
+        check_shape(x, "x", (self.state_dim,), batch=True)
+        check_shape(u, "u", (self.input_dim,), batch=True)
+        return x @ self.A.mT + u @ self.B.mT
+
+
+def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
+    """Jacobians A = ∂f/∂x, B = ∂f/∂u at (x, u) by autograd, as a ``LinearSystem``.
+
+    The result acts on deviations: δx_{t+1} ≈ A δx_t + B δu_t with δx = x − x*, δu = u − u*,
+    exact to first order when (x*, u*) is an equilibrium (f(x*, u*) = x*), such as hover.
+    ``x`` (n,) and ``u`` (m,) are single points; their dtype (float64 for non-tensors) is used.
+    """
+    x = as_tensor(x, "x")
+    u = as_tensor(u, "u")
+    check_shape(x, "x", (None,))
+    check_shape(u, "u", (None,))
+    dtype = common_dtype(x, u)
+    A, B = torch.autograd.functional.jacobian(lambda a, b: dynamics(a, b),
+                                              (x.detach().to(dtype), u.detach().to(dtype)))
+    return LinearSystem(A, B)

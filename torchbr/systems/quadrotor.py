@@ -1,0 +1,57 @@
+"""Planar quadrotor in the Y-Z plane, discretised by explicit Euler."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.checks import check_shape
+
+
+class PlanarQuadrotor(nn.Module):
+    """Planar quadrotor x_{t+1} = x_t + dt·ẋ(x_t, u_t).
+
+    State x = (y, z, θ, ẏ, ż, θ̇), shape (..., 6); input u = (thrust F, moment M), shape (..., 2);
+    leading dimensions broadcast. The continuous dynamics are
+    ÿ = −F sin θ / mass, z̈ = F cos θ / mass − gravity, θ̈ = M / inertia.
+    The defaults are the Crazyflie 2.0 of the paper (SI units).
+    """
+
+    state_dim = 6
+    input_dim = 2
+
+    def __init__(self, dt: float = 0.3, mass: float = 0.03, gravity: float = 9.82,
+                 inertia: float = 1.43e-5):
+        super().__init__()
+        for name, value in (("dt", dt), ("mass", mass), ("inertia", inertia)):
+            if not float(value) > 0:
+                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        self.dt = float(dt)
+        self.mass = float(mass)
+        self.gravity = float(gravity)
+        self.inertia = float(inertia)
+
+    def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """ẋ(x, u), shape broadcast(x, u)[:-1] + (6,)."""
+        check_shape(x, "x", (6,), batch=True)
+        check_shape(u, "u", (2,), batch=True)
+        batch = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x, u = x.expand(batch + (6,)), u.expand(batch + (2,))
+        theta, vel = x[..., 2], x[..., 3:]
+        thrust, moment = u[..., 0], u[..., 1]
+        acc = torch.stack((-thrust * torch.sin(theta) / self.mass,
+                           thrust * torch.cos(theta) / self.mass - self.gravity,
+                           moment / self.inertia), dim=-1)
+        return torch.cat((vel, acc), dim=-1)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Next state x + dt·ẋ(x, u), shape broadcast(x, u)[:-1] + (6,)."""
+        dx = self.derivative(x, u)
+        return x + self.dt * dx
+
+    def hover_input(self, dtype: torch.dtype = torch.float64, device=None) -> torch.Tensor:
+        """The input (mass·gravity, 0) that holds any level state still, shape (2,)."""
+        return torch.tensor([self.mass * self.gravity, 0.0], dtype=dtype, device=device)
+
+    def extra_repr(self) -> str:
+        return f"dt={self.dt}, mass={self.mass}, gravity={self.gravity}, inertia={self.inertia}"
