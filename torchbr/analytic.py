@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.estimation import GaussianError
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
+from torchbr.policies.lq import LQBR
 from torchbr.distributions import gaussian_kl
+from torchbr.optimize import grid_then_golden
 from torchbr.problem import Problem
 
 
@@ -80,3 +85,42 @@ def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: Multivari
     kl = torch.where(singular, torch.full_like(kl, float("inf")), kl)
     return kl.sum(-1)
 
+
+
+@dataclass
+class BetaStar:
+    """β* minimising the exact online cost for each σ² (the error's batch shape).
+
+    ``beta`` is inf where LQR (β = ∞) beats every finite β in the range, 0 where the prior does;
+    ``cost`` the online cost there; ``log10_range`` the searched interval of log10 β.
+    """
+
+    beta: torch.Tensor
+    cost: torch.Tensor
+    log10_range: tuple[float, float]
+    method: str = "grid in log10 beta, then golden section on the exact online cost"
+
+
+def exact_beta_star(problem: Problem, prior: MultivariateNormal, x0: MultivariateNormal,
+                    error: GaussianError | None = None, log10_range: tuple[float, float] = (-6.0, 12.0),
+                    grid: int = 181, iterations: int = 80) -> BetaStar:
+    """argmin_β J_on(β) per σ² by bounded one-dimensional optimisation in log10 β.
+
+    The whole σ² batch is searched at once: a grid brackets the global minimum, golden section
+    refines it (the exact cost is smooth in β). β = 0 and β = ∞ are compared as well.
+    """
+    batch = torch.Size(() if error is None else error.batch_shape)
+    dtype = problem.dynamics.A.dtype
+
+    def cost(log_beta: torch.Tensor) -> torch.Tensor:
+        return expected_cost(problem, LQBR(problem, prior, 10.0 ** log_beta), x0, error).expand(log_beta.shape)
+
+    lo, hi = log10_range
+    log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
+    beta = 10.0 ** log_beta
+    for edge in (math.inf, 0.0):
+        edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)
+        wins = edge_cost < best
+        beta = torch.where(wins, torch.full_like(beta, edge), beta)
+        best = torch.where(wins, edge_cost, best)
+    return BetaStar(beta, best, (lo, hi))

@@ -1,0 +1,26 @@
+# torchbr: `make run` runs the default experiment, `make test` the whole test suite.
+# Both create .venv with pip and constraints.txt (torch==2.13.0, the CPU build) if it is missing.
+
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench clean
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(PY) scripts/paper_linear.py
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	$(PY) scripts/bench_linear.py
+
+clean:
+	rm -rf $(VENV) outputs multirun .pytest_cache .hypothesis
