@@ -81,7 +81,9 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
         G = torch.where(small, beta_small * sigma_small, G_large)
         sigma = torch.where(small, sigma_small, tau_large * G_large)
         K = -(G @ F)
-        eta = mu - (G @ ((M @ mu[..., None])[..., 0] + g)[..., None])[..., 0]
+        # η̄ = μ − G(Mμ + g); at β = ∞ (G = M⁻¹) the μ terms cancel, so drop them exactly.
+        feedforward = -(G @ g[..., None])[..., 0]
+        eta = torch.where(infinite[..., 0], feedforward, feedforward + mu - (G @ (M @ mu[..., None]))[..., 0])
         # Lower factor of Σ, exactly zero at β = ∞ (Σ = 0).
         tril = torch.linalg.cholesky(torch.where(infinite, eye_m, sigma))
         tril = torch.where(infinite, torch.zeros_like(tril), tril)
