@@ -48,15 +48,17 @@ class QuadraticCost(nn.Module):
 
     @staticmethod
     def _half_quad(d: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
+        W = W.to(dtype=d.dtype, device=d.device)
         return 0.5 * ((d @ W) * d).sum(-1)
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """c_t(x, u), shape broadcast(x, u)[:-1]."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
-        return self._half_quad(x - self.x_ref, self.Q) + self._half_quad(u - self.u_ref, self.R)
+        return (self._half_quad(x - self.x_ref.to(x), self.Q.to(x))
+                + self._half_quad(u - self.u_ref.to(u), self.R.to(u)))
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
         """c_T(x), shape x.shape[:-1]."""
         check_shape(x, "x", (self.state_dim,), batch=True)
-        return self._half_quad(x - self.x_ref, self.Qf)
+        return self._half_quad(x - self.x_ref.to(x), self.Qf)

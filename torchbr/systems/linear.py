@@ -41,7 +41,8 @@ class LinearSystem(nn.Module):
         """A x + B u, shape broadcast(x, u)[:-1] + (n,)."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
-        return x @ self.A.mT + u @ self.B.mT
+        dtype = torch.promote_types(x.dtype, u.dtype)
+        return x.to(dtype) @ self.A.to(dtype=dtype, device=x.device).mT + u.to(dtype) @ self.B.to(dtype=dtype, device=x.device).mT
 
 
 def linearize(dynamics: nn.Module, x, u) -> LinearSystem:

@@ -1,0 +1,139 @@
+"""Bad input raises ValueError naming the argument; float32, float64 and CUDA all work."""
+
+import math
+
+import pytest
+import torch
+from torch.distributions import MultivariateNormal
+
+import torchbr as br
+from lq_random import random_lq
+from torchbr.experiments.paper_linear import _sample
+
+F64 = torch.float64
+
+
+def _eye(k):
+    return torch.eye(k, dtype=F64)
+
+
+@pytest.mark.parametrize("beta", [-1.0, float("nan"), torch.tensor([1.0, -0.5]), torch.tensor([math.nan])])
+def test_negative_or_nan_beta_is_rejected(paper, beta):
+    with pytest.raises(ValueError, match="beta"):
+        br.LQBR(paper.problem, paper.prior, beta)
+
+
+@pytest.mark.parametrize("name", ["Q", "R", "Qf"])
+def test_non_positive_definite_cost_matrices_are_rejected(name):
+    mats = {"Q": _eye(2), "R": _eye(1), "Qf": _eye(2)}
+    k = mats[name].shape[0]
+    bad = -_eye(k) if k == 1 else torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=F64)
+    mats[name] = bad
+    with pytest.raises(ValueError, match=rf"^{name}: expected a symmetric positive definite"):
+        br.QuadraticCost(**mats)
+
+
+def test_asymmetric_and_misshaped_matrices_are_rejected():
+    with pytest.raises(ValueError, match="Q: expected a symmetric"):
+        br.QuadraticCost(torch.tensor([[1.0, 0.5], [0.0, 1.0]], dtype=F64), _eye(1), _eye(2))
+    with pytest.raises(ValueError, match=r"Qf: expected shape \(2, 2\), got \(3, 3\)"):
+        br.QuadraticCost(_eye(2), _eye(1), _eye(3))
+    with pytest.raises(ValueError, match=r"x_ref: expected shape \(2\)"):
+        br.QuadraticCost(_eye(2), _eye(1), _eye(2), x_ref=torch.zeros(3))
+    with pytest.raises(ValueError, match="A: expected a square"):
+        br.LinearSystem(torch.zeros(2, 3), torch.zeros(2, 1))
+    with pytest.raises(ValueError, match=r"B: expected shape \(2, \*\)"):
+        br.LinearSystem(_eye(2), torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="cost: expected state_dim 2"):
+        br.Problem(br.LinearSystem(_eye(2), torch.zeros(2, 1)), br.QuadraticCost(_eye(3), _eye(1), _eye(3)), 3)
+    with pytest.raises(ValueError, match="horizon"):
+        br.Problem(br.LinearSystem(_eye(2), torch.zeros(2, 1)), br.QuadraticCost(_eye(2), _eye(1), _eye(2)), 0)
+
+
+def test_bad_prior_and_covariances_are_rejected(paper):
+    prior = paper.prior
+    with pytest.raises(ValueError, match=r"prior: expected batch shape \(\.\.\., 12\)"):
+        br.LQBR(paper.problem, MultivariateNormal(prior.mean[:5], prior.covariance_matrix[:5]), 1.0)
+    with pytest.raises(TypeError, match="prior"):
+        br.LQBR(paper.problem, prior.mean, 1.0)
+    with pytest.raises(ValueError, match="eta_cov"):
+        br.LinearGaussianPolicy(torch.zeros(3, 1, 2), torch.zeros(3, 1), -torch.ones(3, 1, 1))
+    with pytest.raises(ValueError, match="sigma2"):
+        br.GaussianError(-1.0, paper.error_scale)
+    with pytest.raises(ValueError, match="scale"):
+        br.GaussianError(1.0, -paper.error_scale)
+    with pytest.raises(TypeError, match="x0"):
+        br.expected_cost(paper.problem, br.LQR(paper.problem), paper.x0.mean)
+
+
+def test_bad_shapes_and_times_in_calls_are_rejected(paper):
+    policy = br.LQBR(paper.problem, paper.prior, 10.0)
+    with pytest.raises(ValueError, match=r"x_hat: expected shape \(\.\.\., 6\), got \(4, 5\)"):
+        policy(torch.zeros(4, 5, dtype=F64), 0)
+    with pytest.raises(ValueError, match=r"t: expected an integer time step in \[0, 12\)"):
+        policy(torch.zeros(4, 6, dtype=F64), 12)
+    with pytest.raises(ValueError, match=r"x0: expected shape \(\*, 6\)"):
+        br.simulate(paper.problem, policy, torch.zeros(6, dtype=F64))
+    with pytest.raises(ValueError, match=r"u: expected shape \(\.\.\., 2\)"):
+        br.PlanarQuadrotor()(torch.zeros(6), torch.zeros(3))
+    with pytest.raises(TypeError, match="problem: LQR needs a LinearSystem"):
+        br.LQR(br.Problem(br.PlanarQuadrotor(), paper.problem.cost, 12))
+
+
+def test_policy_call_shapes_and_crn_over_beta(paper):
+    beta = torch.tensor([1.0, 10.0, math.inf], dtype=F64)
+    policy = br.LQBR(paper.problem, paper.prior, beta)
+    assert policy.K.shape == (3, 12, 2, 6)
+    assert policy.eta_mean.shape == (3, 12, 2) and policy.eta_cov.shape == (3, 12, 2, 2)
+    x = torch.zeros(5, 1, 6, dtype=F64)
+    u = policy(x, 3, generator=torch.Generator().manual_seed(0))
+    assert u.shape == (5, 3, 2)
+    # One standard-normal draw per trial, shared across β: whitened noise is equal across β.
+    noise = u[:, :2] - policy.eta_mean[:2, 3]
+    white = torch.linalg.solve_triangular(policy.eta_scale_tril[:2, 3], noise[..., None], upper=False)[..., 0]
+    torch.testing.assert_close(white[:, 0], white[:, 1])
+    torch.testing.assert_close(u[:, 2], policy.eta_mean[2, 3].expand(5, 2))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_float32_and_float64_agree_on_a_well_conditioned_problem(dtype):
+    lq = random_lq(2, 3, 2, 5)
+    ref = br.expected_cost(lq.problem, br.LQBR(lq.problem, lq.prior, 2.0), lq.x0,
+                           br.GaussianError(0.5, torch.ones(3, dtype=F64)))
+    problem = lq.problem.to(dtype)
+    prior = MultivariateNormal(lq.prior.mean.to(dtype), lq.prior.covariance_matrix.to(dtype))
+    x0 = MultivariateNormal(lq.x0.mean.to(dtype), lq.x0.covariance_matrix.to(dtype))
+    policy = br.LQBR(problem, prior, torch.tensor(2.0, dtype=dtype))
+    assert policy.K.dtype == dtype
+    J = br.expected_cost(problem, policy, x0, br.GaussianError(torch.tensor(0.5, dtype=dtype), torch.ones(3, dtype=dtype)))
+    assert J.dtype == dtype
+    torch.testing.assert_close(J.double(), ref, rtol=1e-4 if dtype == torch.float32 else 1e-12, atol=0)
+    gen = torch.Generator().manual_seed(0)
+    sim = br.simulate(problem, policy, _sample(x0, 8, gen), generator=gen)
+    assert sim.states.dtype == dtype and bool(torch.isfinite(sim.total_cost).all())
+
+
+def test_paper_problem_runs_in_float32():
+    from torchbr.experiments.paper_setups import paper_linear
+    setup = paper_linear(torch.float32)
+    J = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, 100.0), setup.x0,
+                         br.GaussianError(torch.tensor([0.0, 1.0]), setup.error_scale))
+    assert J.dtype == torch.float32 and bool(torch.isfinite(J).all())
+    assert float(J[0]) == pytest.approx(0.6522, rel=1e-2)
+
+
+@pytest.mark.cuda
+def test_cuda_matches_cpu(paper):
+    from torchbr.experiments.paper_setups import paper_linear
+    setup = paper_linear(device="cuda")
+    beta = torch.tensor([[10.0], [100.0], [math.inf]], dtype=F64, device="cuda")
+    error = br.GaussianError(torch.tensor([0.0, 4.0], dtype=F64, device="cuda"), setup.error_scale)
+    J = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta), setup.x0, error)
+    assert J.device.type == "cuda"
+    ref = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, beta.cpu()), paper.x0,
+                           br.GaussianError(torch.tensor([0.0, 4.0], dtype=F64), paper.error_scale))
+    torch.testing.assert_close(J.cpu(), ref, rtol=1e-9, atol=0)
+    gen = torch.Generator(device="cuda").manual_seed(0)
+    x0 = setup.x0.mean + torch.randn(256, 6, dtype=F64, device="cuda", generator=gen) * setup.x0.stddev
+    sim = br.simulate(setup.problem, br.LQBR(setup.problem, setup.prior, beta), x0, error, generator=gen)
+    assert sim.states.device.type == "cuda" and sim.total_cost.shape == (3, 2, 256)

@@ -1,0 +1,68 @@
+"""The paper's linear experiment: the table, β* by bounded optimisation, and the script."""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import torchbr as br
+from torchbr.analytic import exact_beta_star
+from torchbr.experiments import paper_linear as exp
+from torchbr.optimize import golden_section, grid_then_golden
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_golden_section_is_batched_and_exact_on_known_functions():
+    centres = torch.tensor([0.3, -1.7, 2.5], dtype=torch.float64)
+    x, fx = golden_section(lambda z: (z - centres) ** 2 + 1.0, torch.full((3,), -3.0, dtype=torch.float64),
+                           torch.full((3,), 3.0, dtype=torch.float64))
+    torch.testing.assert_close(x, centres, rtol=0, atol=1e-6)  # sqrt(eps) limit
+    torch.testing.assert_close(fx, torch.ones(3, dtype=torch.float64))
+    # A grid first finds the global minimum of a function with a worse local minimum.
+    f = lambda z: torch.minimum((z + 2) ** 2 + 0.5, 3 * (z - 1.234) ** 2)  # noqa: E731
+    x, fx = grid_then_golden(f, -4.0, 4.0, torch.Size([2]))
+    torch.testing.assert_close(x, torch.full((2,), 1.234, dtype=torch.float64), rtol=0, atol=1e-6)
+
+
+def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
+    error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0], dtype=torch.float64), paper.error_scale)
+    star = exact_beta_star(paper.problem, paper.prior, paper.x0, error, (1.0, 2.7))
+    dense = 10 ** torch.linspace(1.0, 2.7, 2001, dtype=torch.float64)
+    J = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, dense[:, None]), paper.x0, error)
+    lqr = br.expected_cost(paper.problem, br.LQR(paper.problem), paper.x0, error)
+    zero = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, 0.0), paper.x0, error)
+    best = torch.minimum(torch.minimum(J.min(0).values, lqr), zero)
+    assert bool((star.cost <= best + 1e-12 * best.abs()).all())
+    wide = exact_beta_star(paper.problem, paper.prior, paper.x0, error)
+    assert bool((wide.cost <= star.cost).all())
+    # With σ² = 1 the online cost has an interior minimum well below LQR's (β* ≈ 6.5e5).
+    assert math.isfinite(float(wide.beta[1])) and float(wide.cost[1]) < 0.9 * float(lqr[1])
+    around = wide.beta[1] * torch.tensor([0.99, 1.01], dtype=torch.float64)
+    near = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, around),
+                            paper.x0, br.GaussianError(1.0, paper.error_scale))
+    assert bool((near >= wide.cost[1]).all())
+    assert float(wide.beta[0]) == math.inf  # without error LQR is best
+
+
+def test_table_has_lqr_row_and_mc_within_4_se(paper):
+    table = exp.run(paper, beta=exp.paper_beta_grid(6), trials=400, seed=1)
+    assert table.exact.shape == (7, 4) and math.isinf(float(table.beta[-1]))
+    assert float(table.exact[-1, 0]) == pytest.approx(0.630766, abs=1e-6)
+    assert bool((((table.mc_mean - table.exact) / table.mc_se).abs() < 4).all())
+    text = exp.format_table(table)
+    assert "LQR (inf)" in text and "beta*" in text
+
+
+def test_script_prints_the_table_and_writes_csv(tmp_path):
+    out = tmp_path / "table.csv"
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper_linear.py"), "--trials", "50",
+                           "--betas", "5", "--csv", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "LQR (inf)" in proc.stdout and "sigma2=9" in proc.stdout
+    rows = out.read_text().splitlines()
+    assert rows[0] == "beta,sigma2,cost_online_exact,cost_online,cost_online_se,n_trials"
+    assert len(rows) == 1 + 6 * 4

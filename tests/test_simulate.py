@@ -1,0 +1,135 @@
+"""Closed-loop simulation against the exact moments; grids, seeds, common random numbers."""
+
+import math
+
+import pytest
+import torch
+
+import torchbr as br
+from torchbr.experiments.paper_linear import _sample
+from lq_random import random_lq
+
+SIGMA2 = torch.tensor([0.0, 1.0, 9.0], dtype=torch.float64)
+
+
+def _x0(dist, n, seed):
+    return _sample(dist, n, torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("controller", ["lqr", "lqbr"])
+@pytest.mark.parametrize("with_error", [False, True])
+def test_simulate_agrees_with_expected_cost_within_4_se(paper, controller, with_error):
+    problem = paper.problem
+    if controller == "lqr":
+        policy = br.LQR(problem)
+    else:
+        policy = br.LQBR(problem, paper.prior, torch.tensor([[20.0], [300.0], [1e6]], dtype=torch.float64))
+    error = br.GaussianError(SIGMA2, paper.error_scale) if with_error else None
+    exact = br.expected_cost(problem, policy, paper.x0, error)
+    trials = 4000
+    gen = torch.Generator().manual_seed(7)
+    total = br.simulate(problem, policy, _x0(paper.x0, trials, 3), error, generator=gen).total_cost
+    se = total.std(-1) / math.sqrt(trials)
+    assert total.shape == exact.shape + (trials,)
+    z = (total.mean(-1) - exact) / se
+    assert bool((z.abs() < 4).all()), z
+
+
+def test_simulate_agrees_with_exact_on_random_problems_with_offsets():
+    lq = random_lq(11, 3, 2, 5)
+    beta = torch.tensor([0.0, 0.5, 5.0, math.inf], dtype=torch.float64)[:, None]
+    error = br.GaussianError(torch.tensor([0.0, 0.3], dtype=torch.float64), torch.ones(3, dtype=torch.float64))
+    policy = br.LQBR(lq.problem, lq.prior, beta)
+    exact = br.expected_cost(lq.problem, policy, lq.x0, error)
+    trials = 20_000
+    total = br.simulate(lq.problem, policy, _x0(lq.x0, trials, 1), error,
+                        generator=torch.Generator().manual_seed(2)).total_cost
+    z = (total.mean(-1) - exact) / (total.std(-1) / math.sqrt(trials))
+    assert bool((z.abs() < 4).all()), z
+
+
+def test_grid_in_one_call_equals_point_by_point(paper):
+    problem, prior = paper.problem, paper.prior
+    beta = torch.tensor([10.0, 100.0, math.inf], dtype=torch.float64)
+    error = br.GaussianError(SIGMA2, paper.error_scale)
+    grid_policy = br.LQBR(problem, prior, beta[:, None])
+    grid_exact = br.expected_cost(problem, grid_policy, paper.x0, error)
+    assert grid_exact.shape == (3, 3)
+    x0 = _x0(paper.x0, 64, 0)
+    grid_sim = br.simulate(problem, grid_policy, x0, error, generator=torch.Generator().manual_seed(5))
+    assert grid_sim.states.shape == (3, 3, 64, 13, 6)
+    assert grid_sim.inputs.shape == (3, 3, 64, 12, 2)
+    assert grid_sim.costs.shape == (3, 3, 64, 13)
+    for i, b in enumerate(beta.tolist()):
+        point_policy = br.LQBR(problem, prior, b)
+        for j, s in enumerate(SIGMA2.tolist()):
+            point_error = br.GaussianError(s, paper.error_scale)
+            torch.testing.assert_close(br.expected_cost(problem, point_policy, paper.x0, point_error),
+                                       grid_exact[i, j], rtol=1e-12, atol=0)
+            sim = br.simulate(problem, point_policy, x0, point_error, generator=torch.Generator().manual_seed(5))
+            torch.testing.assert_close(sim.states, grid_sim.states[i, j], rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(sim.total_cost, grid_sim.total_cost[i, j], rtol=1e-10, atol=1e-10)
+
+
+def test_same_seed_same_trajectories_and_common_noise_across_controllers(paper):
+    problem = paper.problem
+    error = br.GaussianError(4.0, paper.error_scale)
+    x0 = _x0(paper.x0, 32, 0)
+    policy = br.LQBR(problem, paper.prior, 50.0)
+    a = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9))
+    b = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9))
+    c = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(10))
+    assert torch.equal(a.states, b.states) and torch.equal(a.inputs, b.inputs)
+    assert not torch.equal(a.states, c.states)
+    # LQR and LQBR(β = ∞) meet the same estimation errors: identical closed loops.
+    lqr = br.simulate(problem, br.LQR(problem), x0, error, generator=torch.Generator().manual_seed(9))
+    inf = br.simulate(problem, br.LQBR(problem, paper.prior, math.inf), x0, error,
+                      generator=torch.Generator().manual_seed(9))
+    torch.testing.assert_close(lqr.states, inf.states, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(lqr.estimates - lqr.states[..., :-1, :], inf.estimates - inf.states[..., :-1, :])
+
+
+def test_estimation_noise_is_independent_across_trials_and_steps(paper):
+    error = br.GaussianError(1.0, paper.error_scale)
+    x0 = paper.x0.mean.expand(4000, 6).clone()
+    sim = br.simulate(paper.problem, br.LQR(paper.problem), x0, error, generator=torch.Generator().manual_seed(0))
+    e = (sim.estimates - sim.states[..., :-1, :]) / paper.error_scale.sqrt()
+    # Different trials and different steps get different draws (the paper's code reused one).
+    assert float(e[0].sub(e[1]).abs().min()) > 0
+    corr_trials = torch.corrcoef(torch.stack((e[:2000, 0, 0], e[2000:, 0, 0])))[0, 1]
+    corr_steps = torch.corrcoef(torch.stack((e[:, 0, 0], e[:, 1, 0])))[0, 1]
+    assert abs(float(corr_trials)) < 0.1 and abs(float(corr_steps)) < 0.1
+    assert float(e.std()) == pytest.approx(1.0, rel=0.05)
+
+
+def test_gradients_flow_through_simulate_to_beta(paper):
+    problem, x0 = paper.problem, _x0(paper.x0, 256, 0)
+    error = br.GaussianError(1.0, paper.error_scale)
+
+    def mean_cost(beta):
+        policy = br.LQBR(problem, paper.prior, beta)
+        return br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(3)).total_cost.mean()
+
+    beta = torch.nn.Parameter(torch.tensor(80.0, dtype=torch.float64))
+    policy = br.LQBR(problem, paper.prior, beta)
+    assert any(p is beta for p in policy.parameters())
+    mean_cost(beta).backward()
+    h = 1e-3
+    with torch.no_grad():
+        fd = (mean_cost(torch.tensor(80.0 + h, dtype=torch.float64))
+              - mean_cost(torch.tensor(80.0 - h, dtype=torch.float64))) / (2 * h)
+    assert beta.grad is not None and torch.isfinite(beta.grad)
+    torch.testing.assert_close(beta.grad, fd, rtol=1e-4, atol=1e-8)
+
+
+def test_simulate_runs_the_nonlinear_quadrotor_with_a_linear_policy(paper):
+    quad = br.PlanarQuadrotor()
+    hover = quad.hover_input()
+    cost = br.QuadraticCost(0.1 * torch.eye(6, dtype=torch.float64), 0.01 * torch.eye(2, dtype=torch.float64),
+                            10 * torch.eye(6, dtype=torch.float64), u_ref=hover)
+    nonlinear = br.Problem(quad, cost, 12)
+    lqr = br.LQR(paper.problem)
+    shifted = br.LinearGaussianPolicy(lqr.K, lqr.eta_mean + hover)
+    sim = br.simulate(nonlinear, shifted, _x0(paper.x0, 16, 0))
+    assert sim.states.shape == (16, 13, 6)
+    assert float(sim.states[:, -1, :2].abs().max()) < float(sim.states[:, 0, :2].abs().max())
