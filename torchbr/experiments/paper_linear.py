@@ -17,6 +17,7 @@ import torch
 from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
+from torchbr.experiments.plots import plot_cost_vs_beta
 from torchbr.policies.lq import LQBR
 from torchbr.simulate import simulate
 
@@ -118,6 +119,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--betas", type=int, default=50, help="number of grid points in 10^[1, 2.7]")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1.0, 4.0, 9.0])
     parser.add_argument("--csv", type=Path, default=None, help="also write the table to this CSV file")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="also save a figure of the exact online cost over a wide β range (PNG)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     table = run(beta=paper_beta_grid(args.betas), sigma2=args.sigma2, trials=args.trials, seed=args.seed)
@@ -125,6 +128,20 @@ def main(argv: list[str] | None = None) -> None:
     if args.csv is not None:
         write_csv(table, args.csv)
         print(f"wrote {args.csv}")
+    if args.plot is not None:
+        print(f"wrote {plot(table, args.plot)}")
+
+
+def plot(table: LinearTable, path: Path, setup: LinearSetup | None = None) -> Path:
+    """The exact online cost over 10^[-6, 12] for each σ², LQR lines, β* stars, the paper's grid."""
+    setup = setup or paper_linear()
+    wide = 10.0 ** torch.linspace(-6.0, 12.0, 361, dtype=table.beta.dtype)
+    error = GaussianError(table.sigma2, setup.error_scale)
+    cost = expected_cost(setup.problem, LQBR(setup.problem, setup.prior, wide[:, None]), setup.x0, error)
+    finite = table.beta[:-1]
+    return plot_cost_vs_beta(wide, table.sigma2, cost, table.exact[-1], table.beta_star, path,
+                             (float(finite.min()), float(finite.max())),
+                             "Paper's linearised quadrotor: exact online cost of LQBR")
 
 
 if __name__ == "__main__":
