@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 
@@ -28,3 +30,46 @@ def gaussian_kl(mean_p: torch.Tensor, tril_p: torch.Tensor, mean_q: torch.Tensor
 def symmetrize(S: torch.Tensor) -> torch.Tensor:
     """(S + Sᵀ)/2 for (..., k, k)."""
     return 0.5 * (S + S.mT)
+
+
+@dataclass
+class GaussianGibbs:
+    """The Gibbs measure N(μ, S)·exp(−β(½uᵀMu + gᵀu)) = N(mean, cov), with G = β·cov.
+
+    ``gain`` G = (M + S⁻¹/β)⁻¹ (..., k, k), ``cov`` Σ = (βM + S⁻¹)⁻¹, ``scale_tril`` its lower
+    factor (exactly zero at β = ∞), ``mean`` μ − G(Mμ + g) (−M⁻¹g at β = ∞).
+    """
+
+    gain: torch.Tensor
+    cov: torch.Tensor
+    scale_tril: torch.Tensor
+    mean: torch.Tensor
+
+
+def gaussian_gibbs(M: torch.Tensor, g: torch.Tensor, mu: torch.Tensor, S: torch.Tensor,
+                   S_tril: torch.Tensor, beta: torch.Tensor) -> GaussianGibbs:
+    """Tilt the Gaussian prior N(μ, S) by exp(−β(½uᵀMu + gᵀu)), M positive definite.
+
+    No inverse of S is formed (it may be nearly singular): G = βL(I + βLᵀML)⁻¹Lᵀ (S = LLᵀ) for
+    β ≤ 1 and G = N − τN(S + τN)⁻¹N (N = M⁻¹, τ = 1/β) for β > 1, so β = 0 gives the prior and
+    β = ∞ the minimiser −M⁻¹g with zero covariance, both exactly. ``beta`` (...) broadcasts with
+    the batch dims of M (..., k, k), g and μ (..., k), S and its factor (..., k, k).
+    """
+    k = M.shape[-1]
+    eye = torch.eye(k, dtype=M.dtype, device=M.device)
+    infinite = torch.isinf(beta)[..., None, None]
+    small = (beta <= 1)[..., None, None]
+    beta_small = beta.clamp(max=1.0)[..., None, None]
+    tau_large = 1.0 / beta.clamp(min=1.0)[..., None, None]
+    W_tril = torch.linalg.cholesky(eye + beta_small * (S_tril.mT @ M @ S_tril))
+    cov_small = symmetrize(S_tril @ torch.cholesky_solve(S_tril.mT, W_tril))
+    N = torch.cholesky_solve(eye.expand(M.shape), torch.linalg.cholesky(M))
+    Z_tril = torch.linalg.cholesky(symmetrize(S + tau_large * N))
+    gain_large = symmetrize(N - tau_large * (N @ torch.cholesky_solve(N, Z_tril)))
+    gain = torch.where(small, beta_small * cov_small, gain_large)
+    cov = torch.where(small, cov_small, tau_large * gain_large)
+    # At β = ∞ (G = M⁻¹) the μ terms of μ − G(Mμ + g) cancel: drop them exactly.
+    feedforward = -(gain @ g[..., None])[..., 0]
+    mean = torch.where(infinite[..., 0], feedforward, feedforward + mu - (gain @ (M @ mu[..., None]))[..., 0])
+    tril = torch.linalg.cholesky(torch.where(infinite, eye, cov))
+    return GaussianGibbs(gain, cov, torch.where(infinite, torch.zeros_like(tril), tril), mean)

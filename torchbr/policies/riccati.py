@@ -6,10 +6,9 @@ V_{t+1}(x) = ½xᵀPx + bᵀx + d, the Gibbs policy π_t ∝ p_t·exp(−βH_t) 
     M = R + BᵀPB,  Σ = (βM + S⁻¹)⁻¹,  K = −βΣBᵀPA,  η̄ = Σ(S⁻¹μ − β(Bᵀb − Ru_r)),
 
 and the free energy V_t = −(1/β) log E_p exp(−βH_t) is again quadratic:
-P ← Q + AᵀPA + AᵀPBK, b ← −Qx_r + Aᵀb + AᵀPBη̄. No explicit inverse of S is formed: with
-G = βΣ, η̄ = μ − G(Mμ + Bᵀb − Ru_r), and G is computed in one of two well-conditioned forms,
-G = βL(I + βLᵀML)⁻¹Lᵀ (S = LLᵀ) for β ≤ 1 and G = N − τN(S + τN)⁻¹N (N = M⁻¹, τ = 1/β) for
-β > 1, which gives β = 0 (the prior) and β = ∞ (finite-horizon LQR, Σ = 0) exactly.
+P ← Q + AᵀPA + AᵀPBK, b ← −Qx_r + Aᵀb + AᵀPBη̄. Each step is one Gaussian tilt
+(:func:`torchbr.distributions.gaussian_gibbs`), which forms no inverse of S and gives β = 0
+(the prior) and β = ∞ (finite-horizon LQR, Σ = 0) exactly.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchbr.distributions import gaussian_kl, symmetrize
+from torchbr.distributions import gaussian_gibbs, gaussian_kl, symmetrize
 
 
 @dataclass
@@ -57,10 +56,6 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
         prior_mean = torch.zeros(T, m, dtype=dtype, device=device)
         prior_cov = eye_m.expand(T, m, m)
     beta = beta.to(dtype=dtype, device=device)
-    infinite = torch.isinf(beta)[..., None, None]
-    small = (beta <= 1)[..., None, None]
-    beta_small = beta.clamp(max=1.0)[..., None, None]
-    tau_large = 1.0 / beta.clamp(min=1.0)[..., None, None]
     prior_tril = torch.linalg.cholesky(prior_cov)
 
     P, b, d = Qf, -(Qf @ x_ref), 0.5 * _quad(x_ref, Qf)
@@ -70,23 +65,8 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
         M = symmetrize(R + B.mT @ P @ B)
         F = B.mT @ P @ A
         g = (B.mT @ b[..., None])[..., 0] - R @ u_ref
-        # β ≤ 1: Σ = L (I + β LᵀML)⁻¹ Lᵀ.
-        W_tril = torch.linalg.cholesky(eye_m + beta_small * (L.mT @ M @ L))
-        sigma_small = symmetrize(L @ torch.cholesky_solve(L.mT, W_tril))
-        # β > 1: G = N − τN(S + τN)⁻¹N with N = M⁻¹.
-        M_tril = torch.linalg.cholesky(M)
-        N = torch.cholesky_solve(eye_m.expand(M.shape), M_tril)
-        Z_tril = torch.linalg.cholesky(symmetrize(S + tau_large * N))
-        G_large = symmetrize(N - tau_large * (N @ torch.cholesky_solve(N, Z_tril)))
-        G = torch.where(small, beta_small * sigma_small, G_large)
-        sigma = torch.where(small, sigma_small, tau_large * G_large)
-        K = -(G @ F)
-        # η̄ = μ − G(Mμ + g); at β = ∞ (G = M⁻¹) the μ terms cancel, so drop them exactly.
-        feedforward = -(G @ g[..., None])[..., 0]
-        eta = torch.where(infinite[..., 0], feedforward, feedforward + mu - (G @ (M @ mu[..., None]))[..., 0])
-        # Lower factor of Σ, exactly zero at β = ∞ (Σ = 0).
-        tril = torch.linalg.cholesky(torch.where(infinite, eye_m, sigma))
-        tril = torch.where(infinite, torch.zeros_like(tril), tril)
+        gibbs = gaussian_gibbs(M, g, mu, S, L, beta)
+        K, eta, sigma, tril = -(gibbs.gain @ F), gibbs.mean, gibbs.cov, gibbs.scale_tril
         # Free energy constant: V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β.
         expected_h = (d + 0.5 * _quad(x_ref, Q) + 0.5 * _quad(u_ref, R) + 0.5 * _quad(eta, M)
                       + (eta * g).sum(-1) + 0.5 * (M * sigma).sum((-1, -2)))
