@@ -3,5 +3,8 @@
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.prior import lqr_input_prior
+from torchbr.policies.gibbs_sequence import gibbs_sequence
+from torchbr.policies.sampling import SVMPC, GradientMPC, ImportanceSampling
 
-__all__ = ["LinearGaussianPolicy", "Moments", "LQR", "LQBR", "lqr_input_prior"]
+__all__ = ["LinearGaussianPolicy", "Moments", "LQR", "LQBR", "lqr_input_prior", "gibbs_sequence",
+           "ImportanceSampling", "SVMPC", "GradientMPC"]

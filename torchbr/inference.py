@@ -1,0 +1,106 @@
+"""Inference primitives, batched over any leading dims: importance weights, resampling, SVGD.
+
+Sample or particle dims are explicit arguments; everything else broadcasts like torch tensors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Self-normalised log-weights log w_i = −βC_i − logsumexp_j(−βC_j) along ``dim``.
+
+    ``beta`` broadcasts against ``costs`` with ``dim`` removed. Infinite costs (collisions) get
+    weight 0 for every β, β = 0 included (the limit β → 0⁺); β = ∞ puts equal weight on the
+    minimisers. If every cost along ``dim`` is infinite, the weights fall back to uniform (the
+    prior) rather than NaN.
+    """
+    dim = dim % costs.dim()
+    beta = torch.as_tensor(beta, dtype=costs.dtype, device=costs.device).unsqueeze(dim)
+    finite = torch.isfinite(costs)
+    safe = torch.where(finite, costs, torch.zeros_like(costs))
+    best = torch.where(finite, safe, torch.full_like(safe, math.inf)).amin(dim, keepdim=True)
+    shifted = safe - torch.where(torch.isfinite(best), best, torch.zeros_like(best))
+    finite_beta = torch.where(torch.isinf(beta), torch.zeros_like(beta), beta)
+    tilted = torch.where(torch.isinf(beta), torch.where(shifted <= 0, 0.0, -math.inf), -finite_beta * shifted)
+    logits = torch.where(finite, tilted, torch.full_like(tilted, -math.inf))
+    none = ~finite.any(dim, keepdim=True)
+    logits = torch.where(none, torch.zeros_like(logits), logits)
+    return logits - torch.logsumexp(logits, dim, keepdim=True)
+
+
+def effective_sample_size(log_w: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """ESS = 1 / Σ w_i² of normalised log-weights along ``dim``."""
+    return torch.exp(-torch.logsumexp(2 * log_w, dim))
+
+
+def resample(log_w: torch.Tensor, uniform: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Indices drawn from the weights by the inverse CDF of uniform draws in [0, 1).
+
+    ``uniform`` has log_w's shape without ``dim`` (or broadcasts to it) plus a trailing number
+    of draws per distribution; the result has that shape. Sharing ``uniform`` across a batch
+    dim gives common random numbers.
+    """
+    w = torch.movedim(log_w, dim, -1).exp()
+    cdf = torch.cumsum(w, -1)
+    cdf = cdf / cdf[..., -1:]
+    shape = torch.broadcast_shapes(cdf.shape[:-1], uniform.shape[:-1])
+    idx = torch.searchsorted(cdf.expand(shape + cdf.shape[-1:]).contiguous(),
+                             uniform.to(cdf.dtype).expand(shape + uniform.shape[-1:]).contiguous(), right=True)
+    return idx.clamp(max=w.shape[-1] - 1)
+
+
+def draw_uniform(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """Uniform [0, 1) draws of ``shape`` in like's dtype and device, through ``generator``."""
+    return torch.rand(tuple(shape), dtype=like.dtype, device=like.device, generator=generator)
+
+
+def pairwise_sq_dists(x: torch.Tensor) -> torch.Tensor:
+    """‖x_i − x_j‖² for particles x (..., P, d), shape (..., P, P)."""
+    sq = (x * x).sum(-1)
+    d2 = sq[..., :, None] + sq[..., None, :] - 2 * (x @ x.mT)
+    return d2.clamp_min(0)
+
+
+def median_bandwidth(sq_dists: torch.Tensor) -> torch.Tensor:
+    """Median heuristic h = med{‖x_i − x_j‖², i < j} / log P for an RBF kernel exp(−‖·‖²/h)."""
+    P = sq_dists.shape[-1]
+    if P < 2:
+        return torch.ones(sq_dists.shape[:-2], dtype=sq_dists.dtype, device=sq_dists.device)
+    i, j = torch.triu_indices(P, P, 1, device=sq_dists.device)
+    med = sq_dists[..., i, j].median(-1).values
+    return (med / math.log(P)).clamp_min(torch.finfo(sq_dists.dtype).tiny)
+
+
+def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median") -> torch.Tensor:
+    """SVGD direction φ(x_i) = (1/P) Σ_j [k(x_j, x_i)∇log p(x_j) + ∇_{x_j} k(x_j, x_i)].
+
+    x and ∇log p (..., P, d); k(x, y) = exp(−‖x − y‖²/h) with h a float or tensor (...) or
+    ``"median"`` (recomputed from x on each call). Returns (..., P, d).
+    """
+    if isinstance(bandwidth, str) and bandwidth != "median":
+        raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
+    d2 = pairwise_sq_dists(x)
+    h = median_bandwidth(d2) if isinstance(bandwidth, str) else torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
+    k = torch.exp(-d2 / h[..., None, None])
+    repulsion = (2.0 / h)[..., None, None] * (x * k.sum(-1, keepdim=True) - k @ x)
+    return (k @ grad_log_p + repulsion) / x.shape[-2]
+
+
+def clip(direction: torch.Tensor, max_norm: float | None, norm: str = "inf") -> torch.Tensor:
+    """Project each row (..., d) onto the ball of radius ``max_norm``.
+
+    ``norm="inf"`` clamps every coordinate to [−c, c] (the ∞-norm ball); ``norm="2"`` rescales
+    rows longer than c. ``max_norm=None`` returns the direction unchanged.
+    """
+    if max_norm is None:
+        return direction
+    if norm == "inf":
+        return direction.clamp(-max_norm, max_norm)
+    if norm == "2":
+        length = direction.norm(dim=-1, keepdim=True)
+        return direction * (max_norm / length.clamp_min(max_norm))
+    raise ValueError(f"norm: expected 'inf' or '2', got {norm!r}")

@@ -1,0 +1,67 @@
+"""The exact sequence-level Gibbs target of an LQ problem: the oracle for the samplers."""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import as_beta, as_tensor, check_shape, check_time
+from torchbr.distributions import gaussian_gibbs, symmetrize
+from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.problem import Problem
+
+
+def open_loop_quadratic(problem: Problem, x: torch.Tensor, t: int = 0):
+    """C_t(x, U) = ½UᵀHU + h(x)ᵀU + const over the flattened remaining sequence U ((T−t)·m,).
+
+    Stacking x_t … x_T = Φx + ΓU, H = ΓᵀQ̄Γ + R̄ and h = ΓᵀQ̄(Φx − X_r) − R̄U_r with
+    Q̄ = diag(Q, …, Q, Q_f). Returns H ((T−t)m, (T−t)m) and h (..., (T−t)m) for x (..., n).
+    """
+    dyn, cost = problem.dynamics, problem.cost
+    A, B = dyn.A.to(x), dyn.B.to(x)
+    n, m, r = problem.state_dim, problem.input_dim, problem.horizon - t
+    powers = [torch.eye(n, dtype=x.dtype, device=x.device)]
+    for _ in range(r):
+        powers.append(A @ powers[-1])
+    Phi = torch.cat(powers, 0)                                        # ((r+1)n, n)
+    Gamma = x.new_zeros((r + 1) * n, r * m)
+    for k in range(1, r + 1):
+        for j in range(k):
+            Gamma[k * n:(k + 1) * n, j * m:(j + 1) * m] = powers[k - 1 - j] @ B
+    Qbar = torch.block_diag(*([cost.Q.to(x)] * r + [cost.Qf.to(x)]))
+    Rbar = torch.block_diag(*([cost.R.to(x)] * r))
+    H = symmetrize(Gamma.mT @ Qbar @ Gamma + Rbar)
+    X_ref = cost.x_ref.to(x).repeat(r + 1)
+    U_ref = cost.u_ref.to(x).repeat(r)
+    h = (x @ Phi.mT - X_ref) @ Qbar @ Gamma - U_ref @ Rbar
+    return H, h
+
+
+def gibbs_sequence(problem: Problem, prior: MultivariateNormal, beta, x, t: int = 0) -> MultivariateNormal:
+    """p_t(U)·exp(−β C_t(x, U)) over the remaining inputs U = (u_t, …, u_{T−1}), time-major.
+
+    C_t is the open-loop cost of applying U from x at step t (stage costs, then the terminal
+    cost), p_t the prior's product over steps t … T−1. For an LQ problem this is the Gaussian
+    N(μ − G(Hμ + h), Σ) with Σ = (βH + S⁻¹)⁻¹, G = βΣ (see
+    :func:`torchbr.distributions.gaussian_gibbs`), over vectors of length (T−t)·m. ``x``
+    (..., n) and ``beta`` (a float, 0 and inf allowed, or a tensor) broadcast to the batch shape.
+
+    This open-loop target is what the sampling controllers (importance sampling, SV-MPC) sample
+    at each step; it is *not* the closed-loop LQBR policy, whose first-input law accounts for
+    the feedback that later steps will apply. The two agree only at horizon 1 (T − t = 1). At
+    β = ∞ the covariance is zero and the distribution is returned with ``validate_args=False``.
+    """
+    problem.require_linear_quadratic("gibbs_sequence")
+    t = check_time(t, problem.horizon)
+    seq = SequencePrior(prior, problem.horizon, problem.input_dim)
+    x = as_tensor(x, "x").to(dtype=problem.dynamics.A.dtype)
+    check_shape(x, "x", (problem.state_dim,), batch=True)
+    beta = as_beta(beta).to(x)
+    H, h = open_loop_quadratic(problem, x, t)
+    mu = seq.mean[t:].to(x).reshape(-1)
+    S = torch.block_diag(*seq.cov[t:].to(x))
+    L = torch.block_diag(*seq.scale_tril[t:].to(x))
+    batch = torch.broadcast_shapes(beta.shape, h.shape[:-1])
+    gibbs = gaussian_gibbs(H, h, mu, S, L, beta.expand(batch))
+    return MultivariateNormal(gibbs.mean.expand(batch + mu.shape), scale_tril=gibbs.scale_tril.expand(batch + S.shape),
+                              validate_args=False)

@@ -1,0 +1,230 @@
+"""Sampling-based bounded-rational controllers of the sequence-level Gibbs measure.
+
+At (x̂, t) each controller targets p_t(U)·exp(−β C_t(x̂, U)) over the remaining inputs
+U = (u_t, …, u_{T−1}) (see :func:`torchbr.gibbs_sequence`) and applies the first input.
+Batching follows the other policies: β's shape is the batch shape and broadcasts against the
+leading dims of x̂ (right-aligned); the dims of x̂ left of it (trials) get independent random
+numbers, shared across β (common random numbers). Samples and particles are an extra dim just
+before the sequence dims: U (..., K, T−t, m). The time loop and the optimiser iterations are the
+only Python loops.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import as_beta, as_tensor, check_shape, check_time
+from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
+from torchbr.policies.linear_gaussian import noise_shape
+from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.problem import Problem
+
+_OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD,
+               "rmsprop": torch.optim.RMSprop, "adagrad": torch.optim.Adagrad}
+
+
+def make_optimizer(spec, params: list[torch.Tensor], lr: float) -> torch.optim.Optimizer:
+    """A ``torch.optim`` optimiser from a name (adam, adamw, sgd, rmsprop, adagrad), a class, or a
+    callable ``(params, lr) -> Optimizer``."""
+    if isinstance(spec, str):
+        if spec.lower() not in _OPTIMIZERS:
+            raise ValueError(f"optimizer: expected one of {sorted(_OPTIMIZERS)} or a torch.optim class, got {spec!r}")
+        return _OPTIMIZERS[spec.lower()](params, lr=lr)
+    if callable(spec):
+        return spec(params, lr=lr)
+    raise TypeError(f"optimizer: expected a name, a torch.optim class or a callable, got {type(spec).__name__}")
+
+
+def _check_positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return value
+
+
+def descend(U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], iterations: int,
+            optimizer, lr: float) -> torch.Tensor:
+    """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction)."""
+    U = U.detach().clone().requires_grad_(True)
+    opt = make_optimizer(optimizer, [U], lr)
+    for _ in range(iterations):
+        U.grad = -direction(U.detach())
+        opt.step()
+    return U.detach()
+
+
+def cost_and_grad(problem: Problem, x: torch.Tensor, U: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """C_t(x, U) (...) and ∇_U C (..., T−t, m) by autograd, for x (..., n) broadcasting with U."""
+    with torch.enable_grad():
+        U = U.detach().requires_grad_(True)
+        C = problem.cost_to_go(x.detach(), U)
+        (grad,) = torch.autograd.grad(C.sum(), U)
+    return C.detach(), grad
+
+
+class SequenceSampler(nn.Module):
+    """Shared set-up of the Gibbs samplers: problem, sequence prior, β and shapes."""
+
+    def __init__(self, problem: Problem, prior: MultivariateNormal, beta):
+        super().__init__()
+        self.problem = problem
+        self.prior = SequencePrior(prior, problem.horizon, problem.input_dim)
+        self.register_buffer("beta", as_beta(beta))
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.beta.shape
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def _start(self, x_hat: torch.Tensor, t: int):
+        t = check_time(t, self.horizon)
+        check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
+        lead = noise_shape(x_hat, self.batch_shape, 1)[:-1]
+        full = torch.broadcast_shapes(x_hat.shape[:-1], self.batch_shape)
+        return t, lead, full, self.beta.to(x_hat)
+
+
+class ImportanceSampling(SequenceSampler):
+    """Self-normalised importance sampling of the Gibbs measure with prior proposals.
+
+    K = ``num_samples`` sequences U^k ~ p_t, log-weights −βC_t(x̂, U^k) normalised by logsumexp.
+    ``mode="sample"`` returns the first input of one resampled U^k (a draw from the weighted
+    empirical measure, what the theorem covers); ``mode="mean"`` returns the weighted mean of the
+    first inputs (MPPI with λ = 1/β). β = 0 returns a prior sample, β = ∞ the best sample.
+    Infinite costs get zero weight; when all K are infinite the weights fall back to uniform (a
+    prior sample). ``last_ess`` holds the effective sample size of the last call.
+    """
+
+    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_samples: int, mode: str = "sample"):
+        super().__init__(problem, prior, beta)
+        self.num_samples = _check_positive_int(num_samples, "num_samples")
+        if mode not in ("sample", "mean"):
+            raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
+        self.mode = mode
+        self.last_ess = None
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        t, lead, full, beta = self._start(x_hat, t)
+        U = self.prior.sample(lead + (self.num_samples,), t, generator, x_hat)       # (*lead, K, r, m)
+        costs = self.problem.cost_to_go(x_hat[..., None, :], U).expand(full + (self.num_samples,))
+        log_w = log_weights(costs, beta, dim=-1)
+        self.last_ess = effective_sample_size(log_w).detach()
+        first = U[..., 0, :].expand(full + U.shape[-3:-2] + U.shape[-1:])            # (*full, K, m)
+        if self.mode == "mean":
+            return (log_w.exp()[..., None] * first).sum(-2)
+        idx = resample(log_w, draw_uniform(lead + (1,), generator, x_hat))           # (*full, 1)
+        return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+
+
+class SVMPC(SequenceSampler):
+    """Stein-variational MPC: SVGD particles of the sequence-level Gibbs measure.
+
+    P = ``num_particles`` sequences start from the prior (or, with ``warm_start=True``, from the
+    previous step's particles shifted by one step) and follow ``iterations`` steps of the Stein
+    direction for log p_t(U) − βC_t(x̂, U) with an RBF kernel (``bandwidth`` a number or
+    ``"median"``, recomputed at every iteration), through a ``torch.optim`` optimiser (name, class
+    or callable) at learning rate ``lr``. ``clip`` projects each particle's direction onto the
+    ball of that radius in the ``clip_norm`` norm ("inf": coordinatewise clamp, or "2").
+
+    Output: the first input of one particle chosen uniformly at random (the particles are the
+    sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
+    the particles stay at their prior draws, so the output is an exact prior sample. β = ∞: the
+    particles run independent clipped descent on C (no prior, no kernel) and the one of lowest
+    cost is used. Gradients do not flow back through the sampler.
+    """
+
+    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
+                 lr: float, optimizer="adam", bandwidth="median", clip=None, warm_start: bool = False,
+                 clip_norm: str = "inf"):
+        super().__init__(problem, prior, beta)
+        self.num_particles = _check_positive_int(num_particles, "num_particles")
+        self.iterations = _check_positive_int(iterations, "iterations")
+        if not lr > 0:
+            raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
+        if not (bandwidth == "median" or (isinstance(bandwidth, (int, float)) and bandwidth > 0)):
+            raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
+        if clip is not None and not clip > 0:
+            raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
+        if clip_norm not in ("inf", "2"):
+            raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
+        make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
+        self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
+        self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
+        self.particles = None
+
+    def _initial(self, lead, full, t, generator, like):
+        P = self.num_particles
+        prev = self.particles
+        if self.warm_start and t > 0 and prev is not None and prev.shape[:-2] == full + (P,) \
+                and prev.shape[-2] == self.horizon - t + 1:
+            return prev[..., 1:, :]
+        return self.prior.sample(lead + (P,), t, generator, like).expand(full + (P, self.horizon - t,
+                                                                                  self.problem.input_dim))
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        t, lead, full, beta = self._start(x_hat, t)
+        x = x_hat.detach()[..., None, :]
+        b = beta.reshape(beta.shape + (1, 1, 1))
+        zero, infinite = b == 0, torch.isinf(b)
+        b_finite = torch.where(infinite, torch.zeros_like(b), b)
+
+        def direction(U):
+            _, grad_c = cost_and_grad(self.problem, x, U)
+            grad = self.prior.grad_log_prob(U, t) - b_finite * grad_c
+            flat = U.flatten(-2)
+            phi = stein_direction(flat, grad.flatten(-2), self.bandwidth).view_as(U)
+            step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
+            return clip(step.flatten(-2), self.clip, self.clip_norm).view_as(U)
+
+        U = descend(self._initial(lead, full, t, generator, x_hat), direction, self.iterations, self.optimizer, self.lr)
+        if self.warm_start:
+            self.particles = U
+        costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
+        pick = (draw_uniform(lead + (1,), generator, x_hat) * self.num_particles).long().clamp(max=self.num_particles - 1)
+        idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
+        first = U[..., 0, :]
+        return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+
+
+class GradientMPC(nn.Module):
+    """Shooting MPC, the β = ∞ baseline: minimise C_t(x̂, U) over U from ``init`` by gradient steps.
+
+    ``init`` (T, m) is the initial full sequence (its steps t … T−1 are used at step t); default
+    the cost's u_ref repeated (the hover input for a quadrotor cost about hover). Deterministic.
+    """
+
+    batch_shape = torch.Size()
+
+    def __init__(self, problem: Problem, iterations: int, lr: float, optimizer="adam", init=None):
+        super().__init__()
+        self.problem = problem
+        self.iterations = _check_positive_int(iterations, "iterations")
+        if not lr > 0:
+            raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
+        make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
+        self.lr, self.optimizer = float(lr), optimizer
+        T, m = problem.horizon, problem.input_dim
+        if init is None:
+            u_ref = getattr(problem.cost, "u_ref", None)
+            init = torch.zeros(T, m, dtype=torch.float64) if u_ref is None else u_ref.expand(T, m)
+        init = as_tensor(init, "init")
+        check_shape(init, "init", (T, m))
+        self.register_buffer("init", init.clone())
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        t = check_time(t, self.horizon)
+        check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
+        x = x_hat.detach()
+        U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
+        U = descend(U0, lambda U: -cost_and_grad(self.problem, x, U)[1], self.iterations, self.optimizer, self.lr)
+        return U[..., 0, :]

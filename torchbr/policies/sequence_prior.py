@@ -1,0 +1,38 @@
+"""The prior over a remaining input sequence: independent Gaussians per step."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import check_spd
+
+
+class SequencePrior(nn.Module):
+    """p_t(U) = Π_{s=t}^{T−1} N(u_s; μ_s, S_s) from a ``MultivariateNormal`` of batch (T,), event (m,)."""
+
+    def __init__(self, prior: MultivariateNormal, horizon: int, input_dim: int):
+        super().__init__()
+        if not isinstance(prior, MultivariateNormal):
+            raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
+        if tuple(prior.batch_shape) != (horizon,) or tuple(prior.event_shape) != (input_dim,):
+            raise ValueError(f"prior: expected batch shape ({horizon},) and event shape ({input_dim},), got batch "
+                             f"shape {tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}")
+        check_spd(prior.covariance_matrix, "prior covariance")
+        self.register_buffer("mean", prior.mean)
+        self.register_buffer("cov", prior.covariance_matrix)
+        self.register_buffer("scale_tril", prior.scale_tril)
+
+    def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor
+               ) -> torch.Tensor:
+        """Draws of the remaining sequence u_t … u_{T−1}, shape (*shape, T−t, m), in like's dtype."""
+        mean = self.mean[t:].to(like)
+        xi = torch.randn(tuple(shape) + tuple(mean.shape), dtype=like.dtype, device=like.device, generator=generator)
+        return mean + (self.scale_tril[t:].to(like) @ xi[..., None])[..., 0]
+
+    def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
+        """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., T−t, m)."""
+        tril = self.scale_tril[t:].to(U)
+        dev = (U - self.mean[t:].to(U))[..., None]
+        return -torch.cholesky_solve(dev, tril.expand(dev.shape[:-2] + tril.shape[-2:]))[..., 0]
