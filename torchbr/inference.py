@@ -13,13 +13,14 @@ import torch
 def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1) -> torch.Tensor:
     """Self-normalised log-weights log w_i = −βC_i − logsumexp_j(−βC_j) along ``dim``.
 
-    ``beta`` broadcasts against ``costs`` with ``dim`` removed. Infinite costs (collisions) get
+    ``beta`` broadcasts against the dims of ``costs`` left of ``dim`` (right-aligned). Infinite costs (collisions) get
     weight 0 for every β, β = 0 included (the limit β → 0⁺); β = ∞ puts equal weight on the
     minimisers. If every cost along ``dim`` is infinite, the weights fall back to uniform (the
     prior) rather than NaN.
     """
     dim = dim % costs.dim()
-    beta = torch.as_tensor(beta, dtype=costs.dtype, device=costs.device).unsqueeze(dim)
+    beta = torch.as_tensor(beta, dtype=costs.dtype, device=costs.device)
+    beta = beta.reshape(beta.shape + (1,) * (costs.dim() - dim))
     finite = torch.isfinite(costs)
     safe = torch.where(finite, costs, torch.zeros_like(costs))
     best = torch.where(finite, safe, torch.full_like(safe, math.inf)).amin(dim, keepdim=True)

@@ -41,3 +41,35 @@ def paper_linear(dtype: torch.dtype = torch.float64, device=None, horizon: int =
     x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std ** 2))
     return LinearSetup(problem, x0, lqr_input_prior(problem, x0),
                        torch.tensor(ERROR_SCALE, dtype=dtype, device=device))
+
+
+@dataclass
+class NonlinearSetup:
+    """The paper's nonlinear quadrotor problem (mass = inertia = 1) about hover, as its code ran it."""
+
+    problem: Problem
+    linear_problem: Problem
+    x0: MultivariateNormal
+    prior: MultivariateNormal
+    error_scale: torch.Tensor
+
+
+def paper_quadrotor(dtype: torch.dtype = torch.float64, device=None, horizon: int = 12) -> NonlinearSetup:
+    """Planar quadrotor, mass 1, gravity 9.82, inertia 1, dt 0.3; Q = I, R = 0.1 I, Qf = 100 I about
+    hover (u_ref = (9.82, 0)); x₀ as in the linear experiment.
+
+    The prior is the LQR input marginals of the linearisation (deviation coordinates), shifted by
+    the hover input, diagonal per step (the paper's code kept only the variances).
+    """
+    quad = PlanarQuadrotor(dt=0.3, mass=1.0, gravity=9.82, inertia=1.0)
+    hover = quad.hover_input(dtype, device)
+    eye = lambda k: torch.eye(k, dtype=dtype, device=device)  # noqa: E731
+    problem = Problem(quad, QuadraticCost(eye(6), 0.1 * eye(2), 100 * eye(6), u_ref=hover), horizon)
+    system = linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover)
+    linear = Problem(system, QuadraticCost(eye(6), 0.1 * eye(2), 100 * eye(6)), horizon)
+    std = torch.tensor(X0_STD, dtype=dtype, device=device)
+    x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std ** 2))
+    lin_prior = lqr_input_prior(linear, x0)
+    variances = lin_prior.covariance_matrix.diagonal(dim1=-2, dim2=-1)
+    prior = MultivariateNormal(lin_prior.mean + hover, torch.diag_embed(variances))
+    return NonlinearSetup(problem, linear, x0, prior, torch.tensor(ERROR_SCALE, dtype=dtype, device=device))

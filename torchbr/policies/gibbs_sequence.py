@@ -46,10 +46,15 @@ def gibbs_sequence(problem: Problem, prior: MultivariateNormal, beta, x, t: int 
     :func:`torchbr.distributions.gaussian_gibbs`), over vectors of length (T−t)·m. ``x``
     (..., n) and ``beta`` (a float, 0 and inf allowed, or a tensor) broadcast to the batch shape.
 
-    This open-loop target is what the sampling controllers (importance sampling, SV-MPC) sample
-    at each step; it is *not* the closed-loop LQBR policy, whose first-input law accounts for
-    the feedback that later steps will apply. The two agree only at horizon 1 (T − t = 1). At
-    β = ∞ the covariance is zero and the distribution is returned with ``validate_args=False``.
+    This is what the sampling controllers (importance sampling, SV-MPC) sample at each step.
+    How it relates to the closed-loop LQBR policy: with deterministic dynamics, as here, the
+    free-energy recursion is the chain rule of this measure, exp(−βV_t(x)) = ∫p_t(U)e^{−βC_t(x,U)}dU,
+    so its u_t-marginal *is* π_t(·|x) of :class:`torchbr.LQBR` at every horizon, and the whole
+    sequence law equals the LQBR closed loop's input law from a known x (the tests check both).
+    The two differ as controllers, not as measures: a receding-horizon sampler re-solves from each
+    new estimate x̂ and discards the rest of the sequence, while its later inputs, read open-loop,
+    ignore the feedback that LQBR applies; with process noise the measures differ too. At horizon
+    1 every reading coincides. At β = ∞ the covariance is zero and the distribution is returned with ``validate_args=False``.
     """
     problem.require_linear_quadratic("gibbs_sequence")
     t = check_time(t, problem.horizon)

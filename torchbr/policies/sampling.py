@@ -136,7 +136,8 @@ class SVMPC(SequenceSampler):
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
     the particles stay at their prior draws, so the output is an exact prior sample. β = ∞: the
     particles run independent clipped descent on C (no prior, no kernel) and the one of lowest
-    cost is used. Gradients do not flow back through the sampler.
+    cost is used. Gradients do not flow back through the sampler. ``particles`` holds the final
+    particles of the last call, (..., P, T−t, m).
     """
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
@@ -183,8 +184,7 @@ class SVMPC(SequenceSampler):
             return clip(step.flatten(-2), self.clip, self.clip_norm).view_as(U)
 
         U = descend(self._initial(lead, full, t, generator, x_hat), direction, self.iterations, self.optimizer, self.lr)
-        if self.warm_start:
-            self.particles = U
+        self.particles = U
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
         pick = (draw_uniform(lead + (1,), generator, x_hat) * self.num_particles).long().clamp(max=self.num_particles - 1)
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))

@@ -23,6 +23,7 @@ class SequencePrior(nn.Module):
         self.register_buffer("mean", prior.mean)
         self.register_buffer("cov", prior.covariance_matrix)
         self.register_buffer("scale_tril", prior.scale_tril)
+        self.register_buffer("precision", torch.cholesky_inverse(prior.scale_tril))
 
     def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor
                ) -> torch.Tensor:
@@ -32,7 +33,6 @@ class SequencePrior(nn.Module):
         return mean + (self.scale_tril[t:].to(like) @ xi[..., None])[..., 0]
 
     def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
-        """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., T−t, m)."""
-        tril = self.scale_tril[t:].to(U)
-        dev = (U - self.mean[t:].to(U))[..., None]
-        return -torch.cholesky_solve(dev, tril.expand(dev.shape[:-2] + tril.shape[-2:]))[..., 0]
+        """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., T−t, m) (S⁻¹ from the Cholesky factor)."""
+        dev = U - self.mean[t:].to(U)
+        return -torch.einsum("...si,sij->...sj", dev, self.precision[t:].to(U))
