@@ -62,3 +62,12 @@ class QuadraticCost(nn.Module):
         """c_T(x), shape x.shape[:-1]."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         return self._half_quad(x - self.x_ref.to(x), self.Qf)
+
+    def stage_grad(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(∂c/∂x, ∂c/∂u) = (Q(x−x_r), R(u−u_r)), shapes of x and u."""
+        return (x - self.x_ref.to(x)) @ self.Q.to(x), (u - self.u_ref.to(u)) @ self.R.to(u)
+
+    def terminal_grad(self, x: torch.Tensor) -> torch.Tensor:
+        """∂c_T/∂x = Q_f(x−x_r)."""
+        return (x - self.x_ref.to(x)) @ self.Qf.to(x)
+

@@ -66,3 +66,34 @@ class Problem(nn.Module):
         """
         states = self.rollout(x0, inputs)
         return self.cost.stage(states[..., :-1, :], inputs).sum(-1) + self.cost.terminal(states[..., -1, :])
+
+    def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """C_t(x, U) (...) and ∇_U C (..., S, m), without building an autograd graph.
+
+        With ``dynamics.vjp`` and ``cost.stage_grad``/``terminal_grad`` (the built-in systems and
+        the quadratic cost) this is a hand-fused adjoint sweep: λ_S = ∇c_T(x_S),
+        ∇_{u_s}C = ∇_u c(x_s, u_s) + (∂f/∂u)ᵀλ_{s+1}, λ_s = ∇_x c(x_s, u_s) + (∂f/∂x)ᵀλ_{s+1}.
+        Otherwise it falls back to autograd.
+        """
+        fused = all(callable(getattr(obj, name, None)) for obj, name in
+                    ((self.dynamics, "vjp"), (self.cost, "stage_grad"), (self.cost, "terminal_grad")))
+        if not fused:
+            with torch.enable_grad():
+                U = inputs.detach().requires_grad_(True)
+                total = self.cost_to_go(x0.detach(), U)
+                (grad,) = torch.autograd.grad(total.sum(), U)
+            return total.detach(), grad
+        check_shape(x0, "x0", (self.state_dim,), batch=True)
+        check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
+        states = self.rollout(x0.detach(), inputs.detach())
+        xs, us = states[..., :-1, :], inputs.detach().expand(states.shape[:-2] + inputs.shape[-2:])
+        total = self.cost.stage(xs, us).sum(-1) + self.cost.terminal(states[..., -1, :])
+        grad_x, grad_u = self.cost.stage_grad(xs, us)
+        adjoint = self.cost.terminal_grad(states[..., -1, :])
+        grads = [None] * inputs.shape[-2]
+        for s in reversed(range(inputs.shape[-2])):
+            back_x, back_u = self.dynamics.vjp(xs[..., s, :], us[..., s, :], adjoint)
+            grads[s] = grad_u[..., s, :] + back_u
+            adjoint = grad_x[..., s, :] + back_x
+        return total, torch.stack(grads, dim=-2)
+

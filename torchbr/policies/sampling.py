@@ -56,15 +56,6 @@ def descend(U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], 
     return U.detach()
 
 
-def cost_and_grad(problem: Problem, x: torch.Tensor, U: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """C_t(x, U) (...) and ∇_U C (..., T−t, m) by autograd, for x (..., n) broadcasting with U."""
-    with torch.enable_grad():
-        U = U.detach().requires_grad_(True)
-        C = problem.cost_to_go(x.detach(), U)
-        (grad,) = torch.autograd.grad(C.sum(), U)
-    return C.detach(), grad
-
-
 class SequenceSampler(nn.Module):
     """Shared set-up of the Gibbs samplers: problem, sequence prior, β and shapes."""
 
@@ -176,7 +167,7 @@ class SVMPC(SequenceSampler):
         b_finite = torch.where(infinite, torch.zeros_like(b), b)
 
         def direction(U):
-            _, grad_c = cost_and_grad(self.problem, x, U)
+            _, grad_c = self.problem.cost_and_grad(x, U)
             grad = self.prior.grad_log_prob(U, t) - b_finite * grad_c
             flat = U.flatten(-2)
             phi = stein_direction(flat, grad.flatten(-2), self.bandwidth).view_as(U)
@@ -226,5 +217,5 @@ class GradientMPC(nn.Module):
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
         x = x_hat.detach()
         U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
-        U = descend(U0, lambda U: -cost_and_grad(self.problem, x, U)[1], self.iterations, self.optimizer, self.lr)
+        U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)
         return U[..., 0, :]

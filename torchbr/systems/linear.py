@@ -44,6 +44,10 @@ class LinearSystem(nn.Module):
         dtype = torch.promote_types(x.dtype, u.dtype)
         return x.to(dtype) @ self.A.to(dtype=dtype, device=x.device).mT + u.to(dtype) @ self.B.to(dtype=dtype, device=x.device).mT
 
+    def vjp(self, x: torch.Tensor, u: torch.Tensor, adjoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Aᵀλ, Bᵀλ) for λ = ``adjoint`` (..., n)."""
+        return adjoint @ self.A.to(adjoint), adjoint @ self.B.to(adjoint)
+
 
 def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
     """Jacobians A = ∂f/∂x, B = ∂f/∂u at (x, u) by autograd, as a ``LinearSystem``.

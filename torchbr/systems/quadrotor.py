@@ -49,6 +49,17 @@ class PlanarQuadrotor(nn.Module):
         dx = self.derivative(x, u)
         return x + self.dt * dx
 
+    def vjp(self, x: torch.Tensor, u: torch.Tensor, adjoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(∂f/∂x)ᵀλ and (∂f/∂u)ᵀλ at (x, u) for λ = ``adjoint`` (..., 6), by hand (no autograd)."""
+        theta, thrust = x[..., 2], u[..., 0]
+        s, c = torch.sin(theta), torch.cos(theta)
+        l_y, l_z, l_th, l_vy, l_vz, l_w = adjoint.unbind(-1)
+        k = self.dt / self.mass
+        grad_x = torch.stack((l_y, l_z, l_th - k * thrust * (c * l_vy + s * l_vz),
+                              self.dt * l_y + l_vy, self.dt * l_z + l_vz, self.dt * l_th + l_w), dim=-1)
+        grad_u = torch.stack((k * (c * l_vz - s * l_vy), (self.dt / self.inertia) * l_w), dim=-1)
+        return grad_x, grad_u
+
     def hover_input(self, dtype: torch.dtype = torch.float64, device=None) -> torch.Tensor:
         """The input (mass·gravity, 0) that holds any level state still, shape (2,)."""
         return torch.tensor([self.mass * self.gravity, 0.0], dtype=dtype, device=device)
