@@ -87,8 +87,11 @@ def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median
     d2 = pairwise_sq_dists(x)
     h = median_bandwidth(d2) if isinstance(bandwidth, str) else torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
     k = torch.exp(-d2 / h[..., None, None])
-    repulsion = (2.0 / h)[..., None, None] * (x * k.sum(-1, keepdim=True) - k @ x)
-    return (k @ grad_log_p + repulsion) / x.shape[-2]
+    # One product gives both Σ_j k_ij ∇log p(x_j) and Σ_j k_ij x_j.
+    both = k @ torch.cat((grad_log_p, x), -1)
+    drive, pull = both[..., :x.shape[-1]], both[..., x.shape[-1]:]
+    repulsion = (2.0 / h)[..., None, None] * (x * k.sum(-1, keepdim=True) - pull)
+    return (drive + repulsion) / x.shape[-2]
 
 
 def clip(direction: torch.Tensor, max_norm: float | None, norm: str = "inf") -> torch.Tensor:

@@ -30,13 +30,15 @@ class Trajectories:
 
 
 def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
-             generator: torch.Generator | None = None) -> Trajectories:
+             generator: torch.Generator | None = None, shared_noise: bool = False) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
     ``x0`` (N, n) initial states shared by every batch element. The estimation noise is drawn
     up front, one standard-normal ξ of shape (T, N, n): independent per trial and per step and
     shared across β, σ² and controllers (common random numbers), so two policies simulated with
     the same seed meet the same errors. The policy draws its own randomness from ``generator``.
+    ``shared_noise=True`` reproduces a flaw of the paper's code: one noise sequence (T, 1, n)
+    for every trial, so trials differ only in x₀ and the policy's own randomness.
     Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
@@ -46,7 +48,8 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi = None
     if error is not None:
-        xi = torch.randn((T,) + tuple(x.shape), dtype=x0.dtype, device=x0.device, generator=generator)
+        shape = (T, 1 if shared_noise else N) + tuple(x.shape[1:])
+        xi = torch.randn(shape, dtype=x0.dtype, device=x0.device, generator=generator)
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
         x_hat = x if error is None else error.apply(x, xi[t])

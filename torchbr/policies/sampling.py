@@ -18,6 +18,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, as_tensor, check_shape, check_time
+from torchbr.fused import FusedSVGD, active_steps, to_batch_major, to_time_major
 from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
@@ -122,6 +123,9 @@ class SVMPC(SequenceSampler):
     ``"median"``, recomputed at every iteration), through a ``torch.optim`` optimiser (name, class
     or callable) at learning rate ``lr``. ``clip`` projects each particle's direction onto the
     ball of that radius in the ``clip_norm`` norm ("inf": coordinatewise clamp, or "2").
+    ``compile=True`` (planar quadrotor with a quadratic cost only) runs each iteration as one
+    ``torch.compile`` graph on particles padded to the full horizon (:class:`torchbr.fused.FusedSVGD`):
+    the same numbers to rounding, several times faster once compiled (the first call compiles).
 
     Output: the first input of one particle chosen uniformly at random (the particles are the
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
@@ -133,7 +137,7 @@ class SVMPC(SequenceSampler):
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
                  lr: float, optimizer="adam", bandwidth="median", clip=None, warm_start: bool = False,
-                 clip_norm: str = "inf"):
+                 clip_norm: str = "inf", compile: bool = False):
         super().__init__(problem, prior, beta)
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
@@ -149,6 +153,7 @@ class SVMPC(SequenceSampler):
         self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
+        self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step) if compile else None
 
     def _initial(self, lead, full, t, generator, like):
         P = self.num_particles
@@ -168,19 +173,34 @@ class SVMPC(SequenceSampler):
 
         def direction(U):
             _, grad_c = self.problem.cost_and_grad(x, U)
-            grad = self.prior.grad_log_prob(U, t) - b_finite * grad_c
-            flat = U.flatten(-2)
-            phi = stein_direction(flat, grad.flatten(-2), self.bandwidth).view_as(U)
-            step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
-            return clip(step.flatten(-2), self.clip, self.clip_norm).view_as(U)
+            return _svgd_step(U, grad_c, self.prior.grad_log_prob(U, t), b_finite, zero, infinite,
+                              self.bandwidth, self.clip, self.clip_norm)
 
-        U = descend(self._initial(lead, full, t, generator, x_hat), direction, self.iterations, self.optimizer, self.lr)
+        U = self._initial(lead, full, t, generator, x_hat)
+        if self._fused is None:
+            U = descend(U, direction, self.iterations, self.optimizer, self.lr)
+        else:
+            T = self.horizon
+            active = active_steps(T, T - t, U.device)
+            padded = to_time_major(torch.cat((U.new_zeros(U.shape[:-2] + (t, U.shape[-1])), U), -2)).contiguous()
+            V = descend(padded, lambda V: self._fused(V, x, active, b_finite, zero, infinite, self.bandwidth,
+                                                      self.clip, self.clip_norm),
+                        self.iterations, self.optimizer, self.lr)
+            U = to_batch_major(V)[..., t:, :]
         self.particles = U
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
         pick = (draw_uniform(lead + (1,), generator, x_hat) * self.num_particles).long().clamp(max=self.num_particles - 1)
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
         first = U[..., 0, :]
         return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+
+
+def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm):
+    """The per-particle direction: Stein for finite β > 0, 0 at β = 0, −∇C at β = ∞, then clipped."""
+    grad = grad_log_prior - beta * grad_c
+    phi = stein_direction(U.flatten(-2), grad.flatten(-2), bandwidth).view_as(U)
+    step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
+    return clip(step.flatten(-2), max_norm, norm).view_as(U)
 
 
 class GradientMPC(nn.Module):

@@ -1,0 +1,167 @@
+"""The paper's nonlinear experiment: SV-MPC on the planar quadrotor over β and noise level s.
+
+Run ``python scripts/paper_quadrotor.py --quick`` for a small size, without ``--quick`` for the
+paper's (16 particles × 2000 Adam steps, 100 trials); ``--help`` lists the options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from torchbr.estimation import GaussianError
+from torchbr.experiments.paper_linear import _sample
+from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
+from torchbr.policies.sampling import SVMPC, GradientMPC
+from torchbr.simulate import simulate
+
+
+@dataclass
+class QuadrotorConfig:
+    """Sizes of the experiment; the defaults are the paper's code's."""
+
+    betas: list[float] = field(default_factory=lambda: [0.0] + torch.logspace(3, 6, 30).tolist() + [math.inf])
+    noise_levels: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
+    trials: int = 100
+    particles: int = 16
+    iterations: int = 2000
+    lr: float = 0.1
+    clip: float = 1.0
+    baseline_iterations: int = 2000
+    shared_noise: bool = False
+    seed: int = 0
+    compile: bool = False
+    dtype: str = "float32"
+
+    @classmethod
+    def quick(cls, **kw) -> "QuadrotorConfig":
+        base = dict(betas=[0.0, 1e4, math.inf], noise_levels=[0.0, 2.0], trials=6, particles=4, iterations=30,
+                    baseline_iterations=30)
+        base.update(kw)
+        return cls(**base)
+
+
+@dataclass
+class CostTable:
+    """Total-cost statistics per (controller row, s): rows are the β grid, then GradientMPC."""
+
+    labels: list[str]
+    beta: list[float]
+    noise_levels: list[float]
+    mean: torch.Tensor
+    std: torch.Tensor
+    median: torch.Tensor
+    se: torch.Tensor
+    beta_star: list[float]
+    seconds: float
+    trials: int
+    shared_noise: bool
+
+    def rows(self):
+        for i, label in enumerate(self.labels):
+            for j, s in enumerate(self.noise_levels):
+                yield {"controller": label, "beta": self.beta[i], "noise_std_scale": s,
+                       "mean": float(self.mean[i, j]), "std": float(self.std[i, j]),
+                       "median": float(self.median[i, j]), "se": float(self.se[i, j]), "n_trials": self.trials}
+
+
+def _stats(total: torch.Tensor):
+    """mean, std, median, s.e. over the last (trial) dim."""
+    n = total.shape[-1]
+    return total.mean(-1), total.std(-1), total.median(-1).values, total.std(-1) / math.sqrt(n)
+
+
+def run(config: QuadrotorConfig, setup: NonlinearSetup | None = None) -> CostTable:
+    """All (β, s, trial) SV-MPC closed loops in one batched simulation, then the GradientMPC baseline."""
+    dtype = getattr(torch, config.dtype)
+    setup = setup or paper_quadrotor(dtype)
+    problem = setup.problem
+    beta = torch.tensor(config.betas, dtype=dtype)
+    s = torch.tensor(config.noise_levels, dtype=dtype)
+    # Noise std s·v: variance s²·v².
+    error = GaussianError(s ** 2, setup.error_scale ** 2)
+    controller = SVMPC(problem, setup.prior, beta[:, None], num_particles=config.particles,
+                       iterations=config.iterations, lr=config.lr, optimizer="adam", bandwidth="median",
+                       clip=config.clip, compile=config.compile)
+    baseline = GradientMPC(problem, iterations=config.baseline_iterations, lr=config.lr,
+                           init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2))
+    start = time.perf_counter()
+    gen = torch.Generator().manual_seed(config.seed)
+    x0 = _sample(setup.x0, config.trials, gen)
+    noise_seed = config.seed + 1
+    totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed),
+                      shared_noise=config.shared_noise).total_cost                        # (B, S, N)
+    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed),
+                    shared_noise=config.shared_noise).total_cost                          # (S, N)
+    seconds = time.perf_counter() - start
+    stats = [torch.cat((a, b[None]), 0) for a, b in zip(_stats(totals), _stats(base))]
+    best = stats[0][:-1].argmin(0)
+    labels = [f"svmpc beta={b:g}" for b in config.betas] + ["gradient_mpc"]
+    return CostTable(labels, list(config.betas) + [math.inf], list(config.noise_levels), *stats,
+                     [config.betas[int(i)] for i in best], seconds, config.trials, config.shared_noise)
+
+
+def format_table(table: CostTable) -> str:
+    head = f"{'controller':>24} " + " ".join(f"{'s=' + format(s, 'g'):>36}" for s in table.noise_levels)
+    sub = f"{'':>24} " + " ".join(f"{'mean':>9} {'std':>8} {'median':>8} {'se':>8}" for _ in table.noise_levels)
+    lines = [head, sub]
+    for i, label in enumerate(table.labels):
+        cells = [f"{table.mean[i, j]:9.4g} {table.std[i, j]:8.3g} {table.median[i, j]:8.4g} {table.se[i, j]:8.3g}"
+                 for j in range(len(table.noise_levels))]
+        lines.append(f"{label:>24} " + " ".join(cells))
+    lines.append("")
+    lines.append("beta* per s (grid argmin of the mean total cost over the SV-MPC rows):")
+    for s, b in zip(table.noise_levels, table.beta_star):
+        lines.append(f"  s={s:g}: beta*={b:g}")
+    noise = "ONE shared noise sequence for every trial (the paper code's behaviour)" if table.shared_noise \
+        else "independent noise per trial and step"
+    lines.append(f"{table.trials} trials, {noise}; {table.seconds:.1f} s")
+    return "\n".join(lines)
+
+
+def save(table: CostTable, out: Path) -> None:
+    """``costs.csv`` (one row per controller and s) and ``summary.json`` (β* and timing) in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = list(table.rows())
+    with open(out / "costs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    with open(out / "summary.json", "w") as fh:
+        json.dump({"beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)), "seconds": table.seconds,
+                   "trials": table.trials, "shared_noise": table.shared_noise}, fh, indent=2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a small size (seconds) for tests and a first look")
+    parser.add_argument("--trials", type=int, default=None)
+    parser.add_argument("--iterations", type=int, default=None, help="SV-MPC and baseline Adam steps")
+    parser.add_argument("--shared-noise", action="store_true",
+                        help="reuse one noise sequence for every trial, as the paper's code did")
+    parser.add_argument("--compile", action="store_true", help="torch.compile the SV-MPC inner loop")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="write costs.csv and summary.json here")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    overrides = {k: v for k, v in (("trials", args.trials), ("seed", args.seed)) if v is not None}
+    if args.iterations is not None:
+        overrides.update(iterations=args.iterations, baseline_iterations=args.iterations)
+    overrides.update(shared_noise=args.shared_noise, compile=args.compile)
+    config = QuadrotorConfig.quick(**overrides) if args.quick else QuadrotorConfig(**overrides)
+    table = run(config)
+    print(format_table(table))
+    if args.out is not None:
+        save(table, args.out)
+        print(f"wrote {args.out / 'costs.csv'} and {args.out / 'summary.json'}")
+
+
+if __name__ == "__main__":
+    main()
