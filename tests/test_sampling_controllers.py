@@ -228,3 +228,20 @@ def test_bad_arguments_raise_clear_errors():
                                                              torch.eye(2, dtype=F64).expand(3, 2, 2)), 1.0, 4)
     with pytest.raises(ValueError, match="x_hat"):
         br.ImportanceSampling(lq.problem, lq.prior, 1.0, 4)(torch.zeros(3), 0)
+
+
+def test_receding_horizon_importance_sampling_reproduces_the_lqbr_online_cost():
+    """The sequence Gibbs measure's first input is LQBR's law, so in closed loop (with estimation
+    error) exact sampling reproduces LQBR's exact online cost."""
+    lq, _ = _setup(horizon=3)
+    error = br.GaussianError(0.3, torch.ones(2, dtype=F64))
+    beta = 0.1
+    exact = br.expected_cost(lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.x0, error)
+    N = 2000
+    gen = torch.Generator().manual_seed(0)
+    x0 = lq.x0.mean + (lq.x0.scale_tril @ torch.randn(N, 2, 1, generator=gen, dtype=F64))[..., 0]
+    policy = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=2000)
+    total = br.simulate(lq.problem, policy, x0, error, generator=gen).total_cost
+    assert float(policy.last_ess.min()) > 300
+    se = float(total.std() / math.sqrt(N))
+    assert abs(float(total.mean()) - float(exact)) < 4 * se, (float(total.mean()), float(exact), se)
