@@ -1,0 +1,305 @@
+"""The paper's theorem terms: the DP metric ρ, Lipschitz constants, γ, KL, the bound, and β*.
+
+Theorem 2 (multi-step; Theorem 1 is its single-step case): with probability ≥ 1 − γ,
+
+    ΔJ = J_on − J_off ≤ (1/β) E[exp(Σ_t 2β l_t ρ(X_t, X̂_t) + KL(T^β ‖ T̄))],
+    γ = Σ_t γ_t,  γ_t = 1 − E[1{l_t(U_t) < l_t} exp(−2β l_t ρ(X_t, X̂_t))],
+
+with every expectation over the *offline* closed loop (the policy sees X_t; X̂_t only measures
+the estimation error). The bound is computed in log space and reported as log10; it is usually
+astronomically loose, and γ ≥ 1 makes it vacuous, which the record says. Everything is batched
+over the policy's β batch and the error's σ² batch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.analytic import BetaStar, exact_beta_star, expected_cost, expected_kl
+from torchbr.checks import check_shape
+from torchbr.distributions import gaussian_kl
+from torchbr.estimation import GaussianError
+from torchbr.inference import log_weights
+from torchbr.optimize import grid_then_golden
+from torchbr.policies.linear_gaussian import LinearGaussianPolicy
+from torchbr.policies.lq import LQBR
+from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.problem import Problem
+from torchbr.simulate import simulate
+
+LN10 = math.log(10.0)
+
+
+def rho(x: torch.Tensor, x_hat: torch.Tensor) -> torch.Tensor:
+    """ρ(x, x̂) = ½‖xxᵀ − x̂x̂ᵀ‖_F + ‖x − x̂‖₂ over leading dims; x, x̂ (..., n) → (...).
+
+    ‖xxᵀ − x̂x̂ᵀ‖_F² = ‖x‖⁴ + ‖x̂‖⁴ − 2(xᵀx̂)², computed without forming the n × n matrices.
+    """
+    check_shape(x, "x", (None,), batch=True)
+    check_shape(x_hat, "x_hat", (x.shape[-1],), batch=True)
+    a, b, c = (x * x).sum(-1), (x_hat * x_hat).sum(-1), (x * x_hat).sum(-1)
+    outer = (a * a + b * b - 2 * c * c).clamp_min(0).sqrt()
+    return 0.5 * outer + (x - x_hat).norm(dim=-1)
+
+
+def _value_function(policy, t: int):
+    P, b = getattr(policy, "P", None), getattr(policy, "b", None)
+    if P is None or b is None:
+        raise TypeError(f"policy: the closed-form Lipschitz constant needs an LQR or LQBR policy (P, b), "
+                        f"got {type(policy).__name__}")
+    return P[..., t + 1, :, :], b[..., t + 1, :]
+
+
+def lipschitz(problem: Problem, policy, u: torch.Tensor, t: int | None = None,
+              x: torch.Tensor | None = None) -> torch.Tensor:
+    """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ.
+
+    LQ problem with an LQR/LQBR policy (closed form, DESIGN.md §1): H_t = c_t + V_{t+1}(Ax + Bu)
+    is ½xᵀ(Q + AᵀP_{t+1}A)x + xᵀg + const with g = AᵀP_{t+1}Bu + Aᵀb_{t+1} − Qx_r, so
+    l_t(u) = max(‖Q + AᵀP_{t+1}A‖_F, ‖g‖₂). ``u`` (..., m) at step ``t``, or (..., T, m) for
+    every step with ``t=None``; u's leading dims broadcast with the policy's batch (right-aligned,
+    so trial dims go in front, as for policy calls).
+
+    Any other problem: a *local estimate* ‖∇ₓC_t(x, U)‖₂ of the open-loop cost of the remaining
+    sequence U = ``u`` (..., T−t, m) at the states ``x`` (..., n) by autograd. Since ρ ≥ ‖x − x̂‖,
+    it bounds |ΔC| ≤ l·ρ to first order near x; it is not a global constant.
+    """
+    if not (problem.is_linear_quadratic and hasattr(policy, "P")):
+        if x is None or t is None:
+            raise ValueError("x: the local Lipschitz estimate needs states x and a step t")
+        with torch.enable_grad():
+            xs = x.detach().requires_grad_(True)
+            (grad,) = torch.autograd.grad(problem.cost_to_go(xs, u.detach()).sum(), xs)
+        return grad.norm(dim=-1)
+    dyn, cost = problem.dynamics, problem.cost
+    dtype = policy.K.dtype
+    A, B, Q, x_ref = (v.to(dtype) for v in (dyn.A, dyn.B, cost.Q, cost.x_ref))
+    steps = range(problem.horizon) if t is None else [t]
+    out = []
+    for s in steps:
+        P, b = _value_function(policy, s)
+        u_s = u[..., s, :] if t is None else u
+        quad = torch.linalg.matrix_norm(Q + A.mT @ P @ A)
+        PBu = (P @ (u_s.to(dtype) @ B.mT)[..., None])[..., 0]
+        g = PBu @ A + b @ A - x_ref @ Q
+        out.append(torch.maximum(quad.expand(g.shape[:-1]), g.norm(dim=-1)))
+    return torch.stack(out, -1) if t is None else out[0]
+
+
+@dataclass
+class Estimate:
+    """A value with its Monte-Carlo standard error (0 for closed forms) and how it was computed."""
+
+    value: torch.Tensor
+    se: torch.Tensor
+    method: str
+
+
+def sample_x0(x0: MultivariateNormal, n: int, generator: torch.Generator | None) -> torch.Tensor:
+    """n draws (n, k) of a MultivariateNormal through an explicit generator."""
+    xi = torch.randn((n,) + tuple(x0.event_shape), dtype=x0.mean.dtype, device=x0.mean.device, generator=generator)
+    return x0.mean + (x0.scale_tril @ xi[..., None])[..., 0]
+
+
+def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal,
+                  num_states: int = 512, num_samples: int = 4096,
+                  generator: torch.Generator | None = None) -> Estimate:
+    """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's.
+
+    Linear-Gaussian policy on an LQ problem: the closed form Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under
+    the offline state distribution (:func:`torchbr.expected_kl`). A controller that targets the
+    sequence Gibbs measure p(U)e^{−βC(x₀,U)} (importance sampling, SV-MPC; deterministic
+    dynamics make it the trajectory law): the importance-sampling estimate
+    KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over ``num_samples`` prior sequences, averaged
+    over ``num_states`` draws of x₀, with its standard error over x₀ (the estimator's own bias,
+    O(1/ESS), is not included). At β = ∞ the estimate is log K, a lower bound of the infinite KL.
+    """
+    if isinstance(policy, LinearGaussianPolicy) and problem.is_linear_quadratic:
+        value = expected_kl(problem, policy, prior, x0)
+        return Estimate(value, torch.zeros_like(value), "closed form (Gaussian KL per step, offline moments)")
+    beta = getattr(policy, "beta", None)
+    if beta is None:
+        raise TypeError(f"policy: expected a linear-Gaussian policy or a Gibbs sampler with beta, got "
+                        f"{type(policy).__name__}")
+    seq = SequencePrior(prior, problem.horizon, problem.input_dim)
+    like = prior.mean
+    xs = sample_x0(x0, num_states, generator)                                      # (N, n)
+    U = seq.sample((num_states, num_samples), 0, generator, like)                  # (N, K, T, m)
+    costs = problem.cost_to_go(xs[:, None, :], U)                                  # (N, K)
+    b = beta.to(like)
+    lw = log_weights(costs.expand(b.shape + costs.shape), b, dim=-1)
+    # Σ_i w_i log(K w_i) = −β Σ w C − log mean exp(−βC): the KL of the weighted empirical measure.
+    kl_x = (lw.exp() * lw).sum(-1) + math.log(num_samples)
+    value = kl_x.mean(-1)
+    se = kl_x.std(-1) / math.sqrt(num_states)
+    return Estimate(value, se, f"self-normalised importance sampling, {num_samples} prior sequences x "
+                               f"{num_states} initial states")
+
+
+def offline_error_samples(problem: Problem, policy, x0: MultivariateNormal, error: GaussianError | None,
+                          num_trials: int, generator: torch.Generator | None):
+    """Offline closed loops and estimates of their states: the theorem's (X_t, U_t, X̂_t).
+
+    Returns states (…, N, T+1, n), inputs (…, N, T, m), estimates (…, N, T, n) and ρ(X_t, X̂_t)
+    (…, N, T): the policy acts on the true X_t; X̂_t = X_t + e_t with e_t drawn independently
+    (one standard-normal draw shared across β and σ²).
+    """
+    xs = sample_x0(x0, num_trials, generator)
+    sim = simulate(problem, policy, xs, None, generator=generator)
+    states = sim.states[..., :-1, :]
+    if error is None:
+        return sim.states, sim.inputs, states, torch.zeros(states.shape[:-1], dtype=states.dtype,
+                                                          device=states.device)
+    xi = torch.randn((num_trials, problem.horizon, problem.state_dim), dtype=states.dtype,
+                     device=states.device, generator=generator)
+    # Align the error's batch (right-aligned over the policy's) ahead of the (N, T, n) dims.
+    std = error.std.to(states)
+    std = std.reshape(std.shape[:-1] + (1, 1) + std.shape[-1:])
+    lead = torch.broadcast_shapes(states.shape[:-3], std.shape[:-3])
+    states_b = states.expand(lead + states.shape[-3:])
+    estimates = states_b + std * xi
+    return sim.states, sim.inputs, estimates, rho(states_b, estimates)
+
+
+def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: torch.Tensor) -> torch.Tensor:
+    """γ_t(l) = 1 − E[1{l_t(U_t) < l_t} exp(−2β l_t ρ_t)] per step, averaging over the trial dim −2.
+
+    l_u (…, N, T) sampled constants l_t(U_t), l (…, T) the chosen l_t, ρ_t (…, N, T); β (…).
+    """
+    b = beta[..., None, None]
+    inside = (l_u < l[..., None, :]).to(rho_t.dtype)
+    return 1.0 - (inside * torch.exp(-2.0 * b * l[..., None, :] * rho_t)).mean(-2)
+
+
+@dataclass
+class BoundRecord:
+    """Every term of the bound, batched over (β, σ²).
+
+    ``log10_bound`` log10 of (1/β)E[exp(Σ 2βl_tρ_t + KL)] (+inf at β = 0 or ∞); ``gamma`` γ and
+    ``gamma_t`` (…, T); ``vacuous`` where γ ≥ 1 (the statement then holds with probability 0);
+    ``kl`` E[KL(T^β ‖ T̄)]; ``rho_beta`` E[Σ_t 2βl_tρ_t]; ``l`` the l_t used (…, T);
+    ``delta_j`` the true gap J_on − J_off (exact for LQ policies) and ``log10_delta_j``;
+    ``log10_slack`` = log10_bound − log10 ΔJ, how loose the bound is where ΔJ > 0.
+    """
+
+    log10_bound: torch.Tensor
+    gamma: torch.Tensor
+    gamma_t: torch.Tensor
+    vacuous: torch.Tensor
+    kl: torch.Tensor
+    rho_beta: torch.Tensor
+    l: torch.Tensor
+    delta_j: torch.Tensor
+    log10_delta_j: torch.Tensor
+    log10_slack: torch.Tensor
+    statement: str
+
+
+def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: MultivariateNormal,
+                  x0: MultivariateNormal, error: GaussianError, statement: str = "multi",
+                  l_quantile: float = 0.9, l: torch.Tensor | None = None, num_trials: int = 4096,
+                  generator: torch.Generator | None = None) -> BoundRecord:
+    """Theorem 2 (``statement="multi"``) or Theorem 1 (``"single"``, horizon 1) for an LQ policy.
+
+    l_t is ``l`` if given (a tensor broadcasting to (…, T)), else the next float above the
+    ``l_quantile`` quantile of l_t(U_t) over the offline samples (U_t(l) asks l_t(U_t) < l strictly,
+    and on LQ problems l_t(U_t) often equals its constant Frobenius part for every sample). Theorem 1 keeps the per-state KL inside the expectation:
+    (1/β)E[exp(2βlρ(X, X̂) + KL(π(·|X) ‖ p))]. Monte Carlo over ``num_trials`` offline closed loops;
+    the log-mean-exp never overflows (β up to 1e12 and large ρ give finite log10 values).
+    """
+    if statement not in ("multi", "single"):
+        raise ValueError(f"statement: expected 'multi' or 'single', got {statement!r}")
+    if statement == "single" and problem.horizon != 1:
+        raise ValueError(f"problem: Theorem 1 ('single') is a single-step statement; expected horizon 1, "
+                         f"got {problem.horizon}")
+    if not (0 < l_quantile <= 1):
+        raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
+    if not isinstance(error, GaussianError):
+        raise TypeError(f"error: expected a GaussianError, got {type(error).__name__}")
+    problem.require_linear_quadratic("theorem_bound")
+    beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
+    states, inputs, estimates, rho_t = offline_error_samples(problem, policy, x0, error, num_trials, generator)
+    l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)           # (…, N, T)
+    if l is None:
+        q = torch.quantile(l_u, l_quantile, dim=-2)
+        l_t = torch.nextafter(q, torch.full_like(q, math.inf))      # U_t(l) needs l_t(U_t) < l strictly
+    else:
+        l_t = torch.as_tensor(l, dtype=l_u.dtype, device=l_u.device).expand(l_u.shape[:-2] + l_u.shape[-1:])
+    batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
+    rho_t = rho_t.expand(batch + rho_t.shape[-2:])
+    l_t = l_t.expand(batch + l_t.shape[-1:])
+    l_u = l_u.expand(batch + l_u.shape[-2:])
+    b = beta.to(rho_t).expand(batch)
+    finite = (b > 0) & torch.isfinite(b)
+    b_safe = torch.where(finite, b, torch.ones_like(b))
+    exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)   # (…, N)
+    kl = trajectory_kl(problem, policy, prior, x0).value.expand(batch)
+    if statement == "multi":
+        log_mean = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1])
+        log_bound = log_mean + kl - torch.log(b_safe)
+    else:
+        kl_x = _per_state_kl(policy, prior, states[..., 0, :]).expand(batch + exponent.shape[-1:])
+        log_bound = torch.logsumexp(exponent + kl_x, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
+    log_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf))
+    gamma_t = gamma_terms(l_u, l_t, b, rho_t)
+    gamma = gamma_t.sum(-1)
+    delta = (expected_cost(problem, policy, x0, error) - expected_cost(problem, policy, x0)).expand(batch)
+    log10_delta = torch.where(delta > 0, delta.clamp_min(torch.finfo(delta.dtype).tiny).log10(),
+                              torch.full_like(delta, -math.inf))
+    log10_bound = log_bound / LN10
+    return BoundRecord(log10_bound, gamma, gamma_t, gamma >= 1, kl, exponent.mean(-1), l_t, delta, log10_delta,
+                       log10_bound - log10_delta, statement)
+
+
+def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: torch.Tensor) -> torch.Tensor:
+    """KL(N(K_0x + η̄_0, Σ_0) ‖ p_0) at states x (…, N, n), shape (…, N); inf where Σ_0 is singular."""
+    mean = (policy.K[..., None, 0, :, :] @ x[..., None])[..., 0] + policy.eta_mean[..., None, 0, :]
+    tril = policy.eta_scale_tril[..., None, 0, :, :]
+    singular = (tril.diagonal(dim1=-2, dim2=-1) <= 0).any(-1)
+    eye = torch.eye(tril.shape[-1], dtype=tril.dtype, device=tril.device)
+    safe = torch.where(singular[..., None, None], eye, tril)
+    prior_tril = torch.linalg.cholesky(prior.covariance_matrix[0].to(x))
+    kl = gaussian_kl(mean, safe, prior.mean[0].to(x), prior_tril)
+    return torch.where(singular, torch.full_like(kl, math.inf), kl)
+
+
+def beta_star(problem: Problem | None = None, prior: MultivariateNormal | None = None,
+              x0: MultivariateNormal | None = None, error: GaussianError | None = None, *,
+              objective: str = "online_cost", betas: torch.Tensor | None = None, costs: torch.Tensor | None = None,
+              log10_range: tuple[float, float] = (-6.0, 12.0), num_trials: int = 2048, seed: int = 0) -> BetaStar:
+    """β* per σ², saying which method found it.
+
+    - ``betas`` (B,) and ``costs`` (B, …) given (grid results, e.g. of a sampling controller): the
+      grid argmin over dim 0;
+    - ``objective="online_cost"`` (LQ): bounded one-dimensional optimisation in log10 β of the
+      exact online cost (:func:`torchbr.analytic.exact_beta_star`);
+    - ``objective="bound"`` (LQ): the same search on log10 of the Theorem 2 bound, with common
+      random numbers (one seed) so that the Monte-Carlo bound is a smooth function of β.
+    """
+    if betas is not None or costs is not None:
+        if betas is None or costs is None or costs.shape[0] != betas.shape[0]:
+            raise ValueError("costs: expected grid results of shape (B, ...) with betas of shape (B,)")
+        idx = costs.argmin(0)
+        return BetaStar(betas[idx], costs.gather(0, idx[None])[0], (float(betas.min().log10()), float(betas.max().log10())),
+                        "argmin over the grid results")
+    if objective == "online_cost":
+        return exact_beta_star(problem, prior, x0, error, log10_range)
+    if objective != "bound":
+        raise ValueError(f"objective: expected 'online_cost' or 'bound', got {objective!r}")
+    batch = torch.Size(error.batch_shape)
+
+    def log_bound(log_beta: torch.Tensor) -> torch.Tensor:
+        policy = LQBR(problem, prior, 10.0 ** log_beta)
+        rec = theorem_bound(problem, policy, prior, x0, error, num_trials=num_trials,
+                            generator=torch.Generator(device=x0.mean.device).manual_seed(seed))
+        return rec.log10_bound.expand(log_beta.shape)
+
+    lo, hi = log10_range
+    log_beta, best = grid_then_golden(log_bound, lo, hi, batch, grid=37, iterations=40,
+                                      dtype=problem.dynamics.A.dtype, device=problem.dynamics.A.device)
+    return BetaStar(10.0 ** log_beta, best, (lo, hi),
+                    "grid in log10 beta, then golden section on log10 of the Theorem 2 bound (value: log10 bound)")
