@@ -131,11 +131,13 @@ def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: Multi
     U = seq.sample((num_states, num_samples), 0, generator, like)                  # (N, K, T, m)
     costs = problem.cost_to_go(xs[:, None, :], U)                                  # (N, K)
     b = beta.to(like)
-    lw = log_weights(costs.expand(b.shape + costs.shape), b, dim=-1)
+    costs = costs.reshape((num_states,) + (1,) * b.dim() + (num_samples,))       # (N, *β, K)
+    lw = log_weights(costs, b, dim=-1)
     # Σ_i w_i log(K w_i) = −β Σ w C − log mean exp(−βC): the KL of the weighted empirical measure.
-    kl_x = (lw.exp() * lw).sum(-1) + math.log(num_samples)
-    value = kl_x.mean(-1)
-    se = kl_x.std(-1) / math.sqrt(num_states)
+    w = lw.exp()
+    kl_x = torch.special.xlogy(w, w).sum(-1) + math.log(num_samples)              # (N, *β)
+    value = kl_x.mean(0)
+    se = kl_x.std(0) / math.sqrt(num_states)
     return Estimate(value, se, f"self-normalised importance sampling, {num_samples} prior sequences x "
                                f"{num_states} initial states")
 
