@@ -168,3 +168,17 @@ def test_bad_inputs_raise_clear_errors(paper):
         bounds.rho(torch.zeros(3), torch.zeros(4))
     with pytest.raises(ValueError, match="objective"):
         bounds.beta_star(paper.problem, paper.prior, paper.x0, error, objective="kl")
+
+
+def test_tightness_study_runs_and_every_non_vacuous_bound_holds(tmp_path):
+    from torchbr.experiments import tightness
+    rows = tightness.study(num_trials=512)
+    assert {r["case"] for r in rows} == {"single-step LQ (Theorem 1)", "paper linear quadrotor (Theorem 2)"}
+    for r in rows:
+        assert math.isfinite(r["log10_bound"])
+        if not r["vacuous"]:
+            assert r["log10_bound"] >= math.log10(r["delta_j"])
+    assert all(r["vacuous"] for r in rows if r["case"].startswith("paper"))
+    text = tightness.format_rows(rows)
+    assert "vacuous" in text and "holds" in text
+    assert tightness.plot(rows, tmp_path / "t.png").stat().st_size > 10_000

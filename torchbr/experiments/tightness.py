@@ -1,0 +1,123 @@
+"""How tight is the theorem's bound? The bound beside the true ΔJ over β and σ².
+
+Two cases: a single-step LQ problem, where ΔJ, the KL and the Lipschitz constants are exact and
+only the expectation inside the bound is Monte Carlo, evaluated with Theorem 1; and the paper's
+linear quadrotor (12 steps) with Theorem 2. ``python scripts/bound_tightness.py --help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.bounds import BoundRecord, theorem_bound
+from torchbr.costs import QuadraticCost
+from torchbr.estimation import GaussianError
+from torchbr.experiments.paper_setups import paper_linear
+from torchbr.policies.lq import LQBR
+from torchbr.problem import Problem
+from torchbr.systems.linear import LinearSystem
+
+F64 = torch.float64
+
+
+def single_step_case():
+    """A double integrator, one step: x' = Ax + Bu, Q = Qf = I, R = 0.1, prior N(0, 1)."""
+    A = torch.tensor([[1.0, 0.1], [0.0, 1.0]], dtype=F64)
+    B = torch.tensor([[0.0], [0.1]], dtype=F64)
+    problem = Problem(LinearSystem(A, B), QuadraticCost(torch.eye(2, dtype=F64), 0.1 * torch.eye(1, dtype=F64),
+                                                        torch.eye(2, dtype=F64)), 1)
+    prior = MultivariateNormal(torch.zeros(1, 1, dtype=F64), torch.eye(1, dtype=F64)[None])
+    x0 = MultivariateNormal(torch.tensor([1.0, 0.0], dtype=F64), 0.01 * torch.eye(2, dtype=F64))
+    return problem, prior, x0, torch.ones(2, dtype=F64)
+
+
+def study(num_trials: int = 4096, seed: int = 0) -> list[dict]:
+    """Rows of (case, β, σ², ΔJ, log10 bound, γ, vacuous, log10 slack) for both cases."""
+    rows = []
+    cases = []
+    problem, prior, x0, scale = single_step_case()
+    cases.append(("single-step LQ (Theorem 1)", problem, prior, x0, scale, "single",
+                  10.0 ** torch.linspace(-3, 3, 13, dtype=F64), [1e-4, 1e-2, 1.0]))
+    paper = paper_linear()
+    cases.append(("paper linear quadrotor (Theorem 2)", paper.problem, paper.prior, paper.x0, paper.error_scale,
+                  "multi", 10.0 ** torch.linspace(1.0, 2.7, 6, dtype=F64), [1.0, 4.0, 9.0]))
+    for name, problem, prior, x0, scale, statement, beta, sigma2 in cases:
+        error = GaussianError(torch.tensor(sigma2, dtype=F64), scale)
+        rec: BoundRecord = theorem_bound(problem, LQBR(problem, prior, beta[:, None]), prior, x0, error,
+                                         statement=statement, num_trials=num_trials,
+                                         generator=torch.Generator().manual_seed(seed))
+        for i, b in enumerate(beta.tolist()):
+            for j, s in enumerate(sigma2):
+                rows.append({"case": name, "beta": b, "sigma2": s, "delta_j": float(rec.delta_j[i, j]),
+                             "log10_bound": float(rec.log10_bound[i, j]), "gamma": float(rec.gamma[i, j]),
+                             "vacuous": bool(rec.vacuous[i, j]), "kl": float(rec.kl[i, j]),
+                             "log10_slack": float(rec.log10_slack[i, j])})
+    return rows
+
+
+def format_rows(rows: list[dict]) -> str:
+    lines = [f"{'case':>36} {'beta':>9} {'sigma2':>7} {'delta_J':>11} {'log10 bound':>13} {'gamma':>7} "
+             f"{'log10(bound/dJ)':>16}  verdict"]
+    for r in rows:
+        verdict = "vacuous (gamma >= 1)" if r["vacuous"] else \
+            (f"holds, stated w.p. >= {1 - r['gamma']:.2g}"
+             if r["log10_bound"] >= math.log10(max(r["delta_j"], 1e-300)) else "VIOLATED")
+        lines.append(f"{r['case']:>36} {r['beta']:9.3g} {r['sigma2']:7.3g} {r['delta_j']:11.4g} "
+                     f"{r['log10_bound']:13.4g} {r['gamma']:7.3g} {r['log10_slack']:16.4g}  {verdict}")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: Path) -> Path:
+    """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r["case"] for r in rows))
+    fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
+    for ax, name in zip(axes, names):
+        sub = [r for r in rows if r["case"] == name]
+        for s in sorted({r["sigma2"] for r in sub}):
+            pts = [r for r in sub if r["sigma2"] == s]
+            bs = [r["beta"] for r in pts]
+            line, = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
+            ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
+            vac = [r for r in pts if r["vacuous"]]
+            ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("β")
+        ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=4096, help="Monte-Carlo offline closed loops")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("outputs/tightness"))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    rows = study(args.trials, args.seed)
+    print(format_rows(rows))
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "tightness.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {args.out / 'tightness.csv'} and {plot(rows, args.out / 'tightness.png')}")
+
+
+if __name__ == "__main__":
+    main()
