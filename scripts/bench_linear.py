@@ -6,27 +6,15 @@
 from __future__ import annotations
 
 import argparse
-import json
 import platform
-import statistics
-import time
 
 import torch
 
 import torchbr as br
-from torchbr.experiments.paper_linear import _sample, paper_beta_grid
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.benchmarking import median_seconds, report
+from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear
-
-
-def median_seconds(fn, repeats: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -46,7 +34,7 @@ def main() -> None:
     def monte_carlo():
         gen = torch.Generator().manual_seed(0)
         policy = br.LQBR(setup.problem, setup.prior, beta)
-        return br.simulate(setup.problem, policy, _sample(setup.x0, args.trials, gen), error, generator=gen).total_cost
+        return br.simulate(setup.problem, policy, sample_mvn(setup.x0, args.trials, gen), error, generator=gen).total_cost
 
     results = {
         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread",
@@ -54,11 +42,7 @@ def main() -> None:
         f"monte_carlo_50x4x{args.trials}_s": median_seconds(monte_carlo, max(3, args.repeats // 5), warmup=1),
         "lqbr_gains_50_betas_s": median_seconds(lambda: br.LQBR(setup.problem, setup.prior, beta), args.repeats),
     }
-    text = json.dumps(results, indent=2)
-    print(text)
-    if args.json:
-        with open(args.json, "w") as fh:
-            fh.write(text + "\n")
+    report(results, args.json)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ the default is the compiled fused path (``SVMPC(compile=True)``), compiled durin
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import time
@@ -19,7 +18,8 @@ import time
 import torch
 
 from torchbr.estimation import GaussianError
-from torchbr.experiments.paper_linear import _sample
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.benchmarking import report
 from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.policies.sampling import SVMPC
 from torchbr.simulate import simulate
@@ -31,7 +31,7 @@ def closed_loop(setup, trials: int, iterations: int, compile: bool, seed: int = 
                    clip=1.0, compile=compile)
     error = GaussianError(torch.tensor(1.0), setup.error_scale ** 2)
     gen = torch.Generator().manual_seed(seed)
-    x0 = _sample(setup.x0, trials, gen)
+    x0 = sample_mvn(setup.x0, trials, gen)
     start = time.perf_counter()
     simulate(setup.problem, policy, x0, error, generator=gen)
     return time.perf_counter() - start
@@ -59,11 +59,7 @@ def main() -> None:
         med = statistics.median(times)
         results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": times}
         print(f"{trials:5d} trials: median {med:8.2f} s, {trials / med:7.3f} trials/s", flush=True)
-    text = json.dumps(results, indent=2)
-    print(text)
-    if args.json:
-        with open(args.json, "w") as fh:
-            fh.write(text + "\n")
+    report(results, args.json)
 
 
 if __name__ == "__main__":

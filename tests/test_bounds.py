@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
+from torchbr.distributions import sample_mvn
 from torchbr import bounds
 from lq_random import random_lq
 
@@ -79,7 +80,7 @@ def test_trajectory_kl_closed_form_equals_mc_average_of_per_step_kls():
     assert exact.value.shape == (2, 1) and float(exact.se.abs().max()) == 0.0
     N = 4000
     gen = torch.Generator().manual_seed(1)
-    sim = br.simulate(lq.problem, policy, bounds.sample_x0(lq.x0, N, gen), generator=gen)
+    sim = br.simulate(lq.problem, policy, sample_mvn(lq.x0, N, gen), generator=gen)
     per_step = []
     for t in range(4):
         mean = (policy.K[:, :, None, t] @ sim.states[..., t, :, None])[..., 0] + policy.eta_mean[:, :, None, t]

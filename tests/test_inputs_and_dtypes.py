@@ -8,7 +8,7 @@ from torch.distributions import MultivariateNormal
 
 import torchbr as br
 from lq_random import random_lq
-from torchbr.experiments.paper_linear import _sample
+from torchbr.distributions import sample_mvn
 
 F64 = torch.float64
 
@@ -109,7 +109,7 @@ def test_float32_and_float64_agree_on_a_well_conditioned_problem(dtype):
     assert J.dtype == dtype
     torch.testing.assert_close(J.double(), ref, rtol=1e-4 if dtype == torch.float32 else 1e-12, atol=0)
     gen = torch.Generator().manual_seed(0)
-    sim = br.simulate(problem, policy, _sample(x0, 8, gen), generator=gen)
+    sim = br.simulate(problem, policy, sample_mvn(x0, 8, gen), generator=gen)
     assert sim.states.dtype == dtype and bool(torch.isfinite(sim.total_cost).all())
 
 

@@ -6,14 +6,14 @@ import pytest
 import torch
 
 import torchbr as br
-from torchbr.experiments.paper_linear import _sample
+from torchbr.distributions import sample_mvn
 from lq_random import random_lq
 
 SIGMA2 = torch.tensor([0.0, 1.0, 9.0], dtype=torch.float64)
 
 
 def _x0(dist, n, seed):
-    return _sample(dist, n, torch.Generator().manual_seed(seed))
+    return sample_mvn(dist, n, torch.Generator().manual_seed(seed))
 
 
 @pytest.mark.parametrize("controller", ["lqr", "lqbr"])

@@ -21,7 +21,7 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.analytic import BetaStar, exact_beta_star, expected_cost, expected_kl
 from torchbr.checks import check_shape
-from torchbr.distributions import gaussian_kl
+from torchbr.distributions import gaussian_kl, sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.inference import log_weights
 from torchbr.optimize import grid_then_golden
@@ -99,12 +99,6 @@ class Estimate:
     method: str
 
 
-def sample_x0(x0: MultivariateNormal, n: int, generator: torch.Generator | None) -> torch.Tensor:
-    """n draws (n, k) of a MultivariateNormal through an explicit generator."""
-    xi = torch.randn((n,) + tuple(x0.event_shape), dtype=x0.mean.dtype, device=x0.mean.device, generator=generator)
-    return x0.mean + (x0.scale_tril @ xi[..., None])[..., 0]
-
-
 def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal,
                   num_states: int = 512, num_samples: int = 4096,
                   generator: torch.Generator | None = None) -> Estimate:
@@ -127,7 +121,7 @@ def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: Multi
                         f"{type(policy).__name__}")
     seq = SequencePrior(prior, problem.horizon, problem.input_dim)
     like = prior.mean
-    xs = sample_x0(x0, num_states, generator)                                      # (N, n)
+    xs = sample_mvn(x0, num_states, generator)                                      # (N, n)
     U = seq.sample((num_states, num_samples), 0, generator, like)                  # (N, K, T, m)
     costs = problem.cost_to_go(xs[:, None, :], U)                                  # (N, K)
     b = beta.to(like)
@@ -150,7 +144,7 @@ def offline_error_samples(problem: Problem, policy, x0: MultivariateNormal, erro
     (…, N, T): the policy acts on the true X_t; X̂_t = X_t + e_t with e_t drawn independently
     (one standard-normal draw shared across β and σ²).
     """
-    xs = sample_x0(x0, num_trials, generator)
+    xs = sample_mvn(x0, num_trials, generator)
     sim = simulate(problem, policy, xs, None, generator=generator)
     states = sim.states[..., :-1, :]
     if error is None:

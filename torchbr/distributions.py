@@ -73,3 +73,10 @@ def gaussian_gibbs(M: torch.Tensor, g: torch.Tensor, mu: torch.Tensor, S: torch.
     mean = torch.where(infinite[..., 0], feedforward, feedforward + mu - (gain @ (M @ mu[..., None]))[..., 0])
     tril = torch.linalg.cholesky(torch.where(infinite, eye, cov))
     return GaussianGibbs(gain, cov, torch.where(infinite, torch.zeros_like(tril), tril), mean)
+
+
+def sample_mvn(dist, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """n draws (n, *batch, k) of a ``MultivariateNormal`` through an explicit generator."""
+    shape = (n,) + tuple(dist.batch_shape) + tuple(dist.event_shape)
+    xi = torch.randn(shape, dtype=dist.mean.dtype, device=dist.mean.device, generator=generator)
+    return dist.mean + (dist.scale_tril @ xi[..., None])[..., 0]

@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 
 from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
+from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
 from torchbr.experiments.plots import plot_cost_vs_beta
@@ -64,20 +65,13 @@ def run(setup: LinearSetup | None = None, beta: torch.Tensor | None = None, sigm
     seconds = time.perf_counter() - start
 
     generator = torch.Generator(device=x0.mean.device).manual_seed(seed)
-    states0 = _sample(x0, trials, generator)
+    states0 = sample_mvn(x0, trials, generator)
     total = simulate(problem, policy, states0, error, generator=generator).total_cost
     finite = beta[:-1]
     lo, hi = math.log10(float(finite.min())), math.log10(float(finite.max()))
     return LinearTable(beta, sigma2, exact, total.mean(-1), total.std(-1) / math.sqrt(trials), trials,
                        exact_beta_star(problem, prior, x0, error, (lo, hi)),
                        exact_beta_star(problem, prior, x0, error), seconds)
-
-
-def _sample(dist, n: int, generator: torch.Generator) -> torch.Tensor:
-    """n draws of a MultivariateNormal through an explicit generator, shape (n, k)."""
-    xi = torch.randn((n,) + tuple(dist.event_shape), dtype=dist.mean.dtype, device=dist.mean.device,
-                     generator=generator)
-    return dist.mean + (dist.scale_tril @ xi[..., None])[..., 0]
 
 
 def format_table(table: LinearTable) -> str:

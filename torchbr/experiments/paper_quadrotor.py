@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from torchbr.estimation import GaussianError
-from torchbr.experiments.paper_linear import _sample
+from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
 from torchbr.policies.sampling import SVMPC, GradientMPC
 from torchbr.simulate import simulate
@@ -94,7 +94,7 @@ def run(config: QuadrotorConfig, setup: NonlinearSetup | None = None) -> CostTab
                            init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2))
     start = time.perf_counter()
     gen = torch.Generator().manual_seed(config.seed)
-    x0 = _sample(setup.x0, config.trials, gen)
+    x0 = sample_mvn(setup.x0, config.trials, gen)
     noise_seed = config.seed + 1
     totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed),
                       shared_noise=config.shared_noise).total_cost                        # (B, S, N)
