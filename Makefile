@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(PY) scripts/paper_linear.py
+	$(VENV)/bin/torchbr
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -1,0 +1,4 @@
+defaults:
+  - base_controller
+  - _self_
+name: lqbr

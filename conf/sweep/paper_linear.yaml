@@ -1,0 +1,8 @@
+defaults:
+  - base_sweep
+  - _self_
+beta_logspace: {start: 1.0, stop: 2.7, num: 50}
+include_inf: true
+sigma2: [0.0, 1.0, 4.0, 9.0]
+trials: 1000
+seed: 0

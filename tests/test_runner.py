@@ -1,0 +1,168 @@
+"""The Hydra runner: compose, CLI runs, result files, TensorBoard read-back, launchers, reruns, errors."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tensorboard.plugins.hparams import plugin_data_pb2
+
+import torchbr as br
+from torchbr.runner.app import config_dir
+from torchbr.runner.config import register
+from torchbr.runner.files import atomic_write_text, read_csv
+
+TINY = ["sweep.trials=40", "sweep.beta=[10.0,100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]",
+        "bound_trials=64", "progress=false"]
+
+
+def run_cli(*args, cwd=None):
+    env = dict(os.environ, HYDRA_FULL_ERROR="0")
+    return subprocess.run([sys.executable, "-m", "torchbr.runner.app", *args], capture_output=True, text=True,
+                          timeout=600, cwd=cwd, env=env)
+
+
+def test_compose_presets_and_schema_errors():
+    register()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg = compose(config_name="config")
+        assert cfg.name == "paper_linear" and cfg.controller.name == "lqbr" and cfg.sweep.beta_logspace.num == 50
+        quad = compose(config_name="config", overrides=["experiment=paper_quadrotor"])
+        assert quad.system.mass == 1.0 and quad.controller.iterations == 2000 and quad.sweep.include_zero
+        assert list(quad.error.scale) == pytest.approx([0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01])
+        with pytest.raises(ConfigCompositionException):
+            compose(config_name="config", overrides=["system.bogus=1"])
+        with pytest.raises(ConfigCompositionException):
+            compose(config_name="config", overrides=["sweep.trials=many"])
+        with pytest.raises(ConfigCompositionException):
+            compose(config_name="config", overrides=["system=mars_rover"])
+
+
+@pytest.fixture(scope="module")
+def linear_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "job"
+    proc = run_cli(f"hydra.run.dir={out}", *TINY)
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def test_cli_writes_every_result_file(linear_run):
+    out, proc = linear_run
+    for name in ("metrics.csv", "results.pt", "config.yaml", "summary.json", "cost_vs_beta.png", "trajectories.png"):
+        assert (out / name).exists(), name
+    assert "beta*" in proc.stdout and "tensorboard --logdir" in proc.stdout
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 3 * 2                                       # β ∈ {10, 100, inf} × σ² ∈ {0, 1}
+    needed = {"controller", "beta", "sigma2", "cost_offline", "cost_online", "cost_online_se", "delta_j",
+              "n_trials", "cost_online_exact", "log10_bound", "gamma"}
+    assert needed <= set(rows[0])
+    results = torch.load(out / "results.pt")
+    assert results["cost_online"].shape == (3, 2)
+
+
+def test_metrics_equal_expected_cost_called_directly(linear_run, paper):
+    out, _ = linear_run
+    rows = read_csv(out / "metrics.csv")
+    beta = torch.tensor([10.0, 100.0, math.inf], dtype=torch.float64)[:, None]
+    error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=torch.float64), paper.error_scale)
+    exact = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, beta), paper.x0, error)
+    for row in rows:
+        i = [10.0, 100.0, math.inf].index(float(row["beta"]))
+        j = [0.0, 1.0].index(float(row["sigma2"]))
+        assert float(row["cost_online_exact"]) == pytest.approx(float(exact[i, j]), rel=1e-12)
+        assert abs(float(row["cost_online"]) - float(exact[i, j])) < 5 * float(row["cost_online_se"]) + 1e-9
+
+
+def test_tensorboard_scalars_and_hparams_read_back(linear_run):
+    out, _ = linear_run
+    rows = read_csv(out / "metrics.csv")
+    ea = EventAccumulator(str(out))
+    ea.Reload()
+    tags = ea.Tags()["scalars"]
+    assert "sweep/beta" in tags and "cost_online/sigma2=1" in tags
+    assert [e.value for e in ea.Scalars("sweep/beta")] == pytest.approx([10.0, 100.0])
+    online = [float(r["cost_online"]) for r in rows if r["sigma2"] == "1.0" and math.isfinite(float(r["beta"]))]
+    assert [e.value for e in ea.Scalars("cost_online/sigma2=1")] == pytest.approx(online, rel=1e-6)
+    point = out / "hparams" / "beta001_sigma201"                     # β = 100, σ² = 1
+    hp = EventAccumulator(str(point))
+    hp.Reload()
+    content = hp.PluginTagToContent("hparams")
+    start = [plugin_data_pb2.HParamsPluginData.FromString(c).session_start_info for c in content.values()
+             if plugin_data_pb2.HParamsPluginData.FromString(c).HasField("session_start_info")][0]
+    assert start.hparams["beta"].number_value == 100.0 and start.hparams["sigma2"].number_value == 1.0
+    assert start.hparams["controller"].string_value == "lqbr"
+    assert start.hparams["system.name"].string_value == "linear_quadrotor"
+    row = [r for r in rows if float(r["beta"]) == 100.0 and float(r["sigma2"]) == 1.0][0]
+    for metric in ("cost_online", "delta_j", "log10_bound"):
+        assert hp.Scalars(metric)[0].value == pytest.approx(float(row[metric]), rel=1e-6)
+    assert "figures/cost_vs_beta" in ea.Tags()["images"]
+
+
+def test_rerun_skips_finished_and_force_reruns(linear_run):
+    out, _ = linear_run
+    stamp = (out / "metrics.csv").stat().st_mtime_ns
+    again = run_cli(f"hydra.run.dir={out}", *TINY)
+    assert again.returncode == 0 and "skipping" in again.stdout
+    assert (out / "metrics.csv").stat().st_mtime_ns == stamp
+    forced = run_cli(f"hydra.run.dir={out}", *TINY, "force=true")
+    assert forced.returncode == 0 and "skipping" not in forced.stdout
+    assert (out / "metrics.csv").stat().st_mtime_ns != stamp
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
+    sweep = tmp_path / "sweep"
+    args = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4", f"hydra/launcher={launcher}",
+            f"hydra.sweep.dir={sweep}", "tensorboard=false", "figures=false", *TINY]
+    proc = run_cli(*args)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    jobs = sorted(p.parent for p in sweep.rglob("metrics.csv"))
+    assert len(jobs) == 4
+    rows = read_csv(sweep / "sweep_metrics.csv")
+    assert len(rows) == 2 * 1 + 2 * 3 and {r["controller"] for r in rows} == {"lqr", "lqbr"}
+    assert (sweep / "sweep_cost.png").exists()
+    if launcher == "joblib":
+        # An interrupted sweep: one job never finished. The rerun redoes only that one.
+        (jobs[0] / "metrics.csv").unlink()
+        again = run_cli(*args)
+        assert again.returncode == 0
+        assert again.stdout.count("skipping") == 3
+        assert (jobs[0] / "metrics.csv").exists()
+
+
+def test_sampling_controller_preset_runs(tmp_path):
+    out = tmp_path / "quad"
+    proc = run_cli("experiment=paper_quadrotor_quick", f"hydra.run.dir={out}", "sweep.trials=2",
+                   "controller.iterations=3", "progress=false")
+    assert proc.returncode == 0, proc.stderr
+    rows = read_csv(out / "metrics.csv")
+    assert {float(r["beta"]) for r in rows} == {0.0, 1e3, 1e6, math.inf} and "cost_online_exact" not in rows[0]
+
+
+@pytest.mark.parametrize("override, message", [
+    ("system.bogus=1", "bogus"),
+    ("system=mars_rover", "mars_rover"),
+    ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
+    ("system=quadrotor", "controller lqbr needs a linear system"),
+    ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
+])
+def test_bad_configs_exit_non_zero_with_a_message(tmp_path, override, message):
+    proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, override)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+    if "torchbr: error" in proc.stderr:
+        assert len([line for line in proc.stderr.splitlines() if line.startswith("torchbr: error")]) == 1
+    assert not (tmp_path / "bad" / "metrics.csv").exists()
+
+
+def test_atomic_write_replaces_without_leftovers(tmp_path):
+    target = tmp_path / "a.txt"
+    atomic_write_text(target, "one")
+    atomic_write_text(target, "two")
+    assert target.read_text() == "two" and [p.name for p in tmp_path.iterdir()] == ["a.txt"]

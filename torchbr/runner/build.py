@@ -1,0 +1,131 @@
+"""Build the problem, prior, error model, β grid and controller of a job from its config."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import as_beta
+from torchbr.costs import QuadraticCost
+from torchbr.estimation import GaussianError
+from torchbr.policies.lq import LQBR, LQR
+from torchbr.policies.prior import lqr_input_prior
+from torchbr.policies.sampling import SVMPC, GradientMPC, ImportanceSampling
+from torchbr.problem import Problem
+from torchbr.systems import PlanarQuadrotor, linearize
+
+SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")
+DYNAMICS = ("linearized", "nonlinear")
+CONTROLLERS = ("lqr", "lqbr", "importance_sampling", "svmpc", "mpc")
+LINEAR_ONLY = ("lqr", "lqbr")
+
+
+class ConfigError(ValueError):
+    """A config value that does not fit; the runner prints it on one line and exits non-zero."""
+
+
+@dataclass
+class Setup:
+    problem: Problem
+    prior: MultivariateNormal
+    x0: MultivariateNormal
+    error_scale: torch.Tensor
+    linear: bool
+
+
+def _vector(values, name: str, n: int, dtype, device) -> torch.Tensor:
+    if len(values) != n:
+        raise ConfigError(f"{name}: expected {n} values, got {len(values)}")
+    return torch.tensor(list(values), dtype=dtype, device=device)
+
+
+def setup(cfg, dtype: torch.dtype, device) -> Setup:
+    """The planar-quadrotor problem of ``cfg.system``; the prior is the LQR input marginals of the
+    linearisation (shifted by hover and kept per-step diagonal for the nonlinear plant)."""
+    s = cfg.system
+    if s.name not in SYSTEMS:
+        raise ConfigError(f"system.name: expected one of {', '.join(SYSTEMS)}, got {s.name!r}")
+    if s.dynamics not in DYNAMICS:
+        raise ConfigError(f"system.dynamics: expected one of {', '.join(DYNAMICS)}, got {s.dynamics!r}")
+    quad = PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia)
+    hover = quad.hover_input(dtype, device)
+    eye = lambda k: torch.eye(k, dtype=dtype, device=device)  # noqa: E731
+    linear_problem = Problem(linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover).to(device),
+                             QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6)), s.horizon)
+    mean = _vector(s.x0_mean, "system.x0_mean", 6, dtype, device)
+    std = _vector(s.x0_std, "system.x0_std", 6, dtype, device)
+    x0 = MultivariateNormal(mean, torch.diag(std ** 2))
+    prior = lqr_input_prior(linear_problem, x0)
+    scale = cfg.error.scale if cfg.error.scale is not None else s.error_scale
+    scale = _vector(scale, "error.scale", 6, dtype, device)
+    if s.dynamics == "linearized":
+        return Setup(linear_problem, prior, x0, scale, True)
+    problem = Problem(quad, QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6), u_ref=hover), s.horizon)
+    variances = prior.covariance_matrix.diagonal(dim1=-2, dim2=-1)
+    return Setup(problem, MultivariateNormal(prior.mean + hover, torch.diag_embed(variances)), x0, scale, False)
+
+
+def beta_grid(cfg, dtype) -> torch.Tensor:
+    """The job's β values: explicit values, the logspace, 0 and inf as asked, then its chunk."""
+    sw = cfg.sweep
+    values = list(sw.beta)
+    if sw.beta_logspace is not None:
+        values += (10.0 ** torch.linspace(sw.beta_logspace.start, sw.beta_logspace.stop,
+                                          sw.beta_logspace.num, dtype=torch.float64)).tolist()
+    if sw.include_zero and 0.0 not in values:
+        values = [0.0] + values
+    if sw.include_inf and math.inf not in values:
+        values.append(math.inf)
+    if cfg.controller.name in ("lqr", "mpc"):
+        values = [math.inf]
+    if not values:
+        raise ConfigError("sweep.beta: the β grid is empty; give sweep.beta, sweep.beta_logspace or include_inf")
+    try:
+        beta = as_beta(torch.tensor(values, dtype=dtype), "sweep.beta")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    if not (sw.chunks >= 1 and 0 <= sw.chunk < sw.chunks):
+        raise ConfigError(f"sweep.chunk: expected 0 <= chunk < chunks, got chunk={sw.chunk}, chunks={sw.chunks}")
+    return beta.tensor_split(sw.chunks)[sw.chunk] if sw.chunks > 1 else beta
+
+
+def sigma2_grid(cfg, dtype) -> torch.Tensor:
+    values = [cfg.error.sigma2] if cfg.error.sigma2 is not None else list(cfg.sweep.sigma2)
+    if not values:
+        raise ConfigError("sweep.sigma2: expected at least one σ²")
+    if any(v < 0 or v != v for v in values):
+        raise ConfigError(f"sweep.sigma2: expected non-negative variances, got {values}")
+    return torch.tensor(values, dtype=dtype)
+
+
+def error_model(cfg, setup_: Setup, sigma2: torch.Tensor) -> GaussianError:
+    if cfg.error.name != "gaussian":
+        raise ConfigError(f"error.name: expected gaussian, got {cfg.error.name!r}")
+    return GaussianError(sigma2.to(setup_.error_scale.device), setup_.error_scale)
+
+
+def controller(cfg, setup_: Setup, beta: torch.Tensor):
+    """The controller with β as a (B, 1) batch, so that it broadcasts against the σ² grid."""
+    c = cfg.controller
+    if c.name not in CONTROLLERS:
+        raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
+    if c.name in LINEAR_ONLY and not setup_.linear:
+        raise ConfigError(f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
+                          f"(use system.dynamics=linearized or a sampling controller)")
+    b = beta[:, None].to(setup_.x0.mean.device)
+    problem, prior = setup_.problem, setup_.prior
+    if c.name == "lqr":
+        return LQR(problem)
+    if c.name == "lqbr":
+        return LQBR(problem, prior, b)
+    if c.name == "importance_sampling":
+        return ImportanceSampling(problem, prior, b, c.num_samples, c.mode)
+    bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
+    if c.name == "svmpc":
+        return SVMPC(problem, prior, b, c.num_particles, c.iterations, c.lr, c.optimizer, bandwidth, c.clip,
+                     c.warm_start, compile=c.compile)
+    hover = problem.cost.u_ref.expand(problem.horizon, problem.input_dim)
+    return GradientMPC(problem, c.iterations, c.lr, c.optimizer, init=hover)

@@ -1,0 +1,107 @@
+"""Structured configs of the experiment runner, registered in Hydra's ConfigStore.
+
+The YAML files in ``conf/`` extend these schemas (``defaults: [base_<group>]``), so a wrong key
+or a wrong type fails with Hydra's message before any work is done.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+
+@dataclass
+class SystemConfig:
+    """A planar quadrotor problem: ``dynamics`` "linearized" (about hover) or "nonlinear"."""
+
+    name: str = MISSING
+    dynamics: str = "linearized"
+    dt: float = 0.3
+    mass: float = 0.03
+    gravity: float = 9.82
+    inertia: float = 1.43e-5
+    horizon: int = 12
+    q: float = 0.1
+    r: float = 0.01
+    qf: float = 10.0
+    x0_mean: list[float] = field(default_factory=lambda: [1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
+    x0_std: list[float] = field(default_factory=lambda: [0.1, 0.1, 1e-3, 1e-2, 1e-2, 1e-4])
+    error_scale: list[float] = field(default_factory=lambda: [0.25, 0.25, 0.1, 0.25, 0.25, 0.1])
+
+
+@dataclass
+class ControllerConfig:
+    """lqr | lqbr | importance_sampling | svmpc | mpc, with the sampler settings."""
+
+    name: str = MISSING
+    num_samples: int = 1024
+    mode: str = "sample"
+    num_particles: int = 16
+    iterations: int = 2000
+    lr: float = 0.1
+    clip: Optional[float] = 1.0
+    bandwidth: str = "median"
+    optimizer: str = "adam"
+    warm_start: bool = False
+    compile: bool = False
+
+
+@dataclass
+class ErrorConfig:
+    """Gaussian estimation error x̂ = x + N(0, σ² diag(scale)); ``sigma2`` set here fixes one σ²."""
+
+    name: str = "gaussian"
+    sigma2: Optional[float] = None
+    scale: Optional[list[float]] = None
+
+
+@dataclass
+class LogSpace:
+    start: float = 1.0
+    stop: float = 2.7
+    num: int = 50
+
+
+@dataclass
+class SweepConfig:
+    """The β grid (``beta`` values plus an optional ``beta_logspace``; 0 and inf allowed), the σ²
+    list, trials and seed. ``chunks``/``chunk`` split the β grid across jobs of a multirun."""
+
+    beta: list[float] = field(default_factory=list)
+    beta_logspace: Optional[LogSpace] = None
+    include_zero: bool = False
+    include_inf: bool = True
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 1.0, 4.0, 9.0])
+    trials: int = 1000
+    seed: int = 0
+    chunks: int = 1
+    chunk: int = 0
+
+
+@dataclass
+class Config:
+    system: SystemConfig = MISSING
+    controller: ControllerConfig = MISSING
+    error: ErrorConfig = MISSING
+    sweep: SweepConfig = MISSING
+    name: str = "paper_linear"
+    device: str = "cpu"
+    dtype: str = "float64"
+    bounds: bool = True
+    bound_trials: int = 1024
+    tensorboard: bool = True
+    figures: bool = True
+    progress: bool = True
+    force: bool = False
+
+
+def register() -> None:
+    """Store the schemas: ``base_config`` and ``base_<group>`` in each group."""
+    cs = ConfigStore.instance()
+    cs.store(name="base_config", node=Config)
+    for group, node in (("system", SystemConfig), ("controller", ControllerConfig), ("error", ErrorConfig),
+                        ("sweep", SweepConfig)):
+        cs.store(group=group, name=f"base_{group}", node=node)
