@@ -2,5 +2,6 @@
 
 from torchbr.systems.linear import LinearSystem, linearize
 from torchbr.systems.quadrotor import PlanarQuadrotor
+from torchbr.systems.workspace import BoxWorkspace, PathLengthCost, segment_box_entry
 
-__all__ = ["LinearSystem", "linearize", "PlanarQuadrotor"]
+__all__ = ["LinearSystem", "linearize", "PlanarQuadrotor", "BoxWorkspace", "PathLengthCost", "segment_box_entry"]

@@ -1,0 +1,206 @@
+"""The paper's double slit (Fig. 1), offline: prior roll-outs, then weights exp(−β·path length).
+
+``python scripts/double_slit.py [--quick] [--successes N] [--out DIR]``. Prior roll-outs of the
+single integrator (u_t ~ N(0, 0.0008 I), 100 steps from (0.15, 0.4)) are drawn in batches until
+N reach the goal; every other roll-out crashes or never arrives and has infinite cost, so its
+weight is zero for every β. For each β the successes are weighted by exp(−β·cost), self-normalised:
+P(wide slit), the weighted mean path length and the effective sample size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.inference import effective_sample_size, log_weights
+from torchbr.problem import Problem
+from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, NARROW_SLIT,
+                                       WIDE_SLIT, BoxWorkspace, PathLengthCost)
+
+WALL_X = 0.5
+
+
+@dataclass
+class DoubleSlit:
+    problem: Problem
+    prior: MultivariateNormal
+    start: torch.Tensor
+
+
+def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var: float = 0.0008) -> DoubleSlit:
+    """The paper's geometry, goal, start, prior N(0, 0.0008 I) per step and horizon 100."""
+    workspace = BoxWorkspace(torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=dtype, device=device),
+                             torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device))
+    problem = Problem(workspace, PathLengthCost(workspace), horizon)
+    prior = MultivariateNormal(torch.zeros(horizon, 2, dtype=dtype, device=device),
+                               prior_var * torch.eye(2, dtype=dtype, device=device).expand(horizon, 2, 2))
+    start = torch.tensor(DOUBLE_SLIT_START + (0.0,), dtype=dtype, device=device)
+    return DoubleSlit(problem, prior, start)
+
+
+@dataclass
+class Rollouts:
+    """Successful prior roll-outs: ``paths`` (S, T+1, 2), ``cost`` (S,) path lengths, ``crossing_y``
+    (S,) the height at which each first crossed x = 0.5; ``n_rollouts`` drawn in ``seconds``."""
+
+    paths: torch.Tensor
+    cost: torch.Tensor
+    crossing_y: torch.Tensor
+    n_rollouts: int
+    seconds: float
+
+    @property
+    def wide(self) -> torch.Tensor:
+        return (self.crossing_y >= WIDE_SLIT[0]) & (self.crossing_y <= WIDE_SLIT[1])
+
+    @property
+    def narrow(self) -> torch.Tensor:
+        return (self.crossing_y >= NARROW_SLIT[0]) & (self.crossing_y <= NARROW_SLIT[1])
+
+
+def crossing_height(paths: torch.Tensor, x: float = WALL_X) -> torch.Tensor:
+    """y where each path (..., T+1, 2) first crosses the vertical line at x (linear interpolation)."""
+    px, py = paths[..., 0], paths[..., 1]
+    crosses = (px[..., :-1] < x) & (px[..., 1:] >= x)
+    first = torch.where(crosses.any(-1), crosses.float().argmax(-1), torch.full(px.shape[:-1], -1, device=px.device))
+    i = first.clamp_min(0)[..., None]
+    x0, x1 = px.gather(-1, i)[..., 0], px.gather(-1, i + 1)[..., 0]
+    y0, y1 = py.gather(-1, i)[..., 0], py.gather(-1, i + 1)[..., 0]
+    y = y0 + (x - x0) / (x1 - x0).clamp_min(1e-12) * (y1 - y0)
+    return torch.where(first >= 0, y, torch.full_like(y, math.nan))
+
+
+def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generator | None = None,
+                   chunk: int = 1 << 17, max_rollouts: int = 10**9, compile: bool = True) -> Rollouts:
+    """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
+
+    ``compile=True`` runs the workspace step through ``torch.compile`` (about 5× faster here once
+    compiled, which takes ~10 s; ``seconds`` includes it); the eager step gives the same paths.
+    """
+    problem, T = setup.problem, setup.problem.horizon
+    step = torch.compile(problem.dynamics.step, dynamic=False) if compile else problem.dynamics.step
+    scale = setup.prior.stddev
+    kept_paths, kept_cost, n, start_time = [], [], 0, time.perf_counter()
+    found = 0
+    while found < num_success and n < max_rollouts:
+        U = torch.randn((chunk, T, 2), dtype=scale.dtype, device=scale.device, generator=generator) * scale
+        x = setup.start.expand(chunk, 3)
+        cost = torch.zeros(chunk, dtype=scale.dtype, device=scale.device)
+        states = [x]
+        for t in range(T):
+            x, length = step(x, U[:, t])
+            cost = cost + length
+            states.append(x)
+        ok = x[:, 2] == GOAL
+        if bool(ok.any()):
+            kept_paths.append(torch.stack(states, 1)[ok][..., :2])
+            kept_cost.append(cost[ok])
+            found += int(ok.sum())
+        n += chunk
+    paths = torch.cat(kept_paths)[:num_success] if kept_paths else torch.zeros(0, T + 1, 2)
+    cost = torch.cat(kept_cost)[:num_success] if kept_cost else torch.zeros(0)
+    return Rollouts(paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)
+
+
+@dataclass
+class RouteTable:
+    """Per β (B,): ``p_wide`` and its Monte-Carlo s.e., ``cost_mean``, ``ess``."""
+
+    beta: torch.Tensor
+    p_wide: torch.Tensor
+    p_wide_se: torch.Tensor
+    cost_mean: torch.Tensor
+    ess: torch.Tensor
+
+
+def route_statistics(rollouts: Rollouts, beta: torch.Tensor) -> RouteTable:
+    """Self-normalised weights exp(−β·cost) over the successes, for every β at once."""
+    beta = beta.to(rollouts.cost)
+    lw = log_weights(rollouts.cost.expand(beta.shape + rollouts.cost.shape), beta, dim=-1)
+    w = lw.exp()
+    wide = rollouts.wide.to(w)
+    p = (w * wide).sum(-1)
+    ess = effective_sample_size(lw)
+    return RouteTable(beta, p, (p * (1 - p) / ess).sqrt(), (w * rollouts.cost).sum(-1), ess)
+
+
+def plot_figure1(rollouts: Rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
+    """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
+    pts = rollouts.paths.reshape(-1, 2).cpu()
+    # Count each path's points only until it is absorbed at the goal (it stays put afterwards).
+    moved = torch.cat((torch.ones_like(rollouts.paths[:, :1, 0], dtype=torch.bool),
+                       (rollouts.paths[:, 1:] != rollouts.paths[:, :-1]).any(-1)), 1)
+    for ax, b in zip(axes, betas):
+        lw = log_weights(rollouts.cost, torch.tensor(b, dtype=rollouts.cost.dtype))
+        w = lw.exp()
+        per_point = (w[:, None] * moved.to(w)).reshape(-1).cpu()
+        ax.hist2d(pts[:, 0].numpy(), pts[:, 1].numpy(), bins=60, range=[[0, 1], [0, 1]], weights=per_point.numpy(),
+                  cmap="Blues")
+        idx = torch.multinomial(w, paths, replacement=True, generator=generator)
+        for k in idx.tolist():
+            ax.plot(rollouts.paths[k, :, 0].cpu(), rollouts.paths[k, :, 1].cpu(), lw=0.6, color="k", alpha=0.5)
+        for box in DOUBLE_SLIT_OBSTACLES:
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
+        g = DOUBLE_SLIT_GOAL
+        ax.add_patch(Rectangle(g[:2], g[2] - g[0], g[3] - g[1], color="tab:green", alpha=0.4))
+        ax.plot(*DOUBLE_SLIT_START, "o", color="tab:red")
+        p_wide = float((w * rollouts.wide.to(w)).sum())
+        ax.set_title(f"β = {b:g}: P(wide slit) = {p_wide:.2f}", fontsize=10)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+    fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--successes", type=int, default=2000)
+    parser.add_argument("--quick", action="store_true", help="100 successes (about a minute)")
+    parser.add_argument("--betas", type=float, nargs="+", default=[0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))
+    parser.add_argument("--eager", action="store_true", help="do not torch.compile the workspace step")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    setup = double_slit()
+    gen = torch.Generator().manual_seed(args.seed)
+    roll = prior_rollouts(setup, 100 if args.quick else args.successes, gen, compile=not args.eager)
+    table = route_statistics(roll, torch.tensor(args.betas))
+    print(f"{len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
+          f"({len(roll.cost) / roll.n_rollouts:.2e}) in {roll.seconds:.1f} s: {roll.n_rollouts / roll.seconds:,.0f} roll-outs/s")
+    print(f"{'beta':>6} {'P(wide)':>8} {'± se':>6} {'mean length':>12} {'ESS':>8}")
+    rows = []
+    for i, b in enumerate(args.betas):
+        print(f"{b:6g} {table.p_wide[i]:8.3f} {table.p_wide_se[i]:6.3f} {table.cost_mean[i]:12.4f} {table.ess[i]:8.1f}")
+        rows.append({"beta": b, "p_wide_slit": float(table.p_wide[i]), "p_wide_slit_se": float(table.p_wide_se[i]),
+                     "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(roll.cost),
+                     "n_rollouts": roll.n_rollouts})
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "metrics.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    fig = plot_figure1(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
+    print(f"wrote {args.out / 'metrics.csv'} and {fig}")
+
+
+if __name__ == "__main__":
+    main()
