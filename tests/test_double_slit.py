@@ -82,3 +82,24 @@ def test_compiled_and_eager_rollouts_agree_and_wide_slit_is_preferred_at_low_bet
     gap = table.p_wide[0] - table.p_wide[1]
     assert float(gap) > 3 * float((table.p_wide_se ** 2).sum().sqrt()), (table.p_wide, table.p_wide_se)
     assert float(table.cost_mean[1]) < float(table.cost_mean[0])
+
+
+def test_sequence_cost_equals_stage_and_terminal_sums():
+    setup = ds.double_slit(torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    U = 0.05 * torch.randn(64, 100, 2, generator=gen, dtype=F64) + torch.tensor([0.008, -0.003], dtype=F64)
+    problem = setup.problem
+    states = problem.rollout(setup.start, U)
+    by_steps = problem.cost.stage(states[..., :-1, :], U).sum(-1) + problem.cost.terminal(states[..., -1, :])
+    torch.testing.assert_close(problem.cost_to_go(setup.start, U), by_steps)
+    assert bool(torch.isfinite(by_steps).any()) and bool(torch.isinf(by_steps).any())
+
+
+def test_closed_loop_with_zero_and_nonzero_noise():
+    setup = ds.double_slit()
+    table = ds.closed_loop(setup, torch.tensor([0.0, 8.0]), torch.tensor([0.0, 1e-3]), trials=3, num_samples=64)
+    for name in ("success", "crash", "timeout", "wide", "narrow"):
+        value = getattr(table, name)
+        assert value.shape == (2, 2) and bool(((value >= 0) & (value <= 1)).all())
+    torch.testing.assert_close(table.success + table.crash + table.timeout, torch.ones(2, 2))
+    assert bool((table.wide + table.narrow <= table.success + table.crash + 1e-6).all())

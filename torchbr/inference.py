@@ -10,9 +10,12 @@ import math
 import torch
 
 
-def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1) -> torch.Tensor:
+def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1,
+                log_ratio: torch.Tensor | None = None) -> torch.Tensor:
     """Self-normalised log-weights log w_i = −βC_i − logsumexp_j(−βC_j) along ``dim``.
 
+    ``log_ratio`` (broadcasting to costs) adds log p(x_i) − log q(x_i) for samples drawn from a
+    proposal q instead of the prior p (ignored at β = ∞, whose target is the minimiser).
     ``beta`` broadcasts against the dims of ``costs`` left of ``dim`` (right-aligned). Infinite costs (collisions) get
     weight 0 for every β, β = 0 included (the limit β → 0⁺); β = ∞ puts equal weight on the
     minimisers. If every cost along ``dim`` is infinite, the weights fall back to uniform (the
@@ -27,6 +30,8 @@ def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1) -> torch
     shifted = safe - torch.where(torch.isfinite(best), best, torch.zeros_like(best))
     finite_beta = torch.where(torch.isinf(beta), torch.zeros_like(beta), beta)
     tilted = torch.where(torch.isinf(beta), torch.where(shifted <= 0, 0.0, -math.inf), -finite_beta * shifted)
+    if log_ratio is not None:
+        tilted = tilted + torch.where(torch.isinf(beta), torch.zeros_like(tilted), log_ratio.to(tilted))
     logits = torch.where(finite, tilted, torch.full_like(tilted, -math.inf))
     none = ~finite.any(dim, keepdim=True)
     logits = torch.where(none, torch.zeros_like(logits), logits)

@@ -62,8 +62,11 @@ class Problem(nn.Module):
     def cost_to_go(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).
 
-        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost.
+        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost. A
+        cost with a ``sequence_cost(x, U)`` method evaluates whole sequences itself.
         """
+        if callable(getattr(self.cost, "sequence_cost", None)):
+            return self.cost.sequence_cost(x0, inputs)
         states = self.rollout(x0, inputs)
         return self.cost.stage(states[..., :-1, :], inputs).sum(-1) + self.cost.terminal(states[..., -1, :])
 

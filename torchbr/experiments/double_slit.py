@@ -34,11 +34,15 @@ class DoubleSlit:
     start: torch.Tensor
 
 
-def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var: float = 0.0008) -> DoubleSlit:
-    """The paper's geometry, goal, start, prior N(0, 0.0008 I) per step and horizon 100."""
+def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var: float = 0.0008,
+                compile: bool = False) -> DoubleSlit:
+    """The paper's geometry, goal, start, prior N(0, 0.0008 I) per step and horizon 100.
+
+    ``compile=True`` compiles the workspace step used to evaluate sequences (for the samplers).
+    """
     workspace = BoxWorkspace(torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=dtype, device=device),
                              torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device))
-    problem = Problem(workspace, PathLengthCost(workspace), horizon)
+    problem = Problem(workspace, PathLengthCost(workspace, compile=compile), horizon)
     prior = MultivariateNormal(torch.zeros(horizon, 2, dtype=dtype, device=device),
                                prior_var * torch.eye(2, dtype=dtype, device=device).expand(horizon, 2, 2))
     start = torch.tensor(DOUBLE_SLIT_START + (0.0,), dtype=dtype, device=device)
@@ -131,6 +135,71 @@ def route_statistics(rollouts: Rollouts, beta: torch.Tensor) -> RouteTable:
     return RouteTable(beta, p, (p * (1 - p) / ess).sqrt(), (w * rollouts.cost).sum(-1), ess)
 
 
+def goal_drift_proposal(setup: DoubleSlit, scale: float = 2.0) -> MultivariateNormal:
+    """A proposal for importance sampling in closed loop: per-step drift from the start to the
+    goal's centre over the horizon, ``scale`` × the prior's covariance. Weights correct it back
+    to the prior, so it changes the variance of the estimate, not its target."""
+    T = setup.problem.horizon
+    g = torch.tensor(DOUBLE_SLIT_GOAL, dtype=setup.start.dtype, device=setup.start.device)
+    drift = ((g[:2] + g[2:]) / 2 - setup.start[:2]) / T
+    return MultivariateNormal(drift.expand(T, 2), scale * setup.prior.covariance_matrix)
+
+
+@dataclass
+class ClosedLoopTable:
+    """Per (β, σ²): success, collision (crash) and timeout rates, mean path length of the
+    successes, and the fractions of trials through the wide and the narrow slit."""
+
+    beta: torch.Tensor
+    sigma2: torch.Tensor
+    success: torch.Tensor
+    crash: torch.Tensor
+    timeout: torch.Tensor
+    length: torch.Tensor
+    wide: torch.Tensor
+    narrow: torch.Tensor
+    trials: int
+    seconds: float
+
+
+def closed_loop(setup: DoubleSlit, beta: torch.Tensor, sigma2: torch.Tensor, trials: int, num_samples: int,
+                seed: int = 0, proposal: MultivariateNormal | None = None) -> ClosedLoopTable:
+    """Receding-horizon importance sampling (mode "sample") with position-estimation error
+    x̂ = x + N(0, σ² I) on (p_x, p_y); the whole (β, σ², trial) grid in one simulation."""
+    from torchbr.estimation import GaussianError
+    from torchbr.policies.sampling import ImportanceSampling
+    from torchbr.simulate import simulate
+
+    dtype = setup.start.dtype
+    beta, sigma2 = beta.to(dtype), sigma2.to(dtype)
+    error = GaussianError(sigma2, torch.tensor([1.0, 1.0, 0.0], dtype=dtype))
+    policy = ImportanceSampling(setup.problem, setup.prior, beta[:, None], num_samples,
+                                proposal=goal_drift_proposal(setup) if proposal is None else proposal)
+    start = time.perf_counter()
+    sim = simulate(setup.problem, policy, setup.start.expand(trials, 3).clone(), error,
+                   torch.Generator().manual_seed(seed))
+    seconds = time.perf_counter() - start
+    status = sim.states[..., -1, 2]
+    y = crossing_height(sim.states[..., :2])
+    ok = status == GOAL
+    length = torch.where(ok, sim.total_cost, torch.full_like(sim.total_cost, math.nan)).nanmean(-1)
+    rate = lambda m: m.to(dtype).mean(-1)  # noqa: E731
+    return ClosedLoopTable(beta, sigma2, rate(ok), rate(status == 2), rate(status == 0), length,
+                           rate((y >= WIDE_SLIT[0]) & (y <= WIDE_SLIT[1])),
+                           rate((y >= NARROW_SLIT[0]) & (y <= NARROW_SLIT[1])), trials, seconds)
+
+
+def format_closed_loop(table: ClosedLoopTable) -> str:
+    lines = [f"{'beta':>6} {'sigma2':>8} {'success':>8} {'crash':>7} {'timeout':>8} {'length':>7} {'wide':>6} {'narrow':>7}"]
+    for i, b in enumerate(table.beta.tolist()):
+        for j, s in enumerate(table.sigma2.tolist()):
+            lines.append(f"{b:6g} {s:8.2g} {table.success[i, j]:8.2f} {table.crash[i, j]:7.2f} "
+                         f"{table.timeout[i, j]:8.2f} {table.length[i, j]:7.3f} {table.wide[i, j]:6.2f} "
+                         f"{table.narrow[i, j]:7.2f}")
+    lines.append(f"{table.trials} trials per cell, {table.seconds:.1f} s")
+    return "\n".join(lines)
+
+
 def plot_figure1(rollouts: Rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
     """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
     import matplotlib
@@ -178,6 +247,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the workspace step")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="also run receding-horizon importance sampling under position-estimation error")
+    parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-4, 1e-3])
+    parser.add_argument("--trials", type=int, default=50, help="closed-loop trials per (beta, sigma2)")
+    parser.add_argument("--samples", type=int, default=1024, help="closed-loop importance samples per step")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     setup = double_slit()
@@ -200,6 +274,18 @@ def main(argv: list[str] | None = None) -> None:
         w.writerows(rows)
     fig = plot_figure1(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
+    if args.closed_loop:
+        loop = closed_loop(double_slit(compile=not args.eager), torch.tensor(args.betas), torch.tensor(args.sigma2),
+                           4 if args.quick else args.trials, 128 if args.quick else args.samples, args.seed)
+        print(format_closed_loop(loop))
+        with open(args.out / "closed_loop.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["beta", "sigma2", "success", "crash", "timeout", "length", "wide", "narrow", "n_trials"])
+            for i, b in enumerate(loop.beta.tolist()):
+                for j, s in enumerate(loop.sigma2.tolist()):
+                    w.writerow([b, s] + [float(getattr(loop, k)[i, j]) for k in
+                                         ("success", "crash", "timeout", "length", "wide", "narrow")] + [loop.trials])
+        print(f"wrote {args.out / 'closed_loop.csv'}")
 
 
 if __name__ == "__main__":

@@ -90,22 +90,29 @@ class ImportanceSampling(SequenceSampler):
     empirical measure, what the theorem covers); ``mode="mean"`` returns the weighted mean of the
     first inputs (MPPI with λ = 1/β). β = 0 returns a prior sample, β = ∞ the best sample.
     Infinite costs get zero weight; when all K are infinite the weights fall back to uniform (a
-    prior sample). ``last_ess`` holds the effective sample size of the last call.
+    proposal sample). ``proposal`` (a ``MultivariateNormal`` of the prior's shape) draws the
+    sequences from q instead of p, with weights corrected by log p(U) − log q(U): the same target,
+    for problems where prior draws rarely have finite cost. ``last_ess`` holds the effective
+    sample size of the last call.
     """
 
-    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_samples: int, mode: str = "sample"):
+    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_samples: int, mode: str = "sample",
+                 proposal: MultivariateNormal | None = None):
         super().__init__(problem, prior, beta)
         self.num_samples = _check_positive_int(num_samples, "num_samples")
         if mode not in ("sample", "mean"):
             raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
         self.mode = mode
+        self.proposal = None if proposal is None else SequencePrior(proposal, problem.horizon, problem.input_dim)
         self.last_ess = None
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        U = self.prior.sample(lead + (self.num_samples,), t, generator, x_hat)       # (*lead, K, r, m)
+        source = self.prior if self.proposal is None else self.proposal
+        U = source.sample(lead + (self.num_samples,), t, generator, x_hat)           # (*lead, K, r, m)
         costs = self.problem.cost_to_go(x_hat[..., None, :], U).expand(full + (self.num_samples,))
-        log_w = log_weights(costs, beta, dim=-1)
+        ratio = None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
+        log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         self.last_ess = effective_sample_size(log_w).detach()
         first = U[..., 0, :].expand(full + U.shape[-3:-2] + U.shape[-1:])            # (*full, K, m)
         if self.mode == "mean":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 from torch.distributions import MultivariateNormal
@@ -36,3 +38,13 @@ class SequencePrior(nn.Module):
         """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., T−t, m) (S⁻¹ from the Cholesky factor)."""
         dev = U - self.mean[t:].to(U)
         return -torch.einsum("...si,sij->...sj", dev, self.precision[t:].to(U))
+
+    def log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
+        """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...)."""
+        dev = U - self.mean[t:].to(U)
+        white = torch.linalg.solve_triangular(self.scale_tril[t:].to(U).expand(dev.shape + dev.shape[-1:]),
+                                              dev[..., None], upper=False)[..., 0]
+        logdet = self.scale_tril[t:].to(U).diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
+        m = U.shape[-1]
+        return -0.5 * white.square().sum((-1, -2)) - logdet - 0.5 * m * U.shape[-2] * math.log(2 * math.pi)
+

@@ -99,12 +99,26 @@ class PathLengthCost(nn.Module):
 
     stage(x, u): the length travelled this step, +inf on the step that crashes, 0 once absorbed;
     terminal(x): 0 at the goal, +inf otherwise. The samplers give +inf zero weight.
+    ``sequence_cost`` evaluates whole input sequences with one workspace step per time step
+    (``Problem.cost_to_go`` uses it); ``compile=True`` runs that step through ``torch.compile``.
     """
 
-    def __init__(self, workspace: BoxWorkspace):
+    def __init__(self, workspace: BoxWorkspace, compile: bool = False):
         super().__init__()
         self.workspace = workspace
         self.state_dim, self.input_dim = 3, 2
+        self._step = torch.compile(workspace.step, dynamic=False) if compile else workspace.step
+
+    def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        """Σ_s c(x_s, u_s) + c_T(x_S) for inputs (..., S, 2) from x0 (..., 3), shape (...)."""
+        shape = torch.broadcast_shapes(x0.shape[:-1], inputs.shape[:-2])
+        x = x0.expand(shape + (3,)).contiguous()
+        steps = inputs.expand(shape + inputs.shape[-2:]).movedim(-2, 0).contiguous()   # same strides every step
+        total = torch.zeros(shape, dtype=inputs.dtype, device=inputs.device)
+        for u in steps:
+            x, length = self._step(x, u)
+            total = total + length
+        return torch.where(x[..., 2] == GOAL, total, torch.full_like(total, math.inf))
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         nxt, length = self.workspace.step(x, u)
