@@ -175,3 +175,26 @@ def test_slurm_launcher_config_composes():
                       return_hydra_config=True)
     assert cfg.hydra.launcher._target_.endswith("SlurmLauncher")
     assert cfg.hydra.launcher.partition == "gpu" and cfg.hydra.launcher.cpus_per_task == 1
+
+
+def test_double_slit_and_planar_arm_presets(tmp_path):
+    out = tmp_path / "slit"
+    proc = run_cli("experiment=double_slit_closed_loop", f"hydra.run.dir={out}", "double_slit.successes=3",
+                   "double_slit.betas=[0.0,8.0]", "double_slit.sigma2=[0.0,0.001]", "double_slit.trials=2",
+                   "double_slit.samples=32", "double_slit.compile=false")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = read_csv(out / "metrics.csv")
+    assert list(rows[0])[:7] == ["beta", "p_wide_slit", "p_wide_slit_se", "cost_mean", "ess", "n_success", "n_rollouts"]
+    assert [float(r["beta"]) for r in rows] == [0.0, 8.0] and rows[0]["n_success"] == "3"
+    assert len(read_csv(out / "closed_loop.csv")) == 4
+    ea = EventAccumulator(str(out))
+    ea.Reload()
+    assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(
+        [float(r["p_wide_slit"]) for r in rows], rel=1e-6)
+    arm = tmp_path / "arm"
+    proc = run_cli("experiment=planar_arm", f"hydra.run.dir={arm}", "arm.trials=2", "arm.iterations=2",
+                   "arm.particles=2", "arm.betas=[1.0,inf]", "arm.sigma2=[0.0]")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert {r["controller"] for r in read_csv(arm / "metrics.csv")} == {"svmpc"}
+    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "arm.betas=[-1.0]")
+    assert bad.returncode != 0 and "arm.betas" in bad.stderr

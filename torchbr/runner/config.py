@@ -82,7 +82,38 @@ class SweepConfig:
 
 
 @dataclass
+class DoubleSlitConfig:
+    """The double slit (task=double_slit): offline successes and β list, optional closed loop."""
+
+    successes: int = 2000
+    betas: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 4.0, 8.0, 16.0])
+    closed_loop: bool = False
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
+    trials: int = 50
+    samples: int = 1024
+    compile: bool = True
+    seed: int = 0
+
+
+@dataclass
+class ArmConfig:
+    """The planar arm (task=planar_arm): controller, β and σ² lists and sampler sizes."""
+
+    controller: str = "svmpc"
+    betas: list[float] = field(default_factory=lambda: [100.0, 1000.0, 10000.0, float("inf")])
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.01])
+    trials: int = 20
+    particles: int = 8
+    iterations: int = 50
+    samples: int = 512
+    seed: int = 0
+
+
+@dataclass
 class Config:
+    task: str = "control"
+    double_slit: DoubleSlitConfig = field(default_factory=DoubleSlitConfig)
+    arm: ArmConfig = field(default_factory=ArmConfig)
     system: SystemConfig = MISSING
     controller: ControllerConfig = MISSING
     error: ErrorConfig = MISSING

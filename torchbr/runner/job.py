@@ -59,6 +59,11 @@ def run_job(cfg, out_dir: Path) -> dict:
         print(f"torchbr: {out_dir} already has {METRICS}; skipping (force=true reruns)")
         return {"skipped": True, "rows": read_csv(out_dir / METRICS), "out_dir": str(out_dir)}
     torch.set_num_threads(1)
+    if cfg.task != "control":
+        from torchbr.runner.tasks import TASKS
+        if cfg.task not in TASKS:
+            raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
+        return {"skipped": False, "rows": TASKS[cfg.task](cfg, out_dir), "out_dir": str(out_dir)}
     if cfg.dtype not in ("float32", "float64"):
         raise build.ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
