@@ -1,7 +1,11 @@
 import pytest
 import torch
+from hypothesis import settings
 
 torch.set_num_threads(1)
+# Property tests draw the same examples on every run (CI included): failures reproduce.
+settings.register_profile("torchbr", derandomize=True, deadline=None, print_blob=True)
+settings.load_profile("torchbr")
 
 
 @pytest.fixture(scope="session")

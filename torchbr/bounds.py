@@ -37,12 +37,14 @@ LN10 = math.log(10.0)
 def rho(x: torch.Tensor, x_hat: torch.Tensor) -> torch.Tensor:
     """ρ(x, x̂) = ½‖xxᵀ − x̂x̂ᵀ‖_F + ‖x − x̂‖₂ over leading dims; x, x̂ (..., n) → (...).
 
-    ‖xxᵀ − x̂x̂ᵀ‖_F² = ‖x‖⁴ + ‖x̂‖⁴ − 2(xᵀx̂)², computed without forming the n × n matrices.
+    With d = x − x̂ and s = x + x̂, xxᵀ − x̂x̂ᵀ = ½(dsᵀ + sdᵀ), so ‖xxᵀ − x̂x̂ᵀ‖_F² =
+    ½(‖d‖²‖s‖² + (dᵀs)²): no n × n matrices and no cancellation when x̂ is close to x.
     """
     check_shape(x, "x", (None,), batch=True)
     check_shape(x_hat, "x_hat", (x.shape[-1],), batch=True)
-    a, b, c = (x * x).sum(-1), (x_hat * x_hat).sum(-1), (x * x_hat).sum(-1)
-    outer = (a * a + b * b - 2 * c * c).clamp_min(0).sqrt()
+    d, s = x - x_hat, x + x_hat
+    dd, ss, ds = (d * d).sum(-1), (s * s).sum(-1), (d * s).sum(-1)
+    outer = (0.5 * (dd * ss + ds * ds)).sqrt()
     return 0.5 * outer + (x - x_hat).norm(dim=-1)
 
 
