@@ -69,6 +69,7 @@ def test_quick_study_runs_with_both_controllers(tmp_path):
         for name in ("success", "collision", "narrow", "wide"):
             assert getattr(table, name).shape == (2, 2)
         assert bool((table.narrow + table.wide <= 1).all())
-    assert pa.plot(table, setup.problem.dynamics, tmp_path / "arm.png").exists()
+    from torchbr.plots import arm_figure
+    assert arm_figure(table, setup.problem.dynamics, tmp_path / "arm.png").exists()
     with pytest.raises(ValueError, match="controller"):
         pa.study(setup, torch.tensor([1.0]), torch.tensor([0.0]), trials=1, controller="lqr")

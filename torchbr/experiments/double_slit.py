@@ -20,6 +20,7 @@ import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.inference import effective_sample_size, log_weights
+from torchbr.plots import double_slit_figure
 from torchbr.problem import Problem
 from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, NARROW_SLIT,
                                        WIDE_SLIT, BoxWorkspace, PathLengthCost)
@@ -200,45 +201,6 @@ def format_closed_loop(table: ClosedLoopTable) -> str:
     return "\n".join(lines)
 
 
-def plot_figure1(rollouts: Rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
-    """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
-    pts = rollouts.paths.reshape(-1, 2).cpu()
-    # Count each path's points only until it is absorbed at the goal (it stays put afterwards).
-    moved = torch.cat((torch.ones_like(rollouts.paths[:, :1, 0], dtype=torch.bool),
-                       (rollouts.paths[:, 1:] != rollouts.paths[:, :-1]).any(-1)), 1)
-    for ax, b in zip(axes, betas):
-        lw = log_weights(rollouts.cost, torch.tensor(b, dtype=rollouts.cost.dtype))
-        w = lw.exp()
-        per_point = (w[:, None] * moved.to(w)).reshape(-1).cpu()
-        ax.hist2d(pts[:, 0].numpy(), pts[:, 1].numpy(), bins=60, range=[[0, 1], [0, 1]], weights=per_point.numpy(),
-                  cmap="Blues")
-        idx = torch.multinomial(w, paths, replacement=True, generator=generator)
-        for k in idx.tolist():
-            ax.plot(rollouts.paths[k, :, 0].cpu(), rollouts.paths[k, :, 1].cpu(), lw=0.6, color="k", alpha=0.5)
-        for box in DOUBLE_SLIT_OBSTACLES:
-            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
-        g = DOUBLE_SLIT_GOAL
-        ax.add_patch(Rectangle(g[:2], g[2] - g[0], g[3] - g[1], color="tab:green", alpha=0.4))
-        ax.plot(*DOUBLE_SLIT_START, "o", color="tab:red")
-        p_wide = float((w * rollouts.wide.to(w)).sum())
-        ax.set_title(f"β = {b:g}: P(wide slit) = {p_wide:.2f}", fontsize=10)
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.set_aspect("equal")
-    fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--successes", type=int, default=2000)
@@ -272,7 +234,7 @@ def main(argv: list[str] | None = None) -> None:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    fig = plot_figure1(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
+    fig = double_slit_figure(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
     if args.closed_loop:
         loop = closed_loop(double_slit(compile=not args.eager), torch.tensor(args.betas), torch.tensor(args.sigma2),

@@ -18,7 +18,7 @@ from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
-from torchbr.experiments.plots import plot_cost_vs_beta
+from torchbr.plots import cost_against_beta
 from torchbr.policies.lq import LQBR
 from torchbr.simulate import simulate
 
@@ -133,7 +133,7 @@ def plot(table: LinearTable, path: Path, setup: LinearSetup | None = None) -> Pa
     error = GaussianError(table.sigma2, setup.error_scale)
     cost = expected_cost(setup.problem, LQBR(setup.problem, setup.prior, wide[:, None]), setup.x0, error)
     finite = table.beta[:-1]
-    return plot_cost_vs_beta(wide, table.sigma2, cost, table.exact[-1], table.beta_star, path,
+    return cost_against_beta(wide, table.sigma2, cost, table.exact[-1], table.beta_star, path,
                              (float(finite.min()), float(finite.max())),
                              "Paper's linearised quadrotor: exact online cost of LQBR")
 

@@ -23,13 +23,11 @@ from torchbr.estimation import GaussianError
 from torchbr.policies.sampling import SVMPC, ImportanceSampling
 from torchbr.problem import Problem
 from torchbr.simulate import simulate
-from torchbr.systems.arm import ArmReachCost, PlanarArm
+from torchbr.plots import arm_figure
+from torchbr.systems.arm import (ARM_GOAL, ARM_NARROW, ARM_START, ARM_WALL, ARM_WALL_X, ARM_WIDE, ArmReachCost,
+                                 PlanarArm)
 
-WALL_X = (0.45, 0.5)
-NARROW, WIDE = (0.0, 0.08), (0.25, 0.55)
-WALL = ((0.45, -1.0, 0.5, 0.0), (0.45, 0.08, 0.5, 0.25), (0.45, 0.55, 0.5, 1.0))
-GOAL = (0.65, 0.1)
-START = (1.4, -1.8, -0.8)
+WALL_X, NARROW, WIDE, WALL, GOAL, START = ARM_WALL_X, ARM_NARROW, ARM_WIDE, ARM_WALL, ARM_GOAL, ARM_START
 
 
 @dataclass
@@ -113,36 +111,6 @@ def format_table(table: ArmTable) -> str:
     return "\n".join(lines)
 
 
-def plot(table: ArmTable, arm: PlanarArm, path: Path) -> Path:
-    """Final arm configurations per β (columns) at the largest σ², with the wall and the goal."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    B = table.beta.numel()
-    fig, axes = plt.subplots(1, B, figsize=(3.2 * B, 3.4), dpi=110, squeeze=False)
-    for i, ax in enumerate(axes[0]):
-        q = table.final_q[i, -1]
-        joints = arm.joint_positions(q).detach()
-        chain = torch.cat((torch.zeros_like(joints[:, :1]), joints), 1)
-        for c in chain:
-            ax.plot(c[:, 0], c[:, 1], "-o", ms=2, lw=1, alpha=0.6)
-        for box in WALL:
-            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
-        ax.plot(*GOAL, "*", ms=12, color="tab:green")
-        ax.set_xlim(-0.2, 0.9)
-        ax.set_ylim(-0.3, 0.8)
-        ax.set_aspect("equal")
-        ax.set_title(f"β = {float(table.beta[i]):g}, σ² = {float(table.sigma2[-1]):g}\n"
-                     f"narrow {float(table.narrow[i, -1]):.2f}, wide {float(table.wide[i, -1]):.2f}", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
@@ -166,7 +134,7 @@ def main(argv: list[str] | None = None) -> None:
             for j, s in enumerate(table.sigma2.tolist()):
                 w.writerow([b, s] + [float(getattr(table, k)[i, j]) for k in
                                      ("success", "collision", "narrow", "wide", "cost")] + [table.trials])
-    print(f"wrote {args.out / 'metrics.csv'} and {plot(table, setup.problem.dynamics, args.out / 'arm.png')}")
+    print(f"wrote {args.out / 'metrics.csv'} and {arm_figure(table, setup.problem.dynamics, args.out / 'arm.png')}")
 
 
 if __name__ == "__main__":

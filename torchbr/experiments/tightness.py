@@ -20,6 +20,7 @@ from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import paper_linear
 from torchbr.policies.lq import LQBR
+from torchbr.plots import tightness_figure
 from torchbr.problem import Problem
 from torchbr.systems.linear import LinearSystem
 
@@ -73,35 +74,6 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict], path: Path) -> Path:
-    """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = list(dict.fromkeys(r["case"] for r in rows))
-    fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
-    for ax, name in zip(axes, names):
-        sub = [r for r in rows if r["case"] == name]
-        for s in sorted({r["sigma2"] for r in sub}):
-            pts = [r for r in sub if r["sigma2"] == s]
-            bs = [r["beta"] for r in pts]
-            line, = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
-            ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
-            vac = [r for r in pts if r["vacuous"]]
-            ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
-        ax.set_yscale("symlog", linthresh=10.0)
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("β")
-        ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=4096, help="Monte-Carlo offline closed loops")
@@ -116,7 +88,7 @@ def main(argv: list[str] | None = None) -> None:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    print(f"wrote {args.out / 'tightness.csv'} and {plot(rows, args.out / 'tightness.png')}")
+    print(f"wrote {args.out / 'tightness.csv'} and {tightness_figure(rows, args.out / 'tightness.png')}")
 
 
 if __name__ == "__main__":

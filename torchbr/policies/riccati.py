@@ -49,7 +49,7 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
     ``beta`` (...) ≥ 0 with 0 and inf exact; ``prior_mean`` (..., T, m) and ``prior_cov``
     (..., T, m, m) positive definite. Without a prior, every β must be inf (plain LQR).
     """
-    T, n, m = horizon, A.shape[-1], B.shape[-1]
+    T, m = horizon, B.shape[-1]
     dtype, device = A.dtype, A.device
     eye_m = torch.eye(m, dtype=dtype, device=device)
     if prior_mean is None:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from torchbr.plots import arm_figure, double_slit_figure
 from torchbr.runner.build import ConfigError
 from torchbr.runner.files import atomic_write_csv, atomic_write_text
 
@@ -49,7 +50,7 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
              "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(roll.cost),
              "n_rollouts": roll.n_rollouts} for i, b in enumerate(c.betas)]
     out_dir.mkdir(parents=True, exist_ok=True)
-    figure = ds.plot_figure1(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
+    figure = double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
     summary = {"rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
     series = {"double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows], "double_slit/ess": [r["ess"] for r in rows],
               "double_slit/beta": list(c.betas)}
@@ -85,7 +86,7 @@ def planar_arm_job(cfg, out_dir: Path) -> list[dict]:
              **{k: float(getattr(table, k)[i, j]) for k in ("success", "collision", "narrow", "wide", "cost")},
              "n_trials": c.trials} for i, b in enumerate(c.betas) for j, s in enumerate(c.sigma2)]
     out_dir.mkdir(parents=True, exist_ok=True)
-    figure = pa.plot(table, setup.problem.dynamics, out_dir / "arm.png")
+    figure = arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
     series = {}
     for j, s in enumerate(c.sigma2):
         finite = [i for i, b in enumerate(c.betas) if math.isfinite(b)]

@@ -15,6 +15,14 @@ from torchbr.checks import check_shape
 
 LINKS = (0.4, 0.3, 0.2)
 
+#: The reaching scene: a wall at x ∈ [0.45, 0.5] with a narrow opening y ∈ [0, 0.08] and a wide
+#: one y ∈ [0.25, 0.55]; the goal behind it; a folded start that touches nothing.
+ARM_WALL_X = (0.45, 0.5)
+ARM_NARROW, ARM_WIDE = (0.0, 0.08), (0.25, 0.55)
+ARM_WALL = ((0.45, -1.0, 0.5, 0.0), (0.45, 0.08, 0.5, 0.25), (0.45, 0.55, 0.5, 1.0))
+ARM_GOAL = (0.65, 0.1)
+ARM_START = (1.4, -1.8, -0.8)
+
 
 def planar_arm_urdf(lengths=LINKS) -> bytes:
     """URDF of a serial planar arm: revolute joints about z, links along x, an end-effector frame."""

@@ -1,0 +1,215 @@
+"""Figures of torchbr: one place for the pictures that the scripts, the runner (and its
+TensorBoard runs) and the notebooks draw. Headless safe: every function selects matplotlib's Agg
+backend before importing pyplot.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import torch
+
+from torchbr.inference import log_weights
+from torchbr.systems.arm import ARM_GOAL, ARM_WALL
+from torchbr.systems.workspace import DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START
+
+
+def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tensor, lqr: torch.Tensor,
+                      star, path: Path, shade: tuple[float, float] | None = None,
+                      title: str = "Exact online cost of LQBR against β") -> Path:
+    """Online cost (B, S) over finite β (B,) per σ² (S,), LQR as dashed lines, β* as stars."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
+    for j, s in enumerate(sigma2.tolist()):
+        line, = ax.loglog(beta.cpu(), cost[:, j].cpu(), label=f"σ² = {s:g}")
+        ax.axhline(float(lqr[j]), color=line.get_color(), ls="--", lw=0.8)
+        b = float(star.beta[j])
+        if math.isfinite(b) and b > 0:
+            ax.plot([b], [float(star.cost[j])], marker="*", ms=14, color=line.get_color(), mec="k")
+    if shade is not None:
+        ax.axvspan(*shade, color="0.9", zorder=0, label="paper's β grid")
+    ax.set_xlabel("β (inverse temperature)")
+    ax.set_ylabel("expected online cost")
+    ax.set_title(title + "\n(dashed: LQR, β = ∞; ★: β* by golden section)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def runner_figures(title: str, results: dict) -> dict:
+    """``cost_vs_beta`` (finite β with ★ at β*, and a β = ∞ panel) and ``trajectories`` (y–z paths)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    beta, sigma2 = results["beta"], results["sigma2"]
+    cost, se = results["cost_online"], results["cost_online_se"]
+    finite = (beta > 0) & beta.isfinite()
+    fig, (ax, ax_inf) = plt.subplots(1, 2, figsize=(9, 4), dpi=110, gridspec_kw={"width_ratios": [4, 1]})
+    for j, s in enumerate(sigma2.tolist()):
+        line, = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
+        ax.fill_between(beta[finite], cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j],
+                        color=line.get_color(), alpha=0.2)
+        b_star = float(results["beta_star"][j])
+        if math.isfinite(b_star) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
+            ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")
+        inf_rows = (~beta.isfinite()).nonzero().flatten()
+        if len(inf_rows):
+            ax_inf.errorbar([j], cost[inf_rows[0], j], yerr=se[inf_rows[0], j], fmt="o", color=line.get_color())
+    if bool(finite.any()) and bool((cost[finite] > 0).all()):
+        ax.set_yscale("log")
+    ax.set_xlabel("β")
+    ax.set_ylabel("online cost (mean ± s.e.)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    ax_inf.set_title("β = ∞", fontsize=10)
+    ax_inf.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
+    ax_inf.set_xlabel("σ²")
+    if bool((cost > 0).all()):
+        ax_inf.set_yscale("log")
+    fig.tight_layout()
+    states = results["states_sample"]                       # (B, S, ≤8, T+1, n) or fewer dims
+    states = states.reshape((-1,) + tuple(states.shape[-3:]))
+    fig2, ax2 = plt.subplots(figsize=(5, 4), dpi=110)
+    for k in range(min(states.shape[0], 4)):
+        for path in states[k * max(states.shape[0] // 4, 1)]:
+            ax2.plot(path[:, 0], path[:, 1], lw=0.8, alpha=0.7)
+    ax2.set_xlabel("y")
+    ax2.set_ylabel("z")
+    ax2.set_title("sampled closed-loop trajectories", fontsize=10)
+    fig2.tight_layout()
+    return {"cost_vs_beta": fig, "trajectories": fig2}
+
+
+def sweep_costs(rows: list[dict], path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    keys = sorted({(r["job"], r["sigma2"]) for r in rows})
+    for job, s in keys:
+        pts = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isfinite(float(r["beta"]))
+               and float(r["beta"]) > 0]
+        pts.sort(key=lambda r: float(r["beta"]))
+        if pts:
+            ax.semilogx([float(r["beta"]) for r in pts], [float(r["cost_online"]) for r in pts], marker=".",
+                        label=f"{job or '.'}, σ²={s}")
+        inf = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isinf(float(r["beta"]))]
+        for r in inf:
+            ax.axhline(float(r["cost_online"]), ls="--", lw=0.8)
+    ax.set_xlabel("β")
+    ax.set_ylabel("online cost")
+    ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
+    if len(keys) <= 12:
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
+    """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
+    pts = rollouts.paths.reshape(-1, 2).cpu()
+    # Count each path's points only until it is absorbed at the goal (it stays put afterwards).
+    moved = torch.cat((torch.ones_like(rollouts.paths[:, :1, 0], dtype=torch.bool),
+                       (rollouts.paths[:, 1:] != rollouts.paths[:, :-1]).any(-1)), 1)
+    for ax, b in zip(axes, betas):
+        lw = log_weights(rollouts.cost, torch.tensor(b, dtype=rollouts.cost.dtype))
+        w = lw.exp()
+        per_point = (w[:, None] * moved.to(w)).reshape(-1).cpu()
+        ax.hist2d(pts[:, 0].numpy(), pts[:, 1].numpy(), bins=60, range=[[0, 1], [0, 1]], weights=per_point.numpy(),
+                  cmap="Blues")
+        idx = torch.multinomial(w, paths, replacement=True, generator=generator)
+        for k in idx.tolist():
+            ax.plot(rollouts.paths[k, :, 0].cpu(), rollouts.paths[k, :, 1].cpu(), lw=0.6, color="k", alpha=0.5)
+        for box in DOUBLE_SLIT_OBSTACLES:
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
+        g = DOUBLE_SLIT_GOAL
+        ax.add_patch(Rectangle(g[:2], g[2] - g[0], g[3] - g[1], color="tab:green", alpha=0.4))
+        ax.plot(*DOUBLE_SLIT_START, "o", color="tab:red")
+        p_wide = float((w * rollouts.wide.to(w)).sum())
+        ax.set_title(f"β = {b:g}: P(wide slit) = {p_wide:.2f}", fontsize=10)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+    fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def tightness_figure(rows: list[dict], path: Path) -> Path:
+    """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r["case"] for r in rows))
+    fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
+    for ax, name in zip(axes, names):
+        sub = [r for r in rows if r["case"] == name]
+        for s in sorted({r["sigma2"] for r in sub}):
+            pts = [r for r in sub if r["sigma2"] == s]
+            bs = [r["beta"] for r in pts]
+            line, = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
+            ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
+            vac = [r for r in pts if r["vacuous"]]
+            ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("β")
+        ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def arm_figure(table, arm, path: Path) -> Path:
+    """Final arm configurations per β (columns) at the largest σ², with the wall and the goal."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    B = table.beta.numel()
+    fig, axes = plt.subplots(1, B, figsize=(3.2 * B, 3.4), dpi=110, squeeze=False)
+    for i, ax in enumerate(axes[0]):
+        q = table.final_q[i, -1]
+        joints = arm.joint_positions(q).detach()
+        chain = torch.cat((torch.zeros_like(joints[:, :1]), joints), 1)
+        for c in chain:
+            ax.plot(c[:, 0], c[:, 1], "-o", ms=2, lw=1, alpha=0.6)
+        for box in ARM_WALL:
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
+        ax.plot(*ARM_GOAL, "*", ms=12, color="tab:green")
+        ax.set_xlim(-0.2, 0.9)
+        ax.set_ylim(-0.3, 0.8)
+        ax.set_aspect("equal")
+        ax.set_title(f"β = {float(table.beta[i]):g}, σ² = {float(table.sigma2[-1]):g}\n"
+                     f"narrow {float(table.narrow[i, -1]):.2f}, wide {float(table.wide[i, -1]):.2f}", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
