@@ -123,7 +123,7 @@ def run_job(cfg, out_dir: Path) -> dict:
                "system": cfg.system.name, "grid": [B, S, N]}
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if cfg.tensorboard or cfg.figures:
-        from torchbr.runner.logging import log_job
+        from torchbr.runner.tensorboard_log import log_job
         log_job(cfg, out_dir, rows, results, summary)
     atomic_write_csv(out_dir / METRICS, rows)
     for s, b in summary["beta_star"].items():
