@@ -31,7 +31,7 @@ def test_fused_sweep_matches_autograd():
     setup = paper_quadrotor()
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(3, 1, 6, generator=gen, dtype=torch.float64)
-    fused = QuadrotorCostAndGrad(setup.problem, compile=False)
+    fused = QuadrotorCostAndGrad(setup.problem)
     for S in (12, 4, 1):
         U = setup.problem.cost.u_ref + torch.randn(3, 5, S, 2, generator=gen, dtype=torch.float64)
         with torch.enable_grad():

@@ -15,7 +15,7 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 import torchbr as br
 from torchbr.runner.app import config_dir
 from torchbr.runner.config import register
-from torchbr.runner.files import atomic_write_text, read_csv
+from torchbr.files import atomic_write_text, read_csv
 
 TINY = ["sweep.trials=40", "sweep.beta=[10.0,100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]",
         "bound_trials=64", "progress=false"]

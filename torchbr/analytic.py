@@ -74,15 +74,10 @@ def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: Multivari
     """
     mom = closed_loop_moments(problem, policy, x0, error)
     dtype = policy.K.dtype
-    m = policy.K.shape[-2]
     mean_at_mean = (policy.K @ mom.state_mean[..., :-1, :, None])[..., 0] + policy.eta_mean
     spread = policy.K @ mom.estimate_cov @ policy.K.mT
-    singular = (policy.eta_scale_tril.diagonal(dim1=-2, dim2=-1) <= 0).any(-1)
-    eye = torch.eye(m, dtype=dtype, device=policy.K.device)
-    tril = torch.where(singular[..., None, None], eye, policy.eta_scale_tril)
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix.to(dtype))
-    kl = gaussian_kl(mean_at_mean, tril, prior.mean.to(dtype), prior_tril, extra_cov_p=spread)
-    kl = torch.where(singular, torch.full_like(kl, float("inf")), kl)
+    kl = gaussian_kl(mean_at_mean, policy.eta_scale_tril, prior.mean.to(dtype), prior_tril, extra_cov_p=spread)
     return kl.sum(-1)
 
 

@@ -256,13 +256,8 @@ def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: Multiva
 def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: torch.Tensor) -> torch.Tensor:
     """KL(N(K_0x + η̄_0, Σ_0) ‖ p_0) at states x (…, N, n), shape (…, N); inf where Σ_0 is singular."""
     mean = (policy.K[..., None, 0, :, :] @ x[..., None])[..., 0] + policy.eta_mean[..., None, 0, :]
-    tril = policy.eta_scale_tril[..., None, 0, :, :]
-    singular = (tril.diagonal(dim1=-2, dim2=-1) <= 0).any(-1)
-    eye = torch.eye(tril.shape[-1], dtype=tril.dtype, device=tril.device)
-    safe = torch.where(singular[..., None, None], eye, tril)
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix[0].to(x))
-    kl = gaussian_kl(mean, safe, prior.mean[0].to(x), prior_tril)
-    return torch.where(singular, torch.full_like(kl, math.inf), kl)
+    return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)
 
 
 def beta_star(problem: Problem | None = None, prior: MultivariateNormal | None = None,

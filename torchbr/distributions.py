@@ -14,7 +14,12 @@ def gaussian_kl(mean_p: torch.Tensor, tril_p: torch.Tensor, mean_q: torch.Tensor
     ½[tr(Σ_q⁻¹Σ_p) + (a−μ)ᵀΣ_q⁻¹(a−μ) − k + log|Σ_q| − log|Σ_p|] with means (..., k) and factors
     (..., k, k). With ``extra_cov_p`` X (..., k, k) the mean a is itself Gaussian around
     ``mean_p`` with covariance X, and the result is the expected KL, which adds ½tr(Σ_q⁻¹X).
+    Where Σ_p is singular (a zero on the diagonal of its factor, as at β = ∞) the KL is +inf,
+    computed without NaN values or gradients.
     """
+    singular = (tril_p.diagonal(dim1=-2, dim2=-1) <= 0).any(-1)
+    eye = torch.eye(tril_p.shape[-1], dtype=tril_p.dtype, device=tril_p.device)
+    tril_p = torch.where(singular[..., None, None], eye, tril_p)
     k = mean_p.shape[-1]
     batch = torch.broadcast_shapes(tril_p.shape[:-2], tril_q.shape[:-2], mean_p.shape[:-1], mean_q.shape[:-1])
     tq = tril_q.expand(batch + (k, k))
@@ -24,7 +29,8 @@ def gaussian_kl(mean_p: torch.Tensor, tril_p: torch.Tensor, mean_q: torch.Tensor
     if extra_cov_p is not None:
         trace = trace + torch.cholesky_solve(extra_cov_p.expand(batch + (k, k)), tq).diagonal(dim1=-2, dim2=-1).sum(-1)
     logdet = 2 * (tq.diagonal(dim1=-2, dim2=-1).log().sum(-1) - tril_p.diagonal(dim1=-2, dim2=-1).log().sum(-1))
-    return 0.5 * (trace + diff.square().sum((-1, -2)) - k + logdet)
+    kl = 0.5 * (trace + diff.square().sum((-1, -2)) - k + logdet)
+    return torch.where(singular.expand(kl.shape), torch.full_like(kl, float("inf")), kl)
 
 
 def symmetrize(S: torch.Tensor) -> torch.Tensor:

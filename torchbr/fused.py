@@ -38,12 +38,12 @@ def _half_quad(W, d, Wd=None):
 class QuadrotorCostAndGrad:
     """(C_t(x, U), ∇_U C) for U (..., S, 2) from x (..., 6), S ≤ T, like ``Problem.cost_and_grad``.
 
-    Constants (dt, mass, gravity, inertia, Q, R, Qf, references) are read once; ``compile=True``
-    wraps the padded sweep in ``torch.compile`` (one graph for every S; the first call compiles,
-    tens of seconds on a small CPU). Results agree with the autograd path to rounding.
+    Constants (dt, mass, gravity, inertia, Q, R, Qf, references) are read once. The sweep runs on
+    U padded to the full horizon, so :class:`FusedSVGD` compiles one graph for every S. Results
+    agree with the autograd path to rounding.
     """
 
-    def __init__(self, problem: Problem, compile: bool = True):
+    def __init__(self, problem: Problem):
         quad, cost = problem.dynamics, problem.cost
         if not isinstance(quad, PlanarQuadrotor) or not isinstance(cost, QuadraticCost):
             raise TypeError(f"problem: the fused sweep needs a PlanarQuadrotor with a QuadraticCost, got "
@@ -53,12 +53,11 @@ class QuadrotorCostAndGrad:
         self.Q, self.R, self.Qf = (getattr(cost, k).detach().cpu().double().tolist() for k in ("Q", "R", "Qf"))
         self.x_ref = cost.x_ref.detach().cpu().double().tolist()
         self.u_ref = cost.u_ref.detach().cpu().double().tolist()
-        self._sweep = torch.compile(self.padded, dynamic=False) if compile else self.padded
 
     def __call__(self, x: torch.Tensor, U: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         S, T = U.shape[-2], self.horizon
         pad = U.new_zeros(U.shape[:-2] + (T - S, 2))
-        total, grad = self._sweep(x.detach(), torch.cat((pad, U.detach()), -2), active_steps(T, S, U.device))
+        total, grad = self.padded(x.detach(), torch.cat((pad, U.detach()), -2), active_steps(T, S, U.device))
         return total, grad[..., T - S:, :]
 
     def padded(self, x: torch.Tensor, U: torch.Tensor, active: torch.Tensor):
@@ -111,7 +110,7 @@ class FusedSVGD:
     """
 
     def __init__(self, problem: Problem, prior_mean: torch.Tensor, prior_precision: torch.Tensor, step):
-        self.sweep = QuadrotorCostAndGrad(problem, compile=False)
+        self.sweep = QuadrotorCostAndGrad(problem)
         self.prior_mean, self.prior_precision, self.step = prior_mean, prior_precision, step
         self._direction = torch.compile(self._impl, dynamic=False)
 

@@ -10,7 +10,6 @@ P(wide slit), the weighted mean path length and the effective sample size.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import time
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ from pathlib import Path
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr.files import atomic_write_csv
 from torchbr.inference import effective_sample_size, log_weights
 from torchbr.plots import double_slit_figure
 from torchbr.problem import Problem
@@ -125,6 +125,13 @@ class RouteTable:
     ess: torch.Tensor
 
 
+def route_rows(rollouts: Rollouts, table: RouteTable) -> list[dict]:
+    """metrics.csv rows: beta, p_wide_slit, p_wide_slit_se, cost_mean, ess, n_success, n_rollouts."""
+    return [{"beta": b, "p_wide_slit": float(table.p_wide[i]), "p_wide_slit_se": float(table.p_wide_se[i]),
+             "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(rollouts.cost),
+             "n_rollouts": rollouts.n_rollouts} for i, b in enumerate(table.beta.tolist())]
+
+
 def route_statistics(rollouts: Rollouts, beta: torch.Tensor) -> RouteTable:
     """Self-normalised weights exp(−β·cost) over the successes, for every β at once."""
     beta = beta.to(rollouts.cost)
@@ -161,6 +168,12 @@ class ClosedLoopTable:
     narrow: torch.Tensor
     trials: int
     seconds: float
+
+    def rows(self) -> list[dict]:
+        """One row per (β, σ²): the rates, the path length and the route fractions."""
+        keys = ("success", "crash", "timeout", "length", "wide", "narrow")
+        return [{"beta": b, "sigma2": s, **{k: float(getattr(self, k)[i, j]) for k in keys}, "n_trials": self.trials}
+                for i, b in enumerate(self.beta.tolist()) for j, s in enumerate(self.sigma2.tolist())]
 
 
 def closed_loop(setup: DoubleSlit, beta: torch.Tensor, sigma2: torch.Tensor, trials: int, num_samples: int,
@@ -223,30 +236,16 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
           f"({len(roll.cost) / roll.n_rollouts:.2e}) in {roll.seconds:.1f} s: {roll.n_rollouts / roll.seconds:,.0f} roll-outs/s")
     print(f"{'beta':>6} {'P(wide)':>8} {'± se':>6} {'mean length':>12} {'ESS':>8}")
-    rows = []
     for i, b in enumerate(args.betas):
         print(f"{b:6g} {table.p_wide[i]:8.3f} {table.p_wide_se[i]:6.3f} {table.cost_mean[i]:12.4f} {table.ess[i]:8.1f}")
-        rows.append({"beta": b, "p_wide_slit": float(table.p_wide[i]), "p_wide_slit_se": float(table.p_wide_se[i]),
-                     "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(roll.cost),
-                     "n_rollouts": roll.n_rollouts})
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "metrics.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    atomic_write_csv(args.out / "metrics.csv", route_rows(roll, table))
     fig = double_slit_figure(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
     if args.closed_loop:
         loop = closed_loop(double_slit(compile=not args.eager), torch.tensor(args.betas), torch.tensor(args.sigma2),
                            4 if args.quick else args.trials, 128 if args.quick else args.samples, args.seed)
         print(format_closed_loop(loop))
-        with open(args.out / "closed_loop.csv", "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["beta", "sigma2", "success", "crash", "timeout", "length", "wide", "narrow", "n_trials"])
-            for i, b in enumerate(loop.beta.tolist()):
-                for j, s in enumerate(loop.sigma2.tolist()):
-                    w.writerow([b, s] + [float(getattr(loop, k)[i, j]) for k in
-                                         ("success", "crash", "timeout", "length", "wide", "narrow")] + [loop.trials])
+        atomic_write_csv(args.out / "closed_loop.csv", loop.rows())
         print(f"wrote {args.out / 'closed_loop.csv'}")
 
 

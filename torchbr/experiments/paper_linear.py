@@ -6,7 +6,6 @@ Run ``python scripts/paper_linear.py`` (or ``torchbr-paper-linear``); ``--help``
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import time
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ import torch
 from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
+from torchbr.files import atomic_write_csv
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
 from torchbr.plots import cost_against_beta
 from torchbr.policies.lq import LQBR
@@ -97,13 +97,10 @@ def format_table(table: LinearTable) -> str:
 
 def write_csv(table: LinearTable, path: Path) -> None:
     """One row per (β, σ²): beta, sigma2, cost_online_exact, cost_online, cost_online_se, n_trials."""
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["beta", "sigma2", "cost_online_exact", "cost_online", "cost_online_se", "n_trials"])
-        for i, b in enumerate(table.beta.tolist()):
-            for j, s in enumerate(table.sigma2.tolist()):
-                w.writerow([b, s, table.exact[i, j].item(), table.mc_mean[i, j].item(),
-                            table.mc_se[i, j].item(), table.trials])
+    atomic_write_csv(path, [{"beta": b, "sigma2": s, "cost_online_exact": table.exact[i, j].item(),
+                             "cost_online": table.mc_mean[i, j].item(), "cost_online_se": table.mc_se[i, j].item(),
+                             "n_trials": table.trials}
+                            for i, b in enumerate(table.beta.tolist()) for j, s in enumerate(table.sigma2.tolist())])
 
 
 def main(argv: list[str] | None = None) -> None:

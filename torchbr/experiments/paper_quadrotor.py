@@ -7,7 +7,6 @@ paper's (16 particles × 2000 Adam steps, 100 trials); ``--help`` lists the opti
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import time
@@ -17,6 +16,7 @@ from pathlib import Path
 import torch
 
 from torchbr.estimation import GaussianError
+from torchbr.files import atomic_write_csv
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
 from torchbr.policies.sampling import SVMPC, GradientMPC
@@ -128,12 +128,7 @@ def format_table(table: CostTable) -> str:
 
 def save(table: CostTable, out: Path) -> None:
     """``costs.csv`` (one row per controller and s) and ``summary.json`` (β* and timing) in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    rows = list(table.rows())
-    with open(out / "costs.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    atomic_write_csv(out / "costs.csv", list(table.rows()))
     with open(out / "summary.json", "w") as fh:
         json.dump({"beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)), "seconds": table.seconds,
                    "trials": table.trials, "shared_noise": table.shared_noise}, fh, indent=2)

@@ -10,7 +10,6 @@ the wall at any step) and the fractions of trials whose arm passes each opening 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import time
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.estimation import GaussianError
+from torchbr.files import atomic_write_csv
 from torchbr.policies.sampling import SVMPC, ImportanceSampling
 from torchbr.problem import Problem
 from torchbr.simulate import simulate
@@ -72,6 +72,13 @@ class ArmTable:
     final_q: torch.Tensor
     trials: int
     seconds: float
+
+    def rows(self, controller: str) -> list[dict]:
+        """One row per (β, σ²): success, collision, route fractions and mean total cost."""
+        keys = ("success", "collision", "narrow", "wide", "cost")
+        return [{"controller": controller, "beta": b, "sigma2": s, **{k: float(getattr(self, k)[i, j]) for k in keys},
+                 "n_trials": self.trials}
+                for i, b in enumerate(self.beta.tolist()) for j, s in enumerate(self.sigma2.tolist())]
 
 
 def study(setup: ArmSetup, beta: torch.Tensor, sigma2: torch.Tensor, trials: int, controller: str = "svmpc",
@@ -126,14 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     table = study(setup, torch.tensor(args.betas), torch.tensor(args.sigma2), 3 if args.quick else args.trials,
                   args.controller, **sizes)
     print(format_table(table))
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "metrics.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["beta", "sigma2", "success", "collision", "narrow", "wide", "cost", "n_trials"])
-        for i, b in enumerate(table.beta.tolist()):
-            for j, s in enumerate(table.sigma2.tolist()):
-                w.writerow([b, s] + [float(getattr(table, k)[i, j]) for k in
-                                     ("success", "collision", "narrow", "wide", "cost")] + [table.trials])
+    atomic_write_csv(args.out / "metrics.csv", table.rows(args.controller))
     print(f"wrote {args.out / 'metrics.csv'} and {arm_figure(table, setup.problem.dynamics, args.out / 'arm.png')}")
 
 

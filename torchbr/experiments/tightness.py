@@ -8,7 +8,6 @@ linear quadrotor (12 steps) with Theorem 2. ``python scripts/bound_tightness.py 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from torch.distributions import MultivariateNormal
 from torchbr.bounds import BoundRecord, theorem_bound
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
+from torchbr.files import atomic_write_csv
 from torchbr.experiments.paper_setups import paper_linear
 from torchbr.policies.lq import LQBR
 from torchbr.plots import tightness_figure
@@ -83,11 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     rows = study(args.trials, args.seed)
     print(format_rows(rows))
-    args.out.mkdir(parents=True, exist_ok=True)
-    with open(args.out / "tightness.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    atomic_write_csv(args.out / "tightness.csv", rows)
     print(f"wrote {args.out / 'tightness.csv'} and {tightness_figure(rows, args.out / 'tightness.png')}")
 
 

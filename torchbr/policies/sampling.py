@@ -46,6 +46,18 @@ def _check_positive_int(value, name: str) -> int:
     return value
 
 
+def _check_optimizer(optimizer, lr: float) -> None:
+    if not lr > 0:
+        raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
+    make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
+
+
+def _first_input(U: torch.Tensor, idx: torch.Tensor, full: torch.Size) -> torch.Tensor:
+    """u_t of the sample or particle ``idx`` (*full, 1) among U (..., K, T−t, m), shape (*full, m)."""
+    first = U[..., 0, :].expand(full + U.shape[-3:-2] + U.shape[-1:])
+    return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+
+
 def descend(U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], iterations: int,
             optimizer, lr: float) -> torch.Tensor:
     """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction)."""
@@ -114,11 +126,9 @@ class ImportanceSampling(SequenceSampler):
         ratio = None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         self.last_ess = effective_sample_size(log_w).detach()
-        first = U[..., 0, :].expand(full + U.shape[-3:-2] + U.shape[-1:])            # (*full, K, m)
         if self.mode == "mean":
-            return (log_w.exp()[..., None] * first).sum(-2)
-        idx = resample(log_w, draw_uniform(lead + (1,), generator, x_hat))           # (*full, 1)
-        return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+            return (log_w.exp()[..., None] * U[..., 0, :]).sum(-2)
+        return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
 
 class SVMPC(SequenceSampler):
@@ -148,15 +158,13 @@ class SVMPC(SequenceSampler):
         super().__init__(problem, prior, beta)
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
-        if not lr > 0:
-            raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
         if not (bandwidth == "median" or (isinstance(bandwidth, (int, float)) and bandwidth > 0)):
             raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
         if clip is not None and not clip > 0:
             raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
         if clip_norm not in ("inf", "2"):
             raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
-        make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
+        _check_optimizer(optimizer, lr)
         self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
@@ -198,8 +206,7 @@ class SVMPC(SequenceSampler):
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
         pick = (draw_uniform(lead + (1,), generator, x_hat) * self.num_particles).long().clamp(max=self.num_particles - 1)
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
-        first = U[..., 0, :]
-        return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
+        return _first_input(U, idx, full)
 
 
 def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm):
@@ -223,9 +230,7 @@ class GradientMPC(nn.Module):
         super().__init__()
         self.problem = problem
         self.iterations = _check_positive_int(iterations, "iterations")
-        if not lr > 0:
-            raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
-        make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
+        _check_optimizer(optimizer, lr)
         self.lr, self.optimizer = float(lr), optimizer
         T, m = problem.horizon, problem.input_dim
         if init is None:

@@ -7,7 +7,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 
 from torchbr.plots import sweep_costs
-from torchbr.runner.files import atomic_write_csv, read_csv
+from torchbr.files import atomic_write_csv, read_csv
 
 SWEEP_METRICS = "sweep_metrics.csv"
 

@@ -23,7 +23,7 @@ from torchbr.bounds import beta_star, theorem_bound
 from torchbr.distributions import sample_mvn
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
-from torchbr.runner.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
+from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
 from torchbr.simulate import simulate
 
 METRICS = "metrics.csv"

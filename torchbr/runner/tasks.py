@@ -12,9 +12,9 @@ from pathlib import Path
 
 import torch
 
+from torchbr.files import atomic_write_csv, atomic_write_text
 from torchbr.plots import arm_figure, double_slit_figure
 from torchbr.runner.build import ConfigError
-from torchbr.runner.files import atomic_write_csv, atomic_write_text
 
 
 def _scalars(out_dir: Path, enabled: bool, series: dict[str, list[float]], figure: Path | None = None) -> None:
@@ -46,9 +46,7 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
     gen = torch.Generator().manual_seed(c.seed)
     roll = ds.prior_rollouts(setup, c.successes, gen, compile=c.compile)
     table = ds.route_statistics(roll, torch.tensor(list(c.betas)))
-    rows = [{"beta": b, "p_wide_slit": float(table.p_wide[i]), "p_wide_slit_se": float(table.p_wide_se[i]),
-             "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(roll.cost),
-             "n_rollouts": roll.n_rollouts} for i, b in enumerate(c.betas)]
+    rows = ds.route_rows(roll, table)
     out_dir.mkdir(parents=True, exist_ok=True)
     figure = double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
     summary = {"rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
@@ -57,10 +55,7 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
     if c.closed_loop:
         loop = ds.closed_loop(ds.double_slit(compile=c.compile), torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)),
                               c.trials, c.samples, c.seed)
-        loop_rows = [{"beta": b, "sigma2": s, **{k: float(getattr(loop, k)[i, j]) for k in
-                                                 ("success", "crash", "timeout", "length", "wide", "narrow")},
-                      "n_trials": c.trials} for i, b in enumerate(c.betas) for j, s in enumerate(c.sigma2)]
-        atomic_write_csv(out_dir / "closed_loop.csv", loop_rows)
+        atomic_write_csv(out_dir / "closed_loop.csv", loop.rows())
         for j, s in enumerate(c.sigma2):
             series[f"closed_loop/success/sigma2={s:g}"] = loop.success[:, j].tolist()
             series[f"closed_loop/wide/sigma2={s:g}"] = loop.wide[:, j].tolist()
@@ -82,9 +77,7 @@ def planar_arm_job(cfg, out_dir: Path) -> list[dict]:
     setup = pa.planar_arm()
     table = pa.study(setup, torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)), c.trials, c.controller,
                      c.particles, c.iterations, c.samples, c.seed)
-    rows = [{"controller": c.controller, "beta": b, "sigma2": s,
-             **{k: float(getattr(table, k)[i, j]) for k in ("success", "collision", "narrow", "wide", "cost")},
-             "n_trials": c.trials} for i, b in enumerate(c.betas) for j, s in enumerate(c.sigma2)]
+    rows = table.rows(c.controller)
     out_dir.mkdir(parents=True, exist_ok=True)
     figure = arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
     series = {}

@@ -1,4 +1,4 @@
-"""Atomic result files: write to a temporary file in the same folder, then rename."""
+"""Result files written atomically (temporary file in the same folder, then rename), and CSV rows."""
 
 from __future__ import annotations
 
