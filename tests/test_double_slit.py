@@ -74,6 +74,11 @@ def test_compiled_and_eager_rollouts_agree_and_wide_slit_is_preferred_at_low_bet
     roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0))
     eager = ds.prior_rollouts(setup, 1, torch.Generator().manual_seed(0), compile=False)
     torch.testing.assert_close(eager.paths[0], roll.paths[0])
+    # The kept input sequences, run through the problem's own roll-out and cost, give the paths.
+    states = setup.problem.rollout(setup.start, roll.inputs)
+    torch.testing.assert_close(states[..., :2], roll.paths)
+    assert bool((states[:, -1, 2] == GOAL).all())
+    torch.testing.assert_close(setup.problem.cost_to_go(setup.start, roll.inputs), roll.cost)
     assert len(roll.cost) == 30 and roll.n_rollouts > 30
     assert bool((roll.wide | roll.narrow).all())                   # every success went through a slit
     assert bool(torch.isfinite(roll.cost).all()) and bool((roll.cost > 0.6).all())

@@ -22,7 +22,7 @@ from torchbr.files import atomic_write_csv
 from torchbr.inference import effective_sample_size, log_weights
 from torchbr.plots import double_slit_figure
 from torchbr.problem import Problem
-from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, NARROW_SLIT,
+from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, MOVING, NARROW_SLIT,
                                        WIDE_SLIT, BoxWorkspace, PathLengthCost)
 
 WALL_X = 0.5
@@ -52,9 +52,11 @@ def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var:
 
 @dataclass
 class Rollouts:
-    """Successful prior roll-outs: ``paths`` (S, T+1, 2), ``cost`` (S,) path lengths, ``crossing_y``
-    (S,) the height at which each first crossed x = 0.5; ``n_rollouts`` drawn in ``seconds``."""
+    """Successful prior roll-outs: ``inputs`` (S, T, 2) their input sequences, ``paths`` (S, T+1, 2),
+    ``cost`` (S,) path lengths, ``crossing_y`` (S,) the height at which each first crossed x = 0.5;
+    ``n_rollouts`` drawn in ``seconds``."""
 
+    inputs: torch.Tensor
     paths: torch.Tensor
     cost: torch.Tensor
     crossing_y: torch.Tensor
@@ -69,6 +71,10 @@ class Rollouts:
     def narrow(self) -> torch.Tensor:
         return (self.crossing_y >= NARROW_SLIT[0]) & (self.crossing_y <= NARROW_SLIT[1])
 
+    @property
+    def rollouts_per_second(self) -> float:
+        return self.n_rollouts / self.seconds
+
 
 def crossing_height(paths: torch.Tensor, x: float = WALL_X) -> torch.Tensor:
     """y where each path (..., T+1, 2) first crosses the vertical line at x (linear interpolation)."""
@@ -82,36 +88,68 @@ def crossing_height(paths: torch.Tensor, x: float = WALL_X) -> torch.Tensor:
     return torch.where(first >= 0, y, torch.full_like(y, math.nan))
 
 
+def _advance(workspace: BoxWorkspace, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """One step of roll-outs stored as rows (p_x, p_y, status, id) of ``state`` (4, n); u (2, n)."""
+    px, py, status, _ = workspace.step_components(state[0], state[1], state[2], u[0], u[1])
+    return torch.stack((px, py, status, state[3]))
+
+
+def _replay(workspace: BoxWorkspace, start: torch.Tensor, inputs: torch.Tensor):
+    """(paths (S, T+1, 2), cost (S,), final status (S,)) of input sequences (S, T, 2)."""
+    S = inputs.shape[0]
+    px, py, status = (start[i].expand(S) for i in range(3))
+    cost, points = torch.zeros_like(px), [torch.stack((px, py), -1)]
+    for u in inputs.unbind(1):
+        px, py, status, length = workspace.step_components(px, py, status, u[:, 0], u[:, 1])
+        cost = cost + length
+        points.append(torch.stack((px, py), -1))
+    return torch.stack(points, 1), cost, status
+
+
 def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generator | None = None,
                    chunk: int = 1 << 17, max_rollouts: int = 10**9, compile: bool = True) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
 
-    ``compile=True`` runs the workspace step through ``torch.compile`` (about 5× faster here once
-    compiled, which takes ~10 s; ``seconds`` includes it); the eager step gives the same paths.
+    A batch is one (4, chunk) tensor of rows p_x, p_y, status and roll-out id, advanced by one
+    vectorised elementwise step, and only the roll-outs still moving are kept: a crashed or
+    arrived roll-out is absorbed, so it draws no more inputs (about half are gone by step 50).
+    Each step's inputs are kept beside the ids that drew them; the successes' sequences are
+    gathered from them and replayed (eagerly) for their paths and lengths, a check that they arrive.
+    ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
+    which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs.
     """
-    problem, T = setup.problem, setup.problem.horizon
-    step = torch.compile(problem.dynamics.step, dynamic=False) if compile else problem.dynamics.step
-    scale = setup.prior.stddev
-    kept_paths, kept_cost, n, start_time = [], [], 0, time.perf_counter()
-    found = 0
+    workspace, T = setup.problem.dynamics, setup.problem.horizon
+    advance = torch.compile(_advance, dynamic=True) if compile else _advance
+    std, start = setup.prior.stddev, setup.start
+    kept, n, found, start_time = [], 0, 0, time.perf_counter()
     while found < num_success and n < max_rollouts:
-        U = torch.randn((chunk, T, 2), dtype=scale.dtype, device=scale.device, generator=generator) * scale
-        x = setup.start.expand(chunk, 3)
-        cost = torch.zeros(chunk, dtype=scale.dtype, device=scale.device)
-        states = [x]
+        ids = torch.arange(chunk, dtype=std.dtype, device=std.device)
+        state = torch.cat((start[:, None].expand(3, chunk), ids[None]))
+        drawn, arrived = [], []
         for t in range(T):
-            x, length = step(x, U[:, t])
-            cost = cost + length
-            states.append(x)
-        ok = x[:, 2] == GOAL
-        if bool(ok.any()):
-            kept_paths.append(torch.stack(states, 1)[ok][..., :2])
-            kept_cost.append(cost[ok])
-            found += int(ok.sum())
+            u = torch.randn((2, state.shape[1]), dtype=std.dtype, device=std.device, generator=generator)
+            u = u * std[t, :, None]
+            drawn.append((state[3], u))
+            state = advance(workspace, state, u)
+            arrived.append(state[3][state[2] == GOAL])
+            state = state.index_select(1, torch.nonzero(state[2] == MOVING)[:, 0])
+            if state.shape[1] == 0:
+                break
+        succeeded = torch.cat(arrived).sort().values
+        if succeeded.numel():
+            inputs = torch.zeros(succeeded.numel(), T, 2, dtype=std.dtype, device=std.device)
+            for t, (who, u) in enumerate(drawn):          # ids stay sorted: compaction keeps order
+                pos = torch.searchsorted(who, succeeded).clamp_max(who.numel() - 1)
+                there = who[pos] == succeeded
+                inputs[there, t] = u[:, pos[there]].mT
+            kept.append(inputs)
+            found += succeeded.numel()
         n += chunk
-    paths = torch.cat(kept_paths)[:num_success] if kept_paths else torch.zeros(0, T + 1, 2)
-    cost = torch.cat(kept_cost)[:num_success] if kept_cost else torch.zeros(0)
-    return Rollouts(paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)
+    inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
+    paths, cost, status = _replay(workspace, start, inputs)
+    if not bool((status == GOAL).all()):
+        raise RuntimeError("prior_rollouts: a replayed success did not reach the goal")
+    return Rollouts(inputs, paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)
 
 
 @dataclass

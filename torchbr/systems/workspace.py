@@ -18,32 +18,44 @@ from torchbr.checks import as_tensor, check_shape
 MOVING, GOAL, CRASHED = 0.0, 1.0, 2.0
 
 
-def segment_box_entry(p: torch.Tensor, d: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-    """First parameter s ∈ [0, 1] at which p + s·d lies in each closed box; inf if none.
+def _slab(p: torch.Tensor, d: torch.Tensor, lo, hi) -> tuple[torch.Tensor, torch.Tensor]:
+    """The parameters (near, far) between which p + s·d lies in [lo, hi] along one axis.
 
-    p, d (..., 2) and boxes (K, 4) → (..., K), by the slab method (an axis with d = 0 keeps the
-    whole line if p lies in that slab, nothing otherwise).
+    An axis with d = 0 keeps the whole line (−inf, inf) if p lies in the slab, nothing (inf, −inf)
+    otherwise. Elementwise, so a compiled caller vectorises it over the batch.
     """
-    check_shape(boxes, "boxes", (None, 4))
-    lo, hi = boxes[:, :2], boxes[:, 2:]
-    p, d = p[..., None, :], d[..., None, :]
     flat = d == 0
     safe = torch.where(flat, torch.ones_like(d), d)
     t1, t2 = (lo - p) / safe, (hi - p) / safe
     inside = (p >= lo) & (p <= hi)
     near = torch.where(flat, torch.where(inside, -math.inf, math.inf), torch.minimum(t1, t2))
     far = torch.where(flat, torch.where(inside, math.inf, -math.inf), torch.maximum(t1, t2))
-    enter, leave = near.amax(-1).clamp_min(0.0), far.amin(-1)
-    hit = (enter <= leave) & (enter <= 1.0)
-    return torch.where(hit, enter, torch.full_like(enter, math.inf))
+    return near, far
+
+
+def _box_entry(px, py, dx, dy, box) -> torch.Tensor:
+    """First s ∈ [0, 1] with (px, py) + s·(dx, dy) in the closed box (x_lo, y_lo, x_hi, y_hi); inf if none."""
+    near_x, far_x = _slab(px, dx, box[0], box[2])
+    near_y, far_y = _slab(py, dy, box[1], box[3])
+    enter, leave = torch.maximum(near_x, near_y).clamp_min(0.0), torch.minimum(far_x, far_y)
+    return torch.where((enter <= leave) & (enter <= 1.0), enter, torch.full_like(enter, math.inf))
+
+
+def segment_box_entry(p: torch.Tensor, d: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+    """First parameter s ∈ [0, 1] at which p + s·d lies in each closed box; inf if none.
+
+    p, d (..., 2) and boxes (K, 4) → (..., K), by the slab method.
+    """
+    check_shape(boxes, "boxes", (None, 4))
+    px, py, dx, dy = p[..., 0, None], p[..., 1, None], d[..., 0, None], d[..., 1, None]
+    return _box_entry(px, py, dx, dy, boxes.mT)
 
 
 def _exit_parameter(p: torch.Tensor, d: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    """Largest s ≤ 1 such that p + s·d stays in [lo, hi]² (p inside); 1 if it never leaves."""
-    big = torch.full_like(d, math.inf)
-    t = torch.where(d > 0, (hi - p) / torch.where(d > 0, d, 1.0), big)
-    t = torch.minimum(t, torch.where(d < 0, (lo - p) / torch.where(d < 0, d, -1.0), big))
-    return t.amin(-1).clamp(max=1.0)
+    """Largest s ≤ 1 such that p + s·d stays in [lo, hi] along one axis (p inside); 1 if it never leaves."""
+    up = torch.where(d > 0, (hi - p) / torch.where(d > 0, d, 1.0), math.inf)
+    down = torch.where(d < 0, (lo - p) / torch.where(d < 0, d, -1.0), math.inf)
+    return torch.minimum(up, down).clamp(max=1.0)
 
 
 class BoxWorkspace(nn.Module):
@@ -74,21 +86,30 @@ class BoxWorkspace(nn.Module):
         """(next state (..., 3), path length of this step (...)); absorbed states stay, length 0."""
         check_shape(x, "x", (3,), batch=True)
         check_shape(u, "u", (2,), batch=True)
-        batch = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x, u = x.expand(batch + (3,)), u.expand(batch + (2,))
-        p, status = x[..., :2], x[..., 2]
-        t_goal = segment_box_entry(p, u, self.goal[None].to(p))[..., 0]
-        t_obs = segment_box_entry(p, u, self.obstacles.to(p)).amin(-1)
-        t_exit = _exit_parameter(p, u, *self.bounds)
+        *nxt, length = self.step_components(x[..., 0], x[..., 1], x[..., 2], u[..., 0], u[..., 1])
+        return torch.stack(nxt, -1), length
+
+    def step_components(self, px, py, status, ux, uy) -> tuple[torch.Tensor, ...]:
+        """``step`` on separate components, all of one broadcast shape: (p_x', p_y', status', length).
+
+        Purely elementwise (one term per obstacle), so ``torch.compile`` fuses it into a single
+        vectorised loop over contiguous component tensors.
+        """
+        goal = self.goal.to(px)
+        t_goal = _box_entry(px, py, ux, uy, goal)
+        obstacles = self.obstacles.to(px)
+        t_obs = torch.full_like(t_goal, math.inf)
+        for box in obstacles:
+            t_obs = torch.minimum(t_obs, _box_entry(px, py, ux, uy, box))
+        lo, hi = self.bounds
+        t_exit = torch.minimum(_exit_parameter(px, ux, lo, hi), _exit_parameter(py, uy, lo, hi))
         moving = status == MOVING
         reach = moving & (t_goal <= 1.0) & (t_goal < t_obs) & (t_goal <= t_exit)
         crash = moving & ~reach & ((t_obs <= 1.0) | (t_exit < 1.0))
         move = moving & ~reach & ~crash
         s = torch.where(reach, t_goal, torch.where(move, torch.ones_like(t_goal), torch.zeros_like(t_goal)))
-        new_p = p + s[..., None] * u
         new_status = torch.where(reach, GOAL, torch.where(crash, CRASHED, status))
-        length = s * u.norm(dim=-1)
-        return torch.cat((new_p, new_status[..., None]), -1), length
+        return px + s * ux, py + s * uy, new_status, s * torch.sqrt(ux * ux + uy * uy)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.step(x, u)[0]
