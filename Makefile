@@ -20,7 +20,7 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 bench: $(STAMP)
-	$(PY) scripts/bench_linear.py
+	$(PY) scripts/bench.py --json docs/bench/cpu.json
 
 clean:
 	rm -rf $(VENV) outputs multirun .pytest_cache .hypothesis

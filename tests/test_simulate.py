@@ -6,6 +6,8 @@ import pytest
 import torch
 
 import torchbr as br
+from hypothesis import given, settings, strategies as st
+from torchbr.analytic import moments_cost
 from torchbr.distributions import sample_mvn
 from lq_random import random_lq
 
@@ -33,6 +35,20 @@ def test_simulate_agrees_with_expected_cost_within_4_se(paper, controller, with_
     assert total.shape == exact.shape + (trials,)
     z = (total.mean(-1) - exact) / se
     assert bool((z.abs() < 4).all()), z
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 4), m=st.integers(1, 3), horizon=st.integers(1, 6))
+def test_online_cost_by_adjoint_equals_cost_of_the_error_moments(seed, n, m, horizon):
+    """J_off + tr(GΣ_e) (one backward pass) against the forward moment recursion with Σ_e inside."""
+    lq = random_lq(seed, n, m, horizon)
+    beta = torch.tensor([0.0, 0.7, 40.0, math.inf], dtype=torch.float64)[:, None]
+    sigma2 = torch.tensor([0.0, 0.2, 3.0], dtype=torch.float64)
+    scale = torch.rand(n, generator=torch.Generator().manual_seed(seed), dtype=torch.float64) + 0.1
+    error = br.GaussianError(sigma2, scale)
+    policy = br.LQBR(lq.problem, lq.prior, beta)
+    direct = moments_cost(lq.problem, br.closed_loop_moments(lq.problem, policy, lq.x0, error))
+    torch.testing.assert_close(br.expected_cost(lq.problem, policy, lq.x0, error), direct, rtol=1e-10, atol=1e-10)
 
 
 def test_simulate_agrees_with_exact_on_random_problems_with_offsets():
@@ -133,3 +149,34 @@ def test_simulate_runs_the_nonlinear_quadrotor_with_a_linear_policy(paper):
     sim = br.simulate(nonlinear, shifted, _x0(paper.x0, 16, 0))
     assert sim.states.shape == (16, 13, 6)
     assert float(sim.states[:, -1, :2].abs().max()) < float(sim.states[:, 0, :2].abs().max())
+
+
+@pytest.mark.parametrize("controller", ["lqbr", "svmpc"])
+def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, controller):
+    problem = paper.problem
+    beta = torch.tensor([0.0, 30.0, 1e3, 1e6, math.inf], dtype=torch.float64)[:, None]
+    if controller == "lqbr":
+        policy, trials = br.LQBR(problem, paper.prior, beta), 64
+    else:
+        policy, trials = br.SVMPC(problem, paper.prior, beta, num_particles=3, iterations=4, lr=0.05, clip=1.0), 4
+    error = br.GaussianError(SIGMA2, paper.error_scale)
+    x0 = _x0(paper.x0, trials, 5)
+    whole = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9))
+    one_loop = whole.total_cost.element_size() * (problem.horizon + 1) * (2 * 6 + 2 + 1)
+    budget = 2 * one_loop * trials * SIGMA2.numel()             # two β per slice: three slices
+    sliced = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9),
+                         memory_budget=budget)
+    for name in ("states", "estimates", "inputs", "costs"):
+        torch.testing.assert_close(getattr(sliced, name), getattr(whole, name), rtol=0, atol=0)
+    costs_only = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9),
+                             keep_states=False, memory_budget="1KiB")
+    assert costs_only.states is None and costs_only.inputs is None
+    torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=0, atol=0)
+
+
+def test_memory_budget_errors_name_the_argument(paper):
+    policy = br.LQR(paper.problem)
+    x0 = _x0(paper.x0, 2, 0)
+    for bad in (0, -1.0, "lots", "4 parsecs", True):
+        with pytest.raises(ValueError, match="memory_budget"):
+            br.simulate(paper.problem, policy, x0, memory_budget=bad)

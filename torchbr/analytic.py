@@ -42,26 +42,58 @@ def closed_loop_moments(problem: Problem, policy: LinearGaussianPolicy, x0: Mult
     return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov)
 
 
-def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
-                  error: GaussianError | None = None) -> torch.Tensor:
-    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e.
-
-    E[½(x−x_r)ᵀQ(x−x_r)] = ½(m−x_r)ᵀQ(m−x_r) + ½tr(QC), and likewise for inputs and Q_f.
-    Without ``error`` this is the offline cost J_off, with it the online cost J_on. Shape: the
-    broadcast of the policy's, the error's and x₀'s batch shapes.
-    """
-    mom = closed_loop_moments(problem, policy, x0, error)
+def moments_cost(problem: Problem, moments: Moments) -> torch.Tensor:
+    """E[Σ_t c_t + c_T] from closed-loop moments: ½(m−x_r)ᵀQ(m−x_r) + ½tr(QC) per term."""
     cost = problem.cost
-    dtype = policy.K.dtype
+    dtype = moments.state_mean.dtype
     Q, R, Qf = cost.Q.to(dtype), cost.R.to(dtype), cost.Qf.to(dtype)
 
     def quad(mean, cov, ref, W):
         dev = mean - ref.to(dtype)
         return 0.5 * ((dev @ W) * dev).sum(-1) + 0.5 * (W * cov).sum((-1, -2))
 
-    stage = (quad(mom.state_mean[..., :-1, :], mom.state_cov[..., :-1, :, :], cost.x_ref, Q)
-             + quad(mom.input_mean, mom.input_cov, cost.u_ref, R)).sum(-1)
-    return stage + quad(mom.state_mean[..., -1, :], mom.state_cov[..., -1, :, :], cost.x_ref, Qf)
+    stage = (quad(moments.state_mean[..., :-1, :], moments.state_cov[..., :-1, :, :], cost.x_ref, Q)
+             + quad(moments.input_mean, moments.input_cov, cost.u_ref, R)).sum(-1)
+    return stage + quad(moments.state_mean[..., -1, :], moments.state_cov[..., -1, :, :], cost.x_ref, Qf)
+
+
+def error_cost_weight(problem: Problem, policy: LinearGaussianPolicy) -> torch.Tensor:
+    """G (policy batch, n, n) with J_on = J_off + tr(G Σ_e) for every error covariance Σ_e.
+
+    The closed loop's covariances are affine in Σ_e and its means do not depend on it, so the
+    expected cost is affine in Σ_e. By the adjoint of the covariance recursion,
+    G = Σ_t K_tᵀ(½R + BᵀV_{t+1}B)K_t with V_T = ½Q_f, V_t = ½Q + ½K_tᵀRK_t + Φ_tᵀV_{t+1}Φ_t,
+    Φ_t = A + BK_t: one backward pass per β serves a whole σ² grid.
+    """
+    problem.require_linear_quadratic("error_cost_weight")
+    dtype = policy.K.dtype
+    A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
+    Q, R, Qf = (0.5 * w.to(dtype) for w in (problem.cost.Q, problem.cost.R, problem.cost.Qf))
+    V, G = Qf, torch.zeros((), dtype=dtype, device=policy.K.device)
+    for t in reversed(range(policy.horizon)):
+        K = policy.K[..., t, :, :]
+        KRK = K.mT @ R @ K
+        BK = B @ K
+        G = G + KRK + BK.mT @ V @ BK
+        Phi = A + BK
+        V = Q + KRK + Phi.mT @ V @ Phi
+    return G
+
+
+def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
+                  error: GaussianError | None = None) -> torch.Tensor:
+    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e.
+
+    Without ``error`` this is the offline cost J_off, from the closed loop's moments; with it the
+    online cost J_on = J_off + tr(G Σ_e) (:func:`error_cost_weight`), so a σ² grid costs one
+    trace per point. Shape: the broadcast of the policy's, the error's and x₀'s batch shapes.
+    """
+    offline = moments_cost(problem, closed_loop_moments(problem, policy, x0))
+    if error is None:
+        return offline
+    G = error_cost_weight(problem, policy)
+    Sigma = error.cov.to(G.dtype)
+    return offline + (G * Sigma).sum((-1, -2))
 
 
 def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: MultivariateNormal,

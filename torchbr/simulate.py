@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from torchbr.checks import check_shape
+from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.problem import Problem
 
 
@@ -16,11 +18,12 @@ class Trajectories:
 
     ``states`` (..., N, T+1, n), ``estimates`` (..., N, T, n) the x̂_t the policy saw,
     ``inputs`` (..., N, T, m), ``costs`` (..., N, T+1) per step with the terminal cost last.
+    ``states``, ``estimates`` and ``inputs`` are None when simulated with ``keep_states=False``.
     """
 
-    states: torch.Tensor
-    estimates: torch.Tensor
-    inputs: torch.Tensor
+    states: torch.Tensor | None
+    estimates: torch.Tensor | None
+    inputs: torch.Tensor | None
     costs: torch.Tensor
 
     @property
@@ -30,7 +33,8 @@ class Trajectories:
 
 
 def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
-             generator: torch.Generator | None = None, shared_noise: bool = False) -> Trajectories:
+             generator: torch.Generator | None = None, shared_noise: bool = False,
+             keep_states: bool = True, memory_budget=None) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
     ``x0`` (N, n) initial states shared by every batch element. The estimation noise is drawn
@@ -39,9 +43,38 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     the same seed meet the same errors. The policy draws its own randomness from ``generator``.
     ``shared_noise=True`` reproduces a flaw of the paper's code: one noise sequence (T, 1, n)
     for every trial, so trials differ only in x₀ and the policy's own randomness.
+    ``keep_states=False`` keeps only the costs. ``memory_budget`` (bytes, or a string such as
+    ``"512MiB"``; default 4 GiB) bounds the working memory: a larger sweep runs in slices of the
+    policy's leading batch dim (β), each from the same generator state. Since every random draw
+    is shared across that dim, the slices give exactly the unsliced result.
     Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
+    budget = parse_budget(memory_budget)
+    policy_batch = getattr(policy, "batch_shape", torch.Size())
+    batch = torch.broadcast_shapes(policy_batch, getattr(error, "batch_shape", torch.Size()))
+    T, n, m = problem.horizon, problem.state_dim, problem.input_dim
+    per_loop = x0.element_size() * ((T + 1) * (2 * n + m + 1) if keep_states else T + 1 + 8 * n)
+    total = per_loop * x0.shape[0] * math.prod(batch)
+    sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
+    slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
+    if len(slices) == 1:
+        return _simulate(problem, policy, x0, error, generator, shared_noise, keep_states)
+    if generator is None:
+        seed = int(torch.randint(0, 2**62, (), device="cpu"))
+        generator = torch.Generator(x0.device).manual_seed(seed)
+    state = generator.get_state()
+    parts = []
+    for piece in slices:
+        generator.set_state(state)
+        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, shared_noise, keep_states))
+    return Trajectories(*(None if field[0] is None else torch.cat(field) for field in
+                          zip(*((p.states, p.estimates, p.inputs, p.costs) for p in parts))))
+
+
+def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, shared_noise: bool,
+              keep_states: bool) -> Trajectories:
+    """One batch of :func:`simulate`."""
     T, N = problem.horizon, x0.shape[0]
     batch = torch.broadcast_shapes(getattr(policy, "batch_shape", torch.Size()),
                                    getattr(error, "batch_shape", torch.Size()))
@@ -56,15 +89,18 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
         u = policy(x_hat, t, generator=generator)
         costs.append(problem.cost.stage(x, u))
         x = problem.dynamics(x, u)
-        states.append(x)
-        estimates.append(x_hat)
-        inputs.append(u)
+        if keep_states:
+            states.append(x)
+            estimates.append(x_hat)
+            inputs.append(u)
     costs.append(problem.cost.terminal(x))
-    full = (N,) + tuple(torch.broadcast_shapes(batch, *(u.shape[1:-1] for u in inputs)))
+    full = (N,) + tuple(torch.broadcast_shapes(batch, *(c.shape[1:] for c in costs)))
+    cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)
+    if not keep_states:
+        return Trajectories(None, None, None, cost)
 
     def stack(seq, last):
         return torch.stack([s.expand(full + last) for s in seq], dim=len(full)).movedim(0, len(full) - 1)
 
     n, m = x0.shape[-1], inputs[0].shape[-1]
-    return Trajectories(stack(states, (n,)), stack(estimates, (n,)), stack(inputs, (m,)),
-                        torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2))
+    return Trajectories(stack(states, (n,)), stack(estimates, (n,)), stack(inputs, (m,)), cost)

@@ -1,29 +1,77 @@
-"""Helpers of the benchmark scripts: medians after warm-up and JSON reports."""
+"""Helpers of the benchmark suite (``scripts/bench.py``): timed runs, a FLOP model, JSON reports."""
 
 from __future__ import annotations
 
 import json
+import platform
 import statistics
 import time
 from typing import Callable
 
+import torch
 
-def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls after ``warmup`` untimed calls."""
+from torchbr.files import atomic_write_text
+
+
+def synchronize(device: torch.device | str) -> None:
+    """Wait for queued kernels on ``device`` (a no-op on the CPU)."""
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="cpu") -> dict:
+    """Wall times of ``fn()``: the first (warm-up) calls, which include any compilation, then
+    ``repeats`` timed calls. Returns ``median_s``, ``times_s`` and ``first_call_s``."""
+    first = []
     for _ in range(warmup):
+        start = time.perf_counter()
         fn()
+        synchronize(device)
+        first.append(time.perf_counter() - start)
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
+        synchronize(device)
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
+
+
+def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls after ``warmup`` untimed calls."""
+    return timed_runs(fn, repeats, warmup)["median_s"]
+
+
+def machine(device) -> dict:
+    """The device, its name, the torch version and the thread count, for a report."""
+    device = torch.device(device)
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor()
+                                                                              or platform.machine())
+    return {"device": str(device), "device_name": name, "torch": torch.__version__,
+            "threads": torch.get_num_threads(), "cpu_count": torch.multiprocessing.cpu_count()}
+
+
+def svmpc_trial_flops(particles: int, iterations: int, horizon: int, state_dim: int = 6, input_dim: int = 2,
+                      step_flops: int = 120) -> float:
+    """A model of the floating-point operations of one closed-loop SV-MPC trial.
+
+    At step t, H = T − t inputs remain; each of ``iterations`` SVGD steps per particle costs a
+    roll-out with its adjoint (``step_flops`` per time step: dynamics, stage cost and their
+    vector-Jacobian products), the prior gradient (3 per input entry), the Stein direction
+    against every particle (7·P per input entry: distances, kernel-weighted gradients, repulsion)
+    and Adam (15 per input entry). Sorting for the median bandwidth is not counted.
+    """
+    total = 0.0
+    for t in range(horizon):
+        H = horizon - t
+        entries = H * input_dim
+        total += iterations * particles * (H * step_flops + entries * (3 + 7 * particles + 15))
+    return total
 
 
 def report(results: dict, path: str | None) -> None:
-    """Print ``results`` as JSON and also write it to ``path`` when given."""
+    """Print ``results`` as JSON and also write it (atomically) to ``path`` when given."""
     text = json.dumps(results, indent=2)
     print(text)
     if path:
-        with open(path, "w") as fh:
-            fh.write(text + "\n")
+        atomic_write_text(path, text + "\n")

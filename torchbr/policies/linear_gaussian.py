@@ -71,6 +71,11 @@ class LinearGaussianPolicy(nn.Module):
     def horizon(self) -> int:
         return self.K.shape[-3]
 
+    def batch_slice(self, index: slice) -> "LinearGaussianPolicy":
+        """The policy restricted to ``index`` of its leading batch dim (for memory-bounded sweeps)."""
+        return LinearGaussianPolicy(self.K[index], self.eta_mean[index], self.eta_cov[index],
+                                    self.eta_scale_tril[index])
+
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t."""
         t = check_time(t, self.horizon)

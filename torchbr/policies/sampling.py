@@ -11,6 +11,8 @@ only Python loops.
 
 from __future__ import annotations
 
+import copy
+
 from typing import Callable
 
 import torch
@@ -85,6 +87,12 @@ class SequenceSampler(nn.Module):
     @property
     def horizon(self) -> int:
         return self.problem.horizon
+
+    def batch_slice(self, index: slice) -> "SequenceSampler":
+        """This sampler restricted to ``index`` of its leading β dim; its settings are shared."""
+        part = copy.copy(self)
+        part._buffers = dict(self._buffers, beta=self.beta[index])
+        return part
 
     def _start(self, x_hat: torch.Tensor, t: int):
         t = check_time(t, self.horizon)

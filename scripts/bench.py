@@ -1,0 +1,190 @@
+"""The benchmark suite: medians of timed runs after warm-up, with device, dtype and threads, to JSON.
+
+    python scripts/bench.py [--only a b c d e] [--quick] [--device cpu|cuda] [--threads N]
+                            [--repeats 5] [--json docs/bench/cpu.json]
+
+(a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64);
+(b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, costs only,
+    chunked to the memory budget);
+(c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
+    particles × 2000 Adam steps × 12 steps), compiled, with its compile time and achieved FLOP/s
+    (a model count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
+(d) 2.9e7 double-slit prior roll-outs of 100 steps;
+(e) warm-started SV-MPC: the fewest iterations whose mean cost is within one standard error of
+    cold start at 2000 iterations (same trials and noise), and the time it saves.
+``--quick`` shrinks every size (seconds; what the tests run). Each job runs with ``--threads``
+threads (default: all cores, the hardware's limit; the tests and sweeps use one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import torch
+
+import torchbr as br
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.benchmarking import machine, report, svmpc_trial_flops, timed_runs
+from torchbr.experiments.double_slit import double_slit, prior_rollouts
+from torchbr.experiments.paper_linear import paper_beta_grid
+from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
+
+TARGETS_S = {"a_exact_50x4": 0.1, "a_exact_1e4x100": 5.0, "b_monte_carlo": 25.0, "c_svmpc_sweep": 30.0,
+             "d_double_slit": 60.0}
+PEAK_FLOPS = {"cpu": 166e9}        # this 2-core AVX-512 machine in float32, as the issue states
+
+
+def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
+    """The timing with its extras, and the issue's target where it applies (full sizes only)."""
+    out = dict(timing, **extra)
+    if name in TARGETS_S and not quick:
+        out["target_s"] = TARGETS_S[name]
+        out["meets_target"] = timing["median_s"] <= TARGETS_S[name]
+    return out
+
+
+def bench_exact(device, quick: bool, repeats: int) -> dict:
+    setup = paper_linear(torch.float64, device)
+    out = {}
+    for name, (B, S) in (("a_exact_50x4", (50, 4)), ("a_exact_1e4x100", (200, 10) if quick else (10_000, 100))):
+        beta = (paper_beta_grid(50) if B == 50 else torch.logspace(-2, 8, B, dtype=torch.float64)).to(device)
+        error = br.GaussianError(torch.linspace(0.0, 9.0, S, dtype=torch.float64, device=device), setup.error_scale)
+
+        def table():
+            return br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta[:, None]), setup.x0, error)
+
+        out[name] = _result(name, timed_runs(table, repeats, 2, device), quick, size=f"{B} beta x {S} sigma2")
+    return out
+
+
+def bench_monte_carlo(device, quick: bool, repeats: int) -> dict:
+    setup = paper_linear(torch.float64, device)
+    beta = paper_beta_grid(50).to(device)[:, None]
+    policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)        # gains in float64, then cast
+    problem = br.Problem(setup.problem.dynamics.to(torch.float32), setup.problem.cost.to(torch.float32),
+                         setup.problem.horizon)
+    error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0], device=device), setup.error_scale.float())
+    trials = 200 if quick else 100_000
+    gen = torch.Generator(device).manual_seed(0)
+    x0 = sample_mvn(setup.x0, trials, gen).float()
+
+    def run():
+        return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False).total_cost
+
+    closed_loops = trials * 50 * 4
+    timing = timed_runs(run, repeats, 1, device)
+    return {"b_monte_carlo": _result("b_monte_carlo", timing, quick, size=f"{trials} trials x 50 beta x 4 sigma2",
+                                     closed_loops=closed_loops,
+                                     closed_loops_per_s=closed_loops / timing["median_s"])}
+
+
+def _svmpc_closed_loop(setup, beta, s, trials, particles, iterations, compile, gen_seed, warm_start=False):
+    problem = setup.problem
+    device = setup.x0.mean.device
+    policy = br.SVMPC(problem, setup.prior, beta[:, None], num_particles=particles, iterations=iterations, lr=0.1,
+                      clip=1.0, compile=compile, warm_start=warm_start)
+    error = br.GaussianError(s ** 2, setup.error_scale ** 2)
+    gen = torch.Generator(device).manual_seed(gen_seed)
+    x0 = sample_mvn(setup.x0, trials, gen)
+    return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False).total_cost
+
+
+def bench_svmpc(device, quick: bool, repeats: int) -> dict:
+    setup = paper_quadrotor(torch.float32, device)
+    trials, particles, iterations, B, S = (2, 4, 10, 2, 2) if quick else (10, 16, 2000, 8, 4)
+    beta = torch.logspace(3, 6, B, device=device)
+    s = torch.arange(S, dtype=torch.float32, device=device)
+    closed_loops = trials * B * S
+
+    def run(iters=iterations, compile=True):
+        return _svmpc_closed_loop(setup, beta, s, trials, particles, iters, compile, 0)
+
+    timing = timed_runs(run, repeats, 1, device)
+    flops = closed_loops * svmpc_trial_flops(particles, iterations, setup.problem.horizon)
+    eager_iters = 10 if quick else 100
+    eager = timed_runs(lambda: run(eager_iters, False), max(1, repeats // 2), 1, device)
+    out = _result("c_svmpc_sweep", timing, quick, size=f"{trials} trials x {B} beta x {S} s, {particles} particles x "
+                                                 f"{iterations} iterations x 12 steps",
+                  closed_loops=closed_loops, trials_per_s=closed_loops / timing["median_s"],
+                  compile_s=timing["first_call_s"] - timing["median_s"], model_flops=flops,
+                  flops_per_s=flops / timing["median_s"])
+    peak = PEAK_FLOPS.get(torch.device(device).type)
+    if peak:
+        out["fraction_of_peak"] = out["flops_per_s"] / peak
+    out["eager_s_per_iteration"] = eager["median_s"] / eager_iters
+    out["compiled_s_per_iteration"] = timing["median_s"] / iterations
+    return {"c_svmpc_sweep": out}
+
+
+def bench_double_slit(device, quick: bool, repeats: int) -> dict:
+    setup = double_slit(torch.float32, device)
+    chunk = 1 << 17 if quick else 1 << 20
+    total = 2 * chunk if quick else 29_000_000
+    gen = torch.Generator(device).manual_seed(0)
+
+    def run():
+        return prior_rollouts(setup, 10**12, gen, chunk=chunk, max_rollouts=total)
+
+    timing = timed_runs(run, repeats, 1, device)
+    n = math.ceil(total / chunk) * chunk
+    return {"d_double_slit": _result("d_double_slit", timing, quick, rollouts=n, rollouts_per_s=n / timing["median_s"],
+                                     chunk=chunk)}
+
+
+def bench_warm_start(device, quick: bool, repeats: int) -> dict:
+    """Paired runs (same x₀, noise and seeds) at β = 1e4, s = 1."""
+    setup = paper_quadrotor(torch.float32, device)
+    trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
+    grid = [2, 5, 10, 20] if quick else [25, 50, 100, 200, 500, 1000, 2000]
+    beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
+    _svmpc_closed_loop(setup, beta, s, trials, particles, 2, True, 0)                   # compile
+    start = time.perf_counter()
+    cold = _svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, True, 0)[0, 0]
+    cold_s = time.perf_counter() - start
+    cold_se = float(cold.std() / math.sqrt(trials))
+    rows, match = [], None
+    for iters in grid:
+        start = time.perf_counter()
+        warm = _svmpc_closed_loop(setup, beta, s, trials, particles, iters, True, 0, warm_start=True)[0, 0]
+        seconds = time.perf_counter() - start
+        gap = float(warm.mean() - cold.mean())
+        rows.append({"iterations": iters, "mean": float(warm.mean()), "se": float(warm.std() / math.sqrt(trials)),
+                     "gap_to_cold": gap, "seconds": seconds})
+        if match is None and abs(gap) <= cold_se:
+            match = rows[-1]
+    return {"e_warm_start": {"cold_iterations": cold_iters, "cold_mean": float(cold.mean()), "cold_se": cold_se,
+                             "cold_s": cold_s, "trials": trials, "warm": rows,
+                             "matching_iterations": None if match is None else match["iterations"],
+                             "time_saved_fraction": None if match is None else 1 - match["seconds"] / cold_s}}
+
+
+BENCHES = {"a": bench_exact, "b": bench_monte_carlo, "c": bench_svmpc, "d": bench_double_slit, "e": bench_warm_start}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", choices=sorted(BENCHES), default=sorted(BENCHES))
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (what the tests run)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs after warm-up (median reported)")
+    parser.add_argument("--json", default=None, help="write the results here as well")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats: expected at least 1")
+    torch.set_num_threads(args.threads or torch.multiprocessing.cpu_count())
+    results = {"machine": machine(args.device), "quick": args.quick, "repeats": args.repeats}
+    for key in args.only:
+        part = BENCHES[key](args.device, args.quick, args.repeats)
+        for name, value in part.items():
+            print(f"{name}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                          for k, v in value.items() if k not in ("times_s", "warm")), flush=True)
+        results.update(part)
+    report(results, args.json)
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,22 @@
+"""The benchmark suite runs at its quick size and writes the documented JSON."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
+
+
+def test_bench_quick_writes_medians_device_and_threads(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench", SCRIPT)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.json"
+    bench.main(["--quick", "--only", "a", "b", "d", "--repeats", "2", "--threads", "1", "--json", str(out)])
+    data = json.loads(out.read_text())
+    assert data["machine"]["device"] == "cpu" and data["machine"]["threads"] == 1 and data["repeats"] == 2
+    for name in ("a_exact_50x4", "a_exact_1e4x100", "b_monte_carlo", "d_double_slit"):
+        assert len(data[name]["times_s"]) == 2 and data[name]["median_s"] > 0
+        assert "meets_target" not in data[name]                      # targets are for the full sizes
+    assert data["b_monte_carlo"]["closed_loops"] == 200 * 50 * 4
+    assert data["d_double_slit"]["rollouts"] == 2 * (1 << 17)
