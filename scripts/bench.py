@@ -137,7 +137,7 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     """Paired runs (same x₀, noise and seeds) at β = 1e4, s = 1."""
     setup = paper_quadrotor(torch.float32, device)
     trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
-    grid = [2, 5, 10, 20] if quick else [25, 50, 100, 200, 500, 1000, 2000]
+    grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
     _svmpc_closed_loop(setup, beta, s, trials, particles, 2, True, 0)                   # compile
     start = time.perf_counter()
@@ -152,7 +152,7 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
         gap = float(warm.mean() - cold.mean())
         rows.append({"iterations": iters, "mean": float(warm.mean()), "se": float(warm.std() / math.sqrt(trials)),
                      "gap_to_cold": gap, "seconds": seconds})
-        if match is None and abs(gap) <= cold_se:
+        if match is None and gap <= cold_se:                # no worse than cold within one s.e.
             match = rows[-1]
     return {"e_warm_start": {"cold_iterations": cold_iters, "cold_mean": float(cold.mean()), "cold_se": cold_se,
                              "cold_s": cold_s, "trials": trials, "warm": rows,

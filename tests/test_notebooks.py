@@ -1,4 +1,5 @@
-"""Every notebook runs top to bottom at its quick size (the first cell's parameters)."""
+"""Every notebook runs top to bottom at its quick size: the first code cell's ``QUICK = False``
+(the default, a few minutes) is switched to ``QUICK = True`` before running."""
 
 from pathlib import Path
 
@@ -16,7 +17,10 @@ def test_notebooks_exist():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path):
     book = nbformat.read(path, as_version=4)
-    assert "QUICK = True" in book.cells[1].source, "the first code cell holds the parameters"
+    params = book.cells[1]
+    assert params.cell_type == "code" and params.source.startswith("QUICK = False\n"), "parameters come first"
+    params.source = params.source.replace("QUICK = False", "QUICK = True", 1)
+    assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), "commit notebooks without outputs"
     NotebookClient(book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors

@@ -16,6 +16,10 @@ from torchbr.problem import Problem
 from torchbr.systems.quadrotor import PlanarQuadrotor
 
 
+#: torch.optim.Adam's defaults, which the fused Adam loop uses.
+ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
+
+
 def active_steps(horizon: int, remaining: int, device=None) -> torch.Tensor:
     """Mask (T,) of the last ``remaining`` steps: the padded layout of a remaining sequence."""
     return torch.arange(horizon, device=device) >= horizon - remaining
@@ -113,6 +117,7 @@ class FusedSVGD:
         self.sweep = QuadrotorCostAndGrad(problem)
         self.prior_mean, self.prior_precision, self.step = prior_mean, prior_precision, step
         self._direction = torch.compile(self._impl, dynamic=False)
+        self._adam_step = torch.compile(self._adam_impl, dynamic=False)
 
     def _impl(self, V, x, active, beta, zero, infinite, bandwidth, max_norm, norm):
         _, g_thrust, g_moment = self.sweep.components(x, V[:, 0], V[:, 1], active)
@@ -126,6 +131,22 @@ class FusedSVGD:
     def __call__(self, V, x, active, beta, zero, infinite, bandwidth, max_norm, norm):
         """The ascent direction for time-major particles V (T, 2, ..., P), same layout out."""
         return self._direction(V, x, active, beta, zero, infinite, bandwidth, max_norm, norm)
+
+    def _adam_impl(self, V, m, v, step_size, bias2_sqrt, *args):
+        g = -self._impl(V, *args)
+        m = torch.lerp(m, g, 1.0 - ADAM_BETAS[0])
+        v = v * ADAM_BETAS[1] + (1.0 - ADAM_BETAS[1]) * g * g
+        return V - step_size * m / (v.sqrt() / bias2_sqrt + ADAM_EPS), m, v
+
+    def adam(self, V, iterations: int, lr: float, *args):
+        """``iterations`` Adam steps (torch.optim.Adam's defaults and update) along the direction,
+        each one compiled graph with the direction; ``args`` as for ``__call__`` after V."""
+        m, v = torch.zeros_like(V), torch.zeros_like(V)
+        for k in range(1, iterations + 1):
+            step_size = torch.tensor(lr / (1.0 - ADAM_BETAS[0] ** k), dtype=V.dtype, device=V.device)
+            bias2_sqrt = torch.tensor((1.0 - ADAM_BETAS[1] ** k) ** 0.5, dtype=V.dtype, device=V.device)
+            V, m, v = self._adam_step(V, m, v, step_size, bias2_sqrt, *args)
+        return V
 
 
 def to_time_major(U: torch.Tensor) -> torch.Tensor:

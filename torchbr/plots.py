@@ -213,3 +213,39 @@ def arm_figure(table, arm, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def svmpc_cost_figure(tables: dict, path: Path) -> Path:
+    """Mean total cost ± s.e. against β per noise level s, one panel per table (for instance
+    independent against shared noise); the gradient-MPC baseline as dashed lines.
+
+    ``tables`` maps a panel title to a :class:`torchbr.experiments.paper_quadrotor.CostTable`,
+    whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tables), figsize=(4.6 * len(tables), 3.8), dpi=110, sharey=True,
+                             squeeze=False)
+    for ax, (title, table) in zip(axes[0], tables.items()):
+        betas = table.beta[:-1]
+        xs = range(len(betas))
+        for j, s in enumerate(table.noise_levels):
+            line = ax.errorbar(xs, table.mean[:-1, j], yerr=table.se[:-1, j], marker="o", ms=3, label=f"s = {s:g}")
+            ax.axhline(float(table.mean[-1, j]), ls="--", lw=0.8, color=line[0].get_color())
+        step = max(1, len(betas) // 8)
+        ax.set_xticks(list(xs)[::step], [f"{b:.3g}" for b in betas][::step], rotation=45, fontsize=7)
+        if bool((table.mean > 0).all()):
+            ax.set_yscale("log")
+        ax.set_title(f"{title} ({table.trials} trials)", fontsize=9)
+        ax.set_xlabel("β")
+    axes[0][0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -10,13 +10,14 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
 
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_csv
+from torchbr.plots import svmpc_cost_figure
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
 from torchbr.policies.sampling import SVMPC, GradientMPC
@@ -143,10 +144,14 @@ def main(argv: list[str] | None = None) -> None:
                         help="reuse one noise sequence for every trial, as the paper's code did")
     parser.add_argument("--compile", action="store_true", help="torch.compile the SV-MPC inner loop")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--betas", type=float, nargs="+", default=None, help="the β grid (0 and inf allowed)")
     parser.add_argument("--out", type=Path, default=None, help="write costs.csv and summary.json here")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="also run the other noise mode and save both, side by side, to this PNG")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    overrides = {k: v for k, v in (("trials", args.trials), ("seed", args.seed)) if v is not None}
+    overrides = {k: v for k, v in (("trials", args.trials), ("seed", args.seed), ("betas", args.betas))
+                 if v is not None}
     if args.iterations is not None:
         overrides.update(iterations=args.iterations, baseline_iterations=args.iterations)
     overrides.update(shared_noise=args.shared_noise, compile=args.compile)
@@ -156,6 +161,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.out is not None:
         save(table, args.out)
         print(f"wrote {args.out / 'costs.csv'} and {args.out / 'summary.json'}")
+    if args.plot is not None:
+        other = run(replace(config, shared_noise=not config.shared_noise))
+        tables = {"independent noise": other, "shared noise (paper code)": table}
+        if not config.shared_noise:
+            tables = {"independent noise": table, "shared noise (paper code)": other}
+        print(f"wrote {svmpc_cost_figure(tables, args.plot)}")
 
 
 if __name__ == "__main__":

@@ -206,9 +206,11 @@ class SVMPC(SequenceSampler):
             T = self.horizon
             active = active_steps(T, T - t, U.device)
             padded = to_time_major(torch.cat((U.new_zeros(U.shape[:-2] + (t, U.shape[-1])), U), -2)).contiguous()
-            V = descend(padded, lambda V: self._fused(V, x, active, b_finite, zero, infinite, self.bandwidth,
-                                                      self.clip, self.clip_norm),
-                        self.iterations, self.optimizer, self.lr)
+            args = (x, active, b_finite, zero, infinite, self.bandwidth, self.clip, self.clip_norm)
+            if self.optimizer == "adam":
+                V = self._fused.adam(padded, self.iterations, self.lr, *args)
+            else:
+                V = descend(padded, lambda V: self._fused(V, *args), self.iterations, self.optimizer, self.lr)
             U = to_batch_major(V)[..., t:, :]
         self.particles = U
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
