@@ -5,7 +5,7 @@
 
 (a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64);
 (b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, costs only,
-    chunked to the memory budget);
+    sliced over β to a 64 MiB working set: cache-sized slices run faster than one 4 GiB batch);
 (c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
     particles × 2000 Adam steps × 12 steps), compiled, with its compile time and achieved FLOP/s
     (a model count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
@@ -59,7 +59,7 @@ def bench_exact(device, quick: bool, repeats: int) -> dict:
     return out
 
 
-def bench_monte_carlo(device, quick: bool, repeats: int) -> dict:
+def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "64MiB") -> dict:
     setup = paper_linear(torch.float64, device)
     beta = paper_beta_grid(50).to(device)[:, None]
     policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)        # gains in float64, then cast
@@ -71,13 +71,15 @@ def bench_monte_carlo(device, quick: bool, repeats: int) -> dict:
     x0 = sample_mvn(setup.x0, trials, gen).float()
 
     def run():
-        return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False).total_cost
+        return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False,
+                           memory_budget=memory_budget).total_cost
 
     closed_loops = trials * 50 * 4
     timing = timed_runs(run, repeats, 1, device)
     return {"b_monte_carlo": _result("b_monte_carlo", timing, quick, size=f"{trials} trials x 50 beta x 4 sigma2",
                                      closed_loops=closed_loops,
-                                     closed_loops_per_s=closed_loops / timing["median_s"])}
+                                     closed_loops_per_s=closed_loops / timing["median_s"],
+                                     memory_budget=memory_budget)}
 
 
 def _svmpc_closed_loop(setup, beta, s, trials, particles, iterations, compile, gen_seed, warm_start=False):

@@ -128,18 +128,22 @@ class PathLengthCost(nn.Module):
         super().__init__()
         self.workspace = workspace
         self.state_dim, self.input_dim = 3, 2
-        self._step = torch.compile(workspace.step, dynamic=False) if compile else workspace.step
+        step = workspace.step_components
+        self._step = torch.compile(step, dynamic=False) if compile else step
 
     def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
-        """Σ_s c(x_s, u_s) + c_T(x_S) for inputs (..., S, 2) from x0 (..., 3), shape (...)."""
+        """Σ_s c(x_s, u_s) + c_T(x_S) for inputs (..., S, 2) from x0 (..., 3), shape (...).
+
+        Runs on contiguous components (``BoxWorkspace.step_components``), one step per time step.
+        """
         shape = torch.broadcast_shapes(x0.shape[:-1], inputs.shape[:-2])
-        x = x0.expand(shape + (3,)).contiguous()
-        steps = inputs.expand(shape + inputs.shape[-2:]).movedim(-2, 0).contiguous()   # same strides every step
+        px, py, status = (x0[..., i].expand(shape).contiguous() for i in range(3))
+        steps = inputs.expand(shape + inputs.shape[-2:]).movedim(-2, 0).movedim(-1, 0).contiguous()  # (2, S, ...)
         total = torch.zeros(shape, dtype=inputs.dtype, device=inputs.device)
-        for u in steps:
-            x, length = self._step(x, u)
+        for ux, uy in zip(steps[0], steps[1]):
+            px, py, status, length = self._step(px, py, status, ux, uy)
             total = total + length
-        return torch.where(x[..., 2] == GOAL, total, torch.full_like(total, math.inf))
+        return torch.where(status == GOAL, total, torch.full_like(total, math.inf))
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         nxt, length = self.workspace.step(x, u)
