@@ -245,3 +245,15 @@ def test_receding_horizon_importance_sampling_reproduces_the_lqbr_online_cost():
     assert float(policy.last_ess.min()) > 300
     se = float(total.std() / math.sqrt(N))
     assert abs(float(total.mean()) - float(exact)) < 4 * se, (float(total.mean()), float(exact), se)
+
+
+def test_sequence_prior_log_prob_and_gradient_match_torch_distributions():
+    from torchbr.policies.sequence_prior import SequencePrior
+    lq = random_lq(21, 2, 3, 6)
+    prior = SequencePrior(lq.prior, 6, 3)
+    U = torch.randn(7, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64,
+                    requires_grad=True)
+    exact = MultivariateNormal(lq.prior.mean[2:], lq.prior.covariance_matrix[2:]).log_prob(U).sum(-1)
+    torch.testing.assert_close(prior.log_prob(U, 2), exact)
+    grad, = torch.autograd.grad(exact.sum(), U)
+    torch.testing.assert_close(prior.grad_log_prob(U.detach(), 2), grad)

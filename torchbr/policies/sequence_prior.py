@@ -26,6 +26,8 @@ class SequencePrior(nn.Module):
         self.register_buffer("cov", prior.covariance_matrix)
         self.register_buffer("scale_tril", prior.scale_tril)
         self.register_buffer("precision", torch.cholesky_inverse(prior.scale_tril))
+        eye = torch.eye(input_dim, dtype=prior.mean.dtype, device=prior.mean.device)
+        self.register_buffer("whitener", torch.linalg.solve_triangular(prior.scale_tril, eye, upper=False))
 
     def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor
                ) -> torch.Tensor:
@@ -40,11 +42,12 @@ class SequencePrior(nn.Module):
         return -torch.einsum("...si,sij->...sj", dev, self.precision[t:].to(U))
 
     def log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
-        """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...)."""
+        """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...).
+
+        Whitened by the inverse Cholesky factors L_s⁻¹, computed once: one einsum, no per-sample solve.
+        """
         dev = U - self.mean[t:].to(U)
-        white = torch.linalg.solve_triangular(self.scale_tril[t:].to(U).expand(dev.shape + dev.shape[-1:]),
-                                              dev[..., None], upper=False)[..., 0]
+        white = torch.einsum("sij,...sj->...si", self.whitener[t:].to(U), dev)      # L_s⁻¹(u_s − μ_s)
         logdet = self.scale_tril[t:].to(U).diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
         m = U.shape[-1]
         return -0.5 * white.square().sum((-1, -2)) - logdet - 0.5 * m * U.shape[-2] * math.log(2 * math.pi)
-
