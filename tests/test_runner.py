@@ -191,7 +191,7 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(
         [float(r["p_wide_slit"]) for r in rows], rel=1e-6)
     arm = tmp_path / "arm"
-    proc = run_cli("experiment=planar_arm", f"hydra.run.dir={arm}", "arm.trials=2", "arm.iterations=2",
+    proc = run_cli("experiment=planar_arm", f"hydra.run.dir={arm}", "arm.trials=2", "arm.controller=svmpc", "arm.iterations=2",
                    "arm.particles=2", "arm.betas=[1.0,inf]", "arm.sigma2=[0.0]")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert {r["controller"] for r in read_csv(arm / "metrics.csv")} == {"svmpc"}

@@ -15,13 +15,29 @@ from torchbr.systems.arm import ARM_GOAL, ARM_WALL
 from torchbr.systems.workspace import DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START
 
 
+def _pyplot():
+    """matplotlib.pyplot on the headless Agg backend."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    """Lay out, write and close ``fig``; returns the path."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    _pyplot().close(fig)
+    return path
+
+
 def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tensor, lqr: torch.Tensor,
                       star, path: Path, shade: tuple[float, float] | None = None,
                       title: str = "Exact online cost of LQBR against β") -> Path:
     """Online cost (B, S) over finite β (B,) per σ² (S,), LQR as dashed lines, β* as stars."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
     for j, s in enumerate(sigma2.tolist()):
@@ -36,19 +52,12 @@ def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tens
     ax.set_ylabel("expected online cost")
     ax.set_title(title + "\n(dashed: LQR, β = ∞; ★: β* by golden section)", fontsize=10)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def runner_figures(title: str, results: dict) -> dict:
     """``cost_vs_beta`` (finite β with ★ at β*, and a β = ∞ panel) and ``trajectories`` (y–z paths)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     beta, sigma2 = results["beta"], results["sigma2"]
     cost, se = results["cost_online"], results["cost_online_se"]
@@ -90,10 +99,8 @@ def runner_figures(title: str, results: dict) -> dict:
 
 
 def sweep_costs(rows: list[dict], path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Online cost against β for every (job, σ²) of a sweep (dashed: β = ∞)."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     keys = sorted({(r["job"], r["sigma2"]) for r in rows})
     for job, s in keys:
@@ -111,17 +118,12 @@ def sweep_costs(rows: list[dict], path: Path) -> Path:
     ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
     if len(keys) <= 12:
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
     """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.patches import Rectangle
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
@@ -149,18 +151,12 @@ def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generat
         ax.set_ylim(0, 1)
         ax.set_aspect("equal")
     fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def tightness_figure(rows: list[dict], path: Path) -> Path:
     """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     names = list(dict.fromkeys(r["case"] for r in rows))
     fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
@@ -178,18 +174,12 @@ def tightness_figure(rows: list[dict], path: Path) -> Path:
         ax.set_xlabel("β")
         ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def arm_figure(table, arm, path: Path) -> Path:
     """Final arm configurations per β (columns) at the largest σ², with the wall and the goal."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     from matplotlib.patches import Rectangle
 
     B = table.beta.numel()
@@ -208,11 +198,7 @@ def arm_figure(table, arm, path: Path) -> Path:
         ax.set_aspect("equal")
         ax.set_title(f"β = {float(table.beta[i]):g}, σ² = {float(table.sigma2[-1]):g}\n"
                      f"narrow {float(table.narrow[i, -1]):.2f}, wide {float(table.wide[i, -1]):.2f}", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def svmpc_cost_figure(tables: dict, path: Path) -> Path:
@@ -222,9 +208,7 @@ def svmpc_cost_figure(tables: dict, path: Path) -> Path:
     ``tables`` maps a panel title to a :class:`torchbr.experiments.paper_quadrotor.CostTable`,
     whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, axes = plt.subplots(1, len(tables), figsize=(4.6 * len(tables), 3.8), dpi=110, sharey=True,
                              squeeze=False)
@@ -243,9 +227,4 @@ def svmpc_cost_figure(tables: dict, path: Path) -> Path:
     axes[0][0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
     axes[0][0].legend(fontsize=7)
     fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

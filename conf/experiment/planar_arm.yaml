@@ -1,4 +1,4 @@
 # @package _global_
-# The planar arm's route choice against β and σ² (SV-MPC by default; arm.controller=importance_sampling).
+# The planar arm's route choice against β and σ² (importance sampling by default; arm.controller=svmpc).
 name: planar_arm
 task: planar_arm

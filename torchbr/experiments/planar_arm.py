@@ -1,6 +1,6 @@
 """The planar arm: reach a goal behind a wall with a narrow and a wide opening, over β and σ².
 
-``python scripts/planar_arm.py [--quick] [--controller svmpc|importance_sampling] [--out DIR]``.
+``python scripts/planar_arm.py [--quick] [--controller importance_sampling|svmpc] [--out DIR]``.
 Closed loop of a receding-horizon Gibbs controller on the 3-link arm (joint-velocity control,
 dt 0.1, 20 steps) with Gaussian joint-angle estimation error; per (β, σ²) it reports the
 success rate (end effector within 0.05 of the goal), the collision rate (any link point inside
@@ -121,15 +121,19 @@ def format_table(table: ArmTable) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--controller", default="svmpc", choices=["svmpc", "importance_sampling"])
-    parser.add_argument("--betas", type=float, nargs="+", default=[0.1, 1.0, 10.0, math.inf])
+    parser.add_argument("--controller", default="importance_sampling", choices=["svmpc", "importance_sampling"])
+    parser.add_argument("--betas", type=float, nargs="+", default=[10.0, 100.0, 1000.0, math.inf])
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-3, 1e-2])
     parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--particles", type=int, default=8, help="SV-MPC particles")
+    parser.add_argument("--iterations", type=int, default=300, help="SV-MPC Adam steps per time step")
+    parser.add_argument("--samples", type=int, default=512, help="importance samples per time step")
     parser.add_argument("--out", type=Path, default=Path("outputs/planar_arm"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     setup = planar_arm()
-    sizes = dict(particles=4, iterations=10, samples=64) if args.quick else {}
+    sizes = dict(particles=4, iterations=10, samples=64) if args.quick else dict(
+        particles=args.particles, iterations=args.iterations, samples=args.samples)
     table = study(setup, torch.tensor(args.betas), torch.tensor(args.sigma2), 3 if args.quick else args.trials,
                   args.controller, **sizes)
     print(format_table(table))

@@ -99,12 +99,12 @@ class DoubleSlitConfig:
 class ArmConfig:
     """The planar arm (task=planar_arm): controller, β and σ² lists and sampler sizes."""
 
-    controller: str = "svmpc"
-    betas: list[float] = field(default_factory=lambda: [100.0, 1000.0, 10000.0, float("inf")])
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.01])
+    controller: str = "importance_sampling"
+    betas: list[float] = field(default_factory=lambda: [10.0, 100.0, 1000.0, float("inf")])
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.001, 0.01])
     trials: int = 20
     particles: int = 8
-    iterations: int = 50
+    iterations: int = 300
     samples: int = 512
     seed: int = 0
 
