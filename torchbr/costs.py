@@ -37,6 +37,9 @@ class QuadraticCost(nn.Module):
         dtype = common_dtype(Q, R, Qf, x_ref, u_ref)
         for name, t in (("Q", Q), ("R", R), ("Qf", Qf), ("x_ref", x_ref), ("u_ref", u_ref)):
             self.register_buffer(name, t.to(dtype=dtype, device=Q.device))
+        # Diagonal weights take a cheaper path (a matrix-vector product of squares) unless they need grad.
+        self._diagonal = {name: bool((W == torch.diag_embed(W.diagonal())).all()) for name, W in
+                          (("Q", Q), ("R", R), ("Qf", Qf))}
 
     @property
     def state_dim(self) -> int:
@@ -46,22 +49,23 @@ class QuadraticCost(nn.Module):
     def input_dim(self) -> int:
         return self.R.shape[0]
 
-    @staticmethod
-    def _half_quad(d: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
-        W = W.to(dtype=d.dtype, device=d.device)
+    def _half_quad(self, d: torch.Tensor, name: str) -> torch.Tensor:
+        """½ dᵀWd for the weight ``name`` (Q, R or Qf), d (..., k) → (...)."""
+        W = getattr(self, name).to(dtype=d.dtype, device=d.device)
+        if self._diagonal[name] and not W.requires_grad:
+            return 0.5 * (d.square() @ W.diagonal())
         return 0.5 * ((d @ W) * d).sum(-1)
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """c_t(x, u), shape broadcast(x, u)[:-1]."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
-        return (self._half_quad(x - self.x_ref.to(x), self.Q.to(x))
-                + self._half_quad(u - self.u_ref.to(u), self.R.to(u)))
+        return self._half_quad(x - self.x_ref.to(x), "Q") + self._half_quad(u - self.u_ref.to(u), "R")
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
         """c_T(x), shape x.shape[:-1]."""
         check_shape(x, "x", (self.state_dim,), batch=True)
-        return self._half_quad(x - self.x_ref.to(x), self.Qf)
+        return self._half_quad(x - self.x_ref.to(x), "Qf")
 
     def stage_grad(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(∂c/∂x, ∂c/∂u) = (Q(x−x_r), R(u−u_r)), shapes of x and u."""
