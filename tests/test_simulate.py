@@ -180,3 +180,13 @@ def test_memory_budget_errors_name_the_argument(paper):
     for bad in (0, -1.0, "lots", "4 parsecs", True):
         with pytest.raises(ValueError, match="memory_budget"):
             br.simulate(paper.problem, policy, x0, memory_budget=bad)
+
+
+def test_budget_parsing_and_slices():
+    from torchbr.chunking import DEFAULT_MEMORY_BUDGET, chunk_slices, parse_budget
+    assert parse_budget(None) == DEFAULT_MEMORY_BUDGET == 4 * 2**30
+    assert parse_budget("512MiB") == 2**29 and parse_budget("4 GB") == 4 * 10**9 and parse_budget(1e6) == 10**6
+    assert chunk_slices(10, 100, 1000) == [slice(0, 10)]
+    assert chunk_slices(10, 3500, 1000) == [slice(i, i + 2) for i in range(0, 10, 2)]     # 700 B ≤ 1000 B each
+    assert chunk_slices(5, 5000, 2000) == [slice(0, 2), slice(2, 4), slice(4, 5)]
+    assert chunk_slices(3, 10**9, 1) == [slice(0, 1), slice(1, 2), slice(2, 3)]
