@@ -5,7 +5,7 @@
 
 (a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64);
 (b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, costs only,
-    sliced over β to a 64 MiB working set: cache-sized slices run faster than one 4 GiB batch);
+    sliced over β to a 16 MiB working set: cache-sized slices run faster than one 4 GiB batch);
 (c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
     particles × 2000 Adam steps × 12 steps), compiled, with its compile time and achieved FLOP/s
     (a model count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
@@ -59,7 +59,7 @@ def bench_exact(device, quick: bool, repeats: int) -> dict:
     return out
 
 
-def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "64MiB") -> dict:
+def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "16MiB") -> dict:
     setup = paper_linear(torch.float64, device)
     beta = paper_beta_grid(50).to(device)[:, None]
     policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)        # gains in float64, then cast
@@ -172,6 +172,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs after warm-up (median reported)")
+    parser.add_argument("--memory-budget", default="16MiB", help="simulate's working-set budget in (b)")
     parser.add_argument("--json", default=None, help="write the results here as well")
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -179,7 +180,8 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads or torch.multiprocessing.cpu_count())
     results = {"machine": machine(args.device), "quick": args.quick, "repeats": args.repeats}
     for key in args.only:
-        part = BENCHES[key](args.device, args.quick, args.repeats)
+        extra = {"memory_budget": args.memory_budget} if key == "b" else {}
+        part = BENCHES[key](args.device, args.quick, args.repeats, **extra)
         for name, value in part.items():
             print(f"{name}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                           for k, v in value.items() if k not in ("times_s", "warm")), flush=True)
