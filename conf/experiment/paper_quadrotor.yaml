@@ -8,3 +8,6 @@ name: paper_quadrotor
 dtype: float32
 error:
   scale: [0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01]
+# The compiled fused SV-MPC iteration (several times faster; compiles once per job, about a minute).
+controller:
+  compile: true
