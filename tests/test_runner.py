@@ -103,6 +103,16 @@ def test_tensorboard_scalars_and_hparams_read_back(linear_run):
     assert "figures/cost_vs_beta" in ea.Tags()["images"]
 
 
+def test_a_job_sliced_to_a_small_memory_budget_gives_the_same_metrics(linear_run, tmp_path):
+    out, _ = linear_run
+    sliced = tmp_path / "sliced"
+    proc = run_cli(f"hydra.run.dir={sliced}", *TINY, "sweep.memory_budget=16KiB")
+    assert proc.returncode == 0, proc.stderr
+    for whole, part in zip(read_csv(out / "metrics.csv"), read_csv(sliced / "metrics.csv")):
+        for key in ("cost_online", "cost_offline", "cost_online_exact"):
+            assert float(part[key]) == pytest.approx(float(whole[key]), rel=1e-12), key
+
+
 def test_rerun_skips_finished_and_force_reruns(linear_run):
     out, _ = linear_run
     stamp = (out / "metrics.csv").stat().st_mtime_ns
@@ -150,6 +160,7 @@ def test_sampling_controller_preset_runs(tmp_path):
     ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
     ("system=quadrotor", "controller lqbr needs a linear system"),
     ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
+    ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
 ])
 def test_bad_configs_exit_non_zero_with_a_message(tmp_path, override, message):
     proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, override)

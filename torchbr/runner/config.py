@@ -68,7 +68,8 @@ class LogSpace:
 @dataclass
 class SweepConfig:
     """The β grid (``beta`` values plus an optional ``beta_logspace``; 0 and inf allowed), the σ²
-    list, trials and seed. ``chunks``/``chunk`` split the β grid across jobs of a multirun."""
+    list, trials and seed. ``chunks``/``chunk`` split the β grid across jobs of a multirun;
+    ``memory_budget`` (bytes or "512MiB", "4GiB") bounds a job's working memory by slicing β."""
 
     beta: list[float] = field(default_factory=list)
     beta_logspace: Optional[LogSpace] = None
@@ -79,6 +80,7 @@ class SweepConfig:
     seed: int = 0
     chunks: int = 1
     chunk: int = 0
+    memory_budget: str = "4GiB"
 
 
 @dataclass

@@ -19,6 +19,7 @@ from omegaconf import OmegaConf
 from torch import nn
 
 from torchbr.analytic import expected_cost
+from torchbr.chunking import parse_budget
 from torchbr.bounds import beta_star, theorem_bound
 from torchbr.distributions import sample_mvn
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
@@ -34,13 +35,23 @@ class _Progress(nn.Module):
 
     def __init__(self, policy, bar):
         super().__init__()
-        self.policy, self.bar = policy, bar
+        self.policy, self.bar, self.share = policy, bar, 1.0
         self.batch_shape = getattr(policy, "batch_shape", torch.Size())
 
     def forward(self, x_hat, t, generator=None):
         out = self.policy(x_hat, t, generator=generator)
-        self.bar.update(1)
+        self.bar.update(self.share)
         return out
+
+    def __getattr__(self, name):
+        if name == "batch_slice" and hasattr(self.policy, "batch_slice"):
+            # Slices of a memory-bounded sweep: each advances the bar by its share of a step.
+            def batch_slice(index: slice) -> "_Progress":
+                part = _Progress(self.policy.batch_slice(index), self.bar)
+                part.share = (index.stop - index.start) / self.batch_shape[0]
+                return part
+            return batch_slice
+        return super().__getattr__(name)
 
 
 def _bar(total: int, enabled: bool, desc: str):
@@ -75,14 +86,17 @@ def run_job(cfg, out_dir: Path) -> dict:
     sigma2 = build.sigma2_grid(cfg, dtype).to(device)
     error = build.error_model(cfg, st, sigma2)
     policy = build.controller(cfg, st, beta)
+    budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
     B, S, N, T = beta.numel(), sigma2.numel(), cfg.sweep.trials, st.problem.horizon
 
     gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed)
     x0 = sample_mvn(st.x0, N, gen)
     with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
         tracked = _Progress(policy, bar)
-        online = simulate(st.problem, tracked, x0, error, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1))
-        offline = simulate(st.problem, tracked, x0, None, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1))
+        online = simulate(st.problem, tracked, x0, error, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
+                          memory_budget=budget)
+        offline = simulate(st.problem, tracked, x0, None, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
+                           memory_budget=budget)
     on = online.total_cost.expand(B, S, N)
     off = offline.total_cost.reshape(-1, N).expand(B, N)
     metrics = {
