@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import resource
 import time
 
 import torch
@@ -37,8 +38,9 @@ PEAK_FLOPS = {"cpu": 166e9}        # this 2-core AVX-512 machine in float32, as 
 
 
 def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
-    """The timing with its extras, and the issue's target where it applies (full sizes only)."""
-    out = dict(timing, **extra)
+    """The timing with its extras, the process's peak resident memory so far, and the issue's
+    target where it applies (full sizes only)."""
+    out = dict(timing, **extra, peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     if name in TARGETS_S and not quick:
         out["target_s"] = TARGETS_S[name]
         out["meets_target"] = timing["median_s"] <= TARGETS_S[name]
