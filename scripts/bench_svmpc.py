@@ -11,30 +11,24 @@ the default is the compiled fused path (``SVMPC(compile=True)``), compiled durin
 from __future__ import annotations
 
 import argparse
-import platform
-import statistics
-import time
 
 import torch
 
 from torchbr.estimation import GaussianError
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.benchmarking import report
+from torchbr.experiments.benchmarking import machine, report, timed_runs
 from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.policies.sampling import SVMPC
 from torchbr.simulate import simulate
 
 
-def closed_loop(setup, trials: int, iterations: int, compile: bool, seed: int = 0) -> float:
-    """Seconds for one batched closed loop of ``trials`` SV-MPC trials at β = 1e4, s = 1."""
+def closed_loop(setup, trials: int, iterations: int, compile: bool, seed: int = 0) -> None:
+    """One batched closed loop of ``trials`` SV-MPC trials at β = 1e4, s = 1."""
     policy = SVMPC(setup.problem, setup.prior, 1e4, num_particles=16, iterations=iterations, lr=0.1,
                    clip=1.0, compile=compile)
     error = GaussianError(torch.tensor(1.0), setup.error_scale ** 2)
     gen = torch.Generator().manual_seed(seed)
-    x0 = sample_mvn(setup.x0, trials, gen)
-    start = time.perf_counter()
-    simulate(setup.problem, policy, x0, error, generator=gen)
-    return time.perf_counter() - start
+    simulate(setup.problem, policy, sample_mvn(setup.x0, trials, gen), error, generator=gen, keep_states=False)
 
 
 def main() -> None:
@@ -50,14 +44,14 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     setup = paper_quadrotor(getattr(torch, args.dtype))
     compile = not args.eager
-    results = {"machine": f"{platform.machine()}, {torch.get_num_threads()} thread(s), torch {torch.__version__}",
-               "path": "eager" if args.eager else "compiled", "dtype": args.dtype,
+    results = {"machine": machine("cpu"), "path": "eager" if args.eager else "compiled", "dtype": args.dtype,
                "settings": f"16 particles x {args.iterations} Adam steps x 12 steps", "runs": {}}
     for trials in args.trials:
         closed_loop(setup, trials, min(args.iterations, 20), compile)        # warm-up (compiles)
-        times = [closed_loop(setup, trials, args.iterations, compile, seed) for seed in range(args.repeats)]
-        med = statistics.median(times)
-        results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": times}
+        seeds = iter(range(args.repeats))
+        timing = timed_runs(lambda: closed_loop(setup, trials, args.iterations, compile, next(seeds)), args.repeats, 0)
+        med = timing["median_s"]
+        results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": timing["times_s"]}
         print(f"{trials:5d} trials: median {med:8.2f} s, {trials / med:7.3f} trials/s", flush=True)
     report(results, args.json)
 

@@ -37,11 +37,6 @@ def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="
     return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
 
 
-def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls after ``warmup`` untimed calls."""
-    return timed_runs(fn, repeats, warmup)["median_s"]
-
-
 def machine(device) -> dict:
     """The device, its name, the torch version and the thread count, for a report."""
     device = torch.device(device)
