@@ -27,7 +27,7 @@ import torch
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.benchmarking import machine, report, svmpc_trial_flops, timed_runs
+from torchbr.experiments.benchmarking import machine, report, svmpc_closed_loop, svmpc_trial_flops, timed_runs
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
 from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
@@ -84,17 +84,6 @@ def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "1
                                      memory_budget=memory_budget)}
 
 
-def _svmpc_closed_loop(setup, beta, s, trials, particles, iterations, compile, gen_seed, warm_start=False):
-    problem = setup.problem
-    device = setup.x0.mean.device
-    policy = br.SVMPC(problem, setup.prior, beta[:, None], num_particles=particles, iterations=iterations, lr=0.1,
-                      clip=1.0, compile=compile, warm_start=warm_start)
-    error = br.GaussianError(s ** 2, setup.error_scale ** 2)
-    gen = torch.Generator(device).manual_seed(gen_seed)
-    x0 = sample_mvn(setup.x0, trials, gen)
-    return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False).total_cost
-
-
 def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     setup = paper_quadrotor(torch.float32, device)
     trials, particles, iterations, B, S = (2, 4, 10, 2, 2) if quick else (10, 16, 2000, 8, 4)
@@ -103,7 +92,7 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     closed_loops = trials * B * S
 
     def run(iters=iterations, compile=True):
-        return _svmpc_closed_loop(setup, beta, s, trials, particles, iters, compile, 0)
+        return svmpc_closed_loop(setup, beta, s, trials, particles, iters, compile, 0)
 
     timing = timed_runs(run, repeats, 1, device)
     flops = closed_loops * svmpc_trial_flops(particles, iterations, setup.problem.horizon)
@@ -143,15 +132,15 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
     grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
-    _svmpc_closed_loop(setup, beta, s, trials, particles, 2, True, 0)                   # compile
+    svmpc_closed_loop(setup, beta, s, trials, particles, 2, True, 0)                   # compile
     start = time.perf_counter()
-    cold = _svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, True, 0)[0, 0]
+    cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, True, 0)[0, 0]
     cold_s = time.perf_counter() - start
     cold_se = float(cold.std() / math.sqrt(trials))
     rows, match = [], None
     for iters in grid:
         start = time.perf_counter()
-        warm = _svmpc_closed_loop(setup, beta, s, trials, particles, iters, True, 0, warm_start=True)[0, 0]
+        warm = svmpc_closed_loop(setup, beta, s, trials, particles, iters, True, 0, warm_start=True)[0, 0]
         seconds = time.perf_counter() - start
         gap = float(warm.mean() - cold.mean())
         rows.append({"iterations": iters, "mean": float(warm.mean()), "se": float(warm.std() / math.sqrt(trials)),

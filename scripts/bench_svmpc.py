@@ -14,21 +14,8 @@ import argparse
 
 import torch
 
-from torchbr.estimation import GaussianError
-from torchbr.distributions import sample_mvn
-from torchbr.experiments.benchmarking import machine, report, timed_runs
+from torchbr.experiments.benchmarking import machine, report, svmpc_closed_loop, timed_runs
 from torchbr.experiments.paper_setups import paper_quadrotor
-from torchbr.policies.sampling import SVMPC
-from torchbr.simulate import simulate
-
-
-def closed_loop(setup, trials: int, iterations: int, compile: bool, seed: int = 0) -> None:
-    """One batched closed loop of ``trials`` SV-MPC trials at β = 1e4, s = 1."""
-    policy = SVMPC(setup.problem, setup.prior, 1e4, num_particles=16, iterations=iterations, lr=0.1,
-                   clip=1.0, compile=compile)
-    error = GaussianError(torch.tensor(1.0), setup.error_scale ** 2)
-    gen = torch.Generator().manual_seed(seed)
-    simulate(setup.problem, policy, sample_mvn(setup.x0, trials, gen), error, generator=gen, keep_states=False)
 
 
 def main() -> None:
@@ -47,9 +34,11 @@ def main() -> None:
     results = {"machine": machine("cpu"), "path": "eager" if args.eager else "compiled", "dtype": args.dtype,
                "settings": f"16 particles x {args.iterations} Adam steps x 12 steps", "runs": {}}
     for trials in args.trials:
-        closed_loop(setup, trials, min(args.iterations, 20), compile)        # warm-up (compiles)
+        one = (torch.tensor([1e4]), torch.tensor([1.0]))                     # β = 1e4, s = 1
+        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), compile, 0)   # warm-up (compiles)
         seeds = iter(range(args.repeats))
-        timing = timed_runs(lambda: closed_loop(setup, trials, args.iterations, compile, next(seeds)), args.repeats, 0)
+        timing = timed_runs(lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, compile, next(seeds)),
+                            args.repeats, 0)
         med = timing["median_s"]
         results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": timing["times_s"]}
         print(f"{trials:5d} trials: median {med:8.2f} s, {trials / med:7.3f} trials/s", flush=True)

@@ -10,7 +10,11 @@ from typing import Callable
 
 import torch
 
+from torchbr.distributions import sample_mvn
+from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_text
+from torchbr.policies.sampling import SVMPC
+from torchbr.simulate import simulate
 
 
 def synchronize(device: torch.device | str) -> None:
@@ -19,21 +23,19 @@ def synchronize(device: torch.device | str) -> None:
         torch.cuda.synchronize(device)
 
 
+def _seconds(fn: Callable[[], object], device) -> float:
+    """Wall time of one call of ``fn``, its queued kernels included."""
+    start = time.perf_counter()
+    fn()
+    synchronize(device)
+    return time.perf_counter() - start
+
+
 def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="cpu") -> dict:
     """Wall times of ``fn()``: the first (warm-up) calls, which include any compilation, then
     ``repeats`` timed calls. Returns ``median_s``, ``times_s`` and ``first_call_s``."""
-    first = []
-    for _ in range(warmup):
-        start = time.perf_counter()
-        fn()
-        synchronize(device)
-        first.append(time.perf_counter() - start)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        synchronize(device)
-        times.append(time.perf_counter() - start)
+    first = [_seconds(fn, device) for _ in range(warmup)]
+    times = [_seconds(fn, device) for _ in range(repeats)]
     return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
 
 
@@ -44,6 +46,18 @@ def machine(device) -> dict:
                                                                               or platform.machine())
     return {"device": str(device), "device_name": name, "torch": torch.__version__,
             "threads": torch.get_num_threads(), "cpu_count": torch.multiprocessing.cpu_count()}
+
+
+def svmpc_closed_loop(setup, beta: torch.Tensor, s: torch.Tensor, trials: int, particles: int, iterations: int,
+                      compile: bool, seed: int, warm_start: bool = False) -> torch.Tensor:
+    """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
+    :class:`~torchbr.experiments.paper_setups.NonlinearSetup`, β (B,) × noise level s (S,) × trials."""
+    policy = SVMPC(setup.problem, setup.prior, beta[:, None], num_particles=particles, iterations=iterations,
+                   lr=0.1, clip=1.0, compile=compile, warm_start=warm_start)
+    error = GaussianError(s ** 2, setup.error_scale ** 2)
+    gen = torch.Generator(setup.x0.mean.device).manual_seed(seed)
+    x0 = sample_mvn(setup.x0, trials, gen)
+    return simulate(setup.problem, policy, x0, error, generator=gen, keep_states=False).total_cost
 
 
 def svmpc_trial_flops(particles: int, iterations: int, horizon: int, state_dim: int = 6, input_dim: int = 2,
