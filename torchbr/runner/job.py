@@ -43,15 +43,17 @@ class _Progress(nn.Module):
         self.bar.update(self.share)
         return out
 
-    def __getattr__(self, name):
-        if name == "batch_slice" and hasattr(self.policy, "batch_slice"):
-            # Slices of a memory-bounded sweep: each advances the bar by its share of a step.
-            def batch_slice(index: slice) -> "_Progress":
-                part = _Progress(self.policy.batch_slice(index), self.bar)
-                part.share = (index.stop - index.start) / self.batch_shape[0]
-                return part
-            return batch_slice
-        return super().__getattr__(name)
+    @property
+    def batch_slice(self):
+        """The wrapped policy's ``batch_slice`` (absent when it has none), each slice advancing the
+        bar by its share of a step, for memory-bounded sweeps."""
+        inner = self.policy.batch_slice
+
+        def batch_slice(index: slice) -> "_Progress":
+            part = _Progress(inner(index), self.bar)
+            part.share = (index.stop - index.start) / self.batch_shape[0]
+            return part
+        return batch_slice
 
 
 def _bar(total: int, enabled: bool, desc: str):
