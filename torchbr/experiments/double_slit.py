@@ -94,18 +94,6 @@ def _advance(workspace: BoxWorkspace, state: torch.Tensor, u: torch.Tensor) -> t
     return torch.stack((px, py, status, state[3]))
 
 
-def _replay(workspace: BoxWorkspace, start: torch.Tensor, inputs: torch.Tensor):
-    """(paths (S, T+1, 2), cost (S,), final status (S,)) of input sequences (S, T, 2)."""
-    S = inputs.shape[0]
-    px, py, status = (start[i].expand(S) for i in range(3))
-    cost, points = torch.zeros_like(px), [torch.stack((px, py), -1)]
-    for u in inputs.unbind(1):
-        px, py, status, length = workspace.step_components(px, py, status, u[:, 0], u[:, 1])
-        cost = cost + length
-        points.append(torch.stack((px, py), -1))
-    return torch.stack(points, 1), cost, status
-
-
 def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generator | None = None,
                    chunk: int = 1 << 17, max_rollouts: int = 10**9, compile: bool = True) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
@@ -114,7 +102,8 @@ def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generat
     vectorised elementwise step, and only the roll-outs still moving are kept: a crashed or
     arrived roll-out is absorbed, so it draws no more inputs (about half are gone by step 50).
     Each step's inputs are kept beside the ids that drew them; the successes' sequences are
-    gathered from them and replayed (eagerly) for their paths and lengths, a check that they arrive.
+    gathered from them and replayed through the problem (``rollout`` for the paths, ``cost_to_go``
+    for the lengths, finite only at the goal: a check that they arrive).
     ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
     which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs.
     """
@@ -146,8 +135,9 @@ def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generat
             found += succeeded.numel()
         n += chunk
     inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
-    paths, cost, status = _replay(workspace, start, inputs)
-    if not bool((status == GOAL).all()):
+    paths = setup.problem.rollout(start, inputs)[..., :2]
+    cost = setup.problem.cost_to_go(start, inputs)
+    if not bool(torch.isfinite(cost).all()):
         raise RuntimeError("prior_rollouts: a replayed success did not reach the goal")
     return Rollouts(inputs, paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)
 
