@@ -148,7 +148,7 @@ def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
 def test_sampling_controller_preset_runs(tmp_path):
     out = tmp_path / "quad"
     proc = run_cli("experiment=paper_quadrotor_quick", f"hydra.run.dir={out}", "sweep.trials=2",
-                   "controller.iterations=3", "progress=false")
+                   "controller.iterations=3", "controller.compile=native", "progress=false")
     assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert {float(r["beta"]) for r in rows} == {0.0, 1e3, 1e6, math.inf} and "cost_online_exact" not in rows[0]
@@ -161,6 +161,7 @@ def test_sampling_controller_preset_runs(tmp_path):
     ("system=quadrotor", "controller lqbr needs a linear system"),
     ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
     ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
+    ("controller.compile=fast", "controller.compile: expected"),
 ])
 def test_bad_configs_exit_non_zero_with_a_message(tmp_path, override, message):
     proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, override)

@@ -8,6 +8,7 @@ name: paper_quadrotor
 dtype: float32
 error:
   scale: [0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01]
-# The compiled fused SV-MPC iteration (several times faster; compiles once per job, about a minute).
+# SV-MPC as the C++ kernel (CPU; about 2.5x torch.compile; builds once per machine, about a minute).
+# On a GPU use controller.compile=inductor.
 controller:
-  compile: true
+  compile: native

@@ -38,7 +38,7 @@ class QuadrotorConfig:
     baseline_iterations: int = 2000
     shared_noise: bool = False
     seed: int = 0
-    compile: bool = False
+    compile: bool | str = False
     dtype: str = "float32"
 
     @classmethod
@@ -142,7 +142,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--iterations", type=int, default=None, help="SV-MPC and baseline Adam steps")
     parser.add_argument("--shared-noise", action="store_true",
                         help="reuse one noise sequence for every trial, as the paper's code did")
-    parser.add_argument("--compile", action="store_true", help="torch.compile the SV-MPC inner loop")
+    parser.add_argument("--compile", nargs="?", const="native", default=False, choices=["native", "inductor"],
+                        help="the SV-MPC inner loop as the C++ kernel (native, the default of the flag) or "
+                             "through torch.compile (inductor)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--betas", type=float, nargs="+", default=None, help="the β grid (0 and inf allowed)")
     parser.add_argument("--out", type=Path, default=None, help="write costs.csv and summary.json here")

@@ -22,9 +22,13 @@ from torch.distributions import MultivariateNormal
 from torchbr.checks import as_beta, as_tensor, check_shape, check_time
 from torchbr.fused import FusedSVGD, active_steps, to_batch_major, to_time_major
 from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
+from torchbr.native_svgd import NativeSVGD
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.problem import Problem
+
+#: Values of ``SVMPC(compile=...)``: eager, torch.compile (True is "inductor"), the C++ kernel.
+COMPILE_PATHS = (False, True, "inductor", "native")
 
 _OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD,
                "rmsprop": torch.optim.RMSprop, "adagrad": torch.optim.Adagrad}
@@ -148,9 +152,12 @@ class SVMPC(SequenceSampler):
     ``"median"``, recomputed at every iteration), through a ``torch.optim`` optimiser (name, class
     or callable) at learning rate ``lr``. ``clip`` projects each particle's direction onto the
     ball of that radius in the ``clip_norm`` norm ("inf": coordinatewise clamp, or "2").
-    ``compile=True`` (planar quadrotor with a quadratic cost only) runs each iteration as one
-    ``torch.compile`` graph on particles padded to the full horizon (:class:`torchbr.fused.FusedSVGD`):
-    the same numbers to rounding, several times faster once compiled (the first call compiles).
+    ``compile`` picks the path for a planar quadrotor with a quadratic cost: ``True`` or
+    ``"inductor"`` runs each iteration as one ``torch.compile`` graph on particles padded to the
+    full horizon (:class:`torchbr.fused.FusedSVGD`; any device); ``"native"`` runs the whole
+    optimisation in a C++ kernel, one problem per thread task (:class:`torchbr.native_svgd.NativeSVGD`;
+    CPU, Adam only, about 2.5× faster than inductor there). Both give the eager numbers to rounding
+    and build on the first call (about a minute; the native build is cached per machine).
 
     Output: the first input of one particle chosen uniformly at random (the particles are the
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
@@ -162,7 +169,7 @@ class SVMPC(SequenceSampler):
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
                  lr: float, optimizer="adam", bandwidth="median", clip=None, warm_start: bool = False,
-                 clip_norm: str = "inf", compile: bool = False):
+                 clip_norm: str = "inf", compile: bool | str = False):
         super().__init__(problem, prior, beta)
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
@@ -176,7 +183,15 @@ class SVMPC(SequenceSampler):
         self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
-        self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step) if compile else None
+        if compile not in COMPILE_PATHS:
+            raise ValueError(f"compile: expected one of {COMPILE_PATHS}, got {compile!r}")
+        if compile == "native" and optimizer != "adam":
+            raise ValueError(f"compile: 'native' runs Adam only, got optimizer {optimizer!r}")
+        self._fused = self._native = None
+        if compile == "native":
+            self._native = NativeSVGD(problem, self.prior.mean, self.prior.precision, bandwidth, clip, clip_norm)
+        elif compile:
+            self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step)
 
     def _initial(self, lead, full, t, generator, like):
         P = self.num_particles
@@ -200,7 +215,12 @@ class SVMPC(SequenceSampler):
                               self.bandwidth, self.clip, self.clip_norm)
 
         U = self._initial(lead, full, t, generator, x_hat)
-        if self._fused is None:
+        if self._native is not None:
+            shape = U.shape
+            flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
+            U = self._native.adam(flat(U, shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]),
+                                  flat(beta, ()), t, self.iterations, self.lr).view(shape)
+        elif self._fused is None:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr)
         else:
             T = self.horizon

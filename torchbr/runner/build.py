@@ -13,7 +13,7 @@ from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.prior import lqr_input_prior
-from torchbr.policies.sampling import SVMPC, GradientMPC, ImportanceSampling
+from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, GradientMPC, ImportanceSampling
 from torchbr.problem import Problem
 from torchbr.systems import PlanarQuadrotor, linearize
 
@@ -112,6 +112,8 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
     c = cfg.controller
     if c.name not in CONTROLLERS:
         raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
+    if c.compile not in COMPILE_PATHS:
+        raise ConfigError(f"controller.compile: expected false, true, inductor or native, got {c.compile!r}")
     if c.name in LINEAR_ONLY and not setup_.linear:
         raise ConfigError(f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
                           f"(use system.dynamics=linearized or a sampling controller)")

@@ -7,7 +7,7 @@ or a wrong type fails with Hydra's message before any work is done.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -46,7 +46,7 @@ class ControllerConfig:
     bandwidth: str = "median"
     optimizer: str = "adam"
     warm_start: bool = False
-    compile: bool = False
+    compile: Any = False          # false | true (= inductor) | inductor | native (SV-MPC only)
 
 
 @dataclass

@@ -1,0 +1,94 @@
+"""The C++ SV-MPC kernel (SVMPC(compile="native")) against the eager path and torch's math."""
+
+import math
+
+import pytest
+import torch
+
+import torchbr as br
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
+from torchbr.native_svgd import extension
+
+
+@pytest.mark.parametrize("dtype, span, exp_floor", [(torch.float32, 1e3, -87.0), (torch.float64, 1e6, -708.0)])
+def test_vector_sin_cos_exp_are_accurate_to_the_last_places(dtype, span, exp_floor):
+    x = torch.cat([torch.linspace(-10, 10, 20001, dtype=dtype), torch.linspace(-span, span, 20001, dtype=dtype)])
+    sin, cos, exp = extension().vector_math(x)
+    eps, ref = torch.finfo(dtype).eps, x.double()
+    assert (sin.double() - ref.sin()).abs().max() <= 2 * eps      # |sin| ≤ 1: absolute error in ulps of 1
+    assert (cos.double() - ref.cos()).abs().max() <= 2 * eps
+    y = torch.linspace(exp_floor, 0, 20001, dtype=dtype)
+    _, _, e = extension().vector_math(y)
+    torch.testing.assert_close(e.double(), y.double().exp(), rtol=4 * eps, atol=0)
+    _, _, below = extension().vector_math(torch.tensor([exp_floor - 1, -1e30], dtype=dtype))
+    assert torch.equal(below, torch.zeros(2, dtype=dtype))
+
+
+def _policies(setup, beta, compile_paths, **kw):
+    return [br.SVMPC(setup.problem, setup.prior, beta, compile=c, **kw) for c in compile_paths]
+
+
+@pytest.mark.parametrize("particles, settings", [
+    (16, dict(clip=1.0)),                                     # the paper's settings
+    (5, dict(clip=0.5, clip_norm="2", bandwidth=0.7)),        # padded SIMD lanes, 2-norm clip, fixed h
+    (3, dict(clip=None)),
+])
+def test_native_path_equals_the_eager_path(particles, settings):
+    setup = paper_quadrotor()
+    beta = torch.tensor([0.0, 1e3, 1e4, math.inf], dtype=torch.float64)[:, None]
+    x = setup.x0.mean + 0.05 * torch.randn(3, 1, 1, 6, generator=torch.Generator().manual_seed(1),
+                                           dtype=torch.float64)
+    eager, native = _policies(setup, beta, (False, "native"), num_particles=particles, iterations=15, lr=0.1,
+                              **settings)
+    for t in (0, 7, 11):
+        u_e = eager(x, t, generator=torch.Generator().manual_seed(2))
+        u_n = native(x, t, generator=torch.Generator().manual_seed(2))
+        torch.testing.assert_close(native.particles, eager.particles, rtol=1e-7, atol=1e-7)
+        torch.testing.assert_close(u_n, u_e, rtol=1e-7, atol=1e-7)
+    # β = 0: the particles are the prior draws, unchanged.
+    start = native.prior.sample((3, 1, 1, particles), 11, torch.Generator().manual_seed(2), x)
+    assert torch.equal(native.particles[:, 0], start[:, 0])
+
+
+def test_native_float32_agrees_and_ignores_the_thread_count():
+    setup = paper_quadrotor(torch.float32)
+    beta = torch.tensor([1e3, 1e4, math.inf])[:, None]
+    x = setup.x0.mean + 0.05 * torch.randn(6, 1, 1, 6, generator=torch.Generator().manual_seed(3))
+    eager, native = _policies(setup, beta, (False, "native"), num_particles=16, iterations=10, lr=0.1, clip=1.0)
+    u_e = eager(x, 3, generator=torch.Generator().manual_seed(4))
+    threads = torch.get_num_threads()
+    outs = []
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            outs.append(native(x, 3, generator=torch.Generator().manual_seed(4)))
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(outs[0], outs[1])                       # one problem per task: no shared sums
+    torch.testing.assert_close(outs[0], u_e, rtol=1e-4, atol=1e-4)
+
+
+def test_native_warm_start_and_closed_loop_run_through_simulate():
+    setup = paper_quadrotor()
+    beta = torch.tensor([1e4, math.inf], dtype=torch.float64)[:, None]
+    x0 = sample_mvn(setup.x0, 4, torch.Generator().manual_seed(0))
+    error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=torch.float64), setup.error_scale ** 2)
+    costs = []
+    for compile in (False, "native"):
+        policy = br.SVMPC(setup.problem, setup.prior, beta, num_particles=8, iterations=5, lr=0.1, clip=1.0,
+                          warm_start=True, compile=compile)
+        costs.append(br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(5),
+                                 keep_states=False).total_cost)
+    torch.testing.assert_close(costs[1], costs[0], rtol=1e-7, atol=1e-7)
+
+
+def test_native_path_rejects_what_it_cannot_run():
+    setup = paper_quadrotor()
+    with pytest.raises(ValueError, match="compile: expected one of"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, compile="fast")
+    with pytest.raises(ValueError, match="compile: 'native' runs Adam only"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", compile="native")
+    linear = paper_linear()
+    with pytest.raises(TypeError, match="PlanarQuadrotor with a QuadraticCost"):
+        br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, compile="native")

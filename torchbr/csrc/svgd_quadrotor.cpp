@@ -1,0 +1,339 @@
+// SV-MPC inner loop for the planar quadrotor with a quadratic cost, one problem per task.
+//
+// svgd_adam runs `iterations` Adam steps (torch.optim.Adam's update and defaults) along the
+// clipped SVGD direction of log p_t(U) - beta C_t(x, U) for each of N independent problems, each
+// problem's P particles in a few kilobytes of per-thread scratch with the particle index
+// innermost, so the loops over particles vectorise. It computes what torchbr.SVMPC's eager path
+// computes (see torchbr/native_svgd.py), to rounding:
+//   C_t    stage costs 0.5 d'Qd + 0.5 e'Re along the Euler roll-out, terminal 0.5 d'Qf d;
+//   grad C by the adjoint sweep (lambda_H = Qf d_H, lambda_s = Q d_s + (df/dx)' lambda_{s+1});
+//   grad log p = -S^-1 (u_s - mu_s) per step;
+//   phi_i  = (1/P) sum_j k_ij [grad_j + (2/h)(x_i - x_j)],  k_ij = exp(-|x_i - x_j|^2 / h),
+//            h the lower median of the P(P-1)/2 pair distances over log P, or fixed;
+//   beta = 0: no motion; beta = inf: -grad C (no prior, no kernel); then the clip.
+#include <torch/extension.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <limits>
+#include <thread>
+#include <vector>
+
+#include "vector_math.h"
+
+namespace {
+
+struct Settings {
+  double dt, k, gravity, kw;                  // dt, dt/mass, gravity, dt/inertia
+  std::vector<double> Q, R, Qf, x_ref, u_ref;  // row-major 6x6, 2x2, 6x6; 6; 2
+  int64_t iterations;
+  double lr, beta1, beta2, eps;
+  double bandwidth;  // <= 0: median heuristic
+  double max_norm;   // <= 0: no clip
+  bool norm_inf;
+};
+
+using torchbr::broadcast;
+using torchbr::load;
+using torchbr::store;
+using torchbr::Vec;
+
+// One problem's scratch. Arrays are [row][particle], rows padded to Pp, a whole number of SIMD
+// vectors (the padding lanes compute harmless values that are never read back). Input rows are
+// c = 2 s + j (u_s, entry j); `hist` rows are 6 s + i (x_s, coordinate i).
+template <typename T>
+struct Scratch {
+  int64_t H, P, Pp;
+  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum, pairs;
+  Scratch(int64_t H_, int64_t P_)
+      : H(H_), P(P_), Pp((P_ + torchbr::Simd<T>::lanes - 1) / torchbr::Simd<T>::lanes * torchbr::Simd<T>::lanes),
+        u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
+        hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
+        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2) {}
+};
+
+constexpr int64_t L(int64_t bytes) { return 32 / bytes; }
+
+// out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
+template <typename T>
+inline void mat_rows(const std::vector<double>& W, int dim, const T* d, T* out, int64_t Pp) {
+  for (int i = 0; i < dim; ++i)
+    for (int64_t p = 0; p < Pp; p += L(sizeof(T))) {
+      Vec<T> acc = broadcast<T>(0);
+      for (int j = 0; j < dim; ++j)
+        if (W[i * dim + j] != 0.0) acc += static_cast<T>(W[i * dim + j]) * load(d + j * Pp + p);
+      store(out + i * Pp + p, acc);
+    }
+}
+
+// Cost gradient w.gc of the roll-out from x (6) by the forward pass and the adjoint sweep.
+template <typename T>
+void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
+  const int64_t H = w.H, Pp = w.Pp, l = L(sizeof(T));
+  const T dt = st.dt, k = st.k, dtg = st.dt * st.gravity, kw = st.kw;
+  T* hist = w.hist.data();
+  for (int c = 0; c < 6; ++c) std::fill(hist + c * Pp, hist + (c + 1) * Pp, x[c]);
+  for (int64_t s = 0; s < H; ++s) {
+    const T* cur = hist + 6 * s * Pp;
+    T* nxt = hist + 6 * (s + 1) * Pp;
+    const T* thrust = w.u.data() + 2 * s * Pp;
+    for (int64_t p = 0; p < Pp; p += l) {
+      const Vec<T> y = load(cur + p), z = load(cur + Pp + p), th = load(cur + 2 * Pp + p),
+                   vy = load(cur + 3 * Pp + p), vz = load(cur + 4 * Pp + p), om = load(cur + 5 * Pp + p),
+                   f = load(thrust + p), mo = load(thrust + Pp + p);
+      Vec<T> sn, cs;
+      torchbr::sincos<T>(th, sn, cs);
+      store(w.sin_th.data() + s * Pp + p, sn);
+      store(w.cos_th.data() + s * Pp + p, cs);
+      store(nxt + p, y + dt * vy);
+      store(nxt + Pp + p, z + dt * vz);
+      store(nxt + 2 * Pp + p, th + dt * om);
+      store(nxt + 3 * Pp + p, vy - k * f * sn);
+      store(nxt + 4 * Pp + p, vz + k * f * cs - dtg);
+      store(nxt + 5 * Pp + p, om + kw * mo);
+    }
+  }
+  T *dev = w.dev.data(), *e = w.e.data(), *re = w.re.data();
+  auto deviation = [&](int64_t s) {
+    for (int c = 0; c < 6; ++c)
+      for (int64_t p = 0; p < Pp; ++p) dev[c * Pp + p] = hist[(6 * s + c) * Pp + p] - static_cast<T>(st.x_ref[c]);
+  };
+  deviation(H);
+  T* lam = w.lam.data();
+  T* next = w.lam_next.data();
+  mat_rows(st.Qf, 6, dev, lam, Pp);
+  for (int64_t s = H - 1; s >= 0; --s) {
+    const T* thrust = w.u.data() + 2 * s * Pp;
+    for (int64_t p = 0; p < Pp; ++p) {
+      e[p] = thrust[p] - static_cast<T>(st.u_ref[0]);
+      e[Pp + p] = thrust[Pp + p] - static_cast<T>(st.u_ref[1]);
+    }
+    mat_rows(st.R, 2, e, re, Pp);
+    deviation(s);
+    mat_rows(st.Q, 6, dev, next, Pp);  // lambda_s = Q d_s + (df/dx)' lambda_{s+1}
+    for (int64_t p = 0; p < Pp; p += l) {
+      const Vec<T> ly = load(lam + p), lz = load(lam + Pp + p), lth = load(lam + 2 * Pp + p),
+                   lvy = load(lam + 3 * Pp + p), lvz = load(lam + 4 * Pp + p), lw = load(lam + 5 * Pp + p);
+      const Vec<T> sn = load(w.sin_th.data() + s * Pp + p), cs = load(w.cos_th.data() + s * Pp + p),
+                   f = load(thrust + p);
+      store(w.gc.data() + 2 * s * Pp + p, load(re + p) + k * (cs * lvz - sn * lvy));
+      store(w.gc.data() + (2 * s + 1) * Pp + p, load(re + Pp + p) + kw * lw);
+      store(next + p, load(next + p) + ly);
+      store(next + Pp + p, load(next + Pp + p) + lz);
+      store(next + 2 * Pp + p, load(next + 2 * Pp + p) + (lth - k * f * (cs * lvy + sn * lvz)));
+      store(next + 3 * Pp + p, load(next + 3 * Pp + p) + (dt * ly + lvy));
+      store(next + 4 * Pp + p, load(next + 4 * Pp + p) + (dt * lz + lvz));
+      store(next + 5 * Pp + p, load(next + 5 * Pp + p) + (dt * lth + lw));
+    }
+    std::swap(lam, next);
+  }
+}
+
+// Stein direction into w.step from particles w.u and the log-target gradient w.grad.
+template <typename T>
+void stein(const Settings& st, Scratch<T>& w) {
+  const int64_t D = 2 * w.H, P = w.P, Pp = w.Pp, l = L(sizeof(T));
+  const T* x = w.u.data();
+  T* d2 = w.d2.data();
+  std::fill(w.d2.begin(), w.d2.end(), T(0));
+  for (int64_t c = 0; c < D; ++c)  // |x_i - x_j|^2 summed over coordinates c, vectorised over j
+    for (int64_t i = 0; i < P; ++i)
+      for (int64_t j = 0; j < Pp; j += l) {
+        const Vec<T> diff = x[c * Pp + i] - load(x + c * Pp + j);
+        store(d2 + i * Pp + j, load(d2 + i * Pp + j) + diff * diff);
+      }
+  T h;
+  if (st.bandwidth > 0) {
+    h = static_cast<T>(st.bandwidth);
+  } else if (P < 2) {
+    h = T(1);
+  } else {
+    int64_t n = 0;
+    for (int64_t i = 0; i < P; ++i)
+      for (int64_t j = i + 1; j < P; ++j) w.pairs[n++] = d2[i * Pp + j];
+    auto mid = w.pairs.begin() + (n - 1) / 2;  // torch.median: the lower of the two middle values
+    std::nth_element(w.pairs.begin(), mid, w.pairs.begin() + n);
+    h = std::max(static_cast<T>(*mid / static_cast<T>(std::log(static_cast<double>(P)))),
+                 std::numeric_limits<T>::min());
+  }
+  T* K = w.K.data();
+  for (int64_t i = 0; i < P * Pp; i += l) store(K + i, torchbr::exp_nonpositive<T>(-(load(d2 + i) / h)));
+  T* rowsum = w.rowsum.data();
+  for (int64_t i = 0; i < Pp; i += l) {
+    Vec<T> acc = broadcast<T>(0);
+    for (int64_t j = 0; j < P; ++j) acc += load(K + j * Pp + i);  // K is symmetric: sum of column i
+    store(rowsum + i, acc);
+  }
+  const T two_over_h = T(2) / h, inv_p = T(1) / static_cast<T>(P);
+  for (int64_t c = 0; c < D; c += 2) {  // D = 2H is even: two coordinates per pass over K
+    const T *x0 = x + c * Pp, *x1 = x0 + Pp, *g0 = w.grad.data() + c * Pp, *g1 = g0 + Pp;
+    for (int64_t i = 0; i < Pp; i += l) {
+      Vec<T> dr0 = broadcast<T>(0), dr1 = dr0, pu0 = dr0, pu1 = dr0;
+      for (int64_t j = 0; j < P; ++j) {
+        const Vec<T> kj = load(K + j * Pp + i);  // k_ji = k_ij
+        dr0 += kj * g0[j];
+        dr1 += kj * g1[j];
+        pu0 += kj * x0[j];
+        pu1 += kj * x1[j];
+      }
+      const Vec<T> rs = load(rowsum + i);
+      store(w.step.data() + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
+      store(w.step.data() + (c + 1) * Pp + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
+    }
+  }
+}
+
+template <typename T>
+void clip(const Settings& st, Scratch<T>& w) {
+  if (st.max_norm <= 0) return;
+  const int64_t D = 2 * w.H, Pp = w.Pp;
+  const T c = static_cast<T>(st.max_norm);
+  T* step = w.step.data();
+  if (st.norm_inf) {
+    for (int64_t i = 0; i < D * Pp; ++i) step[i] = std::min(std::max(step[i], -c), c);
+    return;
+  }
+  T* length = w.rowsum.data();  // free after the Stein direction
+  std::fill(length, length + Pp, T(0));
+  for (int64_t d = 0; d < D; ++d)
+    for (int64_t p = 0; p < Pp; ++p) length[p] += step[d * Pp + p] * step[d * Pp + p];
+  for (int64_t p = 0; p < Pp; ++p) length[p] = c / std::max(std::sqrt(length[p]), c);
+  for (int64_t d = 0; d < D; ++d)
+    for (int64_t p = 0; p < Pp; ++p) step[d * Pp + p] *= length[p];
+}
+
+// One problem: particles U (P, H, 2) from x (6) at inverse temperature beta, into out (P, H, 2).
+template <typename T>
+void solve_one(const Settings& st, const T* U, const T* x, double beta, const T* mean, const T* prec, T* out,
+               Scratch<T>& w) {
+  const int64_t H = w.H, P = w.P, Pp = w.Pp, D = 2 * H, l = L(sizeof(T));
+  std::fill(w.u.begin(), w.u.end(), T(0));
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t d = 0; d < D; ++d) w.u[d * Pp + p] = U[p * D + d];
+  if (beta != 0.0) {
+    const bool infinite = std::isinf(beta);
+    const T b = infinite ? T(0) : static_cast<T>(beta);
+    std::fill(w.m.begin(), w.m.end(), T(0));
+    std::fill(w.v.begin(), w.v.end(), T(0));
+    const T one_minus_b1 = static_cast<T>(1.0 - st.beta1), b2 = static_cast<T>(st.beta2),
+            one_minus_b2 = static_cast<T>(1.0 - st.beta2), eps = static_cast<T>(st.eps);
+    T *u = w.u.data(), *m = w.m.data(), *v = w.v.data(), *step = w.step.data(), *gc = w.gc.data(),
+      *grad = w.grad.data();
+    for (int64_t it = 1; it <= st.iterations; ++it) {
+      cost_grad(st, x, w);
+      if (infinite) {
+        for (int64_t i = 0; i < D * Pp; ++i) step[i] = -gc[i];
+      } else {
+        for (int64_t s = 0; s < H; ++s) {
+          const T* S = prec + 4 * s;
+          const T mu0 = mean[2 * s], mu1 = mean[2 * s + 1];
+          for (int64_t p = 0; p < Pp; p += l) {
+            const int64_t i0 = 2 * s * Pp + p, i1 = i0 + Pp;
+            const Vec<T> d0 = load(u + i0) - mu0, d1 = load(u + i1) - mu1;
+            store(grad + i0, -(d0 * S[0] + d1 * S[2]) - b * load(gc + i0));
+            store(grad + i1, -(d0 * S[1] + d1 * S[3]) - b * load(gc + i1));
+          }
+        }
+        stein(st, w);
+      }
+      clip(st, w);
+      const T step_size = static_cast<T>(st.lr / (1.0 - std::pow(st.beta1, static_cast<double>(it))));
+      const T bias2_sqrt = static_cast<T>(std::sqrt(1.0 - std::pow(st.beta2, static_cast<double>(it))));
+      for (int64_t i = 0; i < D * Pp; ++i) {
+        const T g = -step[i];
+        m[i] += one_minus_b1 * (g - m[i]);
+        v[i] = v[i] * b2 + one_minus_b2 * g * g;
+        u[i] -= step_size * m[i] / (std::sqrt(v[i]) / bias2_sqrt + eps);
+      }
+    }
+  }
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t d = 0; d < D; ++d) out[p * D + d] = w.u[d * Pp + p];
+}
+
+// All N problems, taken one at a time from a shared counter by `threads` threads.
+template <typename T>
+void solve_all(const Settings& st, const torch::Tensor& U, const torch::Tensor& x, const torch::Tensor& beta,
+               const torch::Tensor& mean, const torch::Tensor& prec, torch::Tensor& out, int64_t threads) {
+  const int64_t N = U.size(0), P = U.size(1), H = U.size(2);
+  const T* Up = U.data_ptr<T>();
+  const T* xp = x.data_ptr<T>();
+  const double* bp = beta.data_ptr<double>();
+  const T* mp = mean.data_ptr<T>();
+  const T* sp = prec.data_ptr<T>();
+  T* op = out.data_ptr<T>();
+  std::atomic<int64_t> next{0};
+  auto work = [&]() {
+    Scratch<T> w(H, P);
+    for (int64_t n = next++; n < N; n = next++)
+      solve_one<T>(st, Up + n * P * H * 2, xp + n * 6, bp[n], mp, sp, op + n * P * H * 2, w);
+  };
+  const int64_t count = std::max<int64_t>(1, std::min<int64_t>(threads, N));
+  std::vector<std::thread> pool;
+  for (int64_t i = 1; i < count; ++i) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+}
+
+torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, torch::Tensor mean,
+                        torch::Tensor prec, std::vector<double> dynamics, std::vector<double> Q,
+                        std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
+                        std::vector<double> u_ref, int64_t iterations, double lr, double beta1, double beta2,
+                        double eps, double bandwidth, double max_norm, bool norm_inf, int64_t threads) {
+  TORCH_CHECK(U.dim() == 4 && U.size(3) == 2, "U: expected (N, P, H, 2), got ", U.sizes());
+  TORCH_CHECK(U.device().is_cpu(), "U: the native kernel runs on the CPU");
+  const int64_t N = U.size(0), H = U.size(2);
+  TORCH_CHECK(x.sizes() == torch::IntArrayRef({N, 6}), "x: expected (", N, ", 6), got ", x.sizes());
+  TORCH_CHECK(beta.sizes() == torch::IntArrayRef({N}), "beta: expected (", N, "), got ", beta.sizes());
+  TORCH_CHECK(mean.sizes() == torch::IntArrayRef({H, 2}), "prior mean: expected (", H, ", 2), got ", mean.sizes());
+  TORCH_CHECK(prec.sizes() == torch::IntArrayRef({H, 2, 2}), "prior precision: expected (", H, ", 2, 2), got ",
+              prec.sizes());
+  TORCH_CHECK(dynamics.size() == 4 && Q.size() == 36 && R.size() == 4 && Qf.size() == 36 && x_ref.size() == 6 &&
+                  u_ref.size() == 2,
+              "settings: expected 4 dynamics constants, Q 36, R 4, Qf 36, x_ref 6 and u_ref 2 entries");
+  Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, iterations, lr,
+              beta1, beta2, eps, bandwidth, max_norm, norm_inf};
+  U = U.contiguous();
+  x = x.to(U.dtype()).contiguous();
+  beta = beta.to(torch::kFloat64).contiguous();
+  mean = mean.to(U.dtype()).contiguous();
+  prec = prec.to(U.dtype()).contiguous();
+  auto out = torch::empty_like(U);
+  AT_DISPATCH_FLOATING_TYPES(U.scalar_type(), "svgd_adam", [&] {
+    solve_all<scalar_t>(st, U, x, beta, mean, prec, out, threads);
+  });
+  return out;
+}
+
+// (sin x, cos x, exp(-|x|)) by the kernel's vector routines, for the tests.
+std::vector<torch::Tensor> vector_math(torch::Tensor x) {
+  x = x.contiguous();
+  auto s = torch::empty_like(x), c = torch::empty_like(x), e = torch::empty_like(x);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_math", [&] {
+    constexpr int64_t l = L(sizeof(scalar_t));
+    const int64_t n = x.numel();
+    std::vector<scalar_t> in(n + l), out(3 * (n + l));
+    std::copy(x.data_ptr<scalar_t>(), x.data_ptr<scalar_t>() + n, in.begin());
+    for (int64_t i = 0; i < n; i += l) {
+      Vec<scalar_t> sv, cv;
+      const Vec<scalar_t> v = load(in.data() + i);
+      torchbr::sincos<scalar_t>(v, sv, cv);
+      store(out.data() + i, sv);
+      store(out.data() + (n + l) + i, cv);
+      store(out.data() + 2 * (n + l) + i, torchbr::exp_nonpositive<scalar_t>(v < 0 ? v : -v));
+    }
+    std::copy(out.begin(), out.begin() + n, s.data_ptr<scalar_t>());
+    std::copy(out.begin() + (n + l), out.begin() + (n + l) + n, c.data_ptr<scalar_t>());
+    std::copy(out.begin() + 2 * (n + l), out.begin() + 2 * (n + l) + n, e.data_ptr<scalar_t>());
+  });
+  return {s, c, e};
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("svgd_adam", &svgd_adam, "SV-MPC Adam loop for the planar quadrotor (see the file's header)",
+        py::call_guard<py::gil_scoped_release>());
+  m.def("vector_math", &vector_math, "(sin x, cos x, exp(-|x|)) by the kernel's vector routines");
+}

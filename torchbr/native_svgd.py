@@ -1,0 +1,64 @@
+"""The SV-MPC inner loop as a C++ kernel for the planar quadrotor with a quadratic cost (CPU).
+
+:class:`NativeSVGD` runs all ``iterations`` Adam steps of the clipped SVGD direction in one call,
+each independent problem (one β, one trial) in a few kilobytes of per-thread scratch with the
+particle index innermost. It computes what the eager :class:`torchbr.SVMPC` computes, to
+rounding; the source is ``torchbr/csrc/svgd_quadrotor.cpp``. The extension is built with
+``torch.utils.cpp_extension`` on first use (a C++ compiler and ninja are needed; about a minute,
+cached per machine afterwards), the analogue of torch.compile's first call.
+"""
+
+from __future__ import annotations
+
+import functools
+import platform
+from pathlib import Path
+
+import torch
+
+from torchbr.fused import ADAM_BETAS, ADAM_EPS, QuadrotorCostAndGrad
+from torchbr.problem import Problem
+
+SOURCE = Path(__file__).with_name("csrc") / "svgd_quadrotor.cpp"
+
+
+@functools.cache
+def extension():
+    """The compiled extension module (built once per machine, then loaded from the cache)."""
+    from torch.utils.cpp_extension import load
+
+    flags = ["-O3", "-march=native", "-fno-math-errno"]
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        # Some -march=native tunings (AMD Zen 1) split unaligned 256-bit loads and stores in two.
+        flags += ["-mno-avx256-split-unaligned-load", "-mno-avx256-split-unaligned-store"]
+    return load(name="torchbr_svgd_quadrotor", sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
+
+
+class NativeSVGD:
+    """SVGD with Adam for a :class:`~torchbr.systems.PlanarQuadrotor` problem with a
+    :class:`~torchbr.costs.QuadraticCost` and a per-step Gaussian prior, on the CPU.
+
+    ``prior_mean`` (T, 2) and ``prior_precision`` (T, 2, 2) are the prior's; ``bandwidth`` a
+    positive number or ``"median"``; ``clip`` None or a radius in ``clip_norm`` ("inf" or "2").
+    """
+
+    def __init__(self, problem: Problem, prior_mean: torch.Tensor, prior_precision: torch.Tensor,
+                 bandwidth, clip: float | None, clip_norm: str):
+        sweep = QuadrotorCostAndGrad(problem)
+        self.dynamics = [sweep.dt, sweep.dt / sweep.mass, sweep.gravity, sweep.dt / sweep.inertia]
+        self.weights = [sum(W, []) for W in (sweep.Q, sweep.R, sweep.Qf)] + [sweep.x_ref, sweep.u_ref]
+        self.prior_mean, self.prior_precision = prior_mean, prior_precision
+        self.bandwidth = -1.0 if bandwidth == "median" else float(bandwidth)
+        self.max_norm = -1.0 if clip is None else float(clip)
+        self.norm_inf = clip_norm == "inf"
+
+    def adam(self, U: torch.Tensor, x: torch.Tensor, beta: torch.Tensor, t: int, iterations: int,
+             lr: float) -> torch.Tensor:
+        """Particles after ``iterations`` Adam steps from U (N, P, T−t, 2), for states x (N, 6)
+        and β (N,) (0 and ∞ included), one problem per row; same shape out."""
+        if U.device.type != "cpu":
+            raise ValueError(f"U: the native SV-MPC kernel runs on the CPU, got device {U.device}")
+        return extension().svgd_adam(
+            U.contiguous(), x, beta, self.prior_mean[t:], self.prior_precision[t:], self.dynamics,
+            *self.weights, iterations, lr, ADAM_BETAS[0], ADAM_BETAS[1], ADAM_EPS, self.bandwidth,
+            self.max_norm, self.norm_inf, torch.get_num_threads())
