@@ -7,8 +7,9 @@
 (b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, costs only,
     sliced over β to a 16 MiB working set: cache-sized slices run faster than one 4 GiB batch);
 (c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
-    particles × 2000 Adam steps × 12 steps), compiled, with its compile time and achieved FLOP/s
-    (a model count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
+    particles × 2000 Adam steps × 12 steps), on the fastest path for the device (the C++ kernel
+    on a CPU, torch.compile on a GPU), with its build or compile time and achieved FLOP/s (a model
+    count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
 (d) 2.9e7 double-slit prior roll-outs of 100 steps;
 (e) warm-started SV-MPC: the fewest iterations whose mean cost is within one standard error of
     cold start at 2000 iterations (same trials and noise), and the time it saves.
@@ -27,14 +28,15 @@ import torch
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.benchmarking import machine, report, svmpc_closed_loop, svmpc_trial_flops, timed_runs
+from torchbr.experiments.benchmarking import (fastest_svmpc_path, machine, report, svmpc_closed_loop,
+                                              svmpc_trial_flops, timed_runs)
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
 from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
 
 TARGETS_S = {"a_exact_50x4": 0.1, "a_exact_1e4x100": 5.0, "b_monte_carlo": 25.0, "c_svmpc_sweep": 30.0,
              "d_double_slit": 60.0}
-PEAK_FLOPS = {"cpu": 166e9}        # this 2-core AVX-512 machine in float32, as the issue states
+PEAK_FLOPS = {"cpu": 166e9}        # this 2-core machine in float32, as the issue states
 
 
 def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
@@ -90,8 +92,9 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     beta = torch.logspace(3, 6, B, device=device)
     s = torch.arange(S, dtype=torch.float32, device=device)
     closed_loops = trials * B * S
+    path = fastest_svmpc_path(device)
 
-    def run(iters=iterations, compile=True):
+    def run(iters=iterations, compile=path):
         return svmpc_closed_loop(setup, beta, s, trials, particles, iters, compile, 0)
 
     timing = timed_runs(run, repeats, 1, device)
@@ -100,14 +103,14 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     eager = timed_runs(lambda: run(eager_iters, False), max(1, repeats // 2), 1, device)
     out = _result("c_svmpc_sweep", timing, quick, size=f"{trials} trials x {B} beta x {S} s, {particles} particles x "
                                                  f"{iterations} iterations x 12 steps",
-                  closed_loops=closed_loops, trials_per_s=closed_loops / timing["median_s"],
+                  path=path, closed_loops=closed_loops, trials_per_s=closed_loops / timing["median_s"],
                   compile_s=timing["first_call_s"] - timing["median_s"], model_flops=flops,
                   flops_per_s=flops / timing["median_s"])
     peak = PEAK_FLOPS.get(torch.device(device).type)
     if peak:
         out["fraction_of_peak"] = out["flops_per_s"] / peak
     out["eager_s_per_iteration"] = eager["median_s"] / eager_iters
-    out["compiled_s_per_iteration"] = timing["median_s"] / iterations
+    out["s_per_iteration"] = timing["median_s"] / iterations
     return {"c_svmpc_sweep": out}
 
 
@@ -132,15 +135,16 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
     grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
-    svmpc_closed_loop(setup, beta, s, trials, particles, 2, True, 0)                   # compile
+    path = fastest_svmpc_path(device)
+    svmpc_closed_loop(setup, beta, s, trials, particles, 2, path, 0)                   # build or compile
     start = time.perf_counter()
-    cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, True, 0)[0, 0]
+    cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, path, 0)[0, 0]
     cold_s = time.perf_counter() - start
     cold_se = float(cold.std() / math.sqrt(trials))
     rows, match = [], None
     for iters in grid:
         start = time.perf_counter()
-        warm = svmpc_closed_loop(setup, beta, s, trials, particles, iters, True, 0, warm_start=True)[0, 0]
+        warm = svmpc_closed_loop(setup, beta, s, trials, particles, iters, path, 0, warm_start=True)[0, 0]
         seconds = time.perf_counter() - start
         gap = float(warm.mean() - cold.mean())
         rows.append({"iterations": iters, "mean": float(warm.mean()), "se": float(warm.std() / math.sqrt(trials)),

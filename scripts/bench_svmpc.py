@@ -4,8 +4,9 @@
 
 Each measurement runs full closed loops (12 steps, 16 particles, ``--iterations`` Adam steps per
 step) of the paper's nonlinear quadrotor with independent estimation noise, all trials in one
-batch, on one thread unless ``--threads`` says otherwise. ``--eager`` measures the eager path;
-the default is the compiled fused path (``SVMPC(compile=True)``), compiled during the warm-up.
+batch, on one thread unless ``--threads`` says otherwise. ``--path`` picks the ``SVMPC(compile=...)``
+path: ``native`` (the C++ kernel, the default), ``inductor`` (torch.compile) or ``eager``; any
+build or compilation happens during the warm-up.
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--eager", action="store_true", help="measure the eager path instead of the compiled one")
+    parser.add_argument("--path", choices=["native", "inductor", "eager"], default="native")
     parser.add_argument("--dtype", default="float32")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     setup = paper_quadrotor(getattr(torch, args.dtype))
-    compile = not args.eager
-    results = {"machine": machine("cpu"), "path": "eager" if args.eager else "compiled", "dtype": args.dtype,
+    compile = False if args.path == "eager" else args.path
+    results = {"machine": machine("cpu"), "path": args.path, "dtype": args.dtype,
                "settings": f"16 particles x {args.iterations} Adam steps x 12 steps", "runs": {}}
     for trials in args.trials:
         one = (torch.tensor([1e4]), torch.tensor([1.0]))                     # β = 1e4, s = 1

@@ -48,10 +48,16 @@ def machine(device) -> dict:
             "threads": torch.get_num_threads(), "cpu_count": torch.multiprocessing.cpu_count()}
 
 
+def fastest_svmpc_path(device) -> bool | str:
+    """The fastest ``SVMPC(compile=...)`` on a device: the C++ kernel on a CPU, torch.compile elsewhere."""
+    return "native" if torch.device(device).type == "cpu" else "inductor"
+
+
 def svmpc_closed_loop(setup, beta: torch.Tensor, s: torch.Tensor, trials: int, particles: int, iterations: int,
-                      compile: bool, seed: int, warm_start: bool = False) -> torch.Tensor:
+                      compile: bool | str, seed: int, warm_start: bool = False) -> torch.Tensor:
     """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
-    :class:`~torchbr.experiments.paper_setups.NonlinearSetup`, β (B,) × noise level s (S,) × trials."""
+    :class:`~torchbr.experiments.paper_setups.NonlinearSetup`, β (B,) × noise level s (S,) × trials,
+    through the ``SVMPC(compile=...)`` path ``compile``."""
     policy = SVMPC(setup.problem, setup.prior, beta[:, None], num_particles=particles, iterations=iterations,
                    lr=0.1, clip=1.0, compile=compile, warm_start=warm_start)
     error = GaussianError(s ** 2, setup.error_scale ** 2)
