@@ -39,6 +39,9 @@ using torchbr::load;
 using torchbr::store;
 using torchbr::Vec;
 
+template <typename T>
+constexpr int64_t lanes = torchbr::Simd<T>::lanes;
+
 // One problem's scratch. Arrays are [row][particle], rows padded to Pp, a whole number of SIMD
 // vectors (the padding lanes compute harmless values that are never read back). Input rows are
 // c = 2 s + j (u_s, entry j); `hist` rows are 6 s + i (x_s, coordinate i).
@@ -47,19 +50,17 @@ struct Scratch {
   int64_t H, P, Pp;
   std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum, pairs;
   Scratch(int64_t H_, int64_t P_)
-      : H(H_), P(P_), Pp((P_ + torchbr::Simd<T>::lanes - 1) / torchbr::Simd<T>::lanes * torchbr::Simd<T>::lanes),
+      : H(H_), P(P_), Pp((P_ + lanes<T> - 1) / lanes<T> * lanes<T>),
         u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
         hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
         e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2) {}
 };
 
-constexpr int64_t L(int64_t bytes) { return 32 / bytes; }
-
 // out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
 template <typename T>
 inline void mat_rows(const std::vector<double>& W, int dim, const T* d, T* out, int64_t Pp) {
   for (int i = 0; i < dim; ++i)
-    for (int64_t p = 0; p < Pp; p += L(sizeof(T))) {
+    for (int64_t p = 0; p < Pp; p += lanes<T>) {
       Vec<T> acc = broadcast<T>(0);
       for (int j = 0; j < dim; ++j)
         if (W[i * dim + j] != 0.0) acc += static_cast<T>(W[i * dim + j]) * load(d + j * Pp + p);
@@ -70,7 +71,7 @@ inline void mat_rows(const std::vector<double>& W, int dim, const T* d, T* out, 
 // Cost gradient w.gc of the roll-out from x (6) by the forward pass and the adjoint sweep.
 template <typename T>
 void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
-  const int64_t H = w.H, Pp = w.Pp, l = L(sizeof(T));
+  const int64_t H = w.H, Pp = w.Pp, l = lanes<T>;
   const T dt = st.dt, k = st.k, dtg = st.dt * st.gravity, kw = st.kw;
   T* hist = w.hist.data();
   for (int c = 0; c < 6; ++c) std::fill(hist + c * Pp, hist + (c + 1) * Pp, x[c]);
@@ -133,7 +134,7 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
 // Stein direction into w.step from particles w.u and the log-target gradient w.grad.
 template <typename T>
 void stein(const Settings& st, Scratch<T>& w) {
-  const int64_t D = 2 * w.H, P = w.P, Pp = w.Pp, l = L(sizeof(T));
+  const int64_t D = 2 * w.H, P = w.P, Pp = w.Pp, l = lanes<T>;
   const T* x = w.u.data();
   T* d2 = w.d2.data();
   std::fill(w.d2.begin(), w.d2.end(), T(0));
@@ -207,7 +208,7 @@ void clip(const Settings& st, Scratch<T>& w) {
 template <typename T>
 void solve_one(const Settings& st, const T* U, const T* x, double beta, const T* mean, const T* prec, T* out,
                Scratch<T>& w) {
-  const int64_t H = w.H, P = w.P, Pp = w.Pp, D = 2 * H, l = L(sizeof(T));
+  const int64_t H = w.H, P = w.P, Pp = w.Pp, D = 2 * H, l = lanes<T>;
   std::fill(w.u.begin(), w.u.end(), T(0));
   for (int64_t p = 0; p < P; ++p)
     for (int64_t d = 0; d < D; ++d) w.u[d * Pp + p] = U[p * D + d];
@@ -311,7 +312,7 @@ std::vector<torch::Tensor> vector_math(torch::Tensor x) {
   x = x.contiguous();
   auto s = torch::empty_like(x), c = torch::empty_like(x), e = torch::empty_like(x);
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_math", [&] {
-    constexpr int64_t l = L(sizeof(scalar_t));
+    constexpr int64_t l = lanes<scalar_t>;
     const int64_t n = x.numel();
     std::vector<scalar_t> in(n + l), out(3 * (n + l));
     std::copy(x.data_ptr<scalar_t>(), x.data_ptr<scalar_t>() + n, in.begin());
