@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import platform
+import re
 from pathlib import Path
 
 import torch
@@ -31,7 +32,14 @@ def extension():
     if platform.machine().lower() in ("x86_64", "amd64"):
         # Some -march=native tunings (AMD Zen 1) split unaligned 256-bit loads and stores in two.
         flags += ["-mno-avx256-split-unaligned-load", "-mno-avx256-split-unaligned-store"]
-    return load(name="torchbr_svgd_quadrotor", sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
+    # One cache entry per torch version: an extension built against another torch's ABI must not load.
+    name = "torchbr_svgd_quadrotor_" + re.sub(r"\W", "_", torch.__version__)
+    try:
+        return load(name=name, sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
+    except (OSError, RuntimeError) as exc:
+        raise RuntimeError(f"compile='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
+                           f"compiler and ninja); compile=True (torch.compile) or False (eager) run without "
+                           f"it") from exc
 
 
 class NativeSVGD:
