@@ -4,6 +4,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
@@ -23,6 +25,20 @@ def test_vector_sin_cos_exp_are_accurate_to_the_last_places(dtype, span, exp_flo
     torch.testing.assert_close(e.double(), y.double().exp(), rtol=4 * eps, atol=0)
     _, _, below = extension().vector_math(torch.tensor([exp_floor - 1, -1e30], dtype=dtype))
     assert torch.equal(below, torch.zeros(2, dtype=dtype))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 130), st.sampled_from(["spread", "ties", "close"]), st.integers(0, 2**31 - 1),
+       st.sampled_from([torch.float32, torch.float64]))
+def test_radix_select_gives_torch_median(n, kind, seed, dtype):
+    gen = torch.Generator().manual_seed(seed)
+    if kind == "spread":                                        # magnitudes over many binades
+        x = torch.rand(n, generator=gen, dtype=dtype) ** 8 * 10.0 ** torch.randint(-20, 20, (n,), generator=gen)
+    elif kind == "ties":
+        x = torch.randint(0, 4, (n,), generator=gen).to(dtype)
+    else:                                                       # equal but for the last bits
+        x = 1.0 + torch.randint(0, 8, (n,), generator=gen).to(dtype) * torch.finfo(dtype).eps
+    assert torch.equal(extension().lower_median(x), x.median())
 
 
 def _policies(setup, beta, compile_paths, **kw):

@@ -49,11 +49,13 @@ template <typename T>
 struct Scratch {
   int64_t H, P, Pp;
   std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum, pairs;
+  std::vector<typename torchbr::Simd<T>::Bits> pair_bits;
   Scratch(int64_t H_, int64_t P_)
       : H(H_), P(P_), Pp((P_ + lanes<T> - 1) / lanes<T> * lanes<T>),
         u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
         hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
-        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2) {}
+        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2),
+        pair_bits(P * (P - 1) / 2) {}
 };
 
 // out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
@@ -131,6 +133,37 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
   }
 }
 
+// The k-th smallest (from 0) of n values >= 0 by a radix select on their bit patterns, which
+// order non-negative floats like the values: a byte per pass from the highest bit on which the
+// values differ, keeping only those whose bytes so far match the answer's. `bits`: n of scratch.
+template <typename T>
+T smallest(const T* values, typename torchbr::Simd<T>::Bits* bits, int64_t n, int64_t k) {
+  using B = typename torchbr::Simd<T>::Bits;
+  std::memcpy(bits, values, n * sizeof(T));
+  B lo = bits[0], hi = bits[0];
+  for (int64_t i = 1; i < n; ++i) {
+    lo = std::min(lo, bits[i]);
+    hi = std::max(hi, bits[i]);
+  }
+  int top = 8 * sizeof(T) - 1;  // the highest bit where lo and hi differ
+  while (top > 0 && !(((lo ^ hi) >> top) & 1)) --top;
+  for (int shift = std::max(top - 7, 0); n > 1; shift -= 8) {
+    int32_t count[256] = {0};
+    for (int64_t i = 0; i < n; ++i) ++count[(bits[i] >> shift) & 255];
+    B digit = 0;
+    while (k >= count[digit]) k -= count[digit++];
+    int64_t kept = 0;
+    for (int64_t i = 0; i < n; ++i)
+      if (((bits[i] >> shift) & 255) == digit) bits[kept++] = bits[i];
+    n = kept;
+    if (shift == 0) break;
+    shift = std::max(shift, 8);  // the last pass takes bits 0-7
+  }
+  T out;
+  std::memcpy(&out, bits, sizeof(T));
+  return out;
+}
+
 // Stein direction into w.step from particles w.u and the log-target gradient w.grad.
 template <typename T>
 void stein(const Settings& st, Scratch<T>& w) {
@@ -153,9 +186,9 @@ void stein(const Settings& st, Scratch<T>& w) {
     int64_t n = 0;
     for (int64_t i = 0; i < P; ++i)
       for (int64_t j = i + 1; j < P; ++j) w.pairs[n++] = d2[i * Pp + j];
-    auto mid = w.pairs.begin() + (n - 1) / 2;  // torch.median: the lower of the two middle values
-    std::nth_element(w.pairs.begin(), mid, w.pairs.begin() + n);
-    h = std::max(static_cast<T>(*mid / static_cast<T>(std::log(static_cast<double>(P)))),
+    // torch.median: the lower of the two middle values
+    const T med = smallest(w.pairs.data(), w.pair_bits.data(), n, (n - 1) / 2);
+    h = std::max(static_cast<T>(med / static_cast<T>(std::log(static_cast<double>(P)))),
                  std::numeric_limits<T>::min());
   }
   T* K = w.K.data();
@@ -331,10 +364,23 @@ std::vector<torch::Tensor> vector_math(torch::Tensor x) {
   return {s, c, e};
 }
 
+// The lower median of x (>= 0) by the kernel's radix select, for the tests.
+torch::Tensor lower_median(torch::Tensor x) {
+  x = x.contiguous();
+  TORCH_CHECK(x.numel() > 0, "x: expected at least one value");
+  torch::Tensor out;
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "lower_median", [&] {
+    std::vector<typename torchbr::Simd<scalar_t>::Bits> bits(x.numel());
+    out = torch::tensor(smallest(x.data_ptr<scalar_t>(), bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
+  });
+  return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("svgd_adam", &svgd_adam, "SV-MPC Adam loop for the planar quadrotor (see the file's header)",
         py::call_guard<py::gil_scoped_release>());
+  m.def("lower_median", &lower_median, "the lower median of x >= 0 by the kernel's radix select");
   m.def("vector_math", &vector_math, "(sin x, cos x, exp(-|x|)) by the kernel's vector routines");
 }

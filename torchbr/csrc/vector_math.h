@@ -16,6 +16,7 @@ template <>
 struct Simd<float> {
   typedef float V __attribute__((vector_size(32)));
   typedef std::int32_t I __attribute__((vector_size(32)));
+  using Bits = std::uint32_t;
   static constexpr int lanes = 8;
   static constexpr float round_magic = 12582912.0f;  // 1.5 * 2^23: (y + m) - m rounds y, |y| < 2^22
   // pi/2 in three parts with few bits each, so n * part is exact for |n| < 2^12 (Cody-Waite).
@@ -30,6 +31,7 @@ template <>
 struct Simd<double> {
   typedef double V __attribute__((vector_size(32)));
   typedef std::int64_t I __attribute__((vector_size(32)));
+  using Bits = std::uint64_t;
   static constexpr int lanes = 4;
   static constexpr double round_magic = 6755399441055744.0;  // 1.5 * 2^52
   static constexpr double pio2_1 = 1.57079625129699707031, pio2_2 = 7.54978941586159635336e-8,
