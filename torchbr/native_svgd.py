@@ -65,7 +65,8 @@ class NativeSVGD:
         """Particles after ``iterations`` Adam steps from U (N, P, T−t, 2), for states x (N, 6)
         and β (N,) (0 and ∞ included), one problem per row; same shape out."""
         if U.device.type != "cpu":
-            raise ValueError(f"U: the native SV-MPC kernel runs on the CPU, got device {U.device}")
+            raise ValueError(f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use "
+                             f"SVMPC(compile=True))")
         return extension().svgd_adam(
             U.contiguous(), x, beta, self.prior_mean[t:], self.prior_precision[t:], self.dynamics,
             *self.weights, iterations, lr, ADAM_BETAS[0], ADAM_BETAS[1], ADAM_EPS, self.bandwidth,

@@ -114,6 +114,9 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
         raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
     if c.compile not in COMPILE_PATHS:
         raise ConfigError(f"controller.compile: expected false, true, inductor or native, got {c.compile!r}")
+    if c.compile == "native" and setup_.x0.mean.device.type != "cpu":
+        raise ConfigError(f"controller.compile: native runs on the CPU; on device {setup_.x0.mean.device} use "
+                          f"controller.compile=inductor")
     if c.name in LINEAR_ONLY and not setup_.linear:
         raise ConfigError(f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
                           f"(use system.dynamics=linearized or a sampling controller)")
