@@ -49,6 +49,7 @@ def _policies(setup, beta, compile_paths, **kw):
     (16, dict(clip=1.0)),                                     # the paper's settings
     (5, dict(clip=0.5, clip_norm="2", bandwidth=0.7)),        # padded SIMD lanes, 2-norm clip, fixed h
     (3, dict(clip=None)),
+    (1, dict(clip=1.0)),                                      # one particle: h = 1, no pairs
 ])
 def test_native_path_equals_the_eager_path(particles, settings):
     setup = paper_quadrotor()
