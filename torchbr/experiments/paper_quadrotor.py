@@ -165,9 +165,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"wrote {args.out / 'costs.csv'} and {args.out / 'summary.json'}")
     if args.plot is not None:
         other = run(replace(config, shared_noise=not config.shared_noise))
-        tables = {"independent noise": other, "shared noise (paper code)": table}
-        if not config.shared_noise:
-            tables = {"independent noise": table, "shared noise (paper code)": other}
+        independent, shared = (other, table) if config.shared_noise else (table, other)
+        tables = {"independent noise": independent, "shared noise (paper code)": shared}
         print(f"wrote {svmpc_cost_figure(tables, args.plot)}")
 
 
