@@ -48,14 +48,13 @@ constexpr int64_t lanes = torchbr::Simd<T>::lanes;
 template <typename T>
 struct Scratch {
   int64_t H, P, Pp;
-  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum, pairs;
-  std::vector<typename torchbr::Simd<T>::Bits> pair_bits;
+  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum;
+  std::vector<typename torchbr::Simd<T>::Bits> pairs;  // bit patterns of the pair distances
   Scratch(int64_t H_, int64_t P_)
       : H(H_), P(P_), Pp((P_ + lanes<T> - 1) / lanes<T> * lanes<T>),
         u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
         hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
-        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2),
-        pair_bits(P * (P - 1) / 2) {}
+        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2) {}
 };
 
 // out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
@@ -135,11 +134,11 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
 
 // The k-th smallest (from 0) of n values >= 0 by a radix select on their bit patterns, which
 // order non-negative floats like the values: a byte per pass from the highest bit on which the
-// values differ, keeping only those whose bytes so far match the answer's. `bits`: n of scratch.
+// values differ, keeping only those whose bytes so far match the answer's. `bits` (n) holds the
+// values' bit patterns and is overwritten.
 template <typename T>
-T smallest(const T* values, typename torchbr::Simd<T>::Bits* bits, int64_t n, int64_t k) {
+T smallest(typename torchbr::Simd<T>::Bits* bits, int64_t n, int64_t k) {
   using B = typename torchbr::Simd<T>::Bits;
-  std::memcpy(bits, values, n * sizeof(T));
   B lo = bits[0], hi = bits[0];
   for (int64_t i = 1; i < n; ++i) {
     lo = std::min(lo, bits[i]);
@@ -185,9 +184,9 @@ void stein(const Settings& st, Scratch<T>& w) {
   } else {
     int64_t n = 0;
     for (int64_t i = 0; i < P; ++i)
-      for (int64_t j = i + 1; j < P; ++j) w.pairs[n++] = d2[i * Pp + j];
+      for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[n++], d2 + i * Pp + j, sizeof(T));
     // torch.median: the lower of the two middle values
-    const T med = smallest(w.pairs.data(), w.pair_bits.data(), n, (n - 1) / 2);
+    const T med = smallest<T>(w.pairs.data(), n, (n - 1) / 2);
     h = std::max(static_cast<T>(med / static_cast<T>(std::log(static_cast<double>(P)))),
                  std::numeric_limits<T>::min());
   }
@@ -371,7 +370,8 @@ torch::Tensor lower_median(torch::Tensor x) {
   torch::Tensor out;
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "lower_median", [&] {
     std::vector<typename torchbr::Simd<scalar_t>::Bits> bits(x.numel());
-    out = torch::tensor(smallest(x.data_ptr<scalar_t>(), bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
+    std::memcpy(bits.data(), x.data_ptr<scalar_t>(), x.numel() * sizeof(scalar_t));
+    out = torch::tensor(smallest<scalar_t>(bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
   });
   return out;
 }
