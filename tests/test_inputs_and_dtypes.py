@@ -115,11 +115,15 @@ def test_float32_and_float64_agree_on_a_well_conditioned_problem(dtype):
 
 def test_paper_problem_runs_in_float32():
     from torchbr.experiments.paper_setups import paper_linear
-    setup = paper_linear(torch.float32)
-    J = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, 100.0), setup.x0,
-                         br.GaussianError(torch.tensor([0.0, 1.0]), setup.error_scale))
+
+    def online(dtype):
+        setup = paper_linear(dtype)
+        return br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, 100.0), setup.x0,
+                                br.GaussianError(torch.tensor([0.0, 1.0], dtype=dtype), setup.error_scale))
+    J = online(torch.float32)
     assert J.dtype == torch.float32 and bool(torch.isfinite(J).all())
-    assert float(J[0]) == pytest.approx(0.6522, rel=1e-2)
+    # The paper's variance floor (1e-11) keeps the prior well conditioned enough for float32.
+    torch.testing.assert_close(J.double(), online(torch.float64), rtol=1e-3, atol=0)
 
 
 @pytest.mark.cuda

@@ -38,8 +38,8 @@ def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
     best = torch.minimum(torch.minimum(J.min(0).values, lqr), zero)
     assert bool((star.cost <= best + 1e-12 * best.abs()).all())
     wide = exact_beta_star(paper.problem, paper.prior, paper.x0, error)
-    assert bool((wide.cost <= star.cost).all())
-    # With σ² = 1 the online cost has an interior minimum well below LQR's (β* ≈ 6.5e5).
+    assert bool((wide.cost <= star.cost * (1 + 1e-12)).all())
+    # With the paper's prior and σ² = 1 the online cost has an interior minimum well below LQR's (β* ≈ 190).
     assert math.isfinite(float(wide.beta[1])) and float(wide.cost[1]) < 0.9 * float(lqr[1])
     around = wide.beta[1] * torch.tensor([0.99, 1.01], dtype=torch.float64)
     near = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, around),

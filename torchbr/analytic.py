@@ -28,6 +28,13 @@ def _check(problem: Problem, policy, x0, who: str) -> None:
         raise ValueError(f"x0: expected event shape ({problem.state_dim},), got {tuple(x0.event_shape)}")
 
 
+def _gaussian(error) -> GaussianError:
+    if not isinstance(error, GaussianError):
+        raise TypeError(f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)), got "
+                        f"{type(error).__name__}; simulate() takes any error model")
+    return error
+
+
 def closed_loop_moments(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
                         error: GaussianError | None = None) -> Moments:
     """State and input moments of the closed loop in which the policy sees x̂ = x + e.
@@ -38,7 +45,7 @@ def closed_loop_moments(problem: Problem, policy: LinearGaussianPolicy, x0: Mult
     _check(problem, policy, x0, "closed_loop_moments")
     dtype = policy.K.dtype
     A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
-    error_cov = None if error is None else error.cov.to(dtype)
+    error_cov = None if error is None else _gaussian(error).cov.to(dtype)
     return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov)
 
 
@@ -92,7 +99,7 @@ def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: Multivaria
     if error is None:
         return offline
     G = error_cost_weight(problem, policy)
-    Sigma = error.cov.to(G.dtype)
+    Sigma = _gaussian(error).cov.to(G.dtype)
     return offline + (G * Sigma).sum((-1, -2))
 
 

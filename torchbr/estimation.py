@@ -1,4 +1,10 @@
-"""State-estimation error models: the controller sees x̂ ~ X̂(x) instead of x."""
+"""State-estimation error models: the controller sees x̂ ~ X̂(x) instead of x.
+
+Both models follow one protocol, which :func:`torchbr.simulate` uses: ``draw(steps, trials,
+batch_dims, like, generator)`` gives the whole run's error draws up front, shape
+(steps, trials or 1, *1s, n), and ``apply(x, draw[t])`` turns a state (..., n) into x̂_t.
+``batch_shape`` is the model's own grid (σ² or gains), broadcast against the policy's.
+"""
 
 from __future__ import annotations
 
@@ -51,7 +57,67 @@ class GaussianError(nn.Module):
         check_shape(x, "x", (self.state_dim,), batch=True)
         return x + self.std.to(x.dtype) * noise
 
+    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        """Standard-normal ξ of shape (steps, trials, *(1,)·batch_dims, n), in like's dtype and device."""
+        shape = (steps, trials) + (1,) * batch_dims + (self.state_dim,)
+        return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """A draw of x̂ for states x (..., n); one ξ of x's shape is shared across the σ² grid."""
         noise = torch.randn(x.shape, dtype=x.dtype, device=x.device, generator=generator)
         return self.apply(x, noise)
+
+
+class ReplayError(nn.Module):
+    """x̂_t = x_t + g·e_t for given errors e: logged sensor errors, or one sequence for every trial.
+
+    ``errors`` (T, n) is one sequence that every trial meets; (N, T, n) gives trial i the
+    sequence ``errors[i]``. ``gain`` g (a non-negative float, or a tensor whose shape is the batch
+    shape, e.g. a grid of noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
+    Replaying sqrt(σ² v)·ξ with the ξ that ``GaussianError`` would draw gives its closed loops.
+    """
+
+    def __init__(self, errors, gain=1.0):
+        super().__init__()
+        errors = as_tensor(errors, "errors")
+        gain = as_tensor(gain, "gain", dtype=errors.dtype, device=errors.device)
+        if errors.dim() not in (2, 3):
+            raise ValueError(f"errors: expected shape (T, n) or (N, T, n), got {tuple(errors.shape)}")
+        check_finite(errors, "errors")
+        check_finite(gain, "gain")
+        if bool((gain < 0).any()):
+            raise ValueError(f"gain: expected non-negative values, got {gain.detach().cpu().tolist()}")
+        self.register_buffer("errors", errors)
+        self.register_buffer("gain", gain)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.gain.shape
+
+    @property
+    def state_dim(self) -> int:
+        return self.errors.shape[-1]
+
+    @property
+    def shared(self) -> bool:
+        """True when one sequence (T, n) serves every trial."""
+        return self.errors.dim() == 2
+
+    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random."""
+        T, n = self.errors.shape[-2:]
+        if T < steps:
+            raise ValueError(f"errors: expected at least {steps} steps, got {T} (shape {tuple(self.errors.shape)})")
+        if not self.shared and self.errors.shape[0] != trials:
+            raise ValueError(f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape "
+                             f"{tuple(self.errors.shape)}")
+        e = self.errors[..., :steps, :].to(like)
+        e = e[:, None] if self.shared else e.transpose(0, 1)                            # (steps, N or 1, n)
+        return e.reshape(e.shape[:2] + (1,) * batch_dims + (n,))
+
+    def apply(self, x: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
+        """x̂ = x + g·e for states x and errors e broadcasting to (..., n)."""
+        check_shape(x, "x", (self.state_dim,), batch=True)
+        return x + self.gain.to(x)[..., None] * errors

@@ -71,26 +71,44 @@ def pairwise_sq_dists(x: torch.Tensor) -> torch.Tensor:
     return d2.clamp_min(0)
 
 
-def median_bandwidth(sq_dists: torch.Tensor) -> torch.Tensor:
-    """Median heuristic h = med{‖x_i − x_j‖², i < j} / log P for an RBF kernel exp(−‖·‖²/h)."""
+def median_bandwidth(sq_dists: torch.Tensor, all_pairs: bool = False) -> torch.Tensor:
+    """Median heuristic for an RBF kernel exp(−‖·‖²/h) from squared distances (..., P, P).
+
+    Default: h = med{‖x_i − x_j‖², i < j} / log P, the lower median (torch's) of the P(P−1)/2
+    pairs. ``all_pairs=True`` is the paper code's rule: h = med{‖x_i − x_j‖}² / log P over all P²
+    distances, the P zeros of the diagonal included, with numpy's median (the mean of the two
+    middle values for an even count).
+    """
     P = sq_dists.shape[-1]
     if P < 2:
         return torch.ones(sq_dists.shape[:-2], dtype=sq_dists.dtype, device=sq_dists.device)
+    if all_pairs:
+        eye = torch.eye(P, dtype=torch.bool, device=sq_dists.device)
+        dist = torch.where(eye, torch.zeros_like(sq_dists), sq_dists).sqrt().flatten(-2).sort(-1).values
+        n = P * P
+        med = (dist[..., (n - 1) // 2] + dist[..., n // 2]) / 2
+        return (med * med / math.log(P)).clamp_min(torch.finfo(sq_dists.dtype).tiny)
     i, j = torch.triu_indices(P, P, 1, device=sq_dists.device)
     med = sq_dists[..., i, j].median(-1).values
     return (med / math.log(P)).clamp_min(torch.finfo(sq_dists.dtype).tiny)
 
 
+#: Values of ``bandwidth`` that name a rule: the lower median of the pairs, the paper code's median.
+BANDWIDTH_RULES = ("median", "median_all")
+
+
 def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median") -> torch.Tensor:
     """SVGD direction φ(x_i) = (1/P) Σ_j [k(x_j, x_i)∇log p(x_j) + ∇_{x_j} k(x_j, x_i)].
 
-    x and ∇log p (..., P, d); k(x, y) = exp(−‖x − y‖²/h) with h a float or tensor (...) or
-    ``"median"`` (recomputed from x on each call). Returns (..., P, d).
+    x and ∇log p (..., P, d); k(x, y) = exp(−‖x − y‖²/h) with h a float or tensor (...), or a
+    rule recomputed from x on each call: ``"median"`` or ``"median_all"`` (the paper code's; see
+    :func:`median_bandwidth`). Returns (..., P, d).
     """
-    if isinstance(bandwidth, str) and bandwidth != "median":
-        raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
+    if isinstance(bandwidth, str) and bandwidth not in BANDWIDTH_RULES:
+        raise ValueError(f"bandwidth: expected a positive number or one of {BANDWIDTH_RULES}, got {bandwidth!r}")
     d2 = pairwise_sq_dists(x)
-    h = median_bandwidth(d2) if isinstance(bandwidth, str) else torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
+    h = median_bandwidth(d2, bandwidth == "median_all") if isinstance(bandwidth, str) \
+        else torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
     k = torch.exp(-d2 / h[..., None, None])
     # One product gives both Σ_j k_ij ∇log p(x_j) and Σ_j k_ij x_j.
     both = k @ torch.cat((grad_log_p, x), -1)
@@ -99,17 +117,23 @@ def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median
     return (drive + repulsion) / x.shape[-2]
 
 
-def clip(direction: torch.Tensor, max_norm: float | None, norm: str = "inf") -> torch.Tensor:
-    """Project each row (..., d) onto the ball of radius ``max_norm``.
+#: Values of ``clip``'s ``norm``.
+CLIP_NORMS = ("inf", "2", "inf_rescale")
 
-    ``norm="inf"`` clamps every coordinate to [−c, c] (the ∞-norm ball); ``norm="2"`` rescales
-    rows longer than c. ``max_norm=None`` returns the direction unchanged.
+
+def clip(direction: torch.Tensor, max_norm: float | None, norm: str = "inf") -> torch.Tensor:
+    """Bound each row (..., d) by ``max_norm`` = c.
+
+    ``norm="inf"`` clamps every coordinate to [−c, c] (the projection onto the ∞-norm ball);
+    ``norm="2"`` rescales rows longer than c; ``norm="inf_rescale"`` (the paper code's) rescales
+    the whole row, g ← c·g/‖g‖∞ when ‖g‖∞ ≥ c, so its largest entry sets every entry's scale.
+    ``max_norm=None`` returns the direction unchanged.
     """
+    if norm not in CLIP_NORMS:
+        raise ValueError(f"norm: expected one of {CLIP_NORMS}, got {norm!r}")
     if max_norm is None:
         return direction
     if norm == "inf":
         return direction.clamp(-max_norm, max_norm)
-    if norm == "2":
-        length = direction.norm(dim=-1, keepdim=True)
-        return direction * (max_norm / length.clamp_min(max_norm))
-    raise ValueError(f"norm: expected 'inf' or '2', got {norm!r}")
+    length = direction.norm(dim=-1, keepdim=True) if norm == "2" else direction.abs().amax(-1, keepdim=True)
+    return direction * (max_norm / length.clamp_min(max_norm))

@@ -46,28 +46,36 @@ class NativeSVGD:
     """SVGD with Adam for a :class:`~torchbr.systems.PlanarQuadrotor` problem with a
     :class:`~torchbr.costs.QuadraticCost` and a per-step Gaussian prior, on the CPU.
 
-    ``prior_mean`` (T, 2) and ``prior_precision`` (T, 2, 2) are the prior's; ``bandwidth`` a
-    positive number or ``"median"``; ``clip`` None or a radius in ``clip_norm`` ("inf" or "2").
+    ``prior_mean`` (T', 2) and ``prior_precision`` (T', 2, 2) are the prior's per step; ``bandwidth``
+    a positive number or ``"median"``; ``clip`` None or a radius in ``clip_norm`` ("inf" or "2").
+    ``paper=True`` runs the paper code's variant (see :class:`torchbr.SVMPC`): the prior given is
+    its padded one (T' = 2T), the ∞-norm clip rescales, the median is over all P² distances,
+    β = ∞ uses −∇C/P and β = 0 runs SVGD on the prior.
     """
 
     def __init__(self, problem: Problem, prior_mean: torch.Tensor, prior_precision: torch.Tensor,
-                 bandwidth, clip: float | None, clip_norm: str):
+                 bandwidth, clip: float | None, clip_norm: str, paper: bool = False):
         sweep = QuadrotorCostAndGrad(problem)
         self.dynamics = [sweep.dt, sweep.dt / sweep.mass, sweep.gravity, sweep.dt / sweep.inertia]
         self.weights = [sum(W, []) for W in (sweep.Q, sweep.R, sweep.Qf)] + [sweep.x_ref, sweep.u_ref]
         self.prior_mean, self.prior_precision = prior_mean, prior_precision
         self.bandwidth = -1.0 if bandwidth == "median" else float(bandwidth)
         self.max_norm = -1.0 if clip is None else float(clip)
-        self.norm_inf = clip_norm == "inf"
+        # The kernel's clip rules: 0 clamp each coordinate, 1 rescale by the 2-norm, 2 rescale by the ∞-norm.
+        self.clip_rule = 1 if clip_norm == "2" else (2 if paper else 0)
+        self.paper = paper
 
     def adam(self, U: torch.Tensor, x: torch.Tensor, beta: torch.Tensor, t: int, iterations: int,
-             lr: float) -> torch.Tensor:
-        """Particles after ``iterations`` Adam steps from U (N, P, T−t, 2), for states x (N, 6)
-        and β (N,) (0 and ∞ included), one problem per row; same shape out."""
+             lr: float, active: int | None = None) -> torch.Tensor:
+        """Particles after ``iterations`` Adam steps from U (N, P, H, 2) holding u_t … u_{t+H−1},
+        for states x (N, 6) and β (N,) (0 and ∞ included), one problem per row; same shape out.
+        Only the first ``active`` steps (default H) enter the cost; the rest is padding."""
         if U.device.type != "cpu":
             raise ValueError(f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use "
                              f"SVMPC(compile=True))")
+        H = U.shape[-2]
+        window = slice(t, t + H)
         return extension().svgd_adam(
-            U.contiguous(), x, beta, self.prior_mean[t:], self.prior_precision[t:], self.dynamics,
+            U.contiguous(), x, beta, self.prior_mean[window], self.prior_precision[window], self.dynamics,
             *self.weights, iterations, lr, ADAM_BETAS[0], ADAM_BETAS[1], ADAM_EPS, self.bandwidth,
-            self.max_norm, self.norm_inf, torch.get_num_threads())
+            self.max_norm, self.clip_rule, H if active is None else active, self.paper, torch.get_num_threads())

@@ -37,10 +37,12 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
              keep_states: bool = True, memory_budget=None) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
-    ``x0`` (N, n) initial states shared by every batch element. The estimation noise is drawn
-    up front, one standard-normal ξ of shape (T, N, n): independent per trial and per step and
-    shared across β, σ² and controllers (common random numbers), so two policies simulated with
-    the same seed meet the same errors. The policy draws its own randomness from ``generator``.
+    ``x0`` (N, n) initial states shared by every batch element. ``error`` is an error model
+    (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
+    ``draw``/``apply``/``batch_shape``). Its draws are made up front, for a Gaussian one
+    standard-normal ξ of shape (T, N, n): independent per trial and per step and shared across β,
+    σ² and controllers (common random numbers), so two policies simulated with the same seed meet
+    the same errors. The policy draws its own randomness from ``generator``.
     ``shared_noise=True`` reproduces a flaw of the paper's code: one noise sequence (T, 1, n)
     for every trial, so trials differ only in x₀ and the policy's own randomness.
     ``keep_states=False`` keeps only the costs. ``memory_budget`` (bytes, or a string such as
@@ -79,10 +81,7 @@ def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, shar
     batch = torch.broadcast_shapes(getattr(policy, "batch_shape", torch.Size()),
                                    getattr(error, "batch_shape", torch.Size()))
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
-    xi = None
-    if error is not None:
-        shape = (T, 1 if shared_noise else N) + tuple(x.shape[1:])
-        xi = torch.randn(shape, dtype=x0.dtype, device=x0.device, generator=generator)
+    xi = None if error is None else error.draw(T, 1 if shared_noise else N, len(batch), x0, generator)
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
         x_hat = x if error is None else error.apply(x, xi[t])

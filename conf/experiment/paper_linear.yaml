@@ -5,3 +5,7 @@ defaults:
   - override /controller: lqbr
   - override /sweep: paper_linear
 name: paper_linear
+# The paper code's prior: an absolute variance floor of 1e-11 on every step's input covariance.
+# prior.floor=null gives the minimal prior (only the jitter the Cholesky factorisation needs).
+prior:
+  floor: 1.0e-11

@@ -11,6 +11,10 @@
 //   phi_i  = (1/P) sum_j k_ij [grad_j + (2/h)(x_i - x_j)],  k_ij = exp(-|x_i - x_j|^2 / h),
 //            h the lower median of the P(P-1)/2 pair distances over log P, or fixed;
 //   beta = 0: no motion; beta = inf: -grad C (no prior, no kernel); then the clip.
+// `active` < H steps: only the first `active` inputs enter the cost (terminal cost after them),
+// the rest is padding whose prior is in the given mean and precision. `paper`: the paper code's
+// variant (torchbr.SVMPC(variant="paper")): h = (numpy median of all P^2 distances)^2 / log P,
+// beta = inf uses -grad C / P, beta = 0 runs SVGD on the prior; its clip rule is passed apart.
 #include <torch/extension.h>
 
 #include <algorithm>
@@ -31,7 +35,9 @@ struct Settings {
   double lr, beta1, beta2, eps;
   double bandwidth;  // <= 0: median heuristic
   double max_norm;   // <= 0: no clip
-  bool norm_inf;
+  int64_t clip_rule;  // 0: clamp each coordinate; 1: rescale by the 2-norm; 2: rescale by the inf-norm
+  int64_t active;     // steps in the cost; the rest of the H steps is padding
+  bool paper;
 };
 
 using torchbr::broadcast;
@@ -72,7 +78,7 @@ inline void mat_rows(const std::vector<double>& W, int dim, const T* d, T* out, 
 // Cost gradient w.gc of the roll-out from x (6) by the forward pass and the adjoint sweep.
 template <typename T>
 void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
-  const int64_t H = w.H, Pp = w.Pp, l = lanes<T>;
+  const int64_t H = st.active, Pp = w.Pp, l = lanes<T>;  // padding steps (H to w.H) are not in the cost
   const T dt = st.dt, k = st.k, dtg = st.dt * st.gravity, kw = st.kw;
   T* hist = w.hist.data();
   for (int c = 0; c < 6; ++c) std::fill(hist + c * Pp, hist + (c + 1) * Pp, x[c]);
@@ -130,6 +136,7 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
     }
     std::swap(lam, next);
   }
+  std::fill(w.gc.begin() + 2 * H * Pp, w.gc.end(), T(0));
 }
 
 // The k-th smallest (from 0) of n values >= 0 by a radix select on their bit patterns, which
@@ -182,11 +189,26 @@ void stein(const Settings& st, Scratch<T>& w) {
   } else if (P < 2) {
     h = T(1);
   } else {
-    int64_t n = 0;
-    for (int64_t i = 0; i < P; ++i)
-      for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[n++], d2 + i * Pp + j, sizeof(T));
-    // torch.median: the lower of the two middle values
-    const T med = smallest<T>(w.pairs.data(), n, (n - 1) / 2);
+    const int64_t n = P * (P - 1) / 2;
+    auto pair_rank = [&](int64_t k) {  // the k-th smallest pair distance (squared)
+      int64_t c = 0;
+      for (int64_t i = 0; i < P; ++i)
+        for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[c++], d2 + i * Pp + j, sizeof(T));
+      return smallest<T>(w.pairs.data(), n, k);
+    };
+    T med;
+    if (st.paper) {
+      // numpy's median of all P^2 distances: P zeros, then every pair twice; the mean of the two
+      // middle values (one for odd P), squared.
+      auto rank = [&](int64_t k) { return k < P ? int64_t(-1) : (k - P) / 2; };  // -1: a zero
+      auto dist = [&](int64_t r) { return r < 0 ? T(0) : std::sqrt(pair_rank(r)); };
+      const int64_t lo = rank((P * P - 1) / 2), hi = rank(P * P / 2);
+      const T a = dist(lo), b = hi == lo ? a : dist(hi);
+      const T mid = (a + b) / T(2);
+      med = mid * mid;
+    } else {
+      med = pair_rank((n - 1) / 2);  // torch.median: the lower of the two middle values
+    }
     h = std::max(static_cast<T>(med / static_cast<T>(std::log(static_cast<double>(P)))),
                  std::numeric_limits<T>::min());
   }
@@ -223,15 +245,21 @@ void clip(const Settings& st, Scratch<T>& w) {
   const int64_t D = 2 * w.H, Pp = w.Pp;
   const T c = static_cast<T>(st.max_norm);
   T* step = w.step.data();
-  if (st.norm_inf) {
+  if (st.clip_rule == 0) {
     for (int64_t i = 0; i < D * Pp; ++i) step[i] = std::min(std::max(step[i], -c), c);
     return;
   }
   T* length = w.rowsum.data();  // free after the Stein direction
   std::fill(length, length + Pp, T(0));
-  for (int64_t d = 0; d < D; ++d)
-    for (int64_t p = 0; p < Pp; ++p) length[p] += step[d * Pp + p] * step[d * Pp + p];
-  for (int64_t p = 0; p < Pp; ++p) length[p] = c / std::max(std::sqrt(length[p]), c);
+  if (st.clip_rule == 1) {
+    for (int64_t d = 0; d < D; ++d)
+      for (int64_t p = 0; p < Pp; ++p) length[p] += step[d * Pp + p] * step[d * Pp + p];
+    for (int64_t p = 0; p < Pp; ++p) length[p] = std::sqrt(length[p]);
+  } else {
+    for (int64_t d = 0; d < D; ++d)
+      for (int64_t p = 0; p < Pp; ++p) length[p] = std::max(length[p], std::abs(step[d * Pp + p]));
+  }
+  for (int64_t p = 0; p < Pp; ++p) length[p] = c / std::max(length[p], c);
   for (int64_t d = 0; d < D; ++d)
     for (int64_t p = 0; p < Pp; ++p) step[d * Pp + p] *= length[p];
 }
@@ -244,8 +272,9 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
   std::fill(w.u.begin(), w.u.end(), T(0));
   for (int64_t p = 0; p < P; ++p)
     for (int64_t d = 0; d < D; ++d) w.u[d * Pp + p] = U[p * D + d];
-  if (beta != 0.0) {
+  if (beta != 0.0 || st.paper) {
     const bool infinite = std::isinf(beta);
+    const T inf_scale = st.paper ? T(1) / static_cast<T>(P) : T(1);
     const T b = infinite ? T(0) : static_cast<T>(beta);
     std::fill(w.m.begin(), w.m.end(), T(0));
     std::fill(w.v.begin(), w.v.end(), T(0));
@@ -256,7 +285,7 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
     for (int64_t it = 1; it <= st.iterations; ++it) {
       cost_grad(st, x, w);
       if (infinite) {
-        for (int64_t i = 0; i < D * Pp; ++i) step[i] = -gc[i];
+        for (int64_t i = 0; i < D * Pp; ++i) step[i] = -gc[i] * inf_scale;
       } else {
         for (int64_t s = 0; s < H; ++s) {
           const T* S = prec + 4 * s;
@@ -313,7 +342,8 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
                         torch::Tensor prec, std::vector<double> dynamics, std::vector<double> Q,
                         std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
                         std::vector<double> u_ref, int64_t iterations, double lr, double beta1, double beta2,
-                        double eps, double bandwidth, double max_norm, bool norm_inf, int64_t threads) {
+                        double eps, double bandwidth, double max_norm, int64_t clip_rule, int64_t active,
+                        bool paper, int64_t threads) {
   TORCH_CHECK(U.dim() == 4 && U.size(3) == 2, "U: expected (N, P, H, 2), got ", U.sizes());
   TORCH_CHECK(U.device().is_cpu(), "U: the native kernel runs on the CPU");
   const int64_t N = U.size(0), H = U.size(2);
@@ -322,11 +352,13 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
   TORCH_CHECK(mean.sizes() == torch::IntArrayRef({H, 2}), "prior mean: expected (", H, ", 2), got ", mean.sizes());
   TORCH_CHECK(prec.sizes() == torch::IntArrayRef({H, 2, 2}), "prior precision: expected (", H, ", 2, 2), got ",
               prec.sizes());
+  TORCH_CHECK(active >= 1 && active <= H, "active: expected 1 to ", H, " steps, got ", active);
+  TORCH_CHECK(clip_rule >= 0 && clip_rule <= 2, "clip_rule: expected 0, 1 or 2, got ", clip_rule);
   TORCH_CHECK(dynamics.size() == 4 && Q.size() == 36 && R.size() == 4 && Qf.size() == 36 && x_ref.size() == 6 &&
                   u_ref.size() == 2,
               "settings: expected 4 dynamics constants, Q 36, R 4, Qf 36, x_ref 6 and u_ref 2 entries");
   Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, iterations, lr,
-              beta1, beta2, eps, bandwidth, max_norm, norm_inf};
+              beta1, beta2, eps, bandwidth, max_norm, clip_rule, active, paper};
   U = U.contiguous();
   x = x.to(U.dtype()).contiguous();
   beta = beta.to(torch::kFloat64).contiguous();

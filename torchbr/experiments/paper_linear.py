@@ -20,6 +20,7 @@ from torchbr.files import atomic_write_csv
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
 from torchbr.plots import cost_against_beta
 from torchbr.policies.lq import LQBR
+from torchbr.policies.prior import PAPER_FLOOR
 from torchbr.simulate import simulate
 
 
@@ -109,18 +110,33 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--betas", type=int, default=50, help="number of grid points in 10^[1, 2.7]")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1.0, 4.0, 9.0])
+    parser.add_argument("--floor", type=_floor, default=PAPER_FLOOR,
+                        help="the prior's absolute variance floor (default the paper code's 1e-11); "
+                             "'minimal' for only the jitter the Cholesky factorisation needs")
     parser.add_argument("--csv", type=Path, default=None, help="also write the table to this CSV file")
     parser.add_argument("--plot", type=Path, default=None,
                         help="also save a figure of the exact online cost over a wide β range (PNG)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    table = run(beta=paper_beta_grid(args.betas), sigma2=args.sigma2, trials=args.trials, seed=args.seed)
+    setup = paper_linear(floor=args.floor)
+    table = run(setup, beta=paper_beta_grid(args.betas), sigma2=args.sigma2, trials=args.trials, seed=args.seed)
+    print(f"prior: {'minimal (Cholesky jitter only)' if args.floor is None else f'variance floor {args.floor:g}'}")
     print(format_table(table))
     if args.csv is not None:
         write_csv(table, args.csv)
         print(f"wrote {args.csv}")
     if args.plot is not None:
-        print(f"wrote {plot(table, args.plot)}")
+        print(f"wrote {plot(table, args.plot, setup)}")
+
+
+def _floor(text: str) -> float | None:
+    """A ``--floor`` value: a non-negative number, or ``minimal``/``none`` for the minimal prior."""
+    if text.lower() in ("minimal", "none", "null"):
+        return None
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative variance or 'minimal', got {text!r}")
+    return value
 
 
 def plot(table: LinearTable, path: Path, setup: LinearSetup | None = None) -> Path:

@@ -30,6 +30,13 @@ from torchbr.problem import Problem
 #: Values of ``SVMPC(compile=...)``: eager, torch.compile (True is "inductor"), the C++ kernel.
 COMPILE_PATHS = (False, True, "inductor", "native")
 
+#: Values of ``SVMPC(variant=...)``: this package's SV-MPC, and exactly what the paper's code runs.
+VARIANTS = ("standard", "paper")
+
+#: The paper code's SV-MPC: the variance added to every step's prior, and the padding's prior
+#: N(0, PAPER_PADDING_VAR) on the entries past the remaining steps.
+PAPER_PRIOR_JITTER, PAPER_PADDING_VAR = 1e-12, 1e-12
+
 _OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD,
                "rmsprop": torch.optim.RMSprop, "adagrad": torch.optim.Adagrad}
 
@@ -166,19 +173,37 @@ class SVMPC(SequenceSampler):
     particles run independent clipped descent on C (no prior, no kernel) and the one of lowest
     cost is used. Gradients do not flow back through the sampler. ``particles`` holds the final
     particles of the last call, (..., P, T−t, m).
+
+    ``variant="paper"`` runs exactly what the paper's code runs, on the eager path or the C++
+    kernel: at every step t the particles hold the whole horizon's T·m inputs, the entries past
+    the remaining T − t steps being padding with prior N(0, 1e-12) (never in the cost, whose
+    terminal term is charged after the remaining steps; their prior gradient is huge); every
+    step's prior variance gets +1e-12; the ∞-norm clip rescales each particle's whole direction
+    (g ← c·g/‖g‖∞ when ‖g‖∞ ≥ c); the median bandwidth is numpy's median over all P² distances,
+    the diagonal's zeros included, squared, over log P; β = ∞ uses −∇C/P; β = 0 runs SVGD on the
+    prior alone. Particles are redrawn at every step (no ``warm_start``).
     """
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
                  lr: float, optimizer="adam", bandwidth="median", clip=None, warm_start: bool = False,
-                 clip_norm: str = "inf", compile: bool | str = False):
+                 clip_norm: str = "inf", compile: bool | str = False, variant: str = "standard"):
         super().__init__(problem, prior, beta)
+        if variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+        if variant == "paper" and warm_start:
+            raise ValueError("warm_start: the paper variant redraws its particles at every step, as the paper's "
+                             "code does; use variant='standard' for warm starts")
+        if variant == "paper" and compile not in (False, "native"):
+            raise ValueError(f"compile: the paper variant runs eager (False) or as the C++ kernel ('native'), got "
+                             f"{compile!r}")
+        self.variant = variant
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
         if not (bandwidth == "median" or (isinstance(bandwidth, (int, float)) and bandwidth > 0)):
             raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
         if clip is not None and not clip > 0:
             raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
-        if clip_norm not in ("inf", "2"):
+        if clip_norm not in ("inf", "2"):  # the paper variant applies "inf" as the paper code's rescale
             raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
         _check_optimizer(optimizer, lr)
         self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
@@ -189,8 +214,11 @@ class SVMPC(SequenceSampler):
         if compile == "native" and optimizer != "adam":
             raise ValueError(f"compile: 'native' runs Adam only, got optimizer {optimizer!r}")
         self._fused = self._native = None
+        self._paper_prior = _paper_prior(self.prior) if variant == "paper" else None
         if compile == "native":
-            self._native = NativeSVGD(problem, self.prior.mean, self.prior.precision, bandwidth, clip, clip_norm)
+            used = self.prior if self._paper_prior is None else self._paper_prior
+            self._native = NativeSVGD(problem, used.mean, used.precision, bandwidth, clip, clip_norm,
+                                      paper=variant == "paper")
         elif compile:
             self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step)
 
@@ -215,6 +243,8 @@ class SVMPC(SequenceSampler):
             return _svgd_step(U, grad_c, self.prior.grad_log_prob(U, t), b_finite, zero, infinite,
                               self.bandwidth, self.clip, self.clip_norm)
 
+        if self._paper_prior is not None:
+            return self._forward_paper(x_hat, t, lead, full, beta, generator)
         U = self._initial(lead, full, t, generator, x_hat)
         if self._native is not None:
             shape = U.shape
@@ -233,19 +263,64 @@ class SVMPC(SequenceSampler):
             else:
                 V = descend(padded, lambda V: self._fused(V, *args), self.iterations, self.optimizer, self.lr)
             U = to_batch_major(V)[..., t:, :]
+        return self._output(x, U, lead, full, beta, generator, x_hat)
+
+    def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
+        """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
         self.particles = U
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
-        pick = (draw_uniform(lead + (1,), generator, x_hat) * self.num_particles).long().clamp(max=self.num_particles - 1)
+        pick = (draw_uniform(lead + (1,), generator, like) * self.num_particles).long().clamp(max=self.num_particles - 1)
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
         return _first_input(U, idx, full)
 
+    def _forward_paper(self, x_hat, t, lead, full, beta, generator) -> torch.Tensor:
+        """The paper code's SV-MPC step: particles on the padded full horizon (see the class doc)."""
+        T, m, P = self.horizon, self.problem.input_dim, self.num_particles
+        remaining = T - t
+        x = x_hat.detach()[..., None, :]
+        b = beta.reshape(beta.shape + (1, 1, 1))
+        infinite = torch.isinf(b)
+        b_finite = torch.where(infinite, torch.zeros_like(b), b)
+        prior = self._paper_prior
+        U = prior.sample(lead + (P,), t, generator, x_hat, steps=T).expand(full + (P, T, m))
+        bandwidth = "median_all" if self.bandwidth == "median" else self.bandwidth
+        norm = "inf_rescale" if self.clip_norm == "inf" else self.clip_norm
 
-def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm):
-    """The per-particle direction: Stein for finite β > 0, 0 at β = 0, −∇C at β = ∞, then clipped."""
+        def direction(U):
+            _, grad_c = self.problem.cost_and_grad(x, U[..., :remaining, :])
+            grad_c = torch.cat((grad_c, grad_c.new_zeros(grad_c.shape[:-2] + (t, m))), -2)
+            return _svgd_step(U, grad_c, prior.grad_log_prob(U, t), b_finite, torch.zeros_like(infinite), infinite,
+                              bandwidth, self.clip, norm, paper=True)
+
+        if self._native is not None:
+            flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
+            U = self._native.adam(flat(U, U.shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]), flat(beta, ()), t,
+                                  self.iterations, self.lr, active=remaining).view(U.shape)
+        else:
+            U = descend(U, direction, self.iterations, self.optimizer, self.lr)
+        return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)
+
+
+def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm, paper=False):
+    """The per-particle direction: Stein for finite β > 0, 0 at β = 0, −∇C at β = ∞, then clipped.
+    ``paper``: Stein at β = 0 too, −∇C/P at β = ∞ (the paper code's)."""
     grad = grad_log_prior - beta * grad_c
     phi = stein_direction(U.flatten(-2), grad.flatten(-2), bandwidth).view_as(U)
-    step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
+    if paper:
+        step = torch.where(infinite, -grad_c / U.shape[-3], phi)
+    else:
+        step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
     return clip(step.flatten(-2), max_norm, norm).view_as(U)
+
+
+def _paper_prior(prior: SequencePrior) -> SequencePrior:
+    """The paper code's padded prior, horizon 2T: the T steps' priors with +1e-12 on their
+    covariances, then T padding steps N(0, 1e-12 I); the window t … t+T−1 is the step-t prior."""
+    cov, mean = prior.cov, prior.mean
+    eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
+    covs = torch.cat((cov + PAPER_PRIOR_JITTER * eye, (PAPER_PADDING_VAR * eye).expand_as(cov)))
+    full = MultivariateNormal(torch.cat((mean, torch.zeros_like(mean))), covariance_matrix=covs)
+    return SequencePrior(full, 2 * mean.shape[0], mean.shape[-1])
 
 
 class GradientMPC(nn.Module):

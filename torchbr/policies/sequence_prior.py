@@ -29,17 +29,21 @@ class SequencePrior(nn.Module):
         eye = torch.eye(input_dim, dtype=prior.mean.dtype, device=prior.mean.device)
         self.register_buffer("whitener", torch.linalg.solve_triangular(prior.scale_tril, eye, upper=False))
 
-    def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor
-               ) -> torch.Tensor:
-        """Draws of the remaining sequence u_t … u_{T−1}, shape (*shape, T−t, m), in like's dtype."""
-        mean = self.mean[t:].to(like)
+    def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor,
+               steps: int | None = None) -> torch.Tensor:
+        """Draws of the remaining sequence u_t … u_{T−1}, shape (*shape, T−t, m), in like's dtype
+        (of u_t … u_{t+steps−1} with ``steps``)."""
+        window = slice(t, None if steps is None else t + steps)
+        mean = self.mean[window].to(like)
         xi = torch.randn(tuple(shape) + tuple(mean.shape), dtype=like.dtype, device=like.device, generator=generator)
-        return mean + (self.scale_tril[t:].to(like) @ xi[..., None])[..., 0]
+        return mean + (self.scale_tril[window].to(like) @ xi[..., None])[..., 0]
 
     def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
-        """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., T−t, m) (S⁻¹ from the Cholesky factor)."""
-        dev = U - self.mean[t:].to(U)
-        return -torch.einsum("...si,sij->...sj", dev, self.precision[t:].to(U))
+        """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., S, m) holding u_t … u_{t+S−1}
+        (S = T − t: the remaining sequence; S⁻¹ from the Cholesky factor)."""
+        window = slice(t, t + U.shape[-2])
+        dev = U - self.mean[window].to(U)
+        return -torch.einsum("...si,sij->...sj", dev, self.precision[window].to(U))
 
     def log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
         """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...).

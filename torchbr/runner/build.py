@@ -10,7 +10,7 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta
 from torchbr.costs import QuadraticCost
-from torchbr.estimation import GaussianError
+from torchbr.estimation import GaussianError, ReplayError
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.prior import lqr_input_prior
 from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, GradientMPC, ImportanceSampling
@@ -44,7 +44,8 @@ def _vector(values, name: str, n: int, dtype, device) -> torch.Tensor:
 
 def setup(cfg, dtype: torch.dtype, device) -> Setup:
     """The planar-quadrotor problem of ``cfg.system``; the prior is the LQR input marginals of the
-    linearisation (shifted by hover and kept per-step diagonal for the nonlinear plant)."""
+    linearisation with ``cfg.prior.floor`` (shifted by hover and kept per-step diagonal for the
+    nonlinear plant)."""
     s = cfg.system
     if s.name not in SYSTEMS:
         raise ConfigError(f"system.name: expected one of {', '.join(SYSTEMS)}, got {s.name!r}")
@@ -58,7 +59,10 @@ def setup(cfg, dtype: torch.dtype, device) -> Setup:
     mean = _vector(s.x0_mean, "system.x0_mean", 6, dtype, device)
     std = _vector(s.x0_std, "system.x0_std", 6, dtype, device)
     x0 = MultivariateNormal(mean, torch.diag(std ** 2))
-    prior = lqr_input_prior(linear_problem, x0)
+    try:
+        prior = lqr_input_prior(linear_problem, x0, floor=cfg.prior.floor)
+    except ValueError as exc:
+        raise ConfigError(f"prior.{exc}") from exc
     scale = cfg.error.scale if cfg.error.scale is not None else s.error_scale
     scale = _vector(scale, "error.scale", 6, dtype, device)
     if s.dynamics == "linearized":
@@ -101,10 +105,43 @@ def sigma2_grid(cfg, dtype) -> torch.Tensor:
     return torch.tensor(values, dtype=dtype)
 
 
-def error_model(cfg, setup_: Setup, sigma2: torch.Tensor) -> GaussianError:
-    if cfg.error.name != "gaussian":
-        raise ConfigError(f"error.name: expected gaussian, got {cfg.error.name!r}")
-    return GaussianError(sigma2.to(setup_.error_scale.device), setup_.error_scale)
+ERRORS = ("gaussian", "replay")
+
+
+def error_model(cfg, setup_: Setup, sigma2: torch.Tensor):
+    """GaussianError(σ², scale), or ReplayError(errors of ``error.file``, gain σ)."""
+    e = cfg.error
+    if e.name not in ERRORS:
+        raise ConfigError(f"error.name: expected one of {', '.join(ERRORS)}, got {e.name!r}")
+    sigma2 = sigma2.to(setup_.error_scale.device)
+    if e.name == "gaussian":
+        return GaussianError(sigma2, setup_.error_scale)
+    if e.file is None:
+        raise ConfigError("error.file: error=replay needs a file of errors (.pt or .npy, shape (T, n) or (N, T, n))")
+    errors = load_errors(e.file).to(setup_.error_scale)
+    n, T, N = setup_.problem.state_dim, setup_.problem.horizon, cfg.sweep.trials
+    if errors.dim() not in (2, 3) or errors.shape[-1] != n or errors.shape[-2] < T \
+            or (errors.dim() == 3 and errors.shape[0] != N):
+        raise ConfigError(f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}), got "
+                          f"{tuple(errors.shape)} in {e.file}")
+    return ReplayError(errors, sigma2.sqrt())
+
+
+def load_errors(path: str) -> torch.Tensor:
+    """An error array from a .pt (a tensor) or .npy file."""
+    from pathlib import Path
+
+    file = Path(path)
+    if not file.is_file():
+        raise ConfigError(f"error.file: no such file {path!r}")
+    if file.suffix == ".npy":
+        import numpy as np
+        return torch.from_numpy(np.load(file)).to(torch.float64)
+    if file.suffix == ".pt":
+        value = torch.load(file, map_location="cpu", weights_only=True)
+        if isinstance(value, torch.Tensor):
+            return value.to(torch.float64)
+    raise ConfigError(f"error.file: expected a .npy array or a .pt file holding one tensor, got {path!r}")
 
 
 def controller(cfg, setup_: Setup, beta: torch.Tensor):

@@ -51,11 +51,22 @@ class ControllerConfig:
 
 @dataclass
 class ErrorConfig:
-    """Gaussian estimation error x̂ = x + N(0, σ² diag(scale)); ``sigma2`` set here fixes one σ²."""
+    """``gaussian``: x̂ = x + N(0, σ² diag(scale)); ``replay``: x̂_t = x_t + σ·e_t with the errors e
+    of ``file`` (a .pt or .npy array (T, n), one sequence for every trial, or (N, T, n), one per
+    trial), so σ² = 1 replays them as they are. ``sigma2`` set here fixes one σ²."""
 
     name: str = "gaussian"
     sigma2: Optional[float] = None
     scale: Optional[list[float]] = None
+    file: Optional[str] = None
+
+
+@dataclass
+class PriorConfig:
+    """The LQR input prior: ``floor`` an absolute variance added to every step's input covariance
+    (the paper's code: 1e-11); null adds only the jitter the Cholesky factorisation needs."""
+
+    floor: Optional[float] = None
 
 
 @dataclass
@@ -120,6 +131,7 @@ class Config:
     controller: ControllerConfig = MISSING
     error: ErrorConfig = MISSING
     sweep: SweepConfig = MISSING
+    prior: PriorConfig = field(default_factory=PriorConfig)
     name: str = "paper_linear"
     device: str = "cpu"
     dtype: str = "float64"

@@ -22,6 +22,7 @@ from torchbr.analytic import expected_cost
 from torchbr.chunking import parse_budget
 from torchbr.bounds import beta_star, theorem_bound
 from torchbr.distributions import sample_mvn
+from torchbr.estimation import GaussianError
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
@@ -106,7 +107,8 @@ def run_job(cfg, out_dir: Path) -> dict:
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
     }
     metrics["delta_j"] = metrics["cost_online"] - metrics["cost_offline"]
-    exact = isinstance(policy, LinearGaussianPolicy)
+    # The closed forms need Gaussian errors; replayed errors get Monte-Carlo costs only.
+    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
     if exact:
         metrics["cost_online_exact"] = expected_cost(st.problem, policy, st.x0, error).expand(B, S)
         metrics["cost_offline_exact"] = expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S)
@@ -115,7 +117,7 @@ def run_job(cfg, out_dir: Path) -> dict:
         rec = theorem_bound(st.problem, policy, st.prior, st.x0, error, num_trials=cfg.bound_trials,
                             generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2))
         metrics["log10_bound"], metrics["gamma"] = rec.log10_bound.expand(B, S), rec.gamma.expand(B, S)
-    if cfg.controller.name == "lqbr":
+    if cfg.controller.name == "lqbr" and exact:
         star = beta_star(st.problem, st.prior, st.x0, error, objective="online_cost")
     else:
         star = beta_star(betas=beta, costs=metrics["cost_online"])
