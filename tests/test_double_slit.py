@@ -108,3 +108,25 @@ def test_closed_loop_with_zero_and_nonzero_noise():
         assert value.shape == (2, 2) and bool(((value >= 0) & (value <= 1)).all())
     torch.testing.assert_close(table.success + table.crash + table.timeout, torch.ones(2, 2))
     assert bool((table.wide + table.narrow <= table.success + table.crash + 1e-6).all())
+
+
+def test_goal_rules_differ_exactly_on_crafted_segments():
+    goal = torch.tensor([0.7625, 0.0, 1.0, 0.2], dtype=F64)
+    x = torch.tensor([[0.7, 0.1, MOVING], [0.75, 0.15, MOVING], [0.2, 0.2, MOVING]], dtype=F64)
+    u = torch.tensor([[0.125, 0.0], [0.1, 0.1], [0.01, 0.0]], dtype=F64)
+    seg, seg_len = BoxWorkspace(WALL, goal).step(x, u)
+    end, end_len = BoxWorkspace(WALL, goal, goal_rule="endpoint").step(x, u)
+    # Ends inside the goal: the segment rule stops at the boundary and charges the way there, the
+    # endpoint rule arrives at the end point and charges nothing.
+    torch.testing.assert_close(seg[0], torch.tensor([0.7625, 0.1, GOAL], dtype=F64))
+    torch.testing.assert_close(end[0], torch.tensor([0.825, 0.1, GOAL], dtype=F64))
+    assert float(seg_len[0]) == pytest.approx(0.0625) and float(end_len[0]) == 0.0
+    # Crosses a corner of the goal and ends outside it: arrived for one rule, still moving for the other.
+    step = math.hypot(0.1, 0.1)
+    assert seg[1, 2] == GOAL and float(seg_len[1]) == pytest.approx(0.125 * step)
+    torch.testing.assert_close(end[1], torch.tensor([0.85, 0.25, MOVING], dtype=F64))
+    assert float(end_len[1]) == pytest.approx(step)
+    # Away from the goal the rules agree.
+    assert torch.equal(seg[2], end[2]) and torch.equal(seg_len[2], end_len[2])
+    with pytest.raises(ValueError, match="goal_rule"):
+        BoxWorkspace(WALL, goal, goal_rule="centre")

@@ -22,8 +22,8 @@ from torchbr.files import atomic_write_csv
 from torchbr.inference import effective_sample_size, log_weights
 from torchbr.plots import double_slit_figure
 from torchbr.problem import Problem
-from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, MOVING, NARROW_SLIT,
-                                       WIDE_SLIT, BoxWorkspace, PathLengthCost)
+from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, GOAL_RULES,
+                                       MOVING, NARROW_SLIT, WIDE_SLIT, BoxWorkspace, PathLengthCost)
 
 WALL_X = 0.5
 
@@ -36,13 +36,15 @@ class DoubleSlit:
 
 
 def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var: float = 0.0008,
-                compile: bool = False) -> DoubleSlit:
+                compile: bool = False, goal_rule: str = "endpoint") -> DoubleSlit:
     """The paper's geometry, goal, start, prior N(0, 0.0008 I) per step and horizon 100.
 
-    ``compile=True`` compiles the workspace step used to evaluate sequences (for the samplers).
+    ``goal_rule`` as for :class:`~torchbr.systems.workspace.BoxWorkspace`: the paper code's
+    "endpoint" by default, or "segment". ``compile=True`` compiles the workspace step used to
+    evaluate sequences (for the samplers).
     """
     workspace = BoxWorkspace(torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=dtype, device=device),
-                             torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device))
+                             torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device), goal_rule=goal_rule)
     problem = Problem(workspace, PathLengthCost(workspace, compile=compile), horizon)
     prior = MultivariateNormal(torch.zeros(horizon, 2, dtype=dtype, device=device),
                                prior_var * torch.eye(2, dtype=dtype, device=device).expand(horizon, 2, 2))
@@ -250,6 +252,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the workspace step")
+    parser.add_argument("--goal-rule", choices=GOAL_RULES, default="endpoint",
+                        help="endpoint (the paper code's: a step arrives when its end point is in the goal and "
+                             "costs nothing) or segment (a segment entering the goal, charged up to its boundary)")
     parser.add_argument("--closed-loop", action="store_true",
                         help="also run receding-horizon importance sampling under position-estimation error")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-4, 1e-3])
@@ -257,11 +262,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples", type=int, default=1024, help="closed-loop importance samples per step")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    setup = double_slit()
+    setup = double_slit(goal_rule=args.goal_rule)
     gen = torch.Generator().manual_seed(args.seed)
     roll = prior_rollouts(setup, 100 if args.quick else args.successes, gen, compile=not args.eager)
     table = route_statistics(roll, torch.tensor(args.betas))
-    print(f"{len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
+    print(f"goal rule: {args.goal_rule}; {len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
           f"({len(roll.cost) / roll.n_rollouts:.2e}) in {roll.seconds:.1f} s: {roll.n_rollouts / roll.seconds:,.0f} roll-outs/s")
     print(f"{'beta':>6} {'P(wide)':>8} {'± se':>6} {'mean length':>12} {'ESS':>8}")
     for i, b in enumerate(args.betas):
@@ -270,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     fig = double_slit_figure(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
     if args.closed_loop:
-        loop = closed_loop(double_slit(compile=not args.eager), torch.tensor(args.betas), torch.tensor(args.sigma2),
+        loop = closed_loop(double_slit(compile=not args.eager, goal_rule=args.goal_rule), torch.tensor(args.betas), torch.tensor(args.sigma2),
                            4 if args.quick else args.trials, 128 if args.quick else args.samples, args.seed)
         print(format_closed_loop(loop))
         atomic_write_csv(args.out / "closed_loop.csv", loop.rows())

@@ -105,6 +105,7 @@ class DoubleSlitConfig:
     trials: int = 50
     samples: int = 1024
     compile: bool = True
+    goal_rule: str = "endpoint"   # the paper code's; "segment" counts a segment entering the goal
     seed: int = 0
 
 

@@ -42,7 +42,9 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
         raise ConfigError(f"double_slit.successes: expected a positive integer, got {c.successes}")
     if any(b < 0 or b != b for b in c.betas):
         raise ConfigError(f"double_slit.betas: expected non-negative values, got {list(c.betas)}")
-    setup = ds.double_slit()
+    if c.goal_rule not in ds.GOAL_RULES:
+        raise ConfigError(f"double_slit.goal_rule: expected one of {', '.join(ds.GOAL_RULES)}, got {c.goal_rule!r}")
+    setup = ds.double_slit(goal_rule=c.goal_rule)
     gen = torch.Generator().manual_seed(c.seed)
     roll = ds.prior_rollouts(setup, c.successes, gen, compile=c.compile)
     table = ds.route_statistics(roll, torch.tensor(list(c.betas)))
@@ -53,7 +55,7 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
     series = {"double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows], "double_slit/ess": [r["ess"] for r in rows],
               "double_slit/beta": list(c.betas)}
     if c.closed_loop:
-        loop = ds.closed_loop(ds.double_slit(compile=c.compile), torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)),
+        loop = ds.closed_loop(ds.double_slit(compile=c.compile, goal_rule=c.goal_rule), torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)),
                               c.trials, c.samples, c.seed)
         atomic_write_csv(out_dir / "closed_loop.csv", loop.rows())
         for j, s in enumerate(c.sigma2):

@@ -17,6 +17,9 @@ from torchbr.checks import as_tensor, check_shape
 
 MOVING, GOAL, CRASHED = 0.0, 1.0, 2.0
 
+#: Values of ``BoxWorkspace(goal_rule=...)``.
+GOAL_RULES = ("segment", "endpoint")
+
 
 def _slab(p: torch.Tensor, d: torch.Tensor, lo, hi) -> tuple[torch.Tensor, torch.Tensor]:
     """The parameters (near, far) between which p + s·d lies in [lo, hi] along one axis.
@@ -64,13 +67,21 @@ class BoxWorkspace(nn.Module):
     Each step checks the segment p → p + u: it stops *at* the goal when it enters it first
     (status 1), stays put and is marked crashed (status 2) when it touches an obstacle or would
     leave the workspace, and otherwise moves. ``step`` also returns the length travelled.
+
+    ``goal_rule="segment"`` (default) counts a step whose segment enters the goal before any
+    obstacle, and charges it the length up to the goal's boundary. ``goal_rule="endpoint"`` is the
+    paper code's: a step arrives only when its end point p + u lies in the goal (a segment that
+    crosses the goal and ends outside it moves on), and the arriving step is charged nothing.
     """
 
     state_dim = 3
     input_dim = 2
 
-    def __init__(self, obstacles, goal, bounds: tuple[float, float] = (0.0, 1.0)):
+    def __init__(self, obstacles, goal, bounds: tuple[float, float] = (0.0, 1.0), goal_rule: str = "segment"):
         super().__init__()
+        if goal_rule not in GOAL_RULES:
+            raise ValueError(f"goal_rule: expected one of {GOAL_RULES}, got {goal_rule!r}")
+        self.goal_rule = goal_rule
         obstacles = as_tensor(obstacles, "obstacles")
         goal = as_tensor(goal, "goal")
         check_shape(obstacles, "obstacles", (None, 4))
@@ -104,12 +115,20 @@ class BoxWorkspace(nn.Module):
         lo, hi = self.bounds
         t_exit = torch.minimum(_exit_parameter(px, ux, lo, hi), _exit_parameter(py, uy, lo, hi))
         moving = status == MOVING
-        reach = moving & (t_goal <= 1.0) & (t_goal < t_obs) & (t_goal <= t_exit)
+        if self.goal_rule == "segment":
+            reach = moving & (t_goal <= 1.0) & (t_goal < t_obs) & (t_goal <= t_exit)
+        else:
+            ex, ey = px + ux, py + uy
+            inside = (ex >= goal[0]) & (ex <= goal[2]) & (ey >= goal[1]) & (ey <= goal[3])
+            reach = moving & inside & (t_obs > 1.0) & (t_exit >= 1.0)
         crash = moving & ~reach & ((t_obs <= 1.0) | (t_exit < 1.0))
         move = moving & ~reach & ~crash
         s = torch.where(reach, t_goal, torch.where(move, torch.ones_like(t_goal), torch.zeros_like(t_goal)))
+        if self.goal_rule == "endpoint":
+            s = torch.where(reach, torch.ones_like(s), s)
+        charged = s if self.goal_rule == "segment" else torch.where(reach, torch.zeros_like(s), s)
         new_status = torch.where(reach, GOAL, torch.where(crash, CRASHED, status))
-        return px + s * ux, py + s * uy, new_status, s * torch.sqrt(ux * ux + uy * uy)
+        return px + s * ux, py + s * uy, new_status, charged * torch.sqrt(ux * ux + uy * uy)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.step(x, u)[0]
