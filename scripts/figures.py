@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from torchbr.experiments import double_slit, paper_linear, paper_quadrotor, planar_arm, tightness
+from torchbr.experiments import double_slit, paper_linear, paper_quadrotor, planar_arm, prior_floor, tightness
 
 
 @dataclass
@@ -42,6 +42,8 @@ NONLINEAR_BETAS = ["0", "1e3", "3e3", "1e4", "3e4", "1e5", "1e6", "inf"]
 GALLERY = {
     "fig2_linear": Figure("paper_linear.py", paper_linear.main, ["--plot", "{tmp}/fig.png"],
                           ["--trials", "100", "--betas", "10", "--plot", "{tmp}/fig.png"], "fig.png"),
+    "prior_floor": Figure("prior_floor.py", prior_floor.main, ["--out", "{tmp}"], ["--out", "{tmp}"],
+                          "floor_study.png"),
     "fig2_nonlinear": Figure("paper_quadrotor.py", paper_quadrotor.main,
                              ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--compile", "--plot", "{tmp}/fig.png"],
                              ["--quick", "--plot", "{tmp}/fig.png"], "fig.png"),

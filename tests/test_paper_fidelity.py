@@ -183,3 +183,18 @@ def test_paper_variant_rejects_what_it_does_not_run():
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, warm_start=True, variant="paper")
     with pytest.raises(ValueError, match="compile"):
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, compile=True, variant="paper")
+
+
+def test_the_floor_moves_beta_star_by_orders_of_magnitude_but_not_the_gain_over_lqr():
+    from torchbr.experiments import prior_floor
+    study = prior_floor.run(sigma2=(1.0,), floors=(None, 1e-13, 1e-11, 1e-9),
+                            beta=10.0 ** torch.linspace(-3.0, 9.0, 49, dtype=F64))
+    star = study.beta_star[:, 0]
+    assert bool((star[1:] < star[:-1]).all()) and 10 <= float(star[2]) <= 10 ** 2.7   # the paper's grid at 1e-11
+    assert float(star[0]) > 1e5                                                         # the minimal prior: far out
+    gain = 1 - study.cost_star[:, 0] / study.cost_lqr[0]
+    assert bool(((gain > 0.15) & (gain < 0.3)).all())
+    # Where the floor dominates the moment input's variance, its gain reaches half of LQR's at β ≈ 1e-9 / floor.
+    scaled = study.half_gain[1:, 1] * torch.tensor([1e-13, 1e-11, 1e-9], dtype=F64)
+    assert bool(((scaled > 3e-10) & (scaled < 3e-9)).all())
+    assert "beta*" in prior_floor.format_study(study)
