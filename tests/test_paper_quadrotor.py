@@ -4,6 +4,7 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -65,20 +66,25 @@ def test_quick_script_with_independent_and_shared_noise(tmp_path):
         assert "gradient_mpc" in proc.stdout and "beta*" in proc.stdout
         assert ("ONE shared noise" in proc.stdout) == bool(flag)
         rows = (out / "costs.csv").read_text().splitlines()
-        assert rows[0] == "controller,beta,noise_std_scale,mean,std,median,se,n_trials"
+        assert rows[0] == "controller,variant,shared_noise,beta,noise_std_scale,mean,std,median,se,n_trials"
         assert len(rows) == 1 + 4 * 2
         assert set(json.loads((out / "summary.json").read_text())["beta_star"]) == {"0.0", "2.0"}
 
 
 def test_shared_noise_gives_every_trial_the_same_errors():
+    config = exp.QuadrotorConfig.quick(trials=3, iterations=2, baseline_iterations=2, betas=[math.inf])
+    tables = [exp.run(replace(config, shared_noise=shared)) for shared in (False, True)]
+    # One replayed sequence: trials from one x₀ differ only by the controller's own randomness.
     setup = paper_quadrotor()
-    error = br.GaussianError(torch.tensor(4.0, dtype=torch.float64), setup.error_scale ** 2)
     x0 = setup.x0.mean.expand(5, 6).clone()
     policy = br.GradientMPC(setup.problem, iterations=2, lr=0.1)
-    for shared in (False, True):
-        sim = br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(0), shared_noise=shared)
+    sequence = torch.randn(12, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    for error, shared in ((br.GaussianError(4.0, setup.error_scale ** 2), False),
+                          (br.ReplayError(setup.error_scale * sequence, 2.0), True)):
+        sim = br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(0))
         e = sim.estimates - sim.states[..., :-1, :]
         assert torch.equal(e[0], e[1]) == shared
+    assert all(t.mean.shape == (2, 2) for t in tables) and tables[1].shared_noise
 
 
 def test_table_statistics_and_beta_star():

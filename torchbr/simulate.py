@@ -33,8 +33,7 @@ class Trajectories:
 
 
 def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
-             generator: torch.Generator | None = None, shared_noise: bool = False,
-             keep_states: bool = True, memory_budget=None) -> Trajectories:
+             generator: torch.Generator | None = None, keep_states: bool = True, memory_budget=None) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
     ``x0`` (N, n) initial states shared by every batch element. ``error`` is an error model
@@ -43,8 +42,8 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     standard-normal ξ of shape (T, N, n): independent per trial and per step and shared across β,
     σ² and controllers (common random numbers), so two policies simulated with the same seed meet
     the same errors. The policy draws its own randomness from ``generator``.
-    ``shared_noise=True`` reproduces a flaw of the paper's code: one noise sequence (T, 1, n)
-    for every trial, so trials differ only in x₀ and the policy's own randomness.
+    One logged sequence for every trial (the paper code's shared noise) is
+    ``ReplayError(errors)`` with errors (T, n).
     ``keep_states=False`` keeps only the costs. ``memory_budget`` (bytes, or a string such as
     ``"512MiB"``; default 4 GiB) bounds the working memory: a larger sweep runs in slices of the
     policy's leading batch dim (β), each from the same generator state. Since every random draw
@@ -61,7 +60,7 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
     if len(slices) == 1:
-        return _simulate(problem, policy, x0, error, generator, shared_noise, keep_states)
+        return _simulate(problem, policy, x0, error, generator, keep_states)
     if generator is None:
         seed = int(torch.randint(0, 2**62, (), device="cpu"))
         generator = torch.Generator(x0.device).manual_seed(seed)
@@ -69,19 +68,18 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     parts = []
     for piece in slices:
         generator.set_state(state)
-        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, shared_noise, keep_states))
+        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, keep_states))
     return Trajectories(*(None if field[0] is None else torch.cat(field) for field in
                           zip(*((p.states, p.estimates, p.inputs, p.costs) for p in parts))))
 
 
-def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, shared_noise: bool,
-              keep_states: bool) -> Trajectories:
+def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, keep_states: bool) -> Trajectories:
     """One batch of :func:`simulate`."""
     T, N = problem.horizon, x0.shape[0]
     batch = torch.broadcast_shapes(getattr(policy, "batch_shape", torch.Size()),
                                    getattr(error, "batch_shape", torch.Size()))
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
-    xi = None if error is None else error.draw(T, 1 if shared_noise else N, len(batch), x0, generator)
+    xi = None if error is None else error.draw(T, N, len(batch), x0, generator)
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
         x_hat = x if error is None else error.apply(x, xi[t])

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import torch
 
-from torchbr.estimation import GaussianError
+from torchbr.estimation import GaussianError, ReplayError
 from torchbr.files import atomic_write_csv
 from torchbr.plots import svmpc_cost_figure
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
-from torchbr.policies.sampling import SVMPC, GradientMPC
+from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
 from torchbr.simulate import simulate
 
 
@@ -40,6 +40,7 @@ class QuadrotorConfig:
     seed: int = 0
     compile: bool | str = False
     dtype: str = "float32"
+    variant: str = "standard"
 
     @classmethod
     def quick(cls, **kw) -> "QuadrotorConfig":
@@ -64,11 +65,13 @@ class CostTable:
     seconds: float
     trials: int
     shared_noise: bool
+    variant: str = "standard"
 
     def rows(self):
         for i, label in enumerate(self.labels):
             for j, s in enumerate(self.noise_levels):
-                yield {"controller": label, "beta": self.beta[i], "noise_std_scale": s,
+                yield {"controller": label, "variant": self.variant if i < len(self.labels) - 1 else "",
+                       "shared_noise": self.shared_noise, "beta": self.beta[i], "noise_std_scale": s,
                        "mean": float(self.mean[i, j]), "std": float(self.std[i, j]),
                        "median": float(self.median[i, j]), "se": float(self.se[i, j]), "n_trials": self.trials}
 
@@ -80,33 +83,38 @@ def _stats(total: torch.Tensor):
 
 
 def run(config: QuadrotorConfig, setup: NonlinearSetup | None = None) -> CostTable:
-    """All (β, s, trial) SV-MPC closed loops in one batched simulation, then the GradientMPC baseline."""
+    """All (β, s, trial) SV-MPC closed loops in one batched simulation, then the GradientMPC baseline.
+
+    Noise std s·v (variance s²·v²): independent per trial and step, or with ``shared_noise`` one
+    sequence v·ξ (T, 6) replayed for every trial (:class:`~torchbr.ReplayError` with gain s), as the
+    paper's code did."""
     dtype = getattr(torch, config.dtype)
     setup = setup or paper_quadrotor(dtype)
     problem = setup.problem
     beta = torch.tensor(config.betas, dtype=dtype)
     s = torch.tensor(config.noise_levels, dtype=dtype)
-    # Noise std s·v: variance s²·v².
-    error = GaussianError(s ** 2, setup.error_scale ** 2)
+    noise_seed = config.seed + 1
+    if config.shared_noise:
+        xi = torch.randn(problem.horizon, 6, dtype=dtype, generator=torch.Generator().manual_seed(config.seed + 2))
+        error = ReplayError(setup.error_scale * xi, s)
+    else:
+        error = GaussianError(s ** 2, setup.error_scale ** 2)
     controller = SVMPC(problem, setup.prior, beta[:, None], num_particles=config.particles,
                        iterations=config.iterations, lr=config.lr, optimizer="adam", bandwidth="median",
-                       clip=config.clip, compile=config.compile)
+                       clip=config.clip, compile=config.compile, variant=config.variant)
     baseline = GradientMPC(problem, iterations=config.baseline_iterations, lr=config.lr,
                            init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2))
     start = time.perf_counter()
     gen = torch.Generator().manual_seed(config.seed)
     x0 = sample_mvn(setup.x0, config.trials, gen)
-    noise_seed = config.seed + 1
-    totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed),
-                      shared_noise=config.shared_noise).total_cost                        # (B, S, N)
-    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed),
-                    shared_noise=config.shared_noise).total_cost                          # (S, N)
+    totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (B, S, N)
+    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost    # (S, N)
     seconds = time.perf_counter() - start
     stats = [torch.cat((a, b[None]), 0) for a, b in zip(_stats(totals), _stats(base))]
     best = stats[0][:-1].argmin(0)
     labels = [f"svmpc beta={b:g}" for b in config.betas] + ["gradient_mpc"]
     return CostTable(labels, list(config.betas) + [math.inf], list(config.noise_levels), *stats,
-                     [config.betas[int(i)] for i in best], seconds, config.trials, config.shared_noise)
+                     [config.betas[int(i)] for i in best], seconds, config.trials, config.shared_noise, config.variant)
 
 
 def format_table(table: CostTable) -> str:
@@ -123,7 +131,7 @@ def format_table(table: CostTable) -> str:
         lines.append(f"  s={s:g}: beta*={b:g}")
     noise = "ONE shared noise sequence for every trial (the paper code's behaviour)" if table.shared_noise \
         else "independent noise per trial and step"
-    lines.append(f"{table.trials} trials, {noise}; {table.seconds:.1f} s")
+    lines.append(f"SV-MPC variant {table.variant}; {table.trials} trials, {noise}; {table.seconds:.1f} s")
     return "\n".join(lines)
 
 
@@ -132,7 +140,7 @@ def save(table: CostTable, out: Path) -> None:
     atomic_write_csv(out / "costs.csv", list(table.rows()))
     with open(out / "summary.json", "w") as fh:
         json.dump({"beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)), "seconds": table.seconds,
-                   "trials": table.trials, "shared_noise": table.shared_noise}, fh, indent=2)
+                   "trials": table.trials, "shared_noise": table.shared_noise, "variant": table.variant}, fh, indent=2)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -145,6 +153,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--compile", nargs="?", const="native", default=False, choices=["native", "inductor"],
                         help="the SV-MPC inner loop as the C++ kernel (native, the default of the flag) or "
                              "through torch.compile (inductor)")
+    parser.add_argument("--variant", choices=list(VARIANTS), default="standard",
+                        help="standard (this package's SV-MPC) or paper (exactly what the paper's code runs)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--betas", type=float, nargs="+", default=None, help="the β grid (0 and inf allowed)")
     parser.add_argument("--out", type=Path, default=None, help="write costs.csv and summary.json here")
@@ -156,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
                  if v is not None}
     if args.iterations is not None:
         overrides.update(iterations=args.iterations, baseline_iterations=args.iterations)
-    overrides.update(shared_noise=args.shared_noise, compile=args.compile)
+    overrides.update(shared_noise=args.shared_noise, compile=args.compile, variant=args.variant)
     config = QuadrotorConfig.quick(**overrides) if args.quick else QuadrotorConfig(**overrides)
     table = run(config)
     print(format_table(table))

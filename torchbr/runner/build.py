@@ -13,7 +13,7 @@ from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.prior import lqr_input_prior
-from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, GradientMPC, ImportanceSampling
+from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, VARIANTS, GradientMPC, ImportanceSampling
 from torchbr.problem import Problem
 from torchbr.systems import PlanarQuadrotor, linearize
 
@@ -154,6 +154,10 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
     if c.compile == "native" and setup_.x0.mean.device.type != "cpu":
         raise ConfigError(f"controller.compile: native runs on the CPU; on device {setup_.x0.mean.device} use "
                           f"controller.compile=inductor")
+    if c.variant not in VARIANTS:
+        raise ConfigError(f"controller.variant: expected one of {', '.join(VARIANTS)}, got {c.variant!r}")
+    if c.variant == "paper" and c.name == "svmpc" and c.compile not in (False, "native"):
+        raise ConfigError(f"controller.variant: paper runs eager (compile=false) or native, got compile={c.compile!r}")
     if c.name in LINEAR_ONLY and not setup_.linear:
         raise ConfigError(f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
                           f"(use system.dynamics=linearized or a sampling controller)")
@@ -168,6 +172,6 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
     bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
     if c.name == "svmpc":
         return SVMPC(problem, prior, b, c.num_particles, c.iterations, c.lr, c.optimizer, bandwidth, c.clip,
-                     c.warm_start, compile=c.compile)
+                     c.warm_start, compile=c.compile, variant=c.variant)
     hover = problem.cost.u_ref.expand(problem.horizon, problem.input_dim)
     return GradientMPC(problem, c.iterations, c.lr, c.optimizer, init=hover)

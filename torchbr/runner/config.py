@@ -47,6 +47,7 @@ class ControllerConfig:
     optimizer: str = "adam"
     warm_start: bool = False
     compile: Any = False          # false | true (= inductor) | inductor | native (SV-MPC only)
+    variant: str = "standard"     # SV-MPC: standard | paper (exactly what the paper's code runs)
 
 
 @dataclass
