@@ -201,18 +201,20 @@ def arm_figure(table, arm, path: Path) -> Path:
     return _save(fig, path)
 
 
-def svmpc_cost_figure(tables: dict, path: Path) -> Path:
+def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Path:
     """Mean total cost ± s.e. against β per noise level s, one panel per table (for instance
     independent against shared noise); the gradient-MPC baseline as dashed lines.
 
     ``tables`` maps a panel title to a :class:`torchbr.experiments.paper_quadrotor.CostTable`,
     whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
+    ``ncols`` panels per row (default all in one row).
     """
     plt = _pyplot()
-
-    fig, axes = plt.subplots(1, len(tables), figsize=(4.6 * len(tables), 3.8), dpi=110, sharey=True,
+    ncols = ncols or len(tables)
+    nrows = math.ceil(len(tables) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows), dpi=110, sharey=True,
                              squeeze=False)
-    for ax, (title, table) in zip(axes[0], tables.items()):
+    for ax, (title, table) in zip(axes.flat, tables.items()):
         betas = table.beta[:-1]
         xs = range(len(betas))
         for j, s in enumerate(table.noise_levels):
@@ -224,15 +226,15 @@ def svmpc_cost_figure(tables: dict, path: Path) -> Path:
             ax.set_yscale("log")
         ax.set_title(f"{title} ({table.trials} trials)", fontsize=9)
         ax.set_xlabel("β")
-    axes[0][0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
+    for row in axes:
+        row[0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
     axes[0][0].legend(fontsize=7)
     fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
     return _save(fig, path)
 
 
 def prior_floor_figure(study, path: Path) -> Path:
-    """Exact online cost against β per σ² (panels) for each prior floor (lines), LQR dashed, β* starred;
-    a last panel with each input's gain relative to LQR's at t = 0 against β·floor."""
+    """Exact online cost against β per σ² (panels) for each prior floor (lines), LQR dashed, β* starred."""
     plt = _pyplot()
     S = len(study.sigma2)
     fig, axes = plt.subplots(1, S, figsize=(4.2 * S, 4.0), dpi=110, sharex=True)

@@ -67,6 +67,21 @@ class CostTable:
     shared_noise: bool
     variant: str = "standard"
 
+    @classmethod
+    def from_rows(cls, rows: list[dict], seconds: float = math.nan) -> "CostTable":
+        """The table back from its ``costs.csv`` rows (as read by :func:`torchbr.files.read_csv`)."""
+        labels = list(dict.fromkeys(r["controller"] for r in rows))
+        levels = list(dict.fromkeys(float(r["noise_std_scale"]) for r in rows))
+        cell = {(r["controller"], float(r["noise_std_scale"])): r for r in rows}
+        stat = lambda k: torch.tensor([[float(cell[c, s][k]) for s in levels] for c in labels])  # noqa: E731
+        mean = stat("mean")
+        beta = [float(cell[c, levels[0]]["beta"]) for c in labels]
+        best = mean[:-1].argmin(0)
+        first = rows[0]
+        return cls(labels, beta, levels, mean, stat("std"), stat("median"), stat("se"),
+                   [beta[int(i)] for i in best], seconds, int(first["n_trials"]),
+                   str(first["shared_noise"]) == "True", first["variant"])
+
     def rows(self):
         for i, label in enumerate(self.labels):
             for j, s in enumerate(self.noise_levels):
