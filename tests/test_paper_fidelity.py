@@ -198,3 +198,68 @@ def test_the_floor_moves_beta_star_by_orders_of_magnitude_but_not_the_gain_over_
     scaled = study.half_gain[1:, 1] * torch.tensor([1e-13, 1e-11, 1e-9], dtype=F64)
     assert bool(((scaled > 3e-10) & (scaled < 3e-9)).all())
     assert "beta*" in prior_floor.format_study(study)
+
+
+def _runner(*args):
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, HYDRA_FULL_ERROR="0")
+    return subprocess.run([sys.executable, "-m", "torchbr.runner.app", *args, "progress=false", "bounds=false",
+                           "tensorboard=false", "figures=false"], capture_output=True, text=True, timeout=600, env=env)
+
+
+def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_override_away(tmp_path):
+    from torchbr.files import read_csv
+    tiny = ["sweep.trials=20", "sweep.beta=[30.0,188.0]", "sweep.beta_logspace=null", "sweep.sigma2=[1.0,4.0]"]
+    beta = torch.tensor([30.0, 188.0, math.inf], dtype=F64)[:, None]
+    for floor, override in ((1e-11, []), (None, ["prior.floor=null"])):
+        out = tmp_path / str(floor)
+        proc = _runner(f"hydra.run.dir={out}", *tiny, *override)
+        assert proc.returncode == 0, proc.stderr
+        got = torch.tensor([float(r["cost_online_exact"]) for r in read_csv(out / "metrics.csv")], dtype=F64)
+        setup = paper_linear(floor=floor)
+        error = br.GaussianError(torch.tensor([1.0, 4.0], dtype=F64), setup.error_scale)
+        want = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta), setup.x0, error)
+        torch.testing.assert_close(got, want.flatten(), rtol=1e-9, atol=0)
+    bad = _runner(f"hydra.run.dir={tmp_path / 'bad'}", *tiny, "prior.floor=-1")
+    assert bad.returncode != 0 and "prior.floor" in bad.stderr
+
+
+def test_runner_replays_a_file_of_errors(tmp_path):
+    from torchbr.files import read_csv
+    errors = 0.05 * torch.randn(12, 6, dtype=F64, generator=torch.Generator().manual_seed(0))
+    torch.save(errors, tmp_path / "errors.pt")
+    np.save(tmp_path / "errors.npy", errors.numpy())
+    rows = {}
+    for name in ("errors.pt", "errors.npy"):
+        out = tmp_path / name.replace(".", "_")
+        proc = _runner(f"hydra.run.dir={out}", "error=replay", f"error.file={tmp_path / name}", "sweep.trials=10",
+                       "sweep.beta=[100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]")
+        assert proc.returncode == 0, proc.stderr
+        rows[name] = read_csv(out / "metrics.csv")
+        assert "cost_online_exact" not in rows[name][0]          # the closed forms need Gaussian errors
+    assert rows["errors.pt"] == rows["errors.npy"]
+    zero = [r for r in rows["errors.pt"] if float(r["sigma2"]) == 0]
+    assert all(abs(float(r["delta_j"])) < 1e-12 for r in zero if r["beta"] == "inf")   # σ² = 0 replays nothing
+    missing = _runner(f"hydra.run.dir={tmp_path / 'missing'}", "error=replay", "sweep.trials=5")
+    assert missing.returncode != 0 and "error.file" in missing.stderr
+    wrong = torch.zeros(3, 12, 6, dtype=F64)
+    torch.save(wrong, tmp_path / "wrong.pt")
+    bad = _runner(f"hydra.run.dir={tmp_path / 'wrong'}", "error=replay", f"error.file={tmp_path / 'wrong.pt'}",
+                  "sweep.trials=5")
+    assert bad.returncode != 0 and "sweep.trials=5" in bad.stderr
+
+
+def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
+    from torchbr.experiments import svmpc_variants
+    svmpc_variants.main(["--quick", "--out", str(tmp_path)])
+    first = capsys.readouterr().out
+    assert "paper, shared noise" in first and "progress" in first
+    for name in ("costs.csv", "gibbs.csv", "summary.txt", "svmpc_variants.png"):
+        assert (tmp_path / name).exists(), name
+    runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert runs == ["paper_independent", "paper_shared", "standard_independent", "standard_shared"]
+    stamp = (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns
+    svmpc_variants.main(["--quick", "--out", str(tmp_path)])
+    assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp   # loaded, not rerun
