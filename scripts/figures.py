@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from torchbr.experiments import double_slit, paper_linear, paper_quadrotor, planar_arm, prior_floor, tightness
+from torchbr.experiments import (double_slit, paper_linear, paper_quadrotor, planar_arm, prior_floor, svmpc_variants,
+                                 tightness)
 
 
 @dataclass
@@ -47,6 +48,8 @@ GALLERY = {
     "fig2_nonlinear": Figure("paper_quadrotor.py", paper_quadrotor.main,
                              ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--compile", "--plot", "{tmp}/fig.png"],
                              ["--quick", "--plot", "{tmp}/fig.png"], "fig.png"),
+    "svmpc_variants": Figure("svmpc_variants.py", svmpc_variants.main, ["--out", "{tmp}"], ["--quick", "--out", "{tmp}"],
+                             "svmpc_variants.png"),
     "fig1_double_slit": Figure("double_slit.py", double_slit.main, ["--out", "{tmp}"],
                                ["--successes", "40", "--betas", "0", "8", "--out", "{tmp}"], "figure1.png"),
     "bound_tightness": Figure("bound_tightness.py", tightness.main, ["--out", "{tmp}"],

@@ -137,11 +137,12 @@ class BetaStar:
 
 def exact_beta_star(problem: Problem, prior: MultivariateNormal, x0: MultivariateNormal,
                     error: GaussianError | None = None, log10_range: tuple[float, float] = (-6.0, 12.0),
-                    grid: int = 181, iterations: int = 80) -> BetaStar:
+                    grid: int = 181, iterations: int = 80, edges=(math.inf, 0.0)) -> BetaStar:
     """argmin_β J_on(β) per σ² by bounded one-dimensional optimisation in log10 β.
 
     The whole σ² batch is searched at once: a grid brackets the global minimum, golden section
-    refines it (the exact cost is smooth in β). β = 0 and β = ∞ are compared as well.
+    refines it (the exact cost is smooth in β). The β values in ``edges`` (default ∞ and 0) are
+    compared as well; ``edges=(math.inf,)`` restricts the search to the range and LQR.
     """
     batch = torch.Size(() if error is None else error.batch_shape)
     dtype = problem.dynamics.A.dtype
@@ -152,7 +153,7 @@ def exact_beta_star(problem: Problem, prior: MultivariateNormal, x0: Multivariat
     lo, hi = log10_range
     log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
     beta = 10.0 ** log_beta
-    for edge in (math.inf, 0.0):
+    for edge in edges:
         edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)
         wins = edge_cost < best
         beta = torch.where(wins, torch.full_like(beta, edge), beta)

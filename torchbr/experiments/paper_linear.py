@@ -71,7 +71,7 @@ def run(setup: LinearSetup | None = None, beta: torch.Tensor | None = None, sigm
     finite = beta[:-1]
     lo, hi = math.log10(float(finite.min())), math.log10(float(finite.max()))
     return LinearTable(beta, sigma2, exact, total.mean(-1), total.std(-1) / math.sqrt(trials), trials,
-                       exact_beta_star(problem, prior, x0, error, (lo, hi)),
+                       exact_beta_star(problem, prior, x0, error, (lo, hi), edges=(math.inf,)),
                        exact_beta_star(problem, prior, x0, error), seconds)
 
 
@@ -86,7 +86,7 @@ def format_table(table: LinearTable) -> str:
                  for j in range(len(table.sigma2))]
         lines.append(f"{name:>10} " + " ".join(cells))
     lines.append("")
-    for label, star in (("in the grid's range", table.beta_star_grid), ("over the wide range", table.beta_star)):
+    for label, star in (("in the grid's range", table.beta_star_grid), ("over the wide range, 0 and inf", table.beta_star)):
         lo, hi = star.log10_range
         lines.append(f"beta* {label} [10^{lo:g}, 10^{hi:g}] ({star.method}; inf: LQR is best, 0: the prior is best):")
         for s, b, c in zip(table.sigma2.tolist(), star.beta.tolist(), star.cost.tolist()):
