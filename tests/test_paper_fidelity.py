@@ -263,3 +263,15 @@ def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     stamp = (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns
     svmpc_variants.main(["--quick", "--out", str(tmp_path)])
     assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp   # loaded, not rerun
+
+
+def test_runner_quadrotor_preset_takes_the_paper_variant(tmp_path):
+    from torchbr.files import read_csv
+    out = tmp_path / "paper"
+    proc = _runner(f"hydra.run.dir={out}", "experiment=paper_quadrotor_quick", "controller.variant=paper")
+    assert proc.returncode == 0, proc.stderr
+    assert "variant: paper" in (out / "config.yaml").read_text()
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 4 * 2 and all(math.isfinite(float(r["cost_online"])) for r in rows)
+    bad = _runner(f"hydra.run.dir={tmp_path / 'bad'}", "experiment=paper_quadrotor_quick", "controller.variant=jax")
+    assert bad.returncode != 0 and "controller.variant" in bad.stderr

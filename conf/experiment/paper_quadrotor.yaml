@@ -12,3 +12,5 @@ error:
 # On a GPU use controller.compile=inductor.
 controller:
   compile: native
+# controller.variant=paper runs exactly what the paper's code runs (padded particles, rescaling
+# clip, median over all P² distances); the default is this package's SV-MPC.
