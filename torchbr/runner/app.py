@@ -4,7 +4,9 @@
     torchbr experiment=paper_quadrotor_quick
     torchbr -m controller=lqr,lqbr error.sigma2=0,1,4,9 hydra/launcher=joblib
 
-Set ``TORCHBR_CONFIG_DIR`` to use another config folder.
+Set ``TORCHBR_CONFIG_DIR`` to use another config folder. A bad config ends a single run with one
+``torchbr: error: …`` line and exit status 2; in a multirun the failing job records its error in
+its folder (``error.txt``), the others finish, and the sweep exits non-zero naming it.
 """
 
 from __future__ import annotations
@@ -15,28 +17,69 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
-from torchbr.runner.config import register
+from torchbr.runner.config import register, unknown_keys
 
-_DEFAULT_CONF = Path(__file__).resolve().parents[2] / "conf"
+_PACKAGE_CONF = Path(__file__).resolve().parents[1] / "conf"
+ERROR = "error.txt"
+#: Set by the sweep callback for the jobs of one multirun: the file each job appends its folder to.
+MANIFEST_ENV = "TORCHBR_SWEEP_MANIFEST"
 
 
 def config_dir() -> Path:
-    """``TORCHBR_CONFIG_DIR`` or the repository's ``conf/`` (an editable install finds it)."""
-    path = Path(os.environ.get("TORCHBR_CONFIG_DIR", _DEFAULT_CONF))
+    """``TORCHBR_CONFIG_DIR`` or the configs shipped with the package (``torchbr/conf``, the
+    repository's ``conf/``)."""
+    path = Path(os.environ.get("TORCHBR_CONFIG_DIR", _PACKAGE_CONF))
     if not (path / "config.yaml").exists():
         raise SystemExit(f"torchbr: error: no config.yaml in {path}; set TORCHBR_CONFIG_DIR to the conf/ folder")
     return path
 
 
+def check(cfg) -> None:
+    """Errors a config can show before any work: keys the schema lacks, values left missing."""
+    from torchbr.runner.build import CONTROLLERS, ConfigError
+
+    extra = unknown_keys(cfg)
+    if extra:
+        raise ConfigError(f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
+                          f"closed, '+' cannot add keys; check the spelling)")
+    missing = [k for k in OmegaConf.missing_keys(cfg)]
+    if missing:
+        hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""
+        raise ConfigError(f"{', '.join(sorted(missing))}: missing value{'s' if len(missing) > 1 else ''}{hint}")
+
+
+def _message(exc: BaseException) -> str:
+    if isinstance(exc, OmegaConfBaseException) and getattr(exc, "full_key", None):
+        return f"{exc.full_key}: {str(exc).splitlines()[0]}"
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
 def task(cfg) -> None:
     from torchbr.runner.job import run_job
 
+    hc = HydraConfig.get()
+    out_dir = Path(hc.runtime.output_dir)
+    multirun = hc.mode == RunMode.MULTIRUN
+    manifest = os.environ.get(MANIFEST_ENV)
+    if multirun and manifest:
+        with open(manifest, "a") as fh:
+            fh.write(f"{out_dir.resolve()}\n")
     try:
-        run_job(cfg, Path(HydraConfig.get().runtime.output_dir))
-    except (ValueError, TypeError) as exc:
-        print(f"torchbr: error: {exc}".splitlines()[0], file=sys.stderr)
-        sys.exit(2)
+        check(cfg)
+        run_job(cfg, out_dir)
+        (out_dir / ERROR).unlink(missing_ok=True)
+    except (ValueError, TypeError, OSError, OmegaConfBaseException) as exc:
+        message = _message(exc)
+        if not multirun:
+            print(f"torchbr: error: {message}", file=sys.stderr)
+            sys.exit(2)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / ERROR).write_text(message + "\n")
+        print(f"torchbr: error in {out_dir}: {message}", file=sys.stderr)
 
 
 def main() -> None:

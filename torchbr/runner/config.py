@@ -6,6 +6,8 @@ or a wrong type fails with Hydra's message before any work is done.
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -152,3 +154,26 @@ def register() -> None:
     for group, node in (("system", SystemConfig), ("controller", ControllerConfig), ("error", ErrorConfig),
                         ("sweep", SweepConfig)):
         cs.store(group=group, name=f"base_{group}", node=node)
+
+
+def unknown_keys(cfg, schema=Config, prefix: str = "") -> list[str]:
+    """Dotted keys of ``cfg`` that ``schema`` (a dataclass) does not declare, recursively: what
+    ``+key=value`` adds to a job's config. The runner treats any as an error (the schema is closed)."""
+    hints = typing.get_type_hints(schema)
+    names = {f.name for f in dataclasses.fields(schema)}
+    out = []
+    for key in cfg.keys():
+        if key not in names:
+            out.append(prefix + str(key))
+            continue
+        kind = hints[key]
+        kind = next((a for a in typing.get_args(kind) if dataclasses.is_dataclass(a)), kind)
+        value = cfg[key] if key in cfg and not _missing(cfg, key) else None
+        if dataclasses.is_dataclass(kind) and value is not None and hasattr(value, "keys"):
+            out += unknown_keys(value, kind, f"{prefix}{key}.")
+    return out
+
+
+def _missing(cfg, key) -> bool:
+    from omegaconf import OmegaConf
+    return OmegaConf.is_missing(cfg, key)

@@ -2,8 +2,9 @@
 
 A job writes into its output folder ``metrics.csv`` (one row per controller, β, σ²),
 ``results.pt`` (tensors), ``config.yaml`` (resolved), ``summary.json`` (β* per σ²), a TensorBoard
-run and figures. ``metrics.csv`` is written last, atomically: a folder that has it is finished,
-and a rerun skips it unless ``force=true``.
+run and figures, and last, atomically, ``job.json`` with the hash of its resolved config and of
+the package version. A folder whose ``job.json`` has this config's hash is finished and a rerun
+skips it (``force=true`` reruns); a different hash reruns it.
 """
 
 from __future__ import annotations
@@ -62,22 +63,52 @@ def _bar(total: int, enabled: bool, desc: str):
     return tqdm(total=total, desc=desc, disable=not (enabled and sys.stderr.isatty()), leave=False)
 
 
-def is_finished(out_dir: Path) -> bool:
-    return (Path(out_dir) / METRICS).exists()
+JOB = "job.json"
+#: Keys that change how a job runs or reports, not what it computes: left out of its hash.
+UNHASHED = ("force", "progress")
+
+
+def config_hash(cfg) -> str:
+    """SHA-256 of the resolved config (without ``UNHASHED``) and the package version."""
+    import hashlib
+
+    import torchbr
+
+    data = OmegaConf.to_container(cfg, resolve=True)
+    for key in UNHASHED:
+        data.pop(key, None)
+    text = json.dumps({"config": data, "torchbr": torchbr.__version__}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def finished_hash(out_dir: Path) -> str | None:
+    """The config hash a finished job recorded in ``out_dir``, or None if it has not finished."""
+    path = Path(out_dir) / JOB
+    if not (path.exists() and (Path(out_dir) / METRICS).exists()):
+        return None
+    return json.loads(path.read_text()).get("config_hash")
 
 
 def run_job(cfg, out_dir: Path) -> dict:
-    """Run (or skip, if finished and not ``cfg.force``) the job of ``cfg`` into ``out_dir``."""
+    """Run the job of ``cfg`` into ``out_dir``, or skip it when the folder holds a finished run of
+    the same config (hash) and not ``cfg.force``."""
     out_dir = Path(out_dir)
-    if is_finished(out_dir) and not cfg.force:
-        print(f"torchbr: {out_dir} already has {METRICS}; skipping (force=true reruns)")
+    digest, done = config_hash(cfg), finished_hash(out_dir)
+    if done == digest and not cfg.force:
+        print(f"torchbr: {out_dir} already holds this config's results; skipping (force=true reruns)")
         return {"skipped": True, "rows": read_csv(out_dir / METRICS), "out_dir": str(out_dir)}
+    if done is not None or (out_dir / METRICS).exists():
+        why = "force=true" if done == digest else "its config differs from the one there"
+        print(f"torchbr: rerunning {out_dir} ({why}); the old results are replaced")
+    (out_dir / JOB).unlink(missing_ok=True)
     torch.set_num_threads(1)
     if cfg.task != "control":
         from torchbr.runner.tasks import TASKS
         if cfg.task not in TASKS:
             raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
-        return {"skipped": False, "rows": TASKS[cfg.task](cfg, out_dir), "out_dir": str(out_dir)}
+        rows = TASKS[cfg.task](cfg, out_dir)
+        _finish(out_dir, digest)
+        return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
     if cfg.dtype not in ("float32", "float64"):
         raise build.ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -94,31 +125,27 @@ def run_job(cfg, out_dir: Path) -> dict:
 
     gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed)
     x0 = sample_mvn(st.x0, N, gen)
+    # The offline run meets the same draws with zero error, so the policy's own random numbers are
+    # the online run's too (common random numbers): ΔJ is paired, and exactly 0 at σ² = 0.
     with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
         tracked = _Progress(policy, bar)
         online = simulate(st.problem, tracked, x0, error, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
                           memory_budget=budget)
-        offline = simulate(st.problem, tracked, x0, None, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
-                           memory_budget=budget)
+        offline = simulate(st.problem, tracked, x0, build.error_model(cfg, st, torch.zeros_like(sigma2[:1])),
+                           torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1), memory_budget=budget)
     on = online.total_cost.expand(B, S, N)
     off = offline.total_cost.reshape(-1, N).expand(B, N)
+    gap = on - off[:, None]
     metrics = {
         "cost_online": on.mean(-1), "cost_online_se": on.std(-1) / math.sqrt(N),
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
+        "delta_j": gap.mean(-1), "delta_j_se": gap.std(-1) / math.sqrt(N),
     }
-    metrics["delta_j"] = metrics["cost_online"] - metrics["cost_offline"]
-    # The closed forms need Gaussian errors; replayed errors get Monte-Carlo costs only.
-    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
-    if exact:
-        metrics["cost_online_exact"] = expected_cost(st.problem, policy, st.x0, error).expand(B, S)
-        metrics["cost_offline_exact"] = expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S)
-        metrics["delta_j_exact"] = metrics["cost_online_exact"] - metrics["cost_offline_exact"]
-    if exact and cfg.bounds and cfg.controller.name == "lqbr":
-        rec = theorem_bound(st.problem, policy, st.prior, st.x0, error, num_trials=cfg.bound_trials,
-                            generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2))
-        metrics["log10_bound"], metrics["gamma"] = rec.log10_bound.expand(B, S), rec.gamma.expand(B, S)
-    if cfg.controller.name == "lqbr" and exact:
-        star = beta_star(st.problem, st.prior, st.x0, error, objective="online_cost")
+    metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
+    if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
+        st64 = build.setup(cfg, torch.float64, device)
+        star = beta_star(st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()),
+                         objective="online_cost")
     else:
         star = beta_star(betas=beta, costs=metrics["cost_online"])
     rows = []
@@ -144,8 +171,34 @@ def run_job(cfg, out_dir: Path) -> dict:
         from torchbr.runner.tensorboard_log import log_job
         log_job(cfg, out_dir, rows, results, summary)
     atomic_write_csv(out_dir / METRICS, rows)
+    _finish(out_dir, digest)
     for s, b in summary["beta_star"].items():
         print(f"torchbr: sigma2={s}: beta*={b:.6g} ({star.method})")
     print(f"torchbr: {B}x{S}x{N} grid in {seconds:.2f} s; results in {out_dir}; "
           f"tensorboard --logdir {out_dir.parent}")
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
+
+
+def _finish(out_dir: Path, digest: str) -> None:
+    """Mark the job finished with this config: ``job.json``, written last."""
+    import torchbr
+    atomic_write_text(out_dir / JOB, json.dumps({"config_hash": digest, "torchbr": torchbr.__version__}) + "\n")
+
+
+def _exact(cfg, policy, error, beta, sigma2, device) -> dict:
+    """The closed-form columns for linear-Gaussian policies under Gaussian errors, always in float64
+    (a float32 job's Monte Carlo stays float32; its closed forms and β* do not lose digits)."""
+    if not (isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)):
+        return {}
+    B, S = beta.numel(), sigma2.numel()
+    st = build.setup(cfg, torch.float64, device)
+    policy = build.controller(cfg, st, beta.double())
+    error = build.error_model(cfg, st, sigma2.double())
+    out = {"cost_online_exact": expected_cost(st.problem, policy, st.x0, error).expand(B, S),
+           "cost_offline_exact": expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S)}
+    out["delta_j_exact"] = out["cost_online_exact"] - out["cost_offline_exact"]
+    if cfg.bounds and cfg.controller.name == "lqbr":
+        rec = theorem_bound(st.problem, policy, st.prior, st.x0, error, num_trials=cfg.bound_trials,
+                            generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2))
+        out["log10_bound"], out["gamma"] = rec.log10_bound.expand(B, S), rec.gamma.expand(B, S)
+    return out
