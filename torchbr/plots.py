@@ -56,44 +56,60 @@ def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tens
 
 
 def runner_figures(title: str, results: dict) -> dict:
-    """``cost_vs_beta`` (finite β with ★ at β*, and a β = ∞ panel) and ``trajectories`` (y–z paths)."""
+    """``cost_vs_beta`` (β = 0 panel, finite β > 0 sorted with ★ at β*, β = ∞ panel) and
+    ``trajectories`` (y–z paths of up to four (β, σ²) points, named in the legend)."""
     plt = _pyplot()
 
     beta, sigma2 = results["beta"], results["sigma2"]
-    cost, se = results["cost_online"], results["cost_online_se"]
+    order = torch.argsort(beta)
+    beta, cost, se = beta[order], results["cost_online"][order], results["cost_online_se"][order]
     finite = (beta > 0) & beta.isfinite()
-    fig, (ax, ax_inf) = plt.subplots(1, 2, figsize=(9, 4), dpi=110, gridspec_kw={"width_ratios": [4, 1]})
+    zero, inf = (beta == 0).nonzero().flatten(), torch.isinf(beta).nonzero().flatten()
+    names = ["β = 0"] * bool(len(zero)) + ["β"] + ["β = ∞"] * bool(len(inf))
+    fig, axes = plt.subplots(1, len(names), figsize=(4 + 1.6 * len(names), 4), dpi=110, sharey=True,
+                             gridspec_kw={"width_ratios": [4 if n == "β" else 1 for n in names]}, squeeze=False)
+    panel = dict(zip(names, axes[0]))
+    ax = panel["β"]
+    side = [(panel[n], rows) for n, rows in (("β = 0", zero), ("β = ∞", inf)) if n in panel]
     for j, s in enumerate(sigma2.tolist()):
         line, = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
         ax.fill_between(beta[finite], cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j],
                         color=line.get_color(), alpha=0.2)
         b_star = float(results["beta_star"][j])
-        if math.isfinite(b_star) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
+        if bool(finite.any()) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
             ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")
-        inf_rows = (~beta.isfinite()).nonzero().flatten()
-        if len(inf_rows):
-            ax_inf.errorbar([j], cost[inf_rows[0], j], yerr=se[inf_rows[0], j], fmt="o", color=line.get_color())
-    if bool(finite.any()) and bool((cost[finite] > 0).all()):
+        for a, rows in side:
+            star = b_star == float(beta[rows[0]])
+            a.errorbar([j], cost[rows[0], j], yerr=se[rows[0], j], fmt="*" if star else "o", ms=12 if star else 6,
+                       color=line.get_color(), mec="k" if star else None)
+    if bool((cost > 0).all()):
         ax.set_yscale("log")
     ax.set_xlabel("β")
-    ax.set_ylabel("online cost (mean ± s.e.)")
+    axes[0][0].set_ylabel("online cost (mean ± s.e.)")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
-    ax_inf.set_title("β = ∞", fontsize=10)
-    ax_inf.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
-    ax_inf.set_xlabel("σ²")
-    if bool((cost > 0).all()):
-        ax_inf.set_yscale("log")
+    for name, a in panel.items():
+        if name == "β":
+            continue
+        a.set_title(name + " (★: β*)", fontsize=9)
+        a.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
+        a.set_xlabel("σ²")
     fig.tight_layout()
-    states = results["states_sample"]                       # (B, S, ≤8, T+1, n) or fewer dims
-    states = states.reshape((-1,) + tuple(states.shape[-3:]))
-    fig2, ax2 = plt.subplots(figsize=(5, 4), dpi=110)
-    for k in range(min(states.shape[0], 4)):
-        for path in states[k * max(states.shape[0] // 4, 1)]:
-            ax2.plot(path[:, 0], path[:, 1], lw=0.8, alpha=0.7)
+    states = results["states_sample"]                       # (B, S, ≤8, T+1, n)
+    B, S = len(results["beta"]), len(sigma2)
+    states = states.expand((B, S) + tuple(states.shape[-3:])).reshape((B * S,) + tuple(states.shape[-3:]))
+    fig2, ax2 = plt.subplots(figsize=(5.5, 4), dpi=110)
+    picks = sorted({round(k * (B * S - 1) / 3) for k in range(4)}) if B * S > 1 else [0]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for c, flat in enumerate(picks):
+        i, j = divmod(flat, S)
+        for n, path in enumerate(states[flat]):
+            ax2.plot(path[:, 0], path[:, 1], lw=0.8, alpha=0.7, color=colors[c % len(colors)],
+                     label=f"β = {float(results['beta'][i]):.3g}, σ² = {float(sigma2[j]):g}" if n == 0 else None)
     ax2.set_xlabel("y")
     ax2.set_ylabel("z")
-    ax2.set_title("sampled closed-loop trajectories", fontsize=10)
+    ax2.set_title(f"{states.shape[1]} sampled closed loops per (β, σ²) point shown", fontsize=10)
+    ax2.legend(fontsize=7)
     fig2.tight_layout()
     return {"cost_vs_beta": fig, "trajectories": fig2}
 

@@ -58,6 +58,8 @@ def setup(cfg, dtype: torch.dtype, device) -> Setup:
                              QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6)), s.horizon)
     mean = _vector(s.x0_mean, "system.x0_mean", 6, dtype, device)
     std = _vector(s.x0_std, "system.x0_std", 6, dtype, device)
+    if bool((std < 0).any()) or not bool(torch.isfinite(std).all()):
+        raise ConfigError(f"system.x0_std: expected non-negative standard deviations, got {list(s.x0_std)}")
     x0 = MultivariateNormal(mean, torch.diag(std ** 2))
     try:
         prior = lqr_input_prior(linear_problem, x0, floor=cfg.prior.floor)
@@ -97,12 +99,22 @@ def beta_grid(cfg, dtype) -> torch.Tensor:
 
 
 def sigma2_grid(cfg, dtype) -> torch.Tensor:
+    """The job's σ² values: ``error.sigma2`` if set (one σ²), else ``sweep.sigma2``."""
+    key = "error.sigma2" if cfg.error.sigma2 is not None else "sweep.sigma2"
     values = [cfg.error.sigma2] if cfg.error.sigma2 is not None else list(cfg.sweep.sigma2)
     if not values:
-        raise ConfigError("sweep.sigma2: expected at least one σ²")
-    if any(v < 0 or v != v for v in values):
-        raise ConfigError(f"sweep.sigma2: expected non-negative variances, got {values}")
+        raise ConfigError(f"{key}: expected at least one σ²")
+    if any(not (v >= 0 and math.isfinite(v)) for v in values):
+        raise ConfigError(f"{key}: expected non-negative finite variances, got {values}")
     return torch.tensor(values, dtype=dtype)
+
+
+def trials(cfg) -> int:
+    """``sweep.trials``, checked."""
+    n = cfg.sweep.trials
+    if n < 1:
+        raise ConfigError(f"sweep.trials: expected a positive number of closed loops, got {n}")
+    return n
 
 
 ERRORS = ("gaussian", "replay")
@@ -169,7 +181,12 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
         return LQBR(problem, prior, b)
     if c.name == "importance_sampling":
         return ImportanceSampling(problem, prior, b, c.num_samples, c.mode)
-    bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
+    try:
+        bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
+    except ValueError:
+        bandwidth = -1.0
+    if not (bandwidth == "median" or bandwidth > 0):
+        raise ConfigError(f"controller.bandwidth: expected 'median' or a positive number, got {c.bandwidth!r}")
     if c.name == "svmpc":
         return SVMPC(problem, prior, b, c.num_particles, c.iterations, c.lr, c.optimizer, bandwidth, c.clip,
                      c.warm_start, compile=c.compile, variant=c.variant)

@@ -26,6 +26,7 @@ from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
+from torchbr.runner.tensorboard_log import fresh_log_dir
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
 from torchbr.simulate import simulate
 
@@ -101,6 +102,7 @@ def run_job(cfg, out_dir: Path) -> dict:
         why = "force=true" if done == digest else "its config differs from the one there"
         print(f"torchbr: rerunning {out_dir} ({why}); the old results are replaced")
     (out_dir / JOB).unlink(missing_ok=True)
+    fresh_log_dir(out_dir)
     torch.set_num_threads(1)
     if cfg.task != "control":
         from torchbr.runner.tasks import TASKS
@@ -121,7 +123,7 @@ def run_job(cfg, out_dir: Path) -> dict:
     error = build.error_model(cfg, st, sigma2)
     policy = build.controller(cfg, st, beta)
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
-    B, S, N, T = beta.numel(), sigma2.numel(), cfg.sweep.trials, st.problem.horizon
+    B, S, N, T = beta.numel(), sigma2.numel(), build.trials(cfg), st.problem.horizon
 
     gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed)
     x0 = sample_mvn(st.x0, N, gen)

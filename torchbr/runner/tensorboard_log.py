@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 from omegaconf import OmegaConf
@@ -10,6 +11,32 @@ from omegaconf import OmegaConf
 from torchbr.plots import runner_figures
 
 HPARAM_METRICS = ("cost_online", "delta_j", "log10_bound")
+#: The config keys an HParams session carries (prefixes): those that set what a control job computes.
+HPARAM_KEYS = ("name", "dtype", "system.", "controller.", "error.", "prior.", "sweep.trials", "sweep.seed")
+#: HParams keep finite numbers only: log10 β of β = ∞ (and −this for β = 0), and an infinite log10_bound.
+LOG10_BETA_INF, INF_SENTINEL = 999.0, 1e300
+
+
+def fresh_log_dir(out_dir: Path) -> None:
+    """Remove the event files (and HParams sessions) an earlier run of this job left in ``out_dir``,
+    so that a rerun or forced job shows each scalar and figure once."""
+    for old in Path(out_dir).glob("events.out.tfevents.*"):
+        old.unlink()
+    shutil.rmtree(Path(out_dir) / "hparams", ignore_errors=True)
+
+
+def point_hparams(flat: dict, controller: str, beta: float, sigma2: float) -> dict:
+    """The HParams of one (β, σ²) point: the relevant config keys, the controller, σ², β as a label,
+    as a number (∞ → 1e300) and as log10 β (0 → −999, ∞ → 999)."""
+    log10 = LOG10_BETA_INF if math.isinf(beta) else (-LOG10_BETA_INF if beta == 0 else math.log10(beta))
+    keys = {k: v for k, v in flat.items() if k.startswith(HPARAM_KEYS)}
+    return dict(keys, controller=controller, sigma2=sigma2, beta=beta if math.isfinite(beta) else INF_SENTINEL,
+                beta_label="inf" if math.isinf(beta) else f"{beta:g}", log10_beta=log10)
+
+
+def finite_metric(value: float) -> float:
+    """A metric the HParams dashboard keeps: ±∞ → ±1e300 (NaN stays NaN)."""
+    return math.copysign(INF_SENTINEL, value) if math.isinf(value) else value
 
 
 def flatten(cfg) -> dict:
@@ -67,8 +94,8 @@ def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) 
         for i, b in enumerate(beta):
             for j, s in enumerate(sigma2):
                 row = rows[i * len(sigma2) + j]
-                hparams = dict(flat, controller=cfg.controller.name, beta=b, sigma2=s)
-                metrics = {k: row[k] for k in HPARAM_METRICS if k in row}
+                hparams = point_hparams(flat, cfg.controller.name, b, s)
+                metrics = {k: finite_metric(row[k]) for k in HPARAM_METRICS if k in row}
                 writer.add_hparams(hparams, metrics, run_name=_point_name(i, j))
     _close(figures)
 
