@@ -18,7 +18,7 @@ hydra:
   job:
     config:
       override_dirname:
-        exclude_keys: [force, progress, experiment]
+        exclude_keys: [force, progress]
   callbacks:
     aggregate:
       _target_: torchbr.runner.callbacks.AggregateMetrics

@@ -73,7 +73,7 @@ class ReplayError(nn.Module):
     """x̂_t = x_t + g·e_t for given errors e: logged sensor errors, or one sequence for every trial.
 
     ``errors`` (T, n) is one sequence that every trial meets; (N, T, n) gives trial i the
-    sequence ``errors[i]``. ``gain`` g (a non-negative float, or a tensor whose shape is the batch
+    sequence ``errors[i]``. A longer sequence (T' > T steps) is replayed from its start. ``gain`` g (a non-negative float, or a tensor whose shape is the batch
     shape, e.g. a grid of noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
     Replaying sqrt(σ² v)·ξ with the ξ that ``GaussianError`` would draw gives its closed loops.
     """
@@ -108,6 +108,9 @@ class ReplayError(nn.Module):
              generator: torch.Generator | None = None) -> torch.Tensor:
         """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random."""
         T, n = self.errors.shape[-2:]
+        if like.shape[-1] != n:
+            raise ValueError(f"errors: expected {like.shape[-1]} entries per step (the state's), got shape "
+                             f"{tuple(self.errors.shape)}")
         if T < steps:
             raise ValueError(f"errors: expected at least {steps} steps, got {T} (shape {tuple(self.errors.shape)})")
         if not self.shared and self.errors.shape[0] != trials:

@@ -128,11 +128,11 @@ def sweep_costs(rows: list[dict], path: Path) -> Path:
                         label=f"{job or '.'}, σ²={s}")
         inf = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isinf(float(r["beta"]))]
         for r in inf:
-            ax.axhline(float(r["cost_online"]), ls="--", lw=0.8)
+            ax.axhline(float(r["cost_online"]), ls="--", lw=0.8, label=None if pts else f"{job or '.'}, σ²={s}, β = ∞")
     ax.set_xlabel("β")
     ax.set_ylabel("online cost")
     ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
-    if len(keys) <= 12:
+    if len(keys) <= 12 and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=6)
     return _save(fig, path)
 

@@ -253,8 +253,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the workspace step")
     parser.add_argument("--goal-rule", choices=GOAL_RULES, default="endpoint",
-                        help="endpoint (the paper code's: a step arrives when its end point is in the goal and "
-                             "costs nothing) or segment (a segment entering the goal, charged up to its boundary)")
+                        help="endpoint (the default, the paper code's: a step arrives when its end point is in the "
+                             "goal and costs nothing) or segment (a segment entering the goal, charged up to its "
+                             "boundary)")
     parser.add_argument("--closed-loop", action="store_true",
                         help="also run receding-horizon importance sampling under position-estimation error")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-4, 1e-3])

@@ -133,9 +133,12 @@ def _floor(text: str) -> float | None:
     """A ``--floor`` value: a non-negative number, or ``minimal``/``none`` for the minimal prior."""
     if text.lower() in ("minimal", "none", "null"):
         return None
-    value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative variance or 'minimal', got {text!r}")
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a non-negative finite variance or 'minimal', got {text!r}")
     return value
 
 

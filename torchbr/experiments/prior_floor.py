@@ -101,10 +101,10 @@ def _first_crossing(beta: torch.Tensor, ratio: torch.Tensor, level: float) -> to
 def format_study(study: FloorStudy) -> str:
     """The table as text, one line per (floor, σ²), and the gain analysis per floor."""
     lines = [f"{'floor':>8} {'sigma2':>6} {'beta*':>11} {'J(beta*)':>10} {'J(beta->0)':>11} {'J(LQR)':>9} "
-             f"{'vs LQR':>7}"]
+             f"{'below LQR':>9}"]
     for r in study.rows():
         lines.append(f"{r['floor']:>8} {r['sigma2']:6g} {r['beta_star']:11.4g} {r['cost_beta_star']:10.5g} "
-                     f"{r['cost_beta_zero']:11.5g} {r['cost_lqr']:9.5g} {100 * r['gain_over_lqr']:6.1f}%")
+                     f"{r['cost_beta_zero']:11.5g} {r['cost_lqr']:9.5g} {100 * r['gain_over_lqr']:8.1f}%")
     lines += ["", "gains over all steps, ‖K_i‖_F/‖K_i^LQR‖_F for input i: the β where each reaches one half, "
                   "beside β* at the first σ²",
               f"{'floor':>8} {'thrust':>10} {'moment':>10} {'beta*':>10} {'beta*/moment':>13} {'moment·floor':>13}"]

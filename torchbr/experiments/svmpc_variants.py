@@ -1,5 +1,7 @@
-"""What decides the paper's nonlinear result: the paper code's SV-MPC against this package's, with
-shared and with independent noise, and both against the exact Gibbs measure.
+"""What decides the paper's nonlinear result: the two SV-MPC variants, shared and independent noise.
+
+The paper code's SV-MPC against this package's, with shared and with independent noise, and both
+against the exact Gibbs measure.
 
 ``python scripts/svmpc_variants.py [--trials N] [--out DIR]``:
 
@@ -164,7 +166,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--betas", type=float, nargs="+", default=BETAS)
     parser.add_argument("--iterations", type=int, default=2000, help="SV-MPC and baseline Adam steps")
     parser.add_argument("--repeats", type=int, default=8, help="independent particle sets per β in the Gibbs check")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes, for a first look and the tests")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny sizes, for a first look and the tests (ignores --trials, --betas, --iterations)")
     parser.add_argument("--out", type=Path, default=Path("outputs/svmpc_variants"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)

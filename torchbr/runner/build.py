@@ -134,9 +134,12 @@ def error_model(cfg, setup_: Setup, sigma2: torch.Tensor):
     n, T, N = setup_.problem.state_dim, setup_.problem.horizon, cfg.sweep.trials
     if errors.dim() not in (2, 3) or errors.shape[-1] != n or errors.shape[-2] < T \
             or (errors.dim() == 3 and errors.shape[0] != N):
-        raise ConfigError(f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}), got "
-                          f"{tuple(errors.shape)} in {e.file}")
-    return ReplayError(errors, sigma2.sqrt())
+        raise ConfigError(f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}) (more "
+                          f"steps are replayed from the start), got {tuple(errors.shape)} in {e.file}")
+    try:
+        return ReplayError(errors, sigma2.sqrt())
+    except ValueError as exc:
+        raise ConfigError(f"error.file: {exc} in {e.file}") from exc
 
 
 def load_errors(path: str) -> torch.Tensor:
@@ -146,13 +149,15 @@ def load_errors(path: str) -> torch.Tensor:
     file = Path(path)
     if not file.is_file():
         raise ConfigError(f"error.file: no such file {path!r}")
-    if file.suffix == ".npy":
-        import numpy as np
-        return torch.from_numpy(np.load(file)).to(torch.float64)
-    if file.suffix == ".pt":
-        value = torch.load(file, map_location="cpu", weights_only=True)
-        if isinstance(value, torch.Tensor):
-            return value.to(torch.float64)
+    try:
+        if file.suffix == ".npy":
+            import numpy as np
+            return torch.from_numpy(np.load(file)).to(torch.float64)
+        value = torch.load(file, map_location="cpu", weights_only=True) if file.suffix == ".pt" else None
+    except Exception as exc:  # a corrupt file: numpy and torch raise many kinds
+        raise ConfigError(f"error.file: cannot read {path!r} ({type(exc).__name__})") from exc
+    if isinstance(value, torch.Tensor):
+        return value.to(torch.float64)
     raise ConfigError(f"error.file: expected a .npy array or a .pt file holding one tensor, got {path!r}")
 
 

@@ -13,8 +13,8 @@ from torchbr.plots import runner_figures
 HPARAM_METRICS = ("cost_online", "delta_j", "log10_bound")
 #: The config keys an HParams session carries (prefixes): those that set what a control job computes.
 HPARAM_KEYS = ("name", "dtype", "system.", "controller.", "error.", "prior.", "sweep.trials", "sweep.seed")
-#: HParams keep finite numbers only: log10 β of β = ∞ (and −this for β = 0), and an infinite log10_bound.
-LOG10_BETA_INF, INF_SENTINEL = 999.0, 1e300
+#: HParams keep finite numbers only: log10 β of β = ∞ (and −this for β = 0), and ±∞ metrics and β = ∞.
+LOG10_BETA_INF, INF_SENTINEL = 999.0, 1e30
 
 
 def fresh_log_dir(out_dir: Path) -> None:
@@ -27,7 +27,7 @@ def fresh_log_dir(out_dir: Path) -> None:
 
 def point_hparams(flat: dict, controller: str, beta: float, sigma2: float) -> dict:
     """The HParams of one (β, σ²) point: the relevant config keys, the controller, σ², β as a label,
-    as a number (∞ → 1e300) and as log10 β (0 → −999, ∞ → 999)."""
+    as a number (∞ → 1e30) and as log10 β (0 → −999, ∞ → 999)."""
     log10 = LOG10_BETA_INF if math.isinf(beta) else (-LOG10_BETA_INF if beta == 0 else math.log10(beta))
     keys = {k: v for k, v in flat.items() if k.startswith(HPARAM_KEYS)}
     return dict(keys, controller=controller, sigma2=sigma2, beta=beta if math.isfinite(beta) else INF_SENTINEL,
@@ -35,7 +35,7 @@ def point_hparams(flat: dict, controller: str, beta: float, sigma2: float) -> di
 
 
 def finite_metric(value: float) -> float:
-    """A metric the HParams dashboard keeps: ±∞ → ±1e300 (NaN stays NaN)."""
+    """A metric the HParams dashboard keeps (TensorBoard stores float32): ±∞ → ±1e30 (NaN stays NaN)."""
     return math.copysign(INF_SENTINEL, value) if math.isinf(value) else value
 
 
