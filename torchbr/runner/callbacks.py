@@ -63,7 +63,7 @@ class AggregateMetrics(Callback):
     def on_multirun_end(self, config, **kwargs) -> None:
         sweep_dir = Path(config.hydra.sweep.dir).resolve()
         manifest = Path(os.environ.pop(MANIFEST_ENV, sweep_dir / ".none"))
-        jobs = list(dict.fromkeys(Path(line) for line in manifest.read_text().split()) if manifest.exists() else [])
+        jobs = sorted({Path(line) for line in manifest.read_text().split()}) if manifest.exists() else []
         manifest.unlink(missing_ok=True)
         rows, failed = gather(jobs, sweep_dir)
         if rows:
