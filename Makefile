@@ -1,4 +1,5 @@
-# torchbr: `make run` runs the default experiment, `make test` the whole test suite.
+# torchbr: `make run` runs the default experiment, `make test` the whole test suite, `make test-fast` its
+# fast tier, `make lint` ruff.
 # Both create .venv with pip and constraints.txt (torch==2.13.0, the CPU build) if it is missing.
 
 PYTHON ?= python3
@@ -6,7 +7,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench clean
+.PHONY: run test test-fast lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +19,13 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not slow"
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: $(STAMP)
 	$(PY) scripts/bench.py --json docs/bench/cpu.json

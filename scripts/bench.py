@@ -28,15 +28,26 @@ import torch
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.benchmarking import (fastest_svmpc_path, machine, report, svmpc_closed_loop,
-                                              svmpc_trial_flops, timed_runs)
+from torchbr.experiments.benchmarking import (
+    fastest_svmpc_path,
+    machine,
+    report,
+    svmpc_closed_loop,
+    svmpc_trial_flops,
+    timed_runs,
+)
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
 from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
 
-TARGETS_S = {"a_exact_50x4": 0.1, "a_exact_1e4x100": 5.0, "b_monte_carlo": 25.0, "c_svmpc_sweep": 30.0,
-             "d_double_slit": 60.0}
-PEAK_FLOPS = {"cpu": 166e9}        # this 2-core machine in float32, as the issue states
+TARGETS_S = {
+    "a_exact_50x4": 0.1,
+    "a_exact_1e4x100": 5.0,
+    "b_monte_carlo": 25.0,
+    "c_svmpc_sweep": 30.0,
+    "d_double_slit": 60.0,
+}
+PEAK_FLOPS = {"cpu": 166e9}  # this 2-core machine in float32, as the issue states
 
 
 def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
@@ -66,24 +77,33 @@ def bench_exact(device, quick: bool, repeats: int) -> dict:
 def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "16MiB") -> dict:
     setup = paper_linear(torch.float64, device)
     beta = paper_beta_grid(50).to(device)[:, None]
-    policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)        # gains in float64, then cast
-    problem = br.Problem(setup.problem.dynamics.to(torch.float32), setup.problem.cost.to(torch.float32),
-                         setup.problem.horizon)
+    policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)  # gains in float64, then cast
+    problem = br.Problem(
+        setup.problem.dynamics.to(torch.float32), setup.problem.cost.to(torch.float32), setup.problem.horizon
+    )
     error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0], device=device), setup.error_scale.float())
     trials = 200 if quick else 100_000
     gen = torch.Generator(device).manual_seed(0)
     x0 = sample_mvn(setup.x0, trials, gen).float()
 
     def run():
-        return br.simulate(problem, policy, x0, error, generator=gen, keep_states=False,
-                           memory_budget=memory_budget).total_cost
+        return br.simulate(
+            problem, policy, x0, error, generator=gen, keep_states=False, memory_budget=memory_budget
+        ).total_cost
 
     closed_loops = trials * 50 * 4
     timing = timed_runs(run, repeats, 1, device)
-    return {"b_monte_carlo": _result("b_monte_carlo", timing, quick, size=f"{trials} trials x 50 beta x 4 sigma2",
-                                     closed_loops=closed_loops,
-                                     closed_loops_per_s=closed_loops / timing["median_s"],
-                                     memory_budget=memory_budget)}
+    return {
+        "b_monte_carlo": _result(
+            "b_monte_carlo",
+            timing,
+            quick,
+            size=f"{trials} trials x 50 beta x 4 sigma2",
+            closed_loops=closed_loops,
+            closed_loops_per_s=closed_loops / timing["median_s"],
+            memory_budget=memory_budget,
+        )
+    }
 
 
 def bench_svmpc(device, quick: bool, repeats: int) -> dict:
@@ -101,11 +121,18 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     flops = closed_loops * svmpc_trial_flops(particles, iterations, setup.problem.horizon)
     eager_iters = 10 if quick else 100
     eager = timed_runs(lambda: run(eager_iters, False), max(1, repeats // 2), 1, device)
-    out = _result("c_svmpc_sweep", timing, quick, size=f"{trials} trials x {B} beta x {S} s, {particles} particles x "
-                                                 f"{iterations} iterations x 12 steps",
-                  path=path, closed_loops=closed_loops, trials_per_s=closed_loops / timing["median_s"],
-                  compile_s=timing["first_call_s"] - timing["median_s"], model_flops=flops,
-                  flops_per_s=flops / timing["median_s"])
+    out = _result(
+        "c_svmpc_sweep",
+        timing,
+        quick,
+        size=f"{trials} trials x {B} beta x {S} s, {particles} particles x {iterations} iterations x 12 steps",
+        path=path,
+        closed_loops=closed_loops,
+        trials_per_s=closed_loops / timing["median_s"],
+        compile_s=timing["first_call_s"] - timing["median_s"],
+        model_flops=flops,
+        flops_per_s=flops / timing["median_s"],
+    )
     peak = PEAK_FLOPS.get(torch.device(device).type)
     if peak:
         out["fraction_of_peak"] = out["flops_per_s"] / peak
@@ -125,8 +152,11 @@ def bench_double_slit(device, quick: bool, repeats: int) -> dict:
 
     timing = timed_runs(run, repeats, 1, device)
     n = math.ceil(total / chunk) * chunk
-    return {"d_double_slit": _result("d_double_slit", timing, quick, rollouts=n, rollouts_per_s=n / timing["median_s"],
-                                     chunk=chunk)}
+    return {
+        "d_double_slit": _result(
+            "d_double_slit", timing, quick, rollouts=n, rollouts_per_s=n / timing["median_s"], chunk=chunk
+        )
+    }
 
 
 def bench_warm_start(device, quick: bool, repeats: int) -> dict:
@@ -136,7 +166,7 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
     path = fastest_svmpc_path(device)
-    svmpc_closed_loop(setup, beta, s, trials, particles, 2, path, 0)                   # build or compile
+    svmpc_closed_loop(setup, beta, s, trials, particles, 2, path, 0)  # build or compile
     start = time.perf_counter()
     cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, path, 0)[0, 0]
     cold_s = time.perf_counter() - start
@@ -147,14 +177,29 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
         warm = svmpc_closed_loop(setup, beta, s, trials, particles, iters, path, 0, warm_start=True)[0, 0]
         seconds = time.perf_counter() - start
         gap = float(warm.mean() - cold.mean())
-        rows.append({"iterations": iters, "mean": float(warm.mean()), "se": float(warm.std() / math.sqrt(trials)),
-                     "gap_to_cold": gap, "seconds": seconds})
-        if match is None and gap <= cold_se:                # no worse than cold within one s.e.
+        rows.append(
+            {
+                "iterations": iters,
+                "mean": float(warm.mean()),
+                "se": float(warm.std() / math.sqrt(trials)),
+                "gap_to_cold": gap,
+                "seconds": seconds,
+            }
+        )
+        if match is None and gap <= cold_se:  # no worse than cold within one s.e.
             match = rows[-1]
-    return {"e_warm_start": {"cold_iterations": cold_iters, "cold_mean": float(cold.mean()), "cold_se": cold_se,
-                             "cold_s": cold_s, "trials": trials, "warm": rows,
-                             "matching_iterations": None if match is None else match["iterations"],
-                             "time_saved_fraction": None if match is None else 1 - match["seconds"] / cold_s}}
+    return {
+        "e_warm_start": {
+            "cold_iterations": cold_iters,
+            "cold_mean": float(cold.mean()),
+            "cold_se": cold_se,
+            "cold_s": cold_s,
+            "trials": trials,
+            "warm": rows,
+            "matching_iterations": None if match is None else match["iterations"],
+            "time_saved_fraction": None if match is None else 1 - match["seconds"] / cold_s,
+        }
+    }
 
 
 BENCHES = {"a": bench_exact, "b": bench_monte_carlo, "c": bench_svmpc, "d": bench_double_slit, "e": bench_warm_start}
@@ -178,8 +223,15 @@ def main(argv: list[str] | None = None) -> dict:
         extra = {"memory_budget": args.memory_budget} if key == "b" else {}
         part = BENCHES[key](args.device, args.quick, args.repeats, **extra)
         for name, value in part.items():
-            print(f"{name}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
-                                          for k, v in value.items() if k not in ("times_s", "warm")), flush=True)
+            print(
+                f"{name}: "
+                + ", ".join(
+                    f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                    for k, v in value.items()
+                    if k not in ("times_s", "warm")
+                ),
+                flush=True,
+            )
         results.update(part)
     report(results, args.json)
     return results

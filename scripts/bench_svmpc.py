@@ -32,14 +32,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     setup = paper_quadrotor(getattr(torch, args.dtype))
     compile = False if args.path == "eager" else args.path
-    results = {"machine": machine("cpu"), "path": args.path, "dtype": args.dtype,
-               "settings": f"16 particles x {args.iterations} Adam steps x 12 steps", "runs": {}}
+    results = {
+        "machine": machine("cpu"),
+        "path": args.path,
+        "dtype": args.dtype,
+        "settings": f"16 particles x {args.iterations} Adam steps x 12 steps",
+        "runs": {},
+    }
     for trials in args.trials:
-        one = (torch.tensor([1e4]), torch.tensor([1.0]))                     # β = 1e4, s = 1
-        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), compile, 0)   # warm-up (compiles)
+        one = (torch.tensor([1e4]), torch.tensor([1.0]))  # β = 1e4, s = 1
+        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), compile, 0)  # warm-up (compiles)
         seeds = iter(range(args.repeats))
-        timing = timed_runs(lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, compile, next(seeds)),
-                            args.repeats, 0)
+        timing = timed_runs(
+            lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, compile, next(seeds)), args.repeats, 0
+        )
         med = timing["median_s"]
         results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": timing["times_s"]}
         print(f"{trials:5d} trials: median {med:8.2f} s, {trials / med:7.3f} trials/s", flush=True)

@@ -18,8 +18,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from torchbr.experiments import (double_slit, paper_linear, paper_quadrotor, planar_arm, prior_floor, svmpc_variants,
-                                 tightness)
+from torchbr.experiments import (
+    double_slit,
+    paper_linear,
+    paper_quadrotor,
+    planar_arm,
+    prior_floor,
+    svmpc_variants,
+    tightness,
+)
 
 
 @dataclass
@@ -41,21 +48,43 @@ class Figure:
 NONLINEAR_BETAS = ["0", "1e3", "3e3", "1e4", "3e4", "1e5", "1e6", "inf"]
 
 GALLERY = {
-    "fig2_linear": Figure("paper_linear.py", paper_linear.main, ["--plot", "{tmp}/fig.png"],
-                          ["--trials", "100", "--betas", "10", "--plot", "{tmp}/fig.png"], "fig.png"),
-    "prior_floor": Figure("prior_floor.py", prior_floor.main, ["--out", "{tmp}"], ["--out", "{tmp}"],
-                          "floor_study.png"),
-    "fig2_nonlinear": Figure("paper_quadrotor.py", paper_quadrotor.main,
-                             ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--compile", "--plot", "{tmp}/fig.png"],
-                             ["--quick", "--plot", "{tmp}/fig.png"], "fig.png"),
-    "svmpc_variants": Figure("svmpc_variants.py", svmpc_variants.main, ["--out", "{tmp}"], ["--quick", "--out", "{tmp}"],
-                             "svmpc_variants.png"),
-    "fig1_double_slit": Figure("double_slit.py", double_slit.main, ["--out", "{tmp}"],
-                               ["--successes", "40", "--betas", "0", "8", "--out", "{tmp}"], "figure1.png"),
-    "bound_tightness": Figure("bound_tightness.py", tightness.main, ["--out", "{tmp}"],
-                              ["--trials", "256", "--out", "{tmp}"], "tightness.png"),
-    "planar_arm": Figure("planar_arm.py", planar_arm.main, ["--out", "{tmp}"], ["--quick", "--out", "{tmp}"],
-                         "arm.png"),
+    "fig2_linear": Figure(
+        "paper_linear.py",
+        paper_linear.main,
+        ["--plot", "{tmp}/fig.png"],
+        ["--trials", "100", "--betas", "10", "--plot", "{tmp}/fig.png"],
+        "fig.png",
+    ),
+    "prior_floor": Figure(
+        "prior_floor.py", prior_floor.main, ["--out", "{tmp}"], ["--out", "{tmp}"], "floor_study.png"
+    ),
+    "fig2_nonlinear": Figure(
+        "paper_quadrotor.py",
+        paper_quadrotor.main,
+        ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--compile", "--plot", "{tmp}/fig.png"],
+        ["--quick", "--plot", "{tmp}/fig.png"],
+        "fig.png",
+    ),
+    "svmpc_variants": Figure(
+        "svmpc_variants.py",
+        svmpc_variants.main,
+        ["--out", "{tmp}"],
+        ["--quick", "--out", "{tmp}"],
+        "svmpc_variants.png",
+    ),
+    "fig1_double_slit": Figure(
+        "double_slit.py",
+        double_slit.main,
+        ["--out", "{tmp}"],
+        ["--successes", "40", "--betas", "0", "8", "--out", "{tmp}"],
+        "figure1.png",
+    ),
+    "bound_tightness": Figure(
+        "bound_tightness.py", tightness.main, ["--out", "{tmp}"], ["--trials", "256", "--out", "{tmp}"], "tightness.png"
+    ),
+    "planar_arm": Figure(
+        "planar_arm.py", planar_arm.main, ["--out", "{tmp}"], ["--quick", "--out", "{tmp}"], "arm.png"
+    ),
 }
 
 

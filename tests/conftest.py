@@ -11,6 +11,7 @@ settings.load_profile("torchbr")
 @pytest.fixture(scope="session")
 def paper():
     from torchbr.experiments.paper_setups import paper_linear
+
     return paper_linear()
 
 

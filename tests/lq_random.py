@@ -66,8 +66,7 @@ def reference_lqbr(lq: RandomLQ, beta: float, propagate: str = "free_energy"):
             P, b = Q + A.T @ P @ A + F.T @ K, -Q @ xr + A.T @ b + F.T @ eta
         else:
             Acl = A + B @ K
-            P, b = (Q + Acl.T @ P @ Acl + K.T @ R @ K,
-                    -Q @ xr + K.T @ R @ (eta - ur) + Acl.T @ P @ B @ eta + Acl.T @ b)
+            P, b = (Q + Acl.T @ P @ Acl + K.T @ R @ K, -Q @ xr + K.T @ R @ (eta - ur) + Acl.T @ P @ B @ eta + Acl.T @ b)
         Ks.append(K)
         etas.append(eta)
         sigmas.append(sigma)

@@ -17,6 +17,6 @@ def test_bench_quick_writes_medians_device_and_threads(tmp_path):
     assert data["machine"]["device"] == "cpu" and data["machine"]["threads"] == 1 and data["repeats"] == 2
     for name in ("a_exact_50x4", "a_exact_1e4x100", "b_monte_carlo", "d_double_slit"):
         assert len(data[name]["times_s"]) == 2 and data[name]["median_s"] > 0
-        assert "meets_target" not in data[name]                      # targets are for the full sizes
+        assert "meets_target" not in data[name]  # targets are for the full sizes
     assert data["b_monte_carlo"]["closed_loops"] == 200 * 50 * 4
     assert data["d_double_slit"]["rollouts"] == 2 * (1 << 17)

@@ -4,13 +4,14 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from lq_random import random_lq
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
-from torchbr.distributions import sample_mvn
 from torchbr import bounds
-from lq_random import random_lq
+from torchbr.distributions import sample_mvn
 
 F64 = torch.float64
 vectors = st.lists(st.floats(-50, 50), min_size=3, max_size=3).map(lambda v: torch.tensor(v, dtype=F64))
@@ -59,6 +60,7 @@ def test_lipschitz_bounds_the_hamiltonian_change(kind):
 
 def test_local_lipschitz_estimate_for_a_nonlinear_problem():
     from torchbr.experiments.paper_setups import paper_quadrotor
+
     setup = paper_quadrotor()
     x = setup.x0.mean.expand(4, 6)
     U = setup.prior.mean[3:].expand(4, 9, 2)
@@ -85,10 +87,11 @@ def test_trajectory_kl_closed_form_equals_mc_average_of_per_step_kls():
     for t in range(4):
         mean = (policy.K[:, :, None, t] @ sim.states[..., t, :, None])[..., 0] + policy.eta_mean[:, :, None, t]
         cov = policy.eta_cov[:, :, None, t].expand(mean.shape + (2,))
-        kl = torch.distributions.kl_divergence(MultivariateNormal(mean, cov),
-                                               MultivariateNormal(lq.prior.mean[t], lq.prior.covariance_matrix[t]))
+        kl = torch.distributions.kl_divergence(
+            MultivariateNormal(mean, cov), MultivariateNormal(lq.prior.mean[t], lq.prior.covariance_matrix[t])
+        )
         per_step.append(kl)
-    total = torch.stack(per_step, -1).sum(-1)                                     # (2, 1, N)
+    total = torch.stack(per_step, -1).sum(-1)  # (2, 1, N)
     se = total.std(-1) / math.sqrt(N)
     assert bool(((total.mean(-1) - exact.value).abs() < 4 * se).all())
 
@@ -98,14 +101,27 @@ def test_importance_sampling_kl_converges_to_the_closed_form():
     beta = torch.tensor([0.05, 0.2], dtype=F64)
     closed = bounds.trajectory_kl(lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.prior, lq.x0).value
     sampler = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=4096)
-    est = bounds.trajectory_kl(lq.problem, sampler, lq.prior, lq.x0, num_states=400, num_samples=4096,
-                               generator=torch.Generator().manual_seed(0))
+    est = bounds.trajectory_kl(
+        lq.problem,
+        sampler,
+        lq.prior,
+        lq.x0,
+        num_states=400,
+        num_samples=4096,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert "importance sampling" in est.method
     assert bool(((est.value - closed).abs() < 4 * est.se + 0.02 * closed).all()), (est.value, closed, est.se)
     assert bool((est.se < 0.05 * closed).all())
     # A sampler at β = ∞ targets a point mass: the estimate saturates at log K (the true KL is ∞).
-    greedy = bounds.trajectory_kl(lq.problem, br.ImportanceSampling(lq.problem, lq.prior, math.inf, 8), lq.prior,
-                                  lq.x0, num_states=10, num_samples=256)
+    greedy = bounds.trajectory_kl(
+        lq.problem,
+        br.ImportanceSampling(lq.problem, lq.prior, math.inf, 8),
+        lq.prior,
+        lq.x0,
+        num_states=10,
+        num_samples=256,
+    )
     torch.testing.assert_close(greedy.value, torch.tensor(math.log(256), dtype=F64))
 
 
@@ -117,8 +133,16 @@ def test_bound_holds_on_single_step_problems_where_gamma_is_below_one(statement)
         beta = torch.tensor([0.01, 0.05, 0.2], dtype=F64)[:, None]
         error = br.GaussianError(torch.tensor([1e-3, 1e-2, 0.1], dtype=F64), torch.ones(2, dtype=F64))
         policy = br.LQBR(lq.problem, lq.prior, beta)
-        rec = bounds.theorem_bound(lq.problem, policy, lq.prior, lq.x0, error, statement=statement,
-                                   num_trials=4000, generator=torch.Generator().manual_seed(seed))
+        rec = bounds.theorem_bound(
+            lq.problem,
+            policy,
+            lq.prior,
+            lq.x0,
+            error,
+            statement=statement,
+            num_trials=4000,
+            generator=torch.Generator().manual_seed(seed),
+        )
         ok = rec.gamma < 1
         checked += int(ok.sum())
         assert bool((rec.delta_j[ok] <= 10 ** rec.log10_bound[ok]).all()), (rec.delta_j, rec.log10_bound)
@@ -129,15 +153,22 @@ def test_extreme_beta_and_rho_give_finite_log_bounds(paper):
     beta = torch.tensor([1e-12, 1.0, 1e6, 1e12], dtype=F64)[:, None]
     policy = br.LQBR(paper.problem, paper.prior, beta)
     error = br.GaussianError(torch.tensor([1e-8, 9.0, 1e6], dtype=F64), paper.error_scale)
-    rec = bounds.theorem_bound(paper.problem, policy, paper.prior, paper.x0, error, num_trials=256,
-                               generator=torch.Generator().manual_seed(0))
+    rec = bounds.theorem_bound(
+        paper.problem, policy, paper.prior, paper.x0, error, num_trials=256, generator=torch.Generator().manual_seed(0)
+    )
     assert bool(torch.isfinite(rec.log10_bound).all()), rec.log10_bound
-    assert bool(rec.vacuous[1:, -1].all())                      # huge ρ: γ ≥ 1, flagged
-    assert not bool(rec.vacuous[0, 0])                          # tiny β·ρ: γ < 1
+    assert bool(rec.vacuous[1:, -1].all())  # huge ρ: γ ≥ 1, flagged
+    assert not bool(rec.vacuous[0, 0])  # tiny β·ρ: γ < 1
     # Larger estimation error: larger ρ, so a looser bound, at every β.
     assert bool((rec.log10_bound[:, 1:] >= rec.log10_bound[:, :-1]).all())
-    edge = bounds.theorem_bound(paper.problem, br.LQBR(paper.problem, paper.prior, torch.tensor([0.0, math.inf])),
-                                paper.prior, paper.x0, br.GaussianError(1.0, paper.error_scale), num_trials=64)
+    edge = bounds.theorem_bound(
+        paper.problem,
+        br.LQBR(paper.problem, paper.prior, torch.tensor([0.0, math.inf])),
+        paper.prior,
+        paper.x0,
+        br.GaussianError(1.0, paper.error_scale),
+        num_trials=64,
+    )
     assert bool(torch.isinf(edge.log10_bound).all())
 
 
@@ -149,8 +180,9 @@ def test_beta_star_methods(paper):
     costs = torch.tensor([[3.0, 1.0], [2.0, 5.0], [4.0, 0.5]], dtype=F64)
     pick = bounds.beta_star(betas=grid, costs=costs)
     assert pick.beta.tolist() == [10.0, 100.0] and "grid" in pick.method
-    via_bound = bounds.beta_star(paper.problem, paper.prior, paper.x0, error, objective="bound",
-                                 log10_range=(0.0, 4.0), num_trials=64)
+    via_bound = bounds.beta_star(
+        paper.problem, paper.prior, paper.x0, error, objective="bound", log10_range=(0.0, 4.0), num_trials=64
+    )
     assert "bound" in via_bound.method and bool(torch.isfinite(via_bound.cost).all())
 
 
@@ -173,6 +205,7 @@ def test_bad_inputs_raise_clear_errors(paper):
 
 def test_tightness_study_runs_and_every_non_vacuous_bound_holds(tmp_path):
     from torchbr.experiments import tightness
+
     rows = tightness.study(num_trials=512)
     assert {r["case"] for r in rows} == {"single-step LQ (Theorem 1)", "paper linear quadrotor (Theorem 2)"}
     for r in rows:
@@ -183,4 +216,5 @@ def test_tightness_study_runs_and_every_non_vacuous_bound_holds(tmp_path):
     text = tightness.format_rows(rows)
     assert "vacuous" in text and "holds" in text
     from torchbr.plots import tightness_figure
+
     assert tightness_figure(rows, tmp_path / "t.png").stat().st_size > 10_000

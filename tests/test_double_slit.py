@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from torchbr.experiments import double_slit as ds
-from torchbr.systems.workspace import (CRASHED, DOUBLE_SLIT_OBSTACLES, GOAL, MOVING, BoxWorkspace, PathLengthCost,
-                                       segment_box_entry)
+from torchbr.experiments.double_slit import DOUBLE_SLIT_OBSTACLES
+from torchbr.systems.workspace import CRASHED, GOAL, MOVING, BoxWorkspace, PathLengthCost, segment_box_entry
 
 F64 = torch.float64
 WALL = torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=F64)
@@ -17,26 +17,29 @@ def _hits(p, d):
     return bool(torch.isfinite(segment_box_entry(torch.tensor(p, dtype=F64), torch.tensor(d, dtype=F64), WALL)).any())
 
 
-@pytest.mark.parametrize("p, d, hit", [
-    ((0.4, 0.115), (0.2, 0.0), False),       # straight through the narrow slit
-    ((0.4, 0.7), (0.2, 0.0), False),         # straight through the wide slit
-    ((0.4, 0.3), (0.2, 0.0), True),          # into the middle piece
-    ((0.4, 0.35), (0.2, 0.3), True),         # diagonally into the middle piece
-    ((0.4, 0.45), (0.2, 0.3), False),        # diagonally through the wide slit
-    ((0.525, 0.6), (0.0, -0.1), True),       # slides down the face past the corner (0.525, 0.53)
-    ((0.4, 0.1), (0.2, 0.0), True),          # along the top face of the lowest piece: tangent counts
-    ((0.45, 0.2), (0.02, 0.0), False),       # stops short of the wall
-    ((0.4, 0.0), (0.0, 0.3), False),         # parallel to the wall, beside it
-    ((0.475, 0.95), (0.0, 0.02), True),      # starts on a face
-])
+@pytest.mark.parametrize(
+    "p, d, hit",
+    [
+        ((0.4, 0.115), (0.2, 0.0), False),  # straight through the narrow slit
+        ((0.4, 0.7), (0.2, 0.0), False),  # straight through the wide slit
+        ((0.4, 0.3), (0.2, 0.0), True),  # into the middle piece
+        ((0.4, 0.35), (0.2, 0.3), True),  # diagonally into the middle piece
+        ((0.4, 0.45), (0.2, 0.3), False),  # diagonally through the wide slit
+        ((0.525, 0.6), (0.0, -0.1), True),  # slides down the face past the corner (0.525, 0.53)
+        ((0.4, 0.1), (0.2, 0.0), True),  # along the top face of the lowest piece: tangent counts
+        ((0.45, 0.2), (0.02, 0.0), False),  # stops short of the wall
+        ((0.4, 0.0), (0.0, 0.3), False),  # parallel to the wall, beside it
+        ((0.475, 0.95), (0.0, 0.02), True),  # starts on a face
+    ],
+)
 def test_segment_box_cases(p, d, hit):
     assert _hits(p, d) == hit
 
 
 def test_grazing_a_corner_counts_as_a_hit():
-    box = torch.tensor([[0.25, 0.25, 0.5, 0.5]], dtype=F64)            # exact binary corners
+    box = torch.tensor([[0.25, 0.25, 0.5, 0.5]], dtype=F64)  # exact binary corners
     graze = segment_box_entry(torch.tensor([0.25, 0.75], dtype=F64), torch.tensor([0.5, -0.5], dtype=F64), box)
-    assert float(graze[0]) == 0.5                                          # touches only the corner (0.5, 0.5)
+    assert float(graze[0]) == 0.5  # touches only the corner (0.5, 0.5)
     miss = segment_box_entry(torch.tensor([0.3125, 0.75], dtype=F64), torch.tensor([0.5, -0.5], dtype=F64), box)
     assert math.isinf(float(miss[0]))
 
@@ -53,16 +56,17 @@ def test_entry_parameter_and_batching():
 def test_workspace_absorbs_at_goal_and_on_crash():
     ws = BoxWorkspace(WALL, torch.tensor([0.7625, 0.0, 1.0, 0.2], dtype=F64))
     cost = PathLengthCost(ws)
-    x = torch.tensor([[0.7, 0.1, MOVING], [0.4, 0.3, MOVING], [0.95, 0.5, MOVING], [0.2, 0.2, MOVING],
-                      [0.8, 0.1, GOAL]], dtype=F64)
+    x = torch.tensor(
+        [[0.7, 0.1, MOVING], [0.4, 0.3, MOVING], [0.95, 0.5, MOVING], [0.2, 0.2, MOVING], [0.8, 0.1, GOAL]], dtype=F64
+    )
     u = torch.tensor([[0.125, 0.0], [0.2, 0.0], [0.1, 0.0], [0.01, 0.0], [0.1, 0.1]], dtype=F64)
     nxt, length = ws.step(x, u)
-    torch.testing.assert_close(nxt[0], torch.tensor([0.7625, 0.1, GOAL], dtype=F64))       # stops at entry
+    torch.testing.assert_close(nxt[0], torch.tensor([0.7625, 0.1, GOAL], dtype=F64))  # stops at entry
     assert float(length[0]) == pytest.approx(0.0625)
-    assert nxt[1, 2] == CRASHED and torch.equal(nxt[1, :2], x[1, :2])                       # stays put
-    assert nxt[2, 2] == CRASHED                                                             # left [0, 1]²
+    assert nxt[1, 2] == CRASHED and torch.equal(nxt[1, :2], x[1, :2])  # stays put
+    assert nxt[2, 2] == CRASHED  # left [0, 1]²
     torch.testing.assert_close(nxt[3], torch.tensor([0.21, 0.2, MOVING], dtype=F64))
-    assert torch.equal(nxt[4], x[4]) and float(length[4]) == 0.0                            # absorbed
+    assert torch.equal(nxt[4], x[4]) and float(length[4]) == 0.0  # absorbed
     c = cost.stage(x, u)
     assert math.isinf(c[1]) and math.isinf(c[2]) and float(c[3]) == pytest.approx(0.01) and float(c[4]) == 0
     term = cost.terminal(nxt)
@@ -80,12 +84,12 @@ def test_compiled_and_eager_rollouts_agree_and_wide_slit_is_preferred_at_low_bet
     assert bool((states[:, -1, 2] == GOAL).all())
     torch.testing.assert_close(setup.problem.cost_to_go(setup.start, roll.inputs), roll.cost)
     assert len(roll.cost) == 30 and roll.n_rollouts > 30
-    assert bool((roll.wide | roll.narrow).all())                   # every success went through a slit
+    assert bool((roll.wide | roll.narrow).all())  # every success went through a slit
     assert bool(torch.isfinite(roll.cost).all()) and bool((roll.cost > 0.6).all())
     table = ds.route_statistics(roll, torch.tensor([0.0, 8.0]))
     torch.testing.assert_close(table.ess[0], torch.tensor(30.0))
     gap = table.p_wide[0] - table.p_wide[1]
-    assert float(gap) > 3 * float((table.p_wide_se ** 2).sum().sqrt()), (table.p_wide, table.p_wide_se)
+    assert float(gap) > 3 * float((table.p_wide_se**2).sum().sqrt()), (table.p_wide, table.p_wide_se)
     assert float(table.cost_mean[1]) < float(table.cost_mean[0])
 
 

@@ -1,9 +1,9 @@
 """expected_cost is differentiable in β, Q and R: autograd against central finite differences."""
 
 import torch
+from lq_random import random_lq
 
 import torchbr as br
-from lq_random import random_lq
 
 
 def _online_cost(paper, beta, Q=None, R=None):
@@ -21,8 +21,10 @@ def test_gradient_in_beta_matches_central_differences(paper):
         grads = torch.stack([torch.autograd.grad(J[j], beta, retain_graph=True)[0] for j in range(3)])
         h = 1e-5 * b0
         with torch.no_grad():
-            fd = (_online_cost(paper, torch.tensor(b0 + h, dtype=torch.float64))
-                  - _online_cost(paper, torch.tensor(b0 - h, dtype=torch.float64))) / (2 * h)
+            fd = (
+                _online_cost(paper, torch.tensor(b0 + h, dtype=torch.float64))
+                - _online_cost(paper, torch.tensor(b0 - h, dtype=torch.float64))
+            ) / (2 * h)
         torch.testing.assert_close(grads, fd, rtol=1e-5, atol=1e-9 * float(J.detach().abs().max()) / b0)
 
 

@@ -4,10 +4,18 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from torchbr.inference import (clip, effective_sample_size, log_weights, median_bandwidth, pairwise_sq_dists,
-                               resample, stein_direction)
+from torchbr.inference import (
+    clip,
+    effective_sample_size,
+    log_weights,
+    median_bandwidth,
+    pairwise_sq_dists,
+    resample,
+    stein_direction,
+)
 
 F64 = torch.float64
 
@@ -18,12 +26,14 @@ def test_log_weights_limits_and_infinite_costs():
         lw = log_weights(costs, torch.tensor(beta, dtype=F64))
         assert not bool(torch.isnan(lw).any())
         torch.testing.assert_close(lw.exp().sum(-1), torch.ones(2, dtype=F64))
-        assert float(lw[0, 2].exp()) == 0.0                          # a collision never counts
+        assert float(lw[0, 2].exp()) == 0.0  # a collision never counts
         torch.testing.assert_close(lw[1].exp(), torch.full((4,), 0.25, dtype=F64))  # all infinite: uniform
-    torch.testing.assert_close(log_weights(costs, torch.tensor(0.0, dtype=F64))[0].exp(),
-                               torch.tensor([1 / 3, 1 / 3, 0, 1 / 3], dtype=F64))
-    torch.testing.assert_close(log_weights(costs, torch.tensor(math.inf, dtype=F64))[0].exp(),
-                               torch.tensor([0.5, 0, 0, 0.5], dtype=F64))
+    torch.testing.assert_close(
+        log_weights(costs, torch.tensor(0.0, dtype=F64))[0].exp(), torch.tensor([1 / 3, 1 / 3, 0, 1 / 3], dtype=F64)
+    )
+    torch.testing.assert_close(
+        log_weights(costs, torch.tensor(math.inf, dtype=F64))[0].exp(), torch.tensor([0.5, 0, 0, 0.5], dtype=F64)
+    )
     w = log_weights(costs[:1, [0, 1, 3]], torch.tensor(0.7, dtype=F64)).exp()
     ref = torch.softmax(-0.7 * costs[0, [0, 1, 3]], 0)
     torch.testing.assert_close(w[0], ref)

@@ -4,10 +4,10 @@ import math
 
 import pytest
 import torch
+from lq_random import random_lq
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
-from lq_random import random_lq
 from torchbr.distributions import sample_mvn
 
 F64 = torch.float64
@@ -76,7 +76,7 @@ def test_bad_shapes_and_times_in_calls_are_rejected(paper):
         br.simulate(paper.problem, policy, torch.zeros(6, dtype=F64))
     with pytest.raises(ValueError, match=r"u: expected shape \(\.\.\., 2\)"):
         br.PlanarQuadrotor()(torch.zeros(6), torch.zeros(3))
-    with pytest.raises(TypeError, match="problem: LQR needs a LinearSystem"):
+    with pytest.raises(TypeError, match="problem: LQR needs linear dynamics"):
         br.LQR(br.Problem(br.PlanarQuadrotor(), paper.problem.cost, 12))
 
 
@@ -98,14 +98,17 @@ def test_policy_call_shapes_and_crn_over_beta(paper):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_float32_and_float64_agree_on_a_well_conditioned_problem(dtype):
     lq = random_lq(2, 3, 2, 5)
-    ref = br.expected_cost(lq.problem, br.LQBR(lq.problem, lq.prior, 2.0), lq.x0,
-                           br.GaussianError(0.5, torch.ones(3, dtype=F64)))
+    ref = br.expected_cost(
+        lq.problem, br.LQBR(lq.problem, lq.prior, 2.0), lq.x0, br.GaussianError(0.5, torch.ones(3, dtype=F64))
+    )
     problem = lq.problem.to(dtype)
     prior = MultivariateNormal(lq.prior.mean.to(dtype), lq.prior.covariance_matrix.to(dtype))
     x0 = MultivariateNormal(lq.x0.mean.to(dtype), lq.x0.covariance_matrix.to(dtype))
     policy = br.LQBR(problem, prior, torch.tensor(2.0, dtype=dtype))
     assert policy.K.dtype == dtype
-    J = br.expected_cost(problem, policy, x0, br.GaussianError(torch.tensor(0.5, dtype=dtype), torch.ones(3, dtype=dtype)))
+    J = br.expected_cost(
+        problem, policy, x0, br.GaussianError(torch.tensor(0.5, dtype=dtype), torch.ones(3, dtype=dtype))
+    )
     assert J.dtype == dtype
     torch.testing.assert_close(J.double(), ref, rtol=1e-4 if dtype == torch.float32 else 1e-12, atol=0)
     gen = torch.Generator().manual_seed(0)
@@ -118,8 +121,13 @@ def test_paper_problem_runs_in_float32():
 
     def online(dtype):
         setup = paper_linear(dtype)
-        return br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, 100.0), setup.x0,
-                                br.GaussianError(torch.tensor([0.0, 1.0], dtype=dtype), setup.error_scale))
+        return br.expected_cost(
+            setup.problem,
+            br.LQBR(setup.problem, setup.prior, 100.0),
+            setup.x0,
+            br.GaussianError(torch.tensor([0.0, 1.0], dtype=dtype), setup.error_scale),
+        )
+
     J = online(torch.float32)
     assert J.dtype == torch.float32 and bool(torch.isfinite(J).all())
     # The paper's variance floor (1e-11) keeps the prior well conditioned enough for float32.
@@ -129,13 +137,18 @@ def test_paper_problem_runs_in_float32():
 @pytest.mark.cuda
 def test_cuda_matches_cpu(paper):
     from torchbr.experiments.paper_setups import paper_linear
+
     setup = paper_linear(device="cuda")
     beta = torch.tensor([[10.0], [100.0], [math.inf]], dtype=F64, device="cuda")
     error = br.GaussianError(torch.tensor([0.0, 4.0], dtype=F64, device="cuda"), setup.error_scale)
     J = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta), setup.x0, error)
     assert J.device.type == "cuda"
-    ref = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, beta.cpu()), paper.x0,
-                           br.GaussianError(torch.tensor([0.0, 4.0], dtype=F64), paper.error_scale))
+    ref = br.expected_cost(
+        paper.problem,
+        br.LQBR(paper.problem, paper.prior, beta.cpu()),
+        paper.x0,
+        br.GaussianError(torch.tensor([0.0, 4.0], dtype=F64), paper.error_scale),
+    )
     torch.testing.assert_close(J.cpu(), ref, rtol=1e-9, atol=0)
     gen = torch.Generator(device="cuda").manual_seed(0)
     x0 = setup.x0.mean + torch.randn(256, 6, dtype=F64, device="cuda", generator=gen) * setup.x0.stddev

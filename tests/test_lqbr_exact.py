@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from lq_random import random_lq, reference_lqbr
 
 import torchbr as br
-from lq_random import random_lq, reference_lqbr
 
 problems = st.tuples(st.integers(0, 10_000), st.integers(1, 4), st.integers(1, 3), st.integers(1, 5))
 betas = st.floats(0.05, 200.0)

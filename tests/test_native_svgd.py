@@ -18,7 +18,7 @@ def test_vector_sin_cos_exp_are_accurate_to_the_last_places(dtype, span, exp_flo
     x = torch.cat([torch.linspace(-10, 10, 20001, dtype=dtype), torch.linspace(-span, span, 20001, dtype=dtype)])
     sin, cos, exp = extension().vector_math(x)
     eps, ref = torch.finfo(dtype).eps, x.double()
-    assert (sin.double() - ref.sin()).abs().max() <= 2 * eps      # |sin| ≤ 1: absolute error in ulps of 1
+    assert (sin.double() - ref.sin()).abs().max() <= 2 * eps  # |sin| ≤ 1: absolute error in ulps of 1
     assert (cos.double() - ref.cos()).abs().max() <= 2 * eps
     y = torch.linspace(exp_floor, 0, 20001, dtype=dtype)
     _, _, e = extension().vector_math(y)
@@ -28,15 +28,19 @@ def test_vector_sin_cos_exp_are_accurate_to_the_last_places(dtype, span, exp_flo
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(1, 130), st.sampled_from(["spread", "ties", "close"]), st.integers(0, 2**31 - 1),
-       st.sampled_from([torch.float32, torch.float64]))
+@given(
+    st.integers(1, 130),
+    st.sampled_from(["spread", "ties", "close"]),
+    st.integers(0, 2**31 - 1),
+    st.sampled_from([torch.float32, torch.float64]),
+)
 def test_radix_select_gives_torch_median(n, kind, seed, dtype):
     gen = torch.Generator().manual_seed(seed)
-    if kind == "spread":                                        # magnitudes over many binades
+    if kind == "spread":  # magnitudes over many binades
         x = torch.rand(n, generator=gen, dtype=dtype) ** 8 * 10.0 ** torch.randint(-20, 20, (n,), generator=gen)
     elif kind == "ties":
         x = torch.randint(0, 4, (n,), generator=gen).to(dtype)
-    else:                                                       # equal but for the last bits
+    else:  # equal but for the last bits
         x = 1.0 + torch.randint(0, 8, (n,), generator=gen).to(dtype) * torch.finfo(dtype).eps
     assert torch.equal(extension().lower_median(x), x.median())
 
@@ -45,19 +49,22 @@ def _policies(setup, beta, compile_paths, **kw):
     return [br.SVMPC(setup.problem, setup.prior, beta, compile=c, **kw) for c in compile_paths]
 
 
-@pytest.mark.parametrize("particles, settings", [
-    (16, dict(clip=1.0)),                                     # the paper's settings
-    (5, dict(clip=0.5, clip_norm="2", bandwidth=0.7)),        # padded SIMD lanes, 2-norm clip, fixed h
-    (3, dict(clip=None)),
-    (1, dict(clip=1.0)),                                      # one particle: h = 1, no pairs
-])
+@pytest.mark.parametrize(
+    "particles, settings",
+    [
+        (16, dict(clip=1.0)),  # the paper's settings
+        (5, dict(clip=0.5, clip_norm="2", bandwidth=0.7)),  # padded SIMD lanes, 2-norm clip, fixed h
+        (3, dict(clip=None)),
+        (1, dict(clip=1.0)),  # one particle: h = 1, no pairs
+    ],
+)
 def test_native_path_equals_the_eager_path(particles, settings):
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e3, 1e4, math.inf], dtype=torch.float64)[:, None]
-    x = setup.x0.mean + 0.05 * torch.randn(3, 1, 1, 6, generator=torch.Generator().manual_seed(1),
-                                           dtype=torch.float64)
-    eager, native = _policies(setup, beta, (False, "native"), num_particles=particles, iterations=15, lr=0.1,
-                              **settings)
+    x = setup.x0.mean + 0.05 * torch.randn(3, 1, 1, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    eager, native = _policies(
+        setup, beta, (False, "native"), num_particles=particles, iterations=15, lr=0.1, **settings
+    )
     for t in (0, 7, 11):
         u_e = eager(x, t, generator=torch.Generator().manual_seed(2))
         u_n = native(x, t, generator=torch.Generator().manual_seed(2))
@@ -82,7 +89,7 @@ def test_native_float32_agrees_and_ignores_the_thread_count():
             outs.append(native(x, 3, generator=torch.Generator().manual_seed(4)))
     finally:
         torch.set_num_threads(threads)
-    assert torch.equal(outs[0], outs[1])                       # one problem per task: no shared sums
+    assert torch.equal(outs[0], outs[1])  # one problem per task: no shared sums
     torch.testing.assert_close(outs[0], u_e, rtol=1e-4, atol=1e-4)
 
 
@@ -90,13 +97,25 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
     setup = paper_quadrotor()
     beta = torch.tensor([1e4, math.inf], dtype=torch.float64)[:, None]
     x0 = sample_mvn(setup.x0, 4, torch.Generator().manual_seed(0))
-    error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=torch.float64), setup.error_scale ** 2)
+    error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=torch.float64), setup.error_scale**2)
     costs = []
     for compile in (False, "native"):
-        policy = br.SVMPC(setup.problem, setup.prior, beta, num_particles=8, iterations=5, lr=0.1, clip=1.0,
-                          warm_start=True, compile=compile)
-        costs.append(br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(5),
-                                 keep_states=False).total_cost)
+        policy = br.SVMPC(
+            setup.problem,
+            setup.prior,
+            beta,
+            num_particles=8,
+            iterations=5,
+            lr=0.1,
+            clip=1.0,
+            warm_start=True,
+            compile=compile,
+        )
+        costs.append(
+            br.simulate(
+                setup.problem, policy, x0, error, torch.Generator().manual_seed(5), keep_states=False
+            ).total_cost
+        )
     torch.testing.assert_close(costs[1], costs[0], rtol=1e-7, atol=1e-7)
 
 

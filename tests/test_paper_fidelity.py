@@ -41,11 +41,14 @@ def test_the_floor_prior_is_the_raw_lqr_input_covariance_plus_floor():
         np.testing.assert_allclose(prior.covariance_matrix.numpy(), cov + floor * eye, rtol=1e-8, atol=1e-20)
     per_step = torch.logspace(-12, -8, 12, dtype=F64)
     prior = br.lqr_input_prior(setup.problem, setup.x0, floor=per_step)
-    np.testing.assert_allclose(prior.covariance_matrix.numpy(), cov + per_step.numpy()[:, None, None] * eye,
-                               rtol=1e-8, atol=1e-20)
+    np.testing.assert_allclose(
+        prior.covariance_matrix.numpy(), cov + per_step.numpy()[:, None, None] * eye, rtol=1e-8, atol=1e-20
+    )
     # The default of the paper's setup is the paper code's floor; the minimal prior adds almost nothing.
-    assert torch.equal(paper_linear().prior.covariance_matrix,
-                       br.lqr_input_prior(setup.problem, setup.x0, floor=1e-11).covariance_matrix)
+    assert torch.equal(
+        paper_linear().prior.covariance_matrix,
+        br.lqr_input_prior(setup.problem, setup.x0, floor=1e-11).covariance_matrix,
+    )
     minimal = setup.prior.covariance_matrix.numpy()
     assert np.abs(minimal - cov).max() < 1e-18 and minimal[:, 1, 1].min() < 1e-15
     for bad, match in ((-1e-12, "non-negative"), (torch.ones(5), "broadcasting"), (math.nan, "finite")):
@@ -63,7 +66,7 @@ def test_replay_error_gives_every_trial_one_sequence_and_equals_gaussian_on_its_
     gain = torch.tensor([0.0, 1.0, 2.0], dtype=F64)
     sim = br.simulate(problem, policy, x0, br.ReplayError(sequence, gain), generator=torch.Generator().manual_seed(1))
     assert sim.total_cost.shape == (2, 3, N)
-    seen = sim.estimates - sim.states[..., :-1, :]                                   # (2, 3, N, T, 6)
+    seen = sim.estimates - sim.states[..., :-1, :]  # (2, 3, N, T, 6)
     torch.testing.assert_close(seen, (gain[:, None, None, None] * sequence).expand_as(seen), rtol=0, atol=1e-12)
     # sqrt(σ² v)·ξ with the ξ that GaussianError draws gives the same closed loops, bit for bit.
     error = br.GaussianError(4.0, paper.error_scale)
@@ -84,16 +87,18 @@ def test_replay_error_gives_every_trial_one_sequence_and_equals_gaussian_on_its_
 
 def test_paper_clip_rescales_the_whole_direction_and_the_median_counts_the_zeros():
     g = torch.tensor([[2.0, 0.5, -1.0], [0.2, -0.3, 0.1]], dtype=F64)
-    torch.testing.assert_close(clip(g, 1.0, "inf_rescale"), torch.tensor([[1.0, 0.25, -0.5], [0.2, -0.3, 0.1]],
-                                                                         dtype=F64))
+    torch.testing.assert_close(
+        clip(g, 1.0, "inf_rescale"), torch.tensor([[1.0, 0.25, -0.5], [0.2, -0.3, 0.1]], dtype=F64)
+    )
     torch.testing.assert_close(clip(g, 1.0, "inf"), torch.tensor([[1.0, 0.5, -1.0], [0.2, -0.3, 0.1]], dtype=F64))
-    x = torch.tensor([[0.0], [1.0], [3.0], [7.0]], dtype=F64)       # pair distances 1, 2, 3, 4, 6, 7
+    x = torch.tensor([[0.0], [1.0], [3.0], [7.0]], dtype=F64)  # pair distances 1, 2, 3, 4, 6, 7
     d2 = pairwise_sq_dists(x)
     # all 16 distances: four zeros, each pair twice; numpy's median is the mean of the 8th and 9th (2 and 3).
-    assert float(median_bandwidth(d2, all_pairs=True)) == pytest.approx(2.5 ** 2 / math.log(4))
+    assert float(median_bandwidth(d2, all_pairs=True)) == pytest.approx(2.5**2 / math.log(4))
     assert float(median_bandwidth(d2, all_pairs=True)) == pytest.approx(
-        np.median(np.abs(x.numpy() - x.numpy().T)) ** 2 / math.log(4))
-    assert float(median_bandwidth(d2)) == pytest.approx(9 / math.log(4))   # lower median of the squared pairs
+        np.median(np.abs(x.numpy() - x.numpy().T)) ** 2 / math.log(4)
+    )
+    assert float(median_bandwidth(d2)) == pytest.approx(9 / math.log(4))  # lower median of the squared pairs
 
 
 def _paper_direction(problem, prior, x, U, t, beta, c, padding=True, all_pairs=True, rescale=True, inf_scale=True):
@@ -108,7 +113,7 @@ def _paper_direction(problem, prior, x, U, t, beta, c, padding=True, all_pairs=T
     for p in range(P):
         u = U[p].clone().requires_grad_(True)
         total = problem.cost_to_go(x, u[:R])
-        grad_c, = torch.autograd.grad(total, u)
+        (grad_c,) = torch.autograd.grad(total, u)
         grad_prior = -torch.einsum("sij,sj->si", prec, U[p] - mean)
         if not padding:
             grad_prior[R:] = 0
@@ -125,7 +130,7 @@ def _paper_direction(problem, prior, x, U, t, beta, c, padding=True, all_pairs=T
         else:
             pairs = np.sort(dist[np.triu_indices(P, 1)] ** 2)
             h = pairs[(len(pairs) - 1) // 2] / math.log(P)
-        k = np.exp(-dist ** 2 / h)
+        k = np.exp(-(dist**2) / h)
         phi = np.stack([(k[i][:, None] * (g + (2 / h) * (X[i] - X))).sum(0) / P for i in range(P)])
     if rescale:
         phi = phi * (c / np.maximum(np.abs(phi).max(-1, keepdims=True), c))
@@ -139,16 +144,21 @@ def test_paper_variant_direction_has_each_of_the_paper_codes_details(beta):
     setup = paper_quadrotor()
     problem, prior, t, P, T = setup.problem, setup.prior, 9, 4, setup.problem.horizon
     x = setup.x0.mean + torch.tensor([0.05, -0.02, 0.01, 0.0, 0.1, 0.0], dtype=F64)
-    c = 1e9 if math.isinf(beta) else 1.0        # β = ∞: no clip, so that the 1/P shows
-    svmpc = br.SVMPC(problem, prior, beta, num_particles=P, iterations=1, lr=1.0, optimizer="sgd", clip=c,
-                     variant="paper")
+    c = 1e9 if math.isinf(beta) else 1.0  # β = ∞: no clip, so that the 1/P shows
+    svmpc = br.SVMPC(
+        problem, prior, beta, num_particles=P, iterations=1, lr=1.0, optimizer="sgd", clip=c, variant="paper"
+    )
     svmpc(x, t, generator=torch.Generator().manual_seed(4))
     # The start: the step-t window of the padded prior, drawn like the controller draws it.
     xi = torch.randn(P, T, 2, dtype=F64, generator=torch.Generator().manual_seed(4))
-    scale = torch.cat((torch.linalg.cholesky(prior.covariance_matrix[t:] + 1e-12 * torch.eye(2, dtype=F64)),
-                       (1e-6 * torch.eye(2, dtype=F64)).expand(t, 2, 2)))
+    scale = torch.cat(
+        (
+            torch.linalg.cholesky(prior.covariance_matrix[t:] + 1e-12 * torch.eye(2, dtype=F64)),
+            (1e-6 * torch.eye(2, dtype=F64)).expand(t, 2, 2),
+        )
+    )
     U0 = torch.cat((prior.mean[t:], torch.zeros(t, 2, dtype=F64))) + (scale @ xi[..., None])[..., 0]
-    moved = (svmpc.particles - U0[:, :T - t]).numpy()                     # one SGD step at lr 1: the direction
+    moved = (svmpc.particles - U0[:, : T - t]).numpy()  # one SGD step at lr 1: the direction
     np.testing.assert_allclose(moved, _paper_direction(problem, prior, x, U0, t, beta, c), rtol=1e-7, atol=1e-12)
     details = ("inf_scale",) if math.isinf(beta) else ("padding", "all_pairs", "rescale")
     for flag in details:
@@ -187,11 +197,13 @@ def test_paper_variant_rejects_what_it_does_not_run():
 
 def test_the_floor_moves_beta_star_by_orders_of_magnitude_but_not_the_gain_over_lqr():
     from torchbr.experiments import prior_floor
-    study = prior_floor.run(sigma2=(1.0,), floors=(None, 1e-13, 1e-11, 1e-9),
-                            beta=10.0 ** torch.linspace(-3.0, 9.0, 49, dtype=F64))
+
+    study = prior_floor.run(
+        sigma2=(1.0,), floors=(None, 1e-13, 1e-11, 1e-9), beta=10.0 ** torch.linspace(-3.0, 9.0, 49, dtype=F64)
+    )
     star = study.beta_star[:, 0]
-    assert bool((star[1:] < star[:-1]).all()) and 10 <= float(star[2]) <= 10 ** 2.7   # the paper's grid at 1e-11
-    assert float(star[0]) > 1e5                                                         # the minimal prior: far out
+    assert bool((star[1:] < star[:-1]).all()) and 10 <= float(star[2]) <= 10**2.7  # the paper's grid at 1e-11
+    assert float(star[0]) > 1e5  # the minimal prior: far out
     gain = 1 - study.cost_star[:, 0] / study.cost_lqr[0]
     assert bool(((gain > 0.15) & (gain < 0.3)).all())
     # Where the floor dominates the moment input's variance, its gain reaches half of LQR's at β ≈ 1e-9 / floor.
@@ -204,13 +216,29 @@ def _runner(*args):
     import os
     import subprocess
     import sys
+
     env = dict(os.environ, HYDRA_FULL_ERROR="0")
-    return subprocess.run([sys.executable, "-m", "torchbr.runner.app", *args, "progress=false", "bounds=false",
-                           "tensorboard=false", "figures=false"], capture_output=True, text=True, timeout=600, env=env)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torchbr.runner.app",
+            *args,
+            "progress=false",
+            "bounds=false",
+            "tensorboard=false",
+            "figures=false",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
 
 
 def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_override_away(tmp_path):
     from torchbr.files import read_csv
+
     tiny = ["sweep.trials=20", "sweep.beta=[30.0,188.0]", "sweep.beta_logspace=null", "sweep.sigma2=[1.0,4.0]"]
     beta = torch.tensor([30.0, 188.0, math.inf], dtype=F64)[:, None]
     for floor, override in ((1e-11, []), (None, ["prior.floor=null"])):
@@ -228,31 +256,41 @@ def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_o
 
 def test_runner_replays_a_file_of_errors(tmp_path):
     from torchbr.files import read_csv
+
     errors = 0.05 * torch.randn(12, 6, dtype=F64, generator=torch.Generator().manual_seed(0))
     torch.save(errors, tmp_path / "errors.pt")
     np.save(tmp_path / "errors.npy", errors.numpy())
     rows = {}
     for name in ("errors.pt", "errors.npy"):
         out = tmp_path / name.replace(".", "_")
-        proc = _runner(f"hydra.run.dir={out}", "error=replay", f"error.file={tmp_path / name}", "sweep.trials=10",
-                       "sweep.beta=[100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]")
+        proc = _runner(
+            f"hydra.run.dir={out}",
+            "error=replay",
+            f"error.file={tmp_path / name}",
+            "sweep.trials=10",
+            "sweep.beta=[100.0]",
+            "sweep.beta_logspace=null",
+            "sweep.sigma2=[0.0,1.0]",
+        )
         assert proc.returncode == 0, proc.stderr
         rows[name] = read_csv(out / "metrics.csv")
-        assert "cost_online_exact" not in rows[name][0]          # the closed forms need Gaussian errors
+        assert "cost_online_exact" not in rows[name][0]  # the closed forms need Gaussian errors
     assert rows["errors.pt"] == rows["errors.npy"]
     zero = [r for r in rows["errors.pt"] if float(r["sigma2"]) == 0]
-    assert all(abs(float(r["delta_j"])) < 1e-12 for r in zero if r["beta"] == "inf")   # σ² = 0 replays nothing
+    assert all(abs(float(r["delta_j"])) < 1e-12 for r in zero if r["beta"] == "inf")  # σ² = 0 replays nothing
     missing = _runner(f"hydra.run.dir={tmp_path / 'missing'}", "error=replay", "sweep.trials=5")
     assert missing.returncode != 0 and "error.file" in missing.stderr
     wrong = torch.zeros(3, 12, 6, dtype=F64)
     torch.save(wrong, tmp_path / "wrong.pt")
-    bad = _runner(f"hydra.run.dir={tmp_path / 'wrong'}", "error=replay", f"error.file={tmp_path / 'wrong.pt'}",
-                  "sweep.trials=5")
+    bad = _runner(
+        f"hydra.run.dir={tmp_path / 'wrong'}", "error=replay", f"error.file={tmp_path / 'wrong.pt'}", "sweep.trials=5"
+    )
     assert bad.returncode != 0 and "sweep.trials=5" in bad.stderr
 
 
 def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     from torchbr.experiments import svmpc_variants
+
     svmpc_variants.main(["--quick", "--out", str(tmp_path)])
     first = capsys.readouterr().out
     assert "paper, shared noise" in first and "progress" in first
@@ -262,11 +300,12 @@ def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     assert runs == ["paper_independent", "paper_shared", "standard_independent", "standard_shared"]
     stamp = (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns
     svmpc_variants.main(["--quick", "--out", str(tmp_path)])
-    assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp   # loaded, not rerun
+    assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp  # loaded, not rerun
 
 
 def test_runner_quadrotor_preset_takes_the_paper_variant(tmp_path):
     from torchbr.files import read_csv
+
     out = tmp_path / "paper"
     proc = _runner(f"hydra.run.dir={out}", "experiment=paper_quadrotor_quick", "controller.variant=paper")
     assert proc.returncode == 0, proc.stderr

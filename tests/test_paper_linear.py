@@ -18,8 +18,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_golden_section_is_batched_and_exact_on_known_functions():
     centres = torch.tensor([0.3, -1.7, 2.5], dtype=torch.float64)
-    x, fx = golden_section(lambda z: (z - centres) ** 2 + 1.0, torch.full((3,), -3.0, dtype=torch.float64),
-                           torch.full((3,), 3.0, dtype=torch.float64))
+    x, fx = golden_section(
+        lambda z: (z - centres) ** 2 + 1.0,
+        torch.full((3,), -3.0, dtype=torch.float64),
+        torch.full((3,), 3.0, dtype=torch.float64),
+    )
     torch.testing.assert_close(x, centres, rtol=0, atol=1e-6)  # sqrt(eps) limit
     torch.testing.assert_close(fx, torch.ones(3, dtype=torch.float64))
     # A grid first finds the global minimum of a function with a worse local minimum.
@@ -42,8 +45,9 @@ def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
     # With the paper's prior and σ² = 1 the online cost has an interior minimum well below LQR's (β* ≈ 190).
     assert math.isfinite(float(wide.beta[1])) and float(wide.cost[1]) < 0.9 * float(lqr[1])
     around = wide.beta[1] * torch.tensor([0.99, 1.01], dtype=torch.float64)
-    near = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, around),
-                            paper.x0, br.GaussianError(1.0, paper.error_scale))
+    near = br.expected_cost(
+        paper.problem, br.LQBR(paper.problem, paper.prior, around), paper.x0, br.GaussianError(1.0, paper.error_scale)
+    )
     assert bool((near >= wide.cost[1]).all())
     assert float(wide.beta[0]) == math.inf  # without error LQR is best
 
@@ -59,8 +63,21 @@ def test_table_has_lqr_row_and_mc_within_4_se(paper):
 
 def test_script_prints_the_table_and_writes_csv(tmp_path):
     out = tmp_path / "table.csv"
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper_linear.py"), "--trials", "50",
-                           "--betas", "5", "--csv", str(out)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "paper_linear.py"),
+            "--trials",
+            "50",
+            "--betas",
+            "5",
+            "--csv",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "LQR (inf)" in proc.stdout and "sigma2=9" in proc.stdout
     rows = out.read_text().splitlines()

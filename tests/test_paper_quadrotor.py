@@ -23,7 +23,7 @@ def test_setup_matches_the_paper_code():
     assert (quad.mass, quad.inertia, quad.gravity, quad.dt) == (1.0, 1.0, 9.82, 0.3)
     torch.testing.assert_close(setup.problem.cost.u_ref, torch.tensor([9.82, 0.0], dtype=torch.float64))
     cov = setup.prior.covariance_matrix
-    assert torch.equal(cov, torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1)))        # per-step diagonal
+    assert torch.equal(cov, torch.diag_embed(cov.diagonal(dim1=-2, dim2=-1)))  # per-step diagonal
     lin = br.lqr_input_prior(setup.linear_problem, setup.x0)
     torch.testing.assert_close(setup.prior.mean, lin.mean + torch.tensor([9.82, 0.0], dtype=torch.float64))
 
@@ -50,8 +50,9 @@ def test_compiled_svmpc_equals_the_eager_path():
     x = setup.x0.mean + 0.05 * torch.randn(3, 1, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     outs = []
     for compile in (False, True):
-        policy = br.SVMPC(setup.problem, setup.prior, beta, num_particles=4, iterations=15, lr=0.1, clip=1.0,
-                          compile=compile)
+        policy = br.SVMPC(
+            setup.problem, setup.prior, beta, num_particles=4, iterations=15, lr=0.1, clip=1.0, compile=compile
+        )
         outs.append([policy(x, t, generator=torch.Generator().manual_seed(2)) for t in (0, 7)])
     for eager, compiled in zip(*outs):
         torch.testing.assert_close(compiled, eager, rtol=1e-7, atol=1e-9)
@@ -60,8 +61,12 @@ def test_compiled_svmpc_equals_the_eager_path():
 def test_quick_script_with_independent_and_shared_noise(tmp_path):
     for flag in ([], ["--shared-noise"]):
         out = tmp_path / ("shared" if flag else "independent")
-        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "paper_quadrotor.py"), "--quick",
-                               "--out", str(out), *flag], capture_output=True, text=True, timeout=600)
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / "scripts" / "paper_quadrotor.py"), "--quick", "--out", str(out), *flag],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert proc.returncode == 0, proc.stderr
         assert "gradient_mpc" in proc.stdout and "beta*" in proc.stdout
         assert ("ONE shared noise" in proc.stdout) == bool(flag)
@@ -79,8 +84,10 @@ def test_shared_noise_gives_every_trial_the_same_errors():
     x0 = setup.x0.mean.expand(5, 6).clone()
     policy = br.GradientMPC(setup.problem, iterations=2, lr=0.1)
     sequence = torch.randn(12, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    for error, shared in ((br.GaussianError(4.0, setup.error_scale ** 2), False),
-                          (br.ReplayError(setup.error_scale * sequence, 2.0), True)):
+    for error, shared in (
+        (br.GaussianError(4.0, setup.error_scale**2), False),
+        (br.ReplayError(setup.error_scale * sequence, 2.0), True),
+    ):
         sim = br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(0))
         e = sim.estimates - sim.states[..., :-1, :]
         assert torch.equal(e[0], e[1]) == shared

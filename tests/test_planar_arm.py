@@ -20,7 +20,7 @@ def closed_form(q):
 def test_fk_matches_the_closed_form_planar_kinematics():
     arm = PlanarArm()
     q = torch.randn(7, 4, 3, generator=torch.Generator().manual_seed(0), dtype=F64)
-    torch.testing.assert_close(arm.joint_positions(q), closed_form(q), rtol=0, atol=1e-7)   # float32 geometry
+    torch.testing.assert_close(arm.joint_positions(q), closed_form(q), rtol=0, atol=1e-7)  # float32 geometry
     pts = arm.link_points(q, per_link=5)
     assert pts.shape == (7, 4, 15, 2)
     torch.testing.assert_close(pts[..., 4, :], closed_form(q)[..., 0, :], rtol=0, atol=1e-7)
@@ -55,7 +55,7 @@ def test_collision_penalty_and_opening_height():
     depth = box_depth(inside, boxes).amax(-1)
     assert float(depth[0]) == pytest.approx(0.02) and float(depth[1]) == 0 and float(depth[2]) == 0
     arm = PlanarArm()
-    straight = torch.tensor([math.atan2(0.3, 0.47), 0.0, 0.0], dtype=F64)          # a straight arm at a small angle
+    straight = torch.tensor([math.atan2(0.3, 0.47), 0.0, 0.0], dtype=F64)  # a straight arm at a small angle
     y = pa.opening_height(arm, straight)
     assert float(y) == pytest.approx(0.475 * 0.3 / 0.47, rel=1e-6)
     assert math.isnan(float(pa.opening_height(arm, torch.tensor([math.pi / 2, 0.0, 0.0], dtype=F64))))
@@ -64,12 +64,21 @@ def test_collision_penalty_and_opening_height():
 def test_quick_study_runs_with_both_controllers(tmp_path):
     setup = pa.planar_arm()
     for controller in ("svmpc", "importance_sampling"):
-        table = pa.study(setup, torch.tensor([1.0, math.inf]), torch.tensor([0.0, 1e-2]), trials=2,
-                         controller=controller, particles=2, iterations=3, samples=16)
+        table = pa.study(
+            setup,
+            torch.tensor([1.0, math.inf]),
+            torch.tensor([0.0, 1e-2]),
+            trials=2,
+            controller=controller,
+            particles=2,
+            iterations=3,
+            samples=16,
+        )
         for name in ("success", "collision", "narrow", "wide"):
             assert getattr(table, name).shape == (2, 2)
         assert bool((table.narrow + table.wide <= 1).all())
-    from torchbr.plots import arm_figure
+    from torchbr.experiments.planar_arm import arm_figure
+
     assert arm_figure(table, setup.problem.dynamics, tmp_path / "arm.png").exists()
     with pytest.raises(ValueError, match="controller"):
         pa.study(setup, torch.tensor([1.0]), torch.tensor([0.0]), trials=1, controller="lqr")

@@ -13,18 +13,30 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from tensorboard.plugins.hparams import plugin_data_pb2
 
 import torchbr as br
+from torchbr.files import atomic_write_text, read_csv
 from torchbr.runner.app import config_dir
 from torchbr.runner.config import register
-from torchbr.files import atomic_write_text, read_csv
 
-TINY = ["sweep.trials=40", "sweep.beta=[10.0,100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]",
-        "bound_trials=64", "progress=false"]
+TINY = [
+    "sweep.trials=40",
+    "sweep.beta=[10.0,100.0]",
+    "sweep.beta_logspace=null",
+    "sweep.sigma2=[0.0,1.0]",
+    "bound_trials=64",
+    "progress=false",
+]
 
 
 def run_cli(*args, cwd=None):
     env = dict(os.environ, HYDRA_FULL_ERROR="0")
-    return subprocess.run([sys.executable, "-m", "torchbr.runner.app", *args], capture_output=True, text=True,
-                          timeout=600, cwd=cwd, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "torchbr.runner.app", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=cwd,
+        env=env,
+    )
 
 
 def test_compose_presets_and_schema_errors():
@@ -57,9 +69,20 @@ def test_cli_writes_every_result_file(linear_run):
         assert (out / name).exists(), name
     assert "beta*" in proc.stdout and "tensorboard --logdir" in proc.stdout
     rows = read_csv(out / "metrics.csv")
-    assert len(rows) == 3 * 2                                       # β ∈ {10, 100, inf} × σ² ∈ {0, 1}
-    needed = {"controller", "beta", "sigma2", "cost_offline", "cost_online", "cost_online_se", "delta_j",
-              "n_trials", "cost_online_exact", "log10_bound", "gamma"}
+    assert len(rows) == 3 * 2  # β ∈ {10, 100, inf} × σ² ∈ {0, 1}
+    needed = {
+        "controller",
+        "beta",
+        "sigma2",
+        "cost_offline",
+        "cost_online",
+        "cost_online_se",
+        "delta_j",
+        "n_trials",
+        "cost_online_exact",
+        "log10_bound",
+        "gamma",
+    }
     assert needed <= set(rows[0])
     results = torch.load(out / "results.pt")
     assert results["cost_online"].shape == (3, 2)
@@ -88,12 +111,15 @@ def test_tensorboard_scalars_and_hparams_read_back(linear_run):
     assert [e.value for e in ea.Scalars("sweep/beta")] == pytest.approx([10.0, 100.0])
     online = [float(r["cost_online"]) for r in rows if r["sigma2"] == "1.0" and math.isfinite(float(r["beta"]))]
     assert [e.value for e in ea.Scalars("cost_online/sigma2=1")] == pytest.approx(online, rel=1e-6)
-    point = out / "hparams" / "beta001_sigma201"                     # β = 100, σ² = 1
+    point = out / "hparams" / "beta001_sigma201"  # β = 100, σ² = 1
     hp = EventAccumulator(str(point))
     hp.Reload()
     content = hp.PluginTagToContent("hparams")
-    start = [plugin_data_pb2.HParamsPluginData.FromString(c).session_start_info for c in content.values()
-             if plugin_data_pb2.HParamsPluginData.FromString(c).HasField("session_start_info")][0]
+    start = [
+        plugin_data_pb2.HParamsPluginData.FromString(c).session_start_info
+        for c in content.values()
+        if plugin_data_pb2.HParamsPluginData.FromString(c).HasField("session_start_info")
+    ][0]
     assert start.hparams["beta"].number_value == 100.0 and start.hparams["sigma2"].number_value == 1.0
     assert start.hparams["controller"].string_value == "lqbr"
     assert start.hparams["system.name"].string_value == "linear_quadrotor"
@@ -127,8 +153,16 @@ def test_rerun_skips_finished_and_force_reruns(linear_run):
 @pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
 def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
     sweep = tmp_path / "sweep"
-    args = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4", f"hydra/launcher={launcher}",
-            f"hydra.sweep.dir={sweep}", "tensorboard=false", "figures=false", *TINY]
+    args = [
+        "-m",
+        "controller=lqr,lqbr",
+        "error.sigma2=0,4",
+        f"hydra/launcher={launcher}",
+        f"hydra.sweep.dir={sweep}",
+        "tensorboard=false",
+        "figures=false",
+        *TINY,
+    ]
     proc = run_cli(*args)
     assert proc.returncode == 0, proc.stderr[-2000:]
     jobs = sorted(p.parent for p in sweep.rglob("metrics.csv"))
@@ -147,22 +181,31 @@ def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
 
 def test_sampling_controller_preset_runs(tmp_path):
     out = tmp_path / "quad"
-    proc = run_cli("experiment=paper_quadrotor_quick", f"hydra.run.dir={out}", "sweep.trials=2",
-                   "controller.iterations=3", "controller.compile=native", "progress=false")
+    proc = run_cli(
+        "experiment=paper_quadrotor_quick",
+        f"hydra.run.dir={out}",
+        "sweep.trials=2",
+        "controller.iterations=3",
+        "controller.compile=native",
+        "progress=false",
+    )
     assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert {float(r["beta"]) for r in rows} == {0.0, 1e3, 1e6, math.inf} and "cost_online_exact" not in rows[0]
 
 
-@pytest.mark.parametrize("override, message", [
-    ("system.bogus=1", "bogus"),
-    ("system=mars_rover", "mars_rover"),
-    ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
-    ("system=quadrotor", "controller lqbr needs a linear system"),
-    ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
-    ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
-    ("controller.compile=fast", "controller.compile: expected"),
-])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("system.bogus=1", "bogus"),
+        ("system=mars_rover", "mars_rover"),
+        ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
+        ("system=quadrotor", "controller lqbr needs a linear system"),
+        ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
+        ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
+        ("controller.compile=fast", "controller.compile: expected"),
+    ],
+)
 def test_bad_configs_exit_non_zero_with_a_message(tmp_path, override, message):
     proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, override)
     assert proc.returncode != 0
@@ -182,17 +225,27 @@ def test_atomic_write_replaces_without_leftovers(tmp_path):
 def test_slurm_launcher_config_composes():
     register()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["hydra/launcher=slurm", "hydra.launcher.partition=gpu"],
-                      return_hydra_config=True)
+        cfg = compose(
+            config_name="config",
+            overrides=["hydra/launcher=slurm", "hydra.launcher.partition=gpu"],
+            return_hydra_config=True,
+        )
     assert cfg.hydra.launcher._target_.endswith("SlurmLauncher")
     assert cfg.hydra.launcher.partition == "gpu" and cfg.hydra.launcher.cpus_per_task == 1
 
 
 def test_double_slit_and_planar_arm_presets(tmp_path):
     out = tmp_path / "slit"
-    proc = run_cli("experiment=double_slit_closed_loop", f"hydra.run.dir={out}", "double_slit.successes=3",
-                   "double_slit.betas=[0.0,8.0]", "double_slit.sigma2=[0.0,0.001]", "double_slit.trials=2",
-                   "double_slit.samples=32", "double_slit.compile=false")
+    proc = run_cli(
+        "experiment=double_slit_closed_loop",
+        f"hydra.run.dir={out}",
+        "double_slit.successes=3",
+        "double_slit.betas=[0.0,8.0]",
+        "double_slit.sigma2=[0.0,0.001]",
+        "double_slit.trials=2",
+        "double_slit.samples=32",
+        "double_slit.compile=false",
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = read_csv(out / "metrics.csv")
     assert list(rows[0])[:7] == ["beta", "p_wide_slit", "p_wide_slit_se", "cost_mean", "ess", "n_success", "n_rollouts"]
@@ -201,10 +254,19 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     ea = EventAccumulator(str(out))
     ea.Reload()
     assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(
-        [float(r["p_wide_slit"]) for r in rows], rel=1e-6)
+        [float(r["p_wide_slit"]) for r in rows], rel=1e-6
+    )
     arm = tmp_path / "arm"
-    proc = run_cli("experiment=planar_arm", f"hydra.run.dir={arm}", "arm.trials=2", "arm.controller=svmpc", "arm.iterations=2",
-                   "arm.particles=2", "arm.betas=[1.0,inf]", "arm.sigma2=[0.0]")
+    proc = run_cli(
+        "experiment=planar_arm",
+        f"hydra.run.dir={arm}",
+        "arm.trials=2",
+        "arm.controller=svmpc",
+        "arm.iterations=2",
+        "arm.particles=2",
+        "arm.betas=[1.0,inf]",
+        "arm.sigma2=[0.0]",
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert {r["controller"] for r in read_csv(arm / "metrics.csv")} == {"svmpc"}
     bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "arm.betas=[-1.0]")

@@ -17,8 +17,14 @@ from torchbr.files import read_csv
 from torchbr.runner.app import config_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["sweep.trials=30", "sweep.beta=[10.0,100.0]", "sweep.beta_logspace=null", "sweep.sigma2=[0.0,1.0]",
-        "bound_trials=64", "progress=false"]
+TINY = [
+    "sweep.trials=30",
+    "sweep.beta=[10.0,100.0]",
+    "sweep.beta_logspace=null",
+    "sweep.sigma2=[0.0,1.0]",
+    "bound_trials=64",
+    "progress=false",
+]
 QUIET = ["tensorboard=false", "figures=false"]
 
 
@@ -31,8 +37,15 @@ def test_a_changed_yaml_reruns_the_job_and_the_same_config_skips(tmp_path):
     conf = tmp_path / "conf"
     shutil.copytree(config_dir(), conf)
     out = tmp_path / "job"
-    args = [f"hydra.run.dir={out}", "sweep.beta=[10.0]", "sweep.beta_logspace=null", "sweep.sigma2=[1.0]",
-            "progress=false", *QUIET, "bounds=false"]
+    args = [
+        f"hydra.run.dir={out}",
+        "sweep.beta=[10.0]",
+        "sweep.beta_logspace=null",
+        "sweep.sigma2=[1.0]",
+        "progress=false",
+        *QUIET,
+        "bounds=false",
+    ]
     env = {"TORCHBR_CONFIG_DIR": str(conf)}
     yaml = conf / "sweep" / "paper_linear.yaml"
     yaml.write_text(yaml.read_text().replace("trials: 1000", "trials: 50"))
@@ -64,8 +77,15 @@ def test_a_sweep_gathers_only_its_own_jobs_across_experiments(tmp_path):
     jobs = {r["job"] for r in rows}
     assert len(jobs) == 2 and all("controller=lqr,error.sigma2=" in j for j in jobs)
     assert "2 rows from 2 jobs" in second.stdout
-    both = cli("-m", "experiment=paper_linear,paper_quadrotor_quick", f"hydra.sweep.dir={tmp_path / 'two'}",
-               *TINY, *QUIET, "sweep.trials=3", "bounds=false")
+    both = cli(
+        "-m",
+        "experiment=paper_linear,paper_quadrotor_quick",
+        f"hydra.sweep.dir={tmp_path / 'two'}",
+        *TINY,
+        *QUIET,
+        "sweep.trials=3",
+        "bounds=false",
+    )
     assert both.returncode == 0, both.stderr[-2000:]
     rows = read_csv(tmp_path / "two" / "sweep_metrics.csv")
     jobs = {r["job"] for r in rows}
@@ -96,7 +116,7 @@ def test_exact_columns_are_float64_in_a_float32_job(tmp_path):
     for a, b in zip(rows["float32"], rows["float64"]):
         assert float(a["cost_online_exact"]) == pytest.approx(float(b["cost_online_exact"]), rel=1e-12)
     summary = (tmp_path / "float32" / "summary.json").read_text()
-    assert '"0": Infinity' in summary                                    # β* at σ² = 0 is LQR, as in float64
+    assert '"0": Infinity' in summary  # β* at σ² = 0 is LQR, as in float64
 
 
 def test_delta_j_is_paired_and_exactly_zero_without_error(tmp_path):
@@ -127,10 +147,10 @@ def test_tensorboard_is_clean_after_a_forced_rerun_and_keeps_beta_infinity(tmp_p
     assert len(list(out.glob("events.out.tfevents.*"))) == 1
     ea = EventAccumulator(str(out))
     ea.Reload()
-    assert len(ea.Scalars("cost_online/sigma2=1")) == 2                       # two finite β, once each
+    assert len(ea.Scalars("cost_online/sigma2=1")) == 2  # two finite β, once each
     points = sorted((out / "hparams").iterdir())
     assert len(points) == 3 * 2 and all(len(list(p.glob("events.out.tfevents.*"))) == 1 for p in points)
-    starts, hp = _sessions(out / "hparams" / "beta002_sigma201")              # β = ∞, σ² = 1
+    starts, hp = _sessions(out / "hparams" / "beta002_sigma201")  # β = ∞, σ² = 1
     start = starts[0]
     assert start.hparams["beta_label"].string_value == "inf"
     assert start.hparams["log10_beta"].number_value == 999.0 and start.hparams["beta"].number_value == 1e30
@@ -138,19 +158,29 @@ def test_tensorboard_is_clean_after_a_forced_rerun_and_keeps_beta_infinity(tmp_p
     assert not any(k.startswith(("double_slit.", "arm.", "tensorboard")) for k in start.hparams)
     assert len(start.hparams) < 40
     bound = hp.Scalars("log10_bound")[0].value
-    assert math.isfinite(bound) and bound == pytest.approx(1e30, rel=1e-6)    # the infinite bound's sentinel
+    assert math.isfinite(bound) and bound == pytest.approx(1e30, rel=1e-6)  # the infinite bound's sentinel
     starts, _ = _sessions(out / "hparams" / "beta000_sigma201")
     assert starts[0].hparams["log10_beta"].number_value == pytest.approx(1.0)
 
 
 def test_figures_sort_beta_and_show_beta_zero(tmp_path):
     import torch
+
     out = tmp_path / "job"
-    proc = cli(f"hydra.run.dir={out}", "sweep.beta=[0.0,300.0,3.0]", "sweep.beta_logspace={start:1.0,stop:2.0,num:3}",
-               "sweep.sigma2=[0.0,1.0]", "sweep.trials=20", "progress=false", "tensorboard=false", "bounds=false")
+    proc = cli(
+        f"hydra.run.dir={out}",
+        "sweep.beta=[0.0,300.0,3.0]",
+        "sweep.beta_logspace={start:1.0,stop:2.0,num:3}",
+        "sweep.sigma2=[0.0,1.0]",
+        "sweep.trials=20",
+        "progress=false",
+        "tensorboard=false",
+        "bounds=false",
+    )
     assert proc.returncode == 0, proc.stderr
     results = torch.load(out / "results.pt")
     from torchbr.plots import runner_figures
+
     figs = runner_figures("t", results)
     titles = [a.get_title() for a in figs["cost_vs_beta"].axes]
     assert titles[0].startswith("β = 0") and titles[-1].startswith("β = ∞")
@@ -162,27 +192,46 @@ def test_figures_sort_beta_and_show_beta_zero(tmp_path):
 
 def test_an_installed_wheel_runs_from_any_folder(tmp_path):
     wheels = tmp_path / "wheels"
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                            "-w", str(wheels), str(ROOT)], capture_output=True, text=True, timeout=600)
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert build.returncode == 0, build.stderr
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     # The dependencies come from this environment's site-packages, the package itself only from the wheel.
     import sysconfig
+
     site = next((venv / "lib").glob("python*/site-packages"))
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     wheel = next(wheels.glob("torchbr-*.whl"))
-    install = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--no-deps", "-q", str(wheel)],
-                             capture_output=True, text=True, timeout=600)
+    install = subprocess.run(
+        [str(venv / "bin" / "python"), "-m", "pip", "install", "--no-deps", "-q", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert install.returncode == 0, install.stderr
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    where = subprocess.run([str(venv / "bin" / "python"), "-c", "import torchbr; print(torchbr.__file__)"],
-                           capture_output=True, text=True, cwd=elsewhere)
+    where = subprocess.run(
+        [str(venv / "bin" / "python"), "-c", "import torchbr; print(torchbr.__file__)"],
+        capture_output=True,
+        text=True,
+        cwd=elsewhere,
+    )
     assert str(site) in where.stdout, where.stdout + where.stderr
     env = {k: v for k, v in os.environ.items() if k != "TORCHBR_CONFIG_DIR"}
-    proc = subprocess.run([str(venv / "bin" / "torchbr"), "experiment=paper_linear", *TINY, *QUIET, "bounds=false"],
-                          capture_output=True, text=True, timeout=600, cwd=elsewhere, env=env)
+    proc = subprocess.run(
+        [str(venv / "bin" / "torchbr"), "experiment=paper_linear", *TINY, *QUIET, "bounds=false"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=elsewhere,
+        env=env,
+    )
     assert proc.returncode == 0, proc.stderr
     found = list((elsewhere / "outputs" / "paper_linear").rglob("metrics.csv"))
     assert len(found) == 1 and len(read_csv(found[0])) == 3 * 2

@@ -4,10 +4,10 @@ import math
 
 import pytest
 import torch
+from lq_random import random_lq
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
-from lq_random import random_lq
 
 F64 = torch.float64
 
@@ -56,25 +56,26 @@ def test_gibbs_sequence_is_the_lqbr_closed_loop_input_law_from_a_known_state():
         means, maps = [], []
         for t in range(3):
             pick = torch.zeros(2, 6, dtype=F64)
-            pick[:, 2 * t:2 * t + 2] = torch.eye(2, dtype=F64)
+            pick[:, 2 * t : 2 * t + 2] = torch.eye(2, dtype=F64)
             u_mean, u_map = policy.K[t] @ mean_x + policy.eta_mean[t], policy.K[t] @ noise_x + pick
             means.append(u_mean)
             maps.append(u_map)
             mean_x, noise_x = A @ mean_x + B @ u_mean, A @ noise_x + B @ u_map
         U_map = torch.cat(maps)
         torch.testing.assert_close(g.mean, torch.cat(means), rtol=1e-10, atol=1e-12)
-        torch.testing.assert_close(g.covariance_matrix, U_map @ torch.block_diag(*policy.eta_cov) @ U_map.T,
-                                   rtol=1e-10, atol=1e-12)
+        torch.testing.assert_close(
+            g.covariance_matrix, U_map @ torch.block_diag(*policy.eta_cov) @ U_map.T, rtol=1e-10, atol=1e-12
+        )
 
 
 def test_importance_sampling_matches_the_exact_first_input_law():
     lq, x = _setup()
     beta = torch.tensor([0.0, 0.1, 0.3], dtype=F64)
     mean, cov = _first_input_law(lq, beta, x)
-    assert float((mean[2] - mean[0]).abs().max()) > 0.3        # the tilt moves the law visibly
+    assert float((mean[2] - mean[0]).abs().max()) > 0.3  # the tilt moves the law visibly
     policy = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=2000)
     N = 3000
-    u = policy(x.expand(N, 1, 2), 0, generator=torch.Generator().manual_seed(0))   # (N, 3, m)
+    u = policy(x.expand(N, 1, 2), 0, generator=torch.Generator().manual_seed(0))  # (N, 3, m)
     assert u.shape == (N, 3, 2)
     # With an effective sample size in the hundreds the self-normalised bias is far below 4 s.e.
     assert float(policy.last_ess.mean(0).min()) > 500, policy.last_ess.mean(0)
@@ -84,8 +85,7 @@ def test_importance_sampling_matches_the_exact_first_input_law():
     torch.testing.assert_close(emp, cov, rtol=0.12, atol=0.12 * float(cov.abs().max()))
     # Mode "mean" returns the weighted mean, close to the exact mean for a large K.
     mean_mode = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=20000, mode="mean")
-    torch.testing.assert_close(mean_mode(x, 0, generator=torch.Generator().manual_seed(1)), mean,
-                               rtol=0, atol=0.05)
+    torch.testing.assert_close(mean_mode(x, 0, generator=torch.Generator().manual_seed(1)), mean, rtol=0, atol=0.05)
 
 
 def test_svgd_particles_match_the_exact_gibbs_gaussian():
@@ -94,8 +94,10 @@ def test_svgd_particles_match_the_exact_gibbs_gaussian():
     mean, cov = _first_input_law(lq, beta, x)
     policy = br.SVMPC(lq.problem, lq.prior, beta, num_particles=200, iterations=400, lr=0.05)
     policy(x, 0, generator=torch.Generator().manual_seed(0))
-    particles = policy.particles[..., 0, :]                                         # (2, P, m)
-    torch.testing.assert_close(particles.mean(-2), mean, rtol=0, atol=0.1 * float(cov.diagonal(dim1=-2, dim2=-1).sqrt().min()))
+    particles = policy.particles[..., 0, :]  # (2, P, m)
+    torch.testing.assert_close(
+        particles.mean(-2), mean, rtol=0, atol=0.1 * float(cov.diagonal(dim1=-2, dim2=-1).sqrt().min())
+    )
     emp = torch.stack([torch.cov(p.T) for p in particles])
     torch.testing.assert_close(emp, cov, rtol=0.2, atol=0.2 * float(cov.abs().max()))
 
@@ -103,8 +105,10 @@ def test_svgd_particles_match_the_exact_gibbs_gaussian():
 def test_beta_zero_returns_prior_samples_exactly():
     lq, x = _setup(horizon=3)
     N = 4000
-    for policy in (br.ImportanceSampling(lq.problem, lq.prior, 0.0, num_samples=8),
-                   br.SVMPC(lq.problem, lq.prior, 0.0, num_particles=4, iterations=5, lr=0.1)):
+    for policy in (
+        br.ImportanceSampling(lq.problem, lq.prior, 0.0, num_samples=8),
+        br.SVMPC(lq.problem, lq.prior, 0.0, num_particles=4, iterations=5, lr=0.1),
+    ):
         u = policy(x.expand(N, 2), 1, generator=torch.Generator().manual_seed(2))
         mean, cov = lq.prior.mean[1], lq.prior.covariance_matrix[1]
         se = (cov.diagonal() / N).sqrt()
@@ -113,8 +117,12 @@ def test_beta_zero_returns_prior_samples_exactly():
     sv = br.SVMPC(lq.problem, lq.prior, 0.0, num_particles=4, iterations=5, lr=0.1)
     gen = torch.Generator().manual_seed(3)
     sv(x.expand(6, 2), 1, generator=gen)
-    start = lq.prior.mean[1:] + (lq.prior.scale_tril[1:] @ torch.randn(6, 4, 2, 2, 1, dtype=F64,
-                                                                           generator=torch.Generator().manual_seed(3)))[..., 0]
+    start = (
+        lq.prior.mean[1:]
+        + (lq.prior.scale_tril[1:] @ torch.randn(6, 4, 2, 2, 1, dtype=F64, generator=torch.Generator().manual_seed(3)))[
+            ..., 0
+        ]
+    )
     torch.testing.assert_close(sv.particles, start, rtol=0, atol=0)
 
 
@@ -203,8 +211,8 @@ def test_simulate_runs_the_samplers_with_common_noise(paper):
     sim = br.simulate(lq.problem, policy, x0, error, generator=torch.Generator().manual_seed(1))
     assert sim.states.shape == (3, 2, 10, 4, 2)
     e = sim.estimates - sim.states[..., :-1, :]
-    torch.testing.assert_close(e[0, 1, :, 0], e[2, 1, :, 0])            # same errors across β
-    assert float((e[0, 1, 0, 0] - e[0, 1, 1, 0]).abs().min()) > 0      # different across trials
+    torch.testing.assert_close(e[0, 1, :, 0], e[2, 1, :, 0])  # same errors across β
+    assert float((e[0, 1, 0, 0] - e[0, 1, 1, 0]).abs().min()) > 0  # different across trials
 
 
 def test_bad_arguments_raise_clear_errors():
@@ -224,8 +232,12 @@ def test_bad_arguments_raise_clear_errors():
     with pytest.raises(ValueError, match="lr"):
         br.GradientMPC(lq.problem, iterations=2, lr=0.0)
     with pytest.raises(ValueError, match=r"prior: expected batch shape \(2,\)"):
-        br.ImportanceSampling(lq.problem, MultivariateNormal(torch.zeros(3, 2, dtype=F64),
-                                                             torch.eye(2, dtype=F64).expand(3, 2, 2)), 1.0, 4)
+        br.ImportanceSampling(
+            lq.problem,
+            MultivariateNormal(torch.zeros(3, 2, dtype=F64), torch.eye(2, dtype=F64).expand(3, 2, 2)),
+            1.0,
+            4,
+        )
     with pytest.raises(ValueError, match="x_hat"):
         br.ImportanceSampling(lq.problem, lq.prior, 1.0, 4)(torch.zeros(3), 0)
 
@@ -249,11 +261,11 @@ def test_receding_horizon_importance_sampling_reproduces_the_lqbr_online_cost():
 
 def test_sequence_prior_log_prob_and_gradient_match_torch_distributions():
     from torchbr.policies.sequence_prior import SequencePrior
+
     lq = random_lq(21, 2, 3, 6)
     prior = SequencePrior(lq.prior, 6, 3)
-    U = torch.randn(7, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64,
-                    requires_grad=True)
+    U = torch.randn(7, 4, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64, requires_grad=True)
     exact = MultivariateNormal(lq.prior.mean[2:], lq.prior.covariance_matrix[2:]).log_prob(U).sum(-1)
     torch.testing.assert_close(prior.log_prob(U, 2), exact)
-    grad, = torch.autograd.grad(exact.sum(), U)
+    (grad,) = torch.autograd.grad(exact.sum(), U)
     torch.testing.assert_close(prior.grad_log_prob(U.detach(), 2), grad)

@@ -4,12 +4,13 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from lq_random import random_lq
 
 import torchbr as br
-from hypothesis import given, settings, strategies as st
 from torchbr.analytic import moments_cost
 from torchbr.distributions import sample_mvn
-from lq_random import random_lq
 
 SIGMA2 = torch.tensor([0.0, 1.0, 9.0], dtype=torch.float64)
 
@@ -58,8 +59,9 @@ def test_simulate_agrees_with_exact_on_random_problems_with_offsets():
     policy = br.LQBR(lq.problem, lq.prior, beta)
     exact = br.expected_cost(lq.problem, policy, lq.x0, error)
     trials = 20_000
-    total = br.simulate(lq.problem, policy, _x0(lq.x0, trials, 1), error,
-                        generator=torch.Generator().manual_seed(2)).total_cost
+    total = br.simulate(
+        lq.problem, policy, _x0(lq.x0, trials, 1), error, generator=torch.Generator().manual_seed(2)
+    ).total_cost
     z = (total.mean(-1) - exact) / (total.std(-1) / math.sqrt(trials))
     assert bool((z.abs() < 4).all()), z
 
@@ -80,8 +82,9 @@ def test_grid_in_one_call_equals_point_by_point(paper):
         point_policy = br.LQBR(problem, prior, b)
         for j, s in enumerate(SIGMA2.tolist()):
             point_error = br.GaussianError(s, paper.error_scale)
-            torch.testing.assert_close(br.expected_cost(problem, point_policy, paper.x0, point_error),
-                                       grid_exact[i, j], rtol=1e-12, atol=0)
+            torch.testing.assert_close(
+                br.expected_cost(problem, point_policy, paper.x0, point_error), grid_exact[i, j], rtol=1e-12, atol=0
+            )
             sim = br.simulate(problem, point_policy, x0, point_error, generator=torch.Generator().manual_seed(5))
             torch.testing.assert_close(sim.states, grid_sim.states[i, j], rtol=1e-10, atol=1e-10)
             torch.testing.assert_close(sim.total_cost, grid_sim.total_cost[i, j], rtol=1e-10, atol=1e-10)
@@ -99,8 +102,9 @@ def test_same_seed_same_trajectories_and_common_noise_across_controllers(paper):
     assert not torch.equal(a.states, c.states)
     # LQR and LQBR(β = ∞) meet the same estimation errors: identical closed loops.
     lqr = br.simulate(problem, br.LQR(problem), x0, error, generator=torch.Generator().manual_seed(9))
-    inf = br.simulate(problem, br.LQBR(problem, paper.prior, math.inf), x0, error,
-                      generator=torch.Generator().manual_seed(9))
+    inf = br.simulate(
+        problem, br.LQBR(problem, paper.prior, math.inf), x0, error, generator=torch.Generator().manual_seed(9)
+    )
     torch.testing.assert_close(lqr.states, inf.states, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(lqr.estimates - lqr.states[..., :-1, :], inf.estimates - inf.states[..., :-1, :])
 
@@ -132,8 +136,10 @@ def test_gradients_flow_through_simulate_to_beta(paper):
     mean_cost(beta).backward()
     h = 1e-3
     with torch.no_grad():
-        fd = (mean_cost(torch.tensor(80.0 + h, dtype=torch.float64))
-              - mean_cost(torch.tensor(80.0 - h, dtype=torch.float64))) / (2 * h)
+        fd = (
+            mean_cost(torch.tensor(80.0 + h, dtype=torch.float64))
+            - mean_cost(torch.tensor(80.0 - h, dtype=torch.float64))
+        ) / (2 * h)
     assert beta.grad is not None and torch.isfinite(beta.grad)
     torch.testing.assert_close(beta.grad, fd, rtol=1e-4, atol=1e-8)
 
@@ -141,8 +147,12 @@ def test_gradients_flow_through_simulate_to_beta(paper):
 def test_simulate_runs_the_nonlinear_quadrotor_with_a_linear_policy(paper):
     quad = br.PlanarQuadrotor()
     hover = quad.hover_input()
-    cost = br.QuadraticCost(0.1 * torch.eye(6, dtype=torch.float64), 0.01 * torch.eye(2, dtype=torch.float64),
-                            10 * torch.eye(6, dtype=torch.float64), u_ref=hover)
+    cost = br.QuadraticCost(
+        0.1 * torch.eye(6, dtype=torch.float64),
+        0.01 * torch.eye(2, dtype=torch.float64),
+        10 * torch.eye(6, dtype=torch.float64),
+        u_ref=hover,
+    )
     nonlinear = br.Problem(quad, cost, 12)
     lqr = br.LQR(paper.problem)
     shifted = br.LinearGaussianPolicy(lqr.K, lqr.eta_mean + hover)
@@ -163,13 +173,13 @@ def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, co
     x0 = _x0(paper.x0, trials, 5)
     whole = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9))
     one_loop = whole.total_cost.element_size() * (problem.horizon + 1) * (2 * 6 + 2 + 1)
-    budget = 2 * one_loop * trials * SIGMA2.numel()             # two β per slice: three slices
-    sliced = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9),
-                         memory_budget=budget)
+    budget = 2 * one_loop * trials * SIGMA2.numel()  # two β per slice: three slices
+    sliced = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9), memory_budget=budget)
     for name in ("states", "estimates", "inputs", "costs"):
         torch.testing.assert_close(getattr(sliced, name), getattr(whole, name), rtol=0, atol=0)
-    costs_only = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9),
-                             keep_states=False, memory_budget="1KiB")
+    costs_only = br.simulate(
+        problem, policy, x0, error, generator=torch.Generator().manual_seed(9), keep_states=False, memory_budget="1KiB"
+    )
     assert costs_only.states is None and costs_only.inputs is None
     torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=0, atol=0)
 
@@ -184,9 +194,10 @@ def test_memory_budget_errors_name_the_argument(paper):
 
 def test_budget_parsing_and_slices():
     from torchbr.chunking import DEFAULT_MEMORY_BUDGET, chunk_slices, parse_budget
+
     assert parse_budget(None) == DEFAULT_MEMORY_BUDGET == 4 * 2**30
     assert parse_budget("512MiB") == 2**29 and parse_budget("4 GB") == 4 * 10**9 and parse_budget(1e6) == 10**6
     assert chunk_slices(10, 100, 1000) == [slice(0, 10)]
-    assert chunk_slices(10, 3500, 1000) == [slice(i, i + 2) for i in range(0, 10, 2)]     # 700 B ≤ 1000 B each
+    assert chunk_slices(10, 3500, 1000) == [slice(i, i + 2) for i in range(0, 10, 2)]  # 700 B ≤ 1000 B each
     assert chunk_slices(5, 5000, 2000) == [slice(0, 2), slice(2, 4), slice(4, 5)]
     assert chunk_slices(3, 10**9, 1) == [slice(0, 1), slice(1, 2), slice(2, 3)]

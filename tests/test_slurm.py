@@ -17,18 +17,27 @@ from torchbr.files import read_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "slurm_cluster.sh"
-TINY = ["sweep.trials=30", "sweep.beta=[10.0,100.0]", "sweep.beta_logspace=null", "bound_trials=64",
-        "progress=false", "tensorboard=false", "figures=false"]
+TINY = [
+    "sweep.trials=30",
+    "sweep.beta=[10.0,100.0]",
+    "sweep.beta_logspace=null",
+    "bound_trials=64",
+    "progress=false",
+    "tensorboard=false",
+    "figures=false",
+]
 SWEEP = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4"]
 
 pytestmark = pytest.mark.skipif(
     os.geteuid() != 0 or not all(shutil.which(d) for d in ("slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd")),
-    reason="a Slurm cluster needs root and slurm-wlm, slurmdbd, munge, mariadb-server (scripts/slurm_cluster.sh install)")
+    reason="a Slurm cluster needs root and slurm-wlm, slurmdbd, munge, mariadb-server "
+    "(scripts/slurm_cluster.sh install)",
+)
 
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
-    folder = Path("/tmp") / f"torchbr-slurm-{os.getpid()}"        # daemons of other users must read it
+    folder = Path("/tmp") / f"torchbr-slurm-{os.getpid()}"  # daemons of other users must read it
     start = subprocess.run(["bash", str(SCRIPT), "start", str(folder)], capture_output=True, text=True, timeout=300)
     try:
         assert start.returncode == 0, start.stdout + start.stderr
@@ -39,33 +48,57 @@ def cluster(tmp_path_factory):
 
 
 def run(*args, env):
-    return subprocess.run([sys.executable, "-m", "torchbr.runner.app", *args], capture_output=True, text=True,
-                          timeout=600, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "torchbr.runner.app", *args], capture_output=True, text=True, timeout=600, env=env
+    )
 
 
 def test_slurm_multirun_equals_the_basic_launcher(cluster, tmp_path):
     basic = run(*SWEEP, f"hydra.sweep.dir={tmp_path / 'basic'}", *TINY, env=cluster)
     assert basic.returncode == 0, basic.stderr[-2000:]
-    slurm = run(*SWEEP, "hydra/launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.mem_gb=1",
-                f"hydra.sweep.dir={tmp_path / 'slurm'}", *TINY, env=cluster)
+    slurm = run(
+        *SWEEP,
+        "hydra/launcher=slurm",
+        "hydra.launcher.partition=debug",
+        "hydra.launcher.mem_gb=1",
+        f"hydra.sweep.dir={tmp_path / 'slurm'}",
+        *TINY,
+        env=cluster,
+    )
     assert slurm.returncode == 0, slurm.stderr[-3000:]
     assert "8 rows from 4 jobs" in slurm.stdout
     assert read_csv(tmp_path / "slurm" / "sweep_metrics.csv") == read_csv(tmp_path / "basic" / "sweep_metrics.csv")
-    assert len(list((tmp_path / "slurm" / ".submitit").glob("*"))) > 0           # the jobs went through sbatch
+    assert len(list((tmp_path / "slurm" / ".submitit").glob("*"))) > 0  # the jobs went through sbatch
 
 
 def test_a_job_that_dies_on_slurm_surfaces_its_error(cluster, tmp_path):
     # The second array task's batch script exits before Python starts: no result, state FAILED.
     die = 'hydra.launcher.setup=["export OMP_NUM_THREADS=1","[ \\"$SLURM_ARRAY_TASK_ID\\" != 1 ] || exit 3"]'
-    proc = run(*SWEEP, "hydra/launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.mem_gb=1", die,
-               f"hydra.sweep.dir={tmp_path / 'dies'}", *TINY, env=cluster)
+    proc = run(
+        *SWEEP,
+        "hydra/launcher=slurm",
+        "hydra.launcher.partition=debug",
+        "hydra.launcher.mem_gb=1",
+        die,
+        f"hydra.sweep.dir={tmp_path / 'dies'}",
+        *TINY,
+        env=cluster,
+    )
     assert proc.returncode != 0
     assert "FAILED" in proc.stderr or "failed" in proc.stderr, proc.stderr[-3000:]
 
 
 def test_a_bad_point_on_slurm_fails_alone(cluster, tmp_path):
-    proc = run("-m", "error.sigma2=-1,4", "hydra/launcher=slurm", "hydra.launcher.partition=debug",
-               "hydra.launcher.mem_gb=1", f"hydra.sweep.dir={tmp_path / 'bad'}", *TINY, env=cluster)
+    proc = run(
+        "-m",
+        "error.sigma2=-1,4",
+        "hydra/launcher=slurm",
+        "hydra.launcher.partition=debug",
+        "hydra.launcher.mem_gb=1",
+        f"hydra.sweep.dir={tmp_path / 'bad'}",
+        *TINY,
+        env=cluster,
+    )
     assert proc.returncode == 1
     assert "1 of 2 jobs failed" in proc.stderr and "error.sigma2: expected non-negative" in proc.stderr
     assert len(read_csv(tmp_path / "bad" / "sweep_metrics.csv")) == 3

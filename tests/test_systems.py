@@ -3,7 +3,8 @@
 import math
 
 import torch
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import torchbr as br
 
@@ -14,10 +15,10 @@ def test_linearize_matches_hand_derived_hover_jacobian():
     dt, m, g, inertia = 0.3, 0.03, 9.82, 1.43e-5
     A = torch.eye(6, dtype=torch.float64)
     A[0, 3] = A[1, 4] = A[2, 5] = dt
-    A[3, 2] = -dt * g          # ∂ÿ/∂θ = −F cos θ / m = −g at hover
+    A[3, 2] = -dt * g  # ∂ÿ/∂θ = −F cos θ / m = −g at hover
     B = torch.zeros(6, 2, dtype=torch.float64)
-    B[4, 0] = dt / m           # ∂z̈/∂F
-    B[5, 1] = dt / inertia     # ∂θ̈/∂M
+    B[4, 0] = dt / m  # ∂z̈/∂F
+    B[5, 1] = dt / inertia  # ∂θ̈/∂M
     torch.testing.assert_close(sys.A, A, rtol=1e-14, atol=1e-12)
     torch.testing.assert_close(sys.B, B, rtol=1e-14, atol=1e-12)
     assert isinstance(sys, br.LinearSystem) and sys.A.dtype == torch.float64
@@ -55,8 +56,9 @@ def test_euler_step_matches_the_continuous_dynamics(y, z, theta, thrust, moment)
     quad = br.PlanarQuadrotor(dt=0.1, mass=0.5, gravity=9.82, inertia=0.2)
     x = torch.tensor([y, z, theta, 0.5, -0.2, 0.1], dtype=torch.float64)
     u = torch.tensor([thrust, moment], dtype=torch.float64)
-    acc = torch.tensor([-thrust * math.sin(theta) / 0.5, thrust * math.cos(theta) / 0.5 - 9.82, moment / 0.2],
-                       dtype=torch.float64)
+    acc = torch.tensor(
+        [-thrust * math.sin(theta) / 0.5, thrust * math.cos(theta) / 0.5 - 9.82, moment / 0.2], dtype=torch.float64
+    )
     torch.testing.assert_close(quad(x, u), x + 0.1 * torch.cat((x[3:], acc)))
 
 

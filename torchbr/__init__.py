@@ -8,16 +8,40 @@ linear-Gaussian analytics.
 from torchbr.analytic import closed_loop_moments, expected_cost, expected_kl
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError, ReplayError
-from torchbr.policies import (LQBR, LQR, SVMPC, GradientMPC, ImportanceSampling, LinearGaussianPolicy,
-                              gibbs_sequence, lqr_input_prior)
+from torchbr.policies import (
+    LQBR,
+    LQR,
+    SVMPC,
+    GradientMPC,
+    ImportanceSampling,
+    LinearGaussianPolicy,
+    gibbs_sequence,
+    lqr_input_prior,
+)
 from torchbr.problem import Problem
 from torchbr.simulate import Trajectories, simulate
 from torchbr.systems import LinearSystem, PlanarQuadrotor, linearize
 
 __all__ = [
-    "PlanarQuadrotor", "LinearSystem", "linearize", "QuadraticCost", "Problem",
-    "LQR", "LQBR", "LinearGaussianPolicy", "lqr_input_prior", "GaussianError", "ReplayError",
-    "gibbs_sequence", "ImportanceSampling", "SVMPC", "GradientMPC",
-    "expected_cost", "expected_kl", "closed_loop_moments", "simulate", "Trajectories",
+    "PlanarQuadrotor",
+    "LinearSystem",
+    "linearize",
+    "QuadraticCost",
+    "Problem",
+    "LQR",
+    "LQBR",
+    "LinearGaussianPolicy",
+    "lqr_input_prior",
+    "GaussianError",
+    "ReplayError",
+    "gibbs_sequence",
+    "ImportanceSampling",
+    "SVMPC",
+    "GradientMPC",
+    "expected_cost",
+    "expected_kl",
+    "closed_loop_moments",
+    "simulate",
+    "Trajectories",
 ]
 __version__ = "0.1.0"

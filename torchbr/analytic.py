@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr.distributions import gaussian_kl
 from torchbr.estimation import GaussianError
+from torchbr.optimize import grid_then_golden
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
 from torchbr.policies.lq import LQBR
-from torchbr.distributions import gaussian_kl
-from torchbr.optimize import grid_then_golden
 from torchbr.problem import Problem
 
 
@@ -30,13 +30,16 @@ def _check(problem: Problem, policy, x0, who: str) -> None:
 
 def _gaussian(error) -> GaussianError:
     if not isinstance(error, GaussianError):
-        raise TypeError(f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)), got "
-                        f"{type(error).__name__}; simulate() takes any error model")
+        raise TypeError(
+            f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)), got "
+            f"{type(error).__name__}; simulate() takes any error model"
+        )
     return error
 
 
-def closed_loop_moments(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
-                        error: GaussianError | None = None) -> Moments:
+def closed_loop_moments(
+    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, error: GaussianError | None = None
+) -> Moments:
     """State and input moments of the closed loop in which the policy sees x̂ = x + e.
 
     Batch dims broadcast the policy's, the error's and x₀'s batch shapes (right-aligned): β of
@@ -59,8 +62,10 @@ def moments_cost(problem: Problem, moments: Moments) -> torch.Tensor:
         dev = mean - ref.to(dtype)
         return 0.5 * ((dev @ W) * dev).sum(-1) + 0.5 * (W * cov).sum((-1, -2))
 
-    stage = (quad(moments.state_mean[..., :-1, :], moments.state_cov[..., :-1, :, :], cost.x_ref, Q)
-             + quad(moments.input_mean, moments.input_cov, cost.u_ref, R)).sum(-1)
+    stage = (
+        quad(moments.state_mean[..., :-1, :], moments.state_cov[..., :-1, :, :], cost.x_ref, Q)
+        + quad(moments.input_mean, moments.input_cov, cost.u_ref, R)
+    ).sum(-1)
     return stage + quad(moments.state_mean[..., -1, :], moments.state_cov[..., -1, :, :], cost.x_ref, Qf)
 
 
@@ -87,8 +92,9 @@ def error_cost_weight(problem: Problem, policy: LinearGaussianPolicy) -> torch.T
     return G
 
 
-def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal,
-                  error: GaussianError | None = None) -> torch.Tensor:
+def expected_cost(
+    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, error: GaussianError | None = None
+) -> torch.Tensor:
     """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e.
 
     Without ``error`` this is the offline cost J_off, from the closed loop's moments; with it the
@@ -103,8 +109,13 @@ def expected_cost(problem: Problem, policy: LinearGaussianPolicy, x0: Multivaria
     return offline + (G * Sigma).sum((-1, -2))
 
 
-def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: MultivariateNormal,
-                x0: MultivariateNormal, error: GaussianError | None = None) -> torch.Tensor:
+def expected_kl(
+    problem: Problem,
+    policy: LinearGaussianPolicy,
+    prior: MultivariateNormal,
+    x0: MultivariateNormal,
+    error: GaussianError | None = None,
+) -> torch.Tensor:
     """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory.
 
     The expectation is over the closed loop's x̂_t (x_t itself without ``error``); per step it is
@@ -118,7 +129,6 @@ def expected_kl(problem: Problem, policy: LinearGaussianPolicy, prior: Multivari
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix.to(dtype))
     kl = gaussian_kl(mean_at_mean, policy.eta_scale_tril, prior.mean.to(dtype), prior_tril, extra_cov_p=spread)
     return kl.sum(-1)
-
 
 
 @dataclass
@@ -135,9 +145,16 @@ class BetaStar:
     method: str = "grid in log10 beta, then golden section on the exact online cost"
 
 
-def exact_beta_star(problem: Problem, prior: MultivariateNormal, x0: MultivariateNormal,
-                    error: GaussianError | None = None, log10_range: tuple[float, float] = (-6.0, 12.0),
-                    grid: int = 181, iterations: int = 80, edges=(math.inf, 0.0)) -> BetaStar:
+def exact_beta_star(
+    problem: Problem,
+    prior: MultivariateNormal,
+    x0: MultivariateNormal,
+    error: GaussianError | None = None,
+    log10_range: tuple[float, float] = (-6.0, 12.0),
+    grid: int = 181,
+    iterations: int = 80,
+    edges=(math.inf, 0.0),
+) -> BetaStar:
     """argmin_β J_on(β) per σ² by bounded one-dimensional optimisation in log10 β.
 
     The whole σ² batch is searched at once: a grid brackets the global minimum, golden section
@@ -148,11 +165,11 @@ def exact_beta_star(problem: Problem, prior: MultivariateNormal, x0: Multivariat
     dtype = problem.dynamics.A.dtype
 
     def cost(log_beta: torch.Tensor) -> torch.Tensor:
-        return expected_cost(problem, LQBR(problem, prior, 10.0 ** log_beta), x0, error).expand(log_beta.shape)
+        return expected_cost(problem, LQBR(problem, prior, 10.0**log_beta), x0, error).expand(log_beta.shape)
 
     lo, hi = log10_range
     log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
-    beta = 10.0 ** log_beta
+    beta = 10.0**log_beta
     for edge in edges:
         edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)
         wins = edge_cost < best

@@ -51,13 +51,16 @@ def rho(x: torch.Tensor, x_hat: torch.Tensor) -> torch.Tensor:
 def _value_function(policy, t: int):
     P, b = getattr(policy, "P", None), getattr(policy, "b", None)
     if P is None or b is None:
-        raise TypeError(f"policy: the closed-form Lipschitz constant needs an LQR or LQBR policy (P, b), "
-                        f"got {type(policy).__name__}")
+        raise TypeError(
+            f"policy: the closed-form Lipschitz constant needs an LQR or LQBR policy (P, b), "
+            f"got {type(policy).__name__}"
+        )
     return P[..., t + 1, :, :], b[..., t + 1, :]
 
 
-def lipschitz(problem: Problem, policy, u: torch.Tensor, t: int | None = None,
-              x: torch.Tensor | None = None) -> torch.Tensor:
+def lipschitz(
+    problem: Problem, policy, u: torch.Tensor, t: int | None = None, x: torch.Tensor | None = None
+) -> torch.Tensor:
     """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ.
 
     LQ problem with an LQR/LQBR policy (closed form, DESIGN.md §1): H_t = c_t + V_{t+1}(Ax + Bu)
@@ -101,9 +104,15 @@ class Estimate:
     method: str
 
 
-def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal,
-                  num_states: int = 512, num_samples: int = 4096,
-                  generator: torch.Generator | None = None) -> Estimate:
+def trajectory_kl(
+    problem: Problem,
+    policy,
+    prior: MultivariateNormal,
+    x0: MultivariateNormal,
+    num_states: int = 512,
+    num_samples: int = 4096,
+    generator: torch.Generator | None = None,
+) -> Estimate:
     """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's.
 
     Linear-Gaussian policy on an LQ problem: the closed form Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under
@@ -119,27 +128,35 @@ def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: Multi
         return Estimate(value, torch.zeros_like(value), "closed form (Gaussian KL per step, offline moments)")
     beta = getattr(policy, "beta", None)
     if beta is None:
-        raise TypeError(f"policy: expected a linear-Gaussian policy or a Gibbs sampler with beta, got "
-                        f"{type(policy).__name__}")
+        raise TypeError(
+            f"policy: expected a linear-Gaussian policy or a Gibbs sampler with beta, got {type(policy).__name__}"
+        )
     seq = SequencePrior(prior, problem.horizon, problem.input_dim)
     like = prior.mean
-    xs = sample_mvn(x0, num_states, generator)                                      # (N, n)
-    U = seq.sample((num_states, num_samples), 0, generator, like)                  # (N, K, T, m)
-    costs = problem.cost_to_go(xs[:, None, :], U)                                  # (N, K)
+    xs = sample_mvn(x0, num_states, generator)  # (N, n)
+    U = seq.sample((num_states, num_samples), 0, generator, like)  # (N, K, T, m)
+    costs = problem.cost_to_go(xs[:, None, :], U)  # (N, K)
     b = beta.to(like)
-    costs = costs.reshape((num_states,) + (1,) * b.dim() + (num_samples,))       # (N, *β, K)
+    costs = costs.reshape((num_states,) + (1,) * b.dim() + (num_samples,))  # (N, *β, K)
     lw = log_weights(costs, b, dim=-1)
     # Σ_i w_i log(K w_i) = −β Σ w C − log mean exp(−βC): the KL of the weighted empirical measure.
     w = lw.exp()
-    kl_x = torch.special.xlogy(w, w).sum(-1) + math.log(num_samples)              # (N, *β)
+    kl_x = torch.special.xlogy(w, w).sum(-1) + math.log(num_samples)  # (N, *β)
     value = kl_x.mean(0)
     se = kl_x.std(0) / math.sqrt(num_states)
-    return Estimate(value, se, f"self-normalised importance sampling, {num_samples} prior sequences x "
-                               f"{num_states} initial states")
+    return Estimate(
+        value, se, f"self-normalised importance sampling, {num_samples} prior sequences x {num_states} initial states"
+    )
 
 
-def offline_error_samples(problem: Problem, policy, x0: MultivariateNormal, error: GaussianError | None,
-                          num_trials: int, generator: torch.Generator | None):
+def offline_error_samples(
+    problem: Problem,
+    policy,
+    x0: MultivariateNormal,
+    error: GaussianError | None,
+    num_trials: int,
+    generator: torch.Generator | None,
+):
     """Offline closed loops and estimates of their states: the theorem's (X_t, U_t, X̂_t).
 
     Returns states (…, N, T+1, n), inputs (…, N, T, m), estimates (…, N, T, n) and ρ(X_t, X̂_t)
@@ -150,10 +167,10 @@ def offline_error_samples(problem: Problem, policy, x0: MultivariateNormal, erro
     sim = simulate(problem, policy, xs, None, generator=generator)
     states = sim.states[..., :-1, :]
     if error is None:
-        return sim.states, sim.inputs, states, torch.zeros(states.shape[:-1], dtype=states.dtype,
-                                                          device=states.device)
-    xi = torch.randn((num_trials, problem.horizon, problem.state_dim), dtype=states.dtype,
-                     device=states.device, generator=generator)
+        return sim.states, sim.inputs, states, torch.zeros(states.shape[:-1], dtype=states.dtype, device=states.device)
+    xi = torch.randn(
+        (num_trials, problem.horizon, problem.state_dim), dtype=states.dtype, device=states.device, generator=generator
+    )
     # Align the error's batch (right-aligned over the policy's) ahead of the (N, T, n) dims.
     std = error.std.to(states)
     std = std.reshape(std.shape[:-1] + (1, 1) + std.shape[-1:])
@@ -197,23 +214,33 @@ class BoundRecord:
     statement: str
 
 
-def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: MultivariateNormal,
-                  x0: MultivariateNormal, error: GaussianError, statement: str = "multi",
-                  l_quantile: float = 0.9, l: torch.Tensor | None = None, num_trials: int = 4096,
-                  generator: torch.Generator | None = None) -> BoundRecord:
+def theorem_bound(
+    problem: Problem,
+    policy: LinearGaussianPolicy,
+    prior: MultivariateNormal,
+    x0: MultivariateNormal,
+    error: GaussianError,
+    statement: str = "multi",
+    l_quantile: float = 0.9,
+    l: torch.Tensor | None = None,
+    num_trials: int = 4096,
+    generator: torch.Generator | None = None,
+) -> BoundRecord:
     """Theorem 2 (``statement="multi"``) or Theorem 1 (``"single"``, horizon 1) for an LQ policy.
 
     l_t is ``l`` if given (a tensor broadcasting to (…, T)), else the next float above the
     ``l_quantile`` quantile of l_t(U_t) over the offline samples (U_t(l) asks l_t(U_t) < l strictly,
-    and on LQ problems l_t(U_t) often equals its constant Frobenius part for every sample). Theorem 1 keeps the per-state KL inside the expectation:
+    and on LQ problems l_t(U_t) often equals its constant Frobenius part for every sample).
+    Theorem 1 keeps the per-state KL inside the expectation:
     (1/β)E[exp(2βlρ(X, X̂) + KL(π(·|X) ‖ p))]. Monte Carlo over ``num_trials`` offline closed loops;
     the log-mean-exp never overflows (β up to 1e12 and large ρ give finite log10 values).
     """
     if statement not in ("multi", "single"):
         raise ValueError(f"statement: expected 'multi' or 'single', got {statement!r}")
     if statement == "single" and problem.horizon != 1:
-        raise ValueError(f"problem: Theorem 1 ('single') is a single-step statement; expected horizon 1, "
-                         f"got {problem.horizon}")
+        raise ValueError(
+            f"problem: Theorem 1 ('single') is a single-step statement; expected horizon 1, got {problem.horizon}"
+        )
     if not (0 < l_quantile <= 1):
         raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
     if not isinstance(error, GaussianError):
@@ -221,10 +248,10 @@ def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: Multiva
     problem.require_linear_quadratic("theorem_bound")
     beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
     states, inputs, estimates, rho_t = offline_error_samples(problem, policy, x0, error, num_trials, generator)
-    l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)           # (…, N, T)
+    l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)  # (…, N, T)
     if l is None:
         q = torch.quantile(l_u, l_quantile, dim=-2)
-        l_t = torch.nextafter(q, torch.full_like(q, math.inf))      # U_t(l) needs l_t(U_t) < l strictly
+        l_t = torch.nextafter(q, torch.full_like(q, math.inf))  # U_t(l) needs l_t(U_t) < l strictly
     else:
         l_t = torch.as_tensor(l, dtype=l_u.dtype, device=l_u.device).expand(l_u.shape[:-2] + l_u.shape[-1:])
     batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
@@ -234,7 +261,7 @@ def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: Multiva
     b = beta.to(rho_t).expand(batch)
     finite = (b > 0) & torch.isfinite(b)
     b_safe = torch.where(finite, b, torch.ones_like(b))
-    exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)   # (…, N)
+    exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)  # (…, N)
     kl = trajectory_kl(problem, policy, prior, x0).value.expand(batch)
     if statement == "multi":
         log_mean = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1])
@@ -246,11 +273,23 @@ def theorem_bound(problem: Problem, policy: LinearGaussianPolicy, prior: Multiva
     gamma_t = gamma_terms(l_u, l_t, b, rho_t)
     gamma = gamma_t.sum(-1)
     delta = (expected_cost(problem, policy, x0, error) - expected_cost(problem, policy, x0)).expand(batch)
-    log10_delta = torch.where(delta > 0, delta.clamp_min(torch.finfo(delta.dtype).tiny).log10(),
-                              torch.full_like(delta, -math.inf))
+    log10_delta = torch.where(
+        delta > 0, delta.clamp_min(torch.finfo(delta.dtype).tiny).log10(), torch.full_like(delta, -math.inf)
+    )
     log10_bound = log_bound / LN10
-    return BoundRecord(log10_bound, gamma, gamma_t, gamma >= 1, kl, exponent.mean(-1), l_t, delta, log10_delta,
-                       log10_bound - log10_delta, statement)
+    return BoundRecord(
+        log10_bound,
+        gamma,
+        gamma_t,
+        gamma >= 1,
+        kl,
+        exponent.mean(-1),
+        l_t,
+        delta,
+        log10_delta,
+        log10_bound - log10_delta,
+        statement,
+    )
 
 
 def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: torch.Tensor) -> torch.Tensor:
@@ -260,10 +299,19 @@ def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: to
     return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)
 
 
-def beta_star(problem: Problem | None = None, prior: MultivariateNormal | None = None,
-              x0: MultivariateNormal | None = None, error: GaussianError | None = None, *,
-              objective: str = "online_cost", betas: torch.Tensor | None = None, costs: torch.Tensor | None = None,
-              log10_range: tuple[float, float] = (-6.0, 12.0), num_trials: int = 2048, seed: int = 0) -> BetaStar:
+def beta_star(
+    problem: Problem | None = None,
+    prior: MultivariateNormal | None = None,
+    x0: MultivariateNormal | None = None,
+    error: GaussianError | None = None,
+    *,
+    objective: str = "online_cost",
+    betas: torch.Tensor | None = None,
+    costs: torch.Tensor | None = None,
+    log10_range: tuple[float, float] = (-6.0, 12.0),
+    num_trials: int = 2048,
+    seed: int = 0,
+) -> BetaStar:
     """β* per σ², saying which method found it.
 
     - ``betas`` (B,) and ``costs`` (B, …) given (grid results, e.g. of a sampling controller): the
@@ -277,8 +325,12 @@ def beta_star(problem: Problem | None = None, prior: MultivariateNormal | None =
         if betas is None or costs is None or costs.shape[0] != betas.shape[0]:
             raise ValueError("costs: expected grid results of shape (B, ...) with betas of shape (B,)")
         idx = costs.argmin(0)
-        return BetaStar(betas[idx], costs.gather(0, idx[None])[0], (float(betas.min().log10()), float(betas.max().log10())),
-                        "argmin over the grid results")
+        return BetaStar(
+            betas[idx],
+            costs.gather(0, idx[None])[0],
+            (float(betas.min().log10()), float(betas.max().log10())),
+            "argmin over the grid results",
+        )
     if objective == "online_cost":
         return exact_beta_star(problem, prior, x0, error, log10_range)
     if objective != "bound":
@@ -286,13 +338,32 @@ def beta_star(problem: Problem | None = None, prior: MultivariateNormal | None =
     batch = torch.Size(error.batch_shape)
 
     def log_bound(log_beta: torch.Tensor) -> torch.Tensor:
-        policy = LQBR(problem, prior, 10.0 ** log_beta)
-        rec = theorem_bound(problem, policy, prior, x0, error, num_trials=num_trials,
-                            generator=torch.Generator(device=x0.mean.device).manual_seed(seed))
+        policy = LQBR(problem, prior, 10.0**log_beta)
+        rec = theorem_bound(
+            problem,
+            policy,
+            prior,
+            x0,
+            error,
+            num_trials=num_trials,
+            generator=torch.Generator(device=x0.mean.device).manual_seed(seed),
+        )
         return rec.log10_bound.expand(log_beta.shape)
 
     lo, hi = log10_range
-    log_beta, best = grid_then_golden(log_bound, lo, hi, batch, grid=37, iterations=40,
-                                      dtype=problem.dynamics.A.dtype, device=problem.dynamics.A.device)
-    return BetaStar(10.0 ** log_beta, best, (lo, hi),
-                    "grid in log10 beta, then golden section on log10 of the Theorem 2 bound (value: log10 bound)")
+    log_beta, best = grid_then_golden(
+        log_bound,
+        lo,
+        hi,
+        batch,
+        grid=37,
+        iterations=40,
+        dtype=problem.dynamics.A.dtype,
+        device=problem.dynamics.A.device,
+    )
+    return BetaStar(
+        10.0**log_beta,
+        best,
+        (lo, hi),
+        "grid in log10 beta, then golden section on log10 of the Theorem 2 bound (value: log10 bound)",
+    )

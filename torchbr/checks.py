@@ -14,8 +14,9 @@ import torch
 Tensorish = torch.Tensor | float | int | Sequence
 
 
-def as_tensor(value: Tensorish, name: str, dtype: torch.dtype | None = None,
-              device: torch.device | None = None) -> torch.Tensor:
+def as_tensor(
+    value: Tensorish, name: str, dtype: torch.dtype | None = None, device: torch.device | None = None
+) -> torch.Tensor:
     """Convert ``value`` to a floating tensor; non-tensors default to float64 (the LQ default)."""
     if isinstance(value, torch.Tensor):
         out = value
@@ -46,7 +47,7 @@ def check_shape(t: torch.Tensor, name: str, shape: tuple[int | None, ...], batch
     """
     ok = t.dim() >= len(shape) if batch else t.dim() == len(shape)
     if ok:
-        tail = t.shape[t.dim() - len(shape):]
+        tail = t.shape[t.dim() - len(shape) :]
         ok = all(s is None or s == d for s, d in zip(shape, tail))
     if not ok:
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
@@ -57,7 +58,8 @@ def check_shape(t: torch.Tensor, name: str, shape: tuple[int | None, ...], batch
 
 def check_finite(t: torch.Tensor, name: str) -> None:
     if not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name}: expected finite values, got {t.detach().cpu().tolist() if t.numel() < 10 else 'NaN or inf entries'}")
+        got = t.detach().cpu().tolist() if t.numel() < 10 else "NaN or inf entries"
+        raise ValueError(f"{name}: expected finite values, got {got}")
 
 
 def check_spd(t: torch.Tensor, name: str, semi: bool = False) -> None:
@@ -77,8 +79,10 @@ def check_spd(t: torch.Tensor, name: str, semi: bool = False) -> None:
         ok = bool((torch.linalg.cholesky_ex(d).info == 0).all())
     if not ok:
         kind = "semi-definite" if semi else "definite"
-        raise ValueError(f"{name}: expected a symmetric positive {kind} matrix; "
-                         f"smallest eigenvalue {torch.linalg.eigvalsh(d).min().item():.3g}")
+        raise ValueError(
+            f"{name}: expected a symmetric positive {kind} matrix; "
+            f"smallest eigenvalue {torch.linalg.eigvalsh(d).min().item():.3g}"
+        )
 
 
 def as_beta(beta: Tensorish, name: str = "beta") -> torch.Tensor:
@@ -87,8 +91,10 @@ def as_beta(beta: Tensorish, name: str = "beta") -> torch.Tensor:
         raise ValueError(f"{name}: expected a non-negative inverse temperature (0 and inf allowed), got nan")
     b = as_tensor(beta, name)
     if bool(torch.isnan(b).any()) or bool((b < 0).any()):
-        raise ValueError(f"{name}: expected non-negative inverse temperatures (0 and inf allowed), "
-                         f"got {b.detach().cpu().tolist() if b.numel() < 10 else 'negative or NaN entries'}")
+        raise ValueError(
+            f"{name}: expected non-negative inverse temperatures (0 and inf allowed), "
+            f"got {b.detach().cpu().tolist() if b.numel() < 10 else 'negative or NaN entries'}"
+        )
     return b
 
 

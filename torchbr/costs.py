@@ -38,8 +38,9 @@ class QuadraticCost(nn.Module):
         for name, t in (("Q", Q), ("R", R), ("Qf", Qf), ("x_ref", x_ref), ("u_ref", u_ref)):
             self.register_buffer(name, t.to(dtype=dtype, device=Q.device))
         # Diagonal weights take a cheaper path (a matrix-vector product of squares) unless they need grad.
-        self._diagonal = {name: bool((W == torch.diag_embed(W.diagonal())).all()) for name, W in
-                          (("Q", Q), ("R", R), ("Qf", Qf))}
+        self._diagonal = {
+            name: bool((W == torch.diag_embed(W.diagonal())).all()) for name, W in (("Q", Q), ("R", R), ("Qf", Qf))
+        }
 
     @property
     def state_dim(self) -> int:
@@ -74,4 +75,3 @@ class QuadraticCost(nn.Module):
     def terminal_grad(self, x: torch.Tensor) -> torch.Tensor:
         """∂c_T/∂x = Q_f(x−x_r)."""
         return (x - self.x_ref.to(x)) @ self.Qf.to(x)
-

@@ -7,8 +7,13 @@ from dataclasses import dataclass
 import torch
 
 
-def gaussian_kl(mean_p: torch.Tensor, tril_p: torch.Tensor, mean_q: torch.Tensor,
-                tril_q: torch.Tensor, extra_cov_p: torch.Tensor | None = None) -> torch.Tensor:
+def gaussian_kl(
+    mean_p: torch.Tensor,
+    tril_p: torch.Tensor,
+    mean_q: torch.Tensor,
+    tril_q: torch.Tensor,
+    extra_cov_p: torch.Tensor | None = None,
+) -> torch.Tensor:
     """KL(N(a, Σ_p) ‖ N(μ, Σ_q)) from lower Cholesky factors, over broadcast batch dims.
 
     ½[tr(Σ_q⁻¹Σ_p) + (a−μ)ᵀΣ_q⁻¹(a−μ) − k + log|Σ_q| − log|Σ_p|] with means (..., k) and factors
@@ -52,8 +57,9 @@ class GaussianGibbs:
     mean: torch.Tensor
 
 
-def gaussian_gibbs(M: torch.Tensor, g: torch.Tensor, mu: torch.Tensor, S: torch.Tensor,
-                   S_tril: torch.Tensor, beta: torch.Tensor) -> GaussianGibbs:
+def gaussian_gibbs(
+    M: torch.Tensor, g: torch.Tensor, mu: torch.Tensor, S: torch.Tensor, S_tril: torch.Tensor, beta: torch.Tensor
+) -> GaussianGibbs:
     """Tilt the Gaussian prior N(μ, S) by exp(−β(½uᵀMu + gᵀu)), M positive definite.
 
     No inverse of S is formed (it may be nearly singular): G = βL(I + βLᵀML)⁻¹Lᵀ (S = LLᵀ) for

@@ -2,7 +2,8 @@
 
 Both models follow one protocol, which :func:`torchbr.simulate` uses: ``draw(steps, trials,
 batch_dims, like, generator)`` gives the whole run's error draws up front, shape
-(steps, trials or 1, *1s, n), and ``apply(x, draw[t])`` turns a state (..., n) into x̂_t.
+(steps, trials or 1, *1s, n), and ``perturb(x, draw[t])`` turns a state (..., n) into x̂_t
+(:class:`torchbr.protocols.ErrorModel`).
 ``batch_shape`` is the model's own grid (σ² or gains), broadcast against the policy's.
 """
 
@@ -52,13 +53,14 @@ class GaussianError(nn.Module):
         """Σ_e = σ²·diag(v), shape (*batch_shape, n, n)."""
         return torch.diag_embed(self.sigma2[..., None] * self.scale)
 
-    def apply(self, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    def perturb(self, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """x̂ = x + sqrt(σ² v)·ξ from standard-normal draws ξ; x, ξ broadcast to (..., n)."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         return x + self.std.to(x.dtype) * noise
 
-    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
+    def draw(
+        self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """Standard-normal ξ of shape (steps, trials, *(1,)·batch_dims, n), in like's dtype and device."""
         shape = (steps, trials) + (1,) * batch_dims + (self.state_dim,)
         return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
@@ -66,15 +68,16 @@ class GaussianError(nn.Module):
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """A draw of x̂ for states x (..., n); one ξ of x's shape is shared across the σ² grid."""
         noise = torch.randn(x.shape, dtype=x.dtype, device=x.device, generator=generator)
-        return self.apply(x, noise)
+        return self.perturb(x, noise)
 
 
 class ReplayError(nn.Module):
     """x̂_t = x_t + g·e_t for given errors e: logged sensor errors, or one sequence for every trial.
 
     ``errors`` (T, n) is one sequence that every trial meets; (N, T, n) gives trial i the
-    sequence ``errors[i]``. A longer sequence (T' > T steps) is replayed from its start. ``gain`` g (a non-negative float, or a tensor whose shape is the batch
-    shape, e.g. a grid of noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
+    sequence ``errors[i]``. A longer sequence (T' > T steps) is replayed from its start.
+    ``gain`` g (a non-negative float, or a tensor whose shape is the batch shape, e.g. a grid of
+    noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
     Replaying sqrt(σ² v)·ξ with the ξ that ``GaussianError`` would draw gives its closed loops.
     """
 
@@ -104,23 +107,28 @@ class ReplayError(nn.Module):
         """True when one sequence (T, n) serves every trial."""
         return self.errors.dim() == 2
 
-    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
+    def draw(
+        self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random."""
         T, n = self.errors.shape[-2:]
         if like.shape[-1] != n:
-            raise ValueError(f"errors: expected {like.shape[-1]} entries per step (the state's), got shape "
-                             f"{tuple(self.errors.shape)}")
+            raise ValueError(
+                f"errors: expected {like.shape[-1]} entries per step (the state's), got shape "
+                f"{tuple(self.errors.shape)}"
+            )
         if T < steps:
             raise ValueError(f"errors: expected at least {steps} steps, got {T} (shape {tuple(self.errors.shape)})")
         if not self.shared and self.errors.shape[0] != trials:
-            raise ValueError(f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape "
-                             f"{tuple(self.errors.shape)}")
+            raise ValueError(
+                f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape "
+                f"{tuple(self.errors.shape)}"
+            )
         e = self.errors[..., :steps, :].to(like)
-        e = e[:, None] if self.shared else e.transpose(0, 1)                            # (steps, N or 1, n)
+        e = e[:, None] if self.shared else e.transpose(0, 1)  # (steps, N or 1, n)
         return e.reshape(e.shape[:2] + (1,) * batch_dims + (n,))
 
-    def apply(self, x: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
+    def perturb(self, x: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
         """x̂ = x + g·e for states x and errors e broadcasting to (..., n)."""
         check_shape(x, "x", (self.state_dim,), batch=True)
         return x + self.gain.to(x)[..., None] * errors

@@ -34,7 +34,7 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def atomic_write_csv(path: Path, rows: list[dict]) -> None:
     buf = io.StringIO()
-    fields = list(dict.fromkeys(key for row in rows for key in row))     # union, in first-seen order
+    fields = list(dict.fromkeys(key for row in rows for key in row))  # union, in first-seen order
     writer = csv.DictWriter(buf, fieldnames=fields)
     writer.writeheader()
     writer.writerows(rows)

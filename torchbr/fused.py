@@ -15,7 +15,6 @@ from torchbr.costs import QuadraticCost
 from torchbr.problem import Problem
 from torchbr.systems.quadrotor import PlanarQuadrotor
 
-
 #: torch.optim.Adam's defaults, which the fused Adam loop uses.
 ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
 
@@ -50,8 +49,10 @@ class QuadrotorCostAndGrad:
     def __init__(self, problem: Problem):
         quad, cost = problem.dynamics, problem.cost
         if not isinstance(quad, PlanarQuadrotor) or not isinstance(cost, QuadraticCost):
-            raise TypeError(f"problem: the fused sweep needs a PlanarQuadrotor with a QuadraticCost, got "
-                            f"{type(quad).__name__} with {type(cost).__name__}")
+            raise TypeError(
+                f"problem: the fused sweep needs a PlanarQuadrotor with a QuadraticCost, got "
+                f"{type(quad).__name__} with {type(cost).__name__}"
+            )
         self.horizon = problem.horizon
         self.dt, self.mass, self.gravity, self.inertia = quad.dt, quad.mass, quad.gravity, quad.inertia
         self.Q, self.R, self.Qf = (getattr(cost, k).detach().cpu().double().tolist() for k in ("Q", "R", "Qf"))
@@ -62,7 +63,7 @@ class QuadrotorCostAndGrad:
         S, T = U.shape[-2], self.horizon
         pad = U.new_zeros(U.shape[:-2] + (T - S, 2))
         total, grad = self.padded(x.detach(), torch.cat((pad, U.detach()), -2), active_steps(T, S, U.device))
-        return total, grad[..., T - S:, :]
+        return total, grad[..., T - S :, :]
 
     def padded(self, x: torch.Tensor, U: torch.Tensor, active: torch.Tensor):
         """The sweep over a full-length U (..., T, 2) whose steps with ``active`` False are skipped."""
@@ -84,8 +85,14 @@ class QuadrotorCostAndGrad:
             e = [thrust[s] - self.u_ref[0], moment[s] - self.u_ref[1]]
             total = total + on[s] * (_half_quad(self.Q, d) + _half_quad(self.R, e))
             y, z, th, vy, vz, w = state
-            nxt = [y + dt * vy, z + dt * vz, th + dt * w, vy - k * thrust[s] * torch.sin(th),
-                   vz + k * thrust[s] * torch.cos(th) - dt * g, w + kw * moment[s]]
+            nxt = [
+                y + dt * vy,
+                z + dt * vz,
+                th + dt * w,
+                vy - k * thrust[s] * torch.sin(th),
+                vz + k * thrust[s] * torch.cos(th) - dt * g,
+                w + kw * moment[s],
+            ]
             state = [torch.where(active[s], b, a) for a, b in zip(state, nxt)]
         d = [a - r for a, r in zip(state, self.x_ref)]
         adj = _quad_grad(self.Qf, d)
@@ -99,8 +106,14 @@ class QuadrotorCostAndGrad:
             g_thrust[s] = on[s] * (re[0] + k * (cos * l_vz - sin * l_vy))
             g_moment[s] = on[s] * (re[1] + kw * l_w)
             qd = _quad_grad(self.Q, [a - r for a, r in zip(history[s], self.x_ref)])
-            back = [l_y, l_z, l_th - k * thrust[s] * (cos * l_vy + sin * l_vz),
-                    dt * l_y + l_vy, dt * l_z + l_vz, dt * l_th + l_w]
+            back = [
+                l_y,
+                l_z,
+                l_th - k * thrust[s] * (cos * l_vy + sin * l_vz),
+                dt * l_y + l_vy,
+                dt * l_z + l_vz,
+                dt * l_th + l_w,
+            ]
             adj = [torch.where(active[s], q + b, a) for q, b, a in zip(qd, back, adj)]
         return total, torch.stack(g_thrust), torch.stack(g_moment)
 

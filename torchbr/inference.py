@@ -10,8 +10,9 @@ import math
 import torch
 
 
-def log_weights(costs: torch.Tensor, beta: torch.Tensor, dim: int = -1,
-                log_ratio: torch.Tensor | None = None) -> torch.Tensor:
+def log_weights(
+    costs: torch.Tensor, beta: torch.Tensor, dim: int = -1, log_ratio: torch.Tensor | None = None
+) -> torch.Tensor:
     """Self-normalised log-weights log w_i = −βC_i − logsumexp_j(−βC_j) along ``dim``.
 
     ``log_ratio`` (broadcasting to costs) adds log p(x_i) − log q(x_i) for samples drawn from a
@@ -54,8 +55,11 @@ def resample(log_w: torch.Tensor, uniform: torch.Tensor, dim: int = -1) -> torch
     cdf = torch.cumsum(w, -1)
     cdf = cdf / cdf[..., -1:]
     shape = torch.broadcast_shapes(cdf.shape[:-1], uniform.shape[:-1])
-    idx = torch.searchsorted(cdf.expand(shape + cdf.shape[-1:]).contiguous(),
-                             uniform.to(cdf.dtype).expand(shape + uniform.shape[-1:]).contiguous(), right=True)
+    idx = torch.searchsorted(
+        cdf.expand(shape + cdf.shape[-1:]).contiguous(),
+        uniform.to(cdf.dtype).expand(shape + uniform.shape[-1:]).contiguous(),
+        right=True,
+    )
     return idx.clamp(max=w.shape[-1] - 1)
 
 
@@ -107,12 +111,15 @@ def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median
     if isinstance(bandwidth, str) and bandwidth not in BANDWIDTH_RULES:
         raise ValueError(f"bandwidth: expected a positive number or one of {BANDWIDTH_RULES}, got {bandwidth!r}")
     d2 = pairwise_sq_dists(x)
-    h = median_bandwidth(d2, bandwidth == "median_all") if isinstance(bandwidth, str) \
+    h = (
+        median_bandwidth(d2, bandwidth == "median_all")
+        if isinstance(bandwidth, str)
         else torch.as_tensor(bandwidth, dtype=x.dtype, device=x.device)
+    )
     k = torch.exp(-d2 / h[..., None, None])
     # One product gives both Σ_j k_ij ∇log p(x_j) and Σ_j k_ij x_j.
     both = k @ torch.cat((grad_log_p, x), -1)
-    drive, pull = both[..., :x.shape[-1]], both[..., x.shape[-1]:]
+    drive, pull = both[..., : x.shape[-1]], both[..., x.shape[-1] :]
     repulsion = (2.0 / h)[..., None, None] * (x * k.sum(-1, keepdim=True) - pull)
     return (drive + repulsion) / x.shape[-2]
 

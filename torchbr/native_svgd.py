@@ -37,9 +37,11 @@ def extension():
     try:
         return load(name=name, sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
     except (OSError, RuntimeError) as exc:
-        raise RuntimeError(f"compile='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
-                           f"compiler and ninja); compile=True (torch.compile) or False (eager) run without "
-                           f"it") from exc
+        raise RuntimeError(
+            f"compile='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
+            f"compiler and ninja); compile=True (torch.compile) or False (eager) run without "
+            f"it"
+        ) from exc
 
 
 class NativeSVGD:
@@ -53,8 +55,16 @@ class NativeSVGD:
     β = ∞ uses −∇C/P and β = 0 runs SVGD on the prior.
     """
 
-    def __init__(self, problem: Problem, prior_mean: torch.Tensor, prior_precision: torch.Tensor,
-                 bandwidth, clip: float | None, clip_norm: str, paper: bool = False):
+    def __init__(
+        self,
+        problem: Problem,
+        prior_mean: torch.Tensor,
+        prior_precision: torch.Tensor,
+        bandwidth,
+        clip: float | None,
+        clip_norm: str,
+        paper: bool = False,
+    ):
         sweep = QuadrotorCostAndGrad(problem)
         self.dynamics = [sweep.dt, sweep.dt / sweep.mass, sweep.gravity, sweep.dt / sweep.inertia]
         self.weights = [sum(W, []) for W in (sweep.Q, sweep.R, sweep.Qf)] + [sweep.x_ref, sweep.u_ref]
@@ -65,17 +75,42 @@ class NativeSVGD:
         self.clip_rule = 1 if clip_norm == "2" else (2 if paper else 0)
         self.paper = paper
 
-    def adam(self, U: torch.Tensor, x: torch.Tensor, beta: torch.Tensor, t: int, iterations: int,
-             lr: float, active: int | None = None) -> torch.Tensor:
+    def adam(
+        self,
+        U: torch.Tensor,
+        x: torch.Tensor,
+        beta: torch.Tensor,
+        t: int,
+        iterations: int,
+        lr: float,
+        active: int | None = None,
+    ) -> torch.Tensor:
         """Particles after ``iterations`` Adam steps from U (N, P, H, 2) holding u_t … u_{t+H−1},
         for states x (N, 6) and β (N,) (0 and ∞ included), one problem per row; same shape out.
         Only the first ``active`` steps (default H) enter the cost; the rest is padding."""
         if U.device.type != "cpu":
-            raise ValueError(f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use "
-                             f"SVMPC(compile=True))")
+            raise ValueError(
+                f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use SVMPC(compile=True))"
+            )
         H = U.shape[-2]
         window = slice(t, t + H)
         return extension().svgd_adam(
-            U.contiguous(), x, beta, self.prior_mean[window], self.prior_precision[window], self.dynamics,
-            *self.weights, iterations, lr, ADAM_BETAS[0], ADAM_BETAS[1], ADAM_EPS, self.bandwidth,
-            self.max_norm, self.clip_rule, H if active is None else active, self.paper, torch.get_num_threads())
+            U.contiguous(),
+            x,
+            beta,
+            self.prior_mean[window],
+            self.prior_precision[window],
+            self.dynamics,
+            *self.weights,
+            iterations,
+            lr,
+            ADAM_BETAS[0],
+            ADAM_BETAS[1],
+            ADAM_EPS,
+            self.bandwidth,
+            self.max_norm,
+            self.clip_rule,
+            H if active is None else active,
+            self.paper,
+            torch.get_num_threads(),
+        )

@@ -10,8 +10,9 @@ import torch
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
 
 
-def golden_section(f: Callable[[torch.Tensor], torch.Tensor], lo: torch.Tensor, hi: torch.Tensor,
-                   iterations: int = 80) -> tuple[torch.Tensor, torch.Tensor]:
+def golden_section(
+    f: Callable[[torch.Tensor], torch.Tensor], lo: torch.Tensor, hi: torch.Tensor, iterations: int = 80
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Minimise f on [lo, hi] elementwise; f maps a tensor of lo's shape to values of that shape.
 
     Every element runs its own search in the same batched calls of f. Returns (argmin, min)
@@ -26,15 +27,26 @@ def golden_section(f: Callable[[torch.Tensor], torch.Tensor], lo: torch.Tensor, 
         a = torch.where(left, a, c)
         new = torch.where(left, b - _INV_PHI * (b - a), a + _INV_PHI * (b - a))
         fnew = f(new)
-        c, d, fc, fd = (torch.where(left, new, d), torch.where(left, c, new),
-                        torch.where(left, fnew, fd), torch.where(left, fc, fnew))
+        c, d, fc, fd = (
+            torch.where(left, new, d),
+            torch.where(left, c, new),
+            torch.where(left, fnew, fd),
+            torch.where(left, fc, fnew),
+        )
     x = torch.where(fc < fd, c, d)
     return x, torch.minimum(fc, fd)
 
 
-def grid_then_golden(f: Callable[[torch.Tensor], torch.Tensor], lo: float, hi: float, shape: torch.Size,
-                     grid: int = 101, iterations: int = 80, dtype=torch.float64, device=None
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+def grid_then_golden(
+    f: Callable[[torch.Tensor], torch.Tensor],
+    lo: float,
+    hi: float,
+    shape: torch.Size,
+    grid: int = 101,
+    iterations: int = 80,
+    dtype=torch.float64,
+    device=None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Global bounded minimisation of f over [lo, hi] for a batch of independent problems.
 
     f maps points of shape (*P, *shape) (for any leading P) to values of the same shape. A grid

@@ -10,38 +10,43 @@ from pathlib import Path
 
 import torch
 
-from torchbr.inference import log_weights
-from torchbr.systems.arm import ARM_GOAL, ARM_WALL
-from torchbr.systems.workspace import DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START
 
-
-def _pyplot():
+def pyplot():
     """matplotlib.pyplot on the headless Agg backend."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     """Lay out, write and close ``fig``; returns the path."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return path
 
 
-def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tensor, lqr: torch.Tensor,
-                      star, path: Path, shade: tuple[float, float] | None = None,
-                      title: str = "Exact online cost of LQBR against β") -> Path:
+def cost_against_beta(
+    beta: torch.Tensor,
+    sigma2: torch.Tensor,
+    cost: torch.Tensor,
+    lqr: torch.Tensor,
+    star,
+    path: Path,
+    shade: tuple[float, float] | None = None,
+    title: str = "Exact online cost of LQBR against β",
+) -> Path:
     """Online cost (B, S) over finite β (B,) per σ² (S,), LQR as dashed lines, β* as stars."""
-    plt = _pyplot()
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
     for j, s in enumerate(sigma2.tolist()):
-        line, = ax.loglog(beta.cpu(), cost[:, j].cpu(), label=f"σ² = {s:g}")
+        (line,) = ax.loglog(beta.cpu(), cost[:, j].cpu(), label=f"σ² = {s:g}")
         ax.axhline(float(lqr[j]), color=line.get_color(), ls="--", lw=0.8)
         b = float(star.beta[j])
         if math.isfinite(b) and b > 0:
@@ -52,13 +57,13 @@ def cost_against_beta(beta: torch.Tensor, sigma2: torch.Tensor, cost: torch.Tens
     ax.set_ylabel("expected online cost")
     ax.set_title(title + "\n(dashed: LQR, β = ∞; ★: β* by golden section)", fontsize=10)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def runner_figures(title: str, results: dict) -> dict:
     """``cost_vs_beta`` (β = 0 panel, finite β > 0 sorted with ★ at β*, β = ∞ panel) and
     ``trajectories`` (y–z paths of up to four (β, σ²) points, named in the legend)."""
-    plt = _pyplot()
+    plt = pyplot()
 
     beta, sigma2 = results["beta"], results["sigma2"]
     order = torch.argsort(beta)
@@ -66,22 +71,41 @@ def runner_figures(title: str, results: dict) -> dict:
     finite = (beta > 0) & beta.isfinite()
     zero, inf = (beta == 0).nonzero().flatten(), torch.isinf(beta).nonzero().flatten()
     names = ["β = 0"] * bool(len(zero)) + ["β"] + ["β = ∞"] * bool(len(inf))
-    fig, axes = plt.subplots(1, len(names), figsize=(4 + 1.6 * len(names), 4), dpi=110, sharey=True,
-                             gridspec_kw={"width_ratios": [4 if n == "β" else 1 for n in names]}, squeeze=False)
+    fig, axes = plt.subplots(
+        1,
+        len(names),
+        figsize=(4 + 1.6 * len(names), 4),
+        dpi=110,
+        sharey=True,
+        gridspec_kw={"width_ratios": [4 if n == "β" else 1 for n in names]},
+        squeeze=False,
+    )
     panel = dict(zip(names, axes[0]))
     ax = panel["β"]
     side = [(panel[n], rows) for n, rows in (("β = 0", zero), ("β = ∞", inf)) if n in panel]
     for j, s in enumerate(sigma2.tolist()):
-        line, = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
-        ax.fill_between(beta[finite], cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j],
-                        color=line.get_color(), alpha=0.2)
+        (line,) = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
+        ax.fill_between(
+            beta[finite],
+            cost[finite, j] - se[finite, j],
+            cost[finite, j] + se[finite, j],
+            color=line.get_color(),
+            alpha=0.2,
+        )
         b_star = float(results["beta_star"][j])
         if bool(finite.any()) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
             ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")
         for a, rows in side:
             star = b_star == float(beta[rows[0]])
-            a.errorbar([j], cost[rows[0], j], yerr=se[rows[0], j], fmt="*" if star else "o", ms=12 if star else 6,
-                       color=line.get_color(), mec="k" if star else None)
+            a.errorbar(
+                [j],
+                cost[rows[0], j],
+                yerr=se[rows[0], j],
+                fmt="*" if star else "o",
+                ms=12 if star else 6,
+                color=line.get_color(),
+                mec="k" if star else None,
+            )
     if bool((cost > 0).all()):
         ax.set_yscale("log")
     ax.set_xlabel("β")
@@ -95,7 +119,7 @@ def runner_figures(title: str, results: dict) -> dict:
         a.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
         a.set_xlabel("σ²")
     fig.tight_layout()
-    states = results["states_sample"]                       # (B, S, ≤8, T+1, n)
+    states = results["states_sample"]  # (B, S, ≤8, T+1, n)
     B, S = len(results["beta"]), len(sigma2)
     states = states.expand((B, S) + tuple(states.shape[-3:])).reshape((B * S,) + tuple(states.shape[-3:]))
     fig2, ax2 = plt.subplots(figsize=(5.5, 4), dpi=110)
@@ -104,8 +128,14 @@ def runner_figures(title: str, results: dict) -> dict:
     for c, flat in enumerate(picks):
         i, j = divmod(flat, S)
         for n, path in enumerate(states[flat]):
-            ax2.plot(path[:, 0], path[:, 1], lw=0.8, alpha=0.7, color=colors[c % len(colors)],
-                     label=f"β = {float(results['beta'][i]):.3g}, σ² = {float(sigma2[j]):g}" if n == 0 else None)
+            ax2.plot(
+                path[:, 0],
+                path[:, 1],
+                lw=0.8,
+                alpha=0.7,
+                color=colors[c % len(colors)],
+                label=f"β = {float(results['beta'][i]):.3g}, σ² = {float(sigma2[j]):g}" if n == 0 else None,
+            )
     ax2.set_xlabel("y")
     ax2.set_ylabel("z")
     ax2.set_title(f"{states.shape[1]} sampled closed loops per (β, σ²) point shown", fontsize=10)
@@ -116,16 +146,23 @@ def runner_figures(title: str, results: dict) -> dict:
 
 def sweep_costs(rows: list[dict], path: Path) -> Path:
     """Online cost against β for every (job, σ²) of a sweep (dashed: β = ∞)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
     keys = sorted({(r["job"], r["sigma2"]) for r in rows})
     for job, s in keys:
-        pts = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isfinite(float(r["beta"]))
-               and float(r["beta"]) > 0]
+        pts = [
+            r
+            for r in rows
+            if r["job"] == job and r["sigma2"] == s and math.isfinite(float(r["beta"])) and float(r["beta"]) > 0
+        ]
         pts.sort(key=lambda r: float(r["beta"]))
         if pts:
-            ax.semilogx([float(r["beta"]) for r in pts], [float(r["cost_online"]) for r in pts], marker=".",
-                        label=f"{job or '.'}, σ²={s}")
+            ax.semilogx(
+                [float(r["beta"]) for r in pts],
+                [float(r["cost_online"]) for r in pts],
+                marker=".",
+                label=f"{job or '.'}, σ²={s}",
+            )
         inf = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isinf(float(r["beta"]))]
         for r in inf:
             ax.axhline(float(r["cost_online"]), ls="--", lw=0.8, label=None if pts else f"{job or '.'}, σ²={s}, β = ∞")
@@ -134,45 +171,12 @@ def sweep_costs(rows: list[dict], path: Path) -> Path:
     ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
     if len(keys) <= 12 and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=6)
-    return _save(fig, path)
-
-
-def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
-    """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
-    plt = _pyplot()
-    from matplotlib.patches import Rectangle
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
-    pts = rollouts.paths.reshape(-1, 2).cpu()
-    # Count each path's points only until it is absorbed at the goal (it stays put afterwards).
-    moved = torch.cat((torch.ones_like(rollouts.paths[:, :1, 0], dtype=torch.bool),
-                       (rollouts.paths[:, 1:] != rollouts.paths[:, :-1]).any(-1)), 1)
-    for ax, b in zip(axes, betas):
-        lw = log_weights(rollouts.cost, torch.tensor(b, dtype=rollouts.cost.dtype))
-        w = lw.exp()
-        per_point = (w[:, None] * moved.to(w)).reshape(-1).cpu()
-        ax.hist2d(pts[:, 0].numpy(), pts[:, 1].numpy(), bins=60, range=[[0, 1], [0, 1]], weights=per_point.numpy(),
-                  cmap="Blues")
-        idx = torch.multinomial(w, paths, replacement=True, generator=generator)
-        for k in idx.tolist():
-            ax.plot(rollouts.paths[k, :, 0].cpu(), rollouts.paths[k, :, 1].cpu(), lw=0.6, color="k", alpha=0.5)
-        for box in DOUBLE_SLIT_OBSTACLES:
-            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
-        g = DOUBLE_SLIT_GOAL
-        ax.add_patch(Rectangle(g[:2], g[2] - g[0], g[3] - g[1], color="tab:green", alpha=0.4))
-        ax.plot(*DOUBLE_SLIT_START, "o", color="tab:red")
-        p_wide = float((w * rollouts.wide.to(w)).sum())
-        ax.set_title(f"β = {b:g}: P(wide slit) = {p_wide:.2f}", fontsize=10)
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1)
-        ax.set_aspect("equal")
-    fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def tightness_figure(rows: list[dict], path: Path) -> Path:
     """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
-    plt = _pyplot()
+    plt = pyplot()
 
     names = list(dict.fromkeys(r["case"] for r in rows))
     fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
@@ -181,7 +185,7 @@ def tightness_figure(rows: list[dict], path: Path) -> Path:
         for s in sorted({r["sigma2"] for r in sub}):
             pts = [r for r in sub if r["sigma2"] == s]
             bs = [r["beta"] for r in pts]
-            line, = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
+            (line,) = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
             ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
             vac = [r for r in pts if r["vacuous"]]
             ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
@@ -190,31 +194,7 @@ def tightness_figure(rows: list[dict], path: Path) -> Path:
         ax.set_xlabel("β")
         ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
         ax.legend(fontsize=7)
-    return _save(fig, path)
-
-
-def arm_figure(table, arm, path: Path) -> Path:
-    """Final arm configurations per β (columns) at the largest σ², with the wall and the goal."""
-    plt = _pyplot()
-    from matplotlib.patches import Rectangle
-
-    B = table.beta.numel()
-    fig, axes = plt.subplots(1, B, figsize=(3.2 * B, 3.4), dpi=110, squeeze=False)
-    for i, ax in enumerate(axes[0]):
-        q = table.final_q[i, -1]
-        joints = arm.joint_positions(q).detach()
-        chain = torch.cat((torch.zeros_like(joints[:, :1]), joints), 1)
-        for c in chain:
-            ax.plot(c[:, 0], c[:, 1], "-o", ms=2, lw=1, alpha=0.6)
-        for box in ARM_WALL:
-            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
-        ax.plot(*ARM_GOAL, "*", ms=12, color="tab:green")
-        ax.set_xlim(-0.2, 0.9)
-        ax.set_ylim(-0.3, 0.8)
-        ax.set_aspect("equal")
-        ax.set_title(f"β = {float(table.beta[i]):g}, σ² = {float(table.sigma2[-1]):g}\n"
-                     f"narrow {float(table.narrow[i, -1]):.2f}, wide {float(table.wide[i, -1]):.2f}", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Path:
@@ -225,11 +205,10 @@ def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Pat
     whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
     ``ncols`` panels per row (default all in one row).
     """
-    plt = _pyplot()
+    plt = pyplot()
     ncols = ncols or len(tables)
     nrows = math.ceil(len(tables) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows), dpi=110, sharey=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows), dpi=110, sharey=True, squeeze=False)
     for ax, (title, table) in zip(axes.flat, tables.items()):
         betas = table.beta[:-1]
         xs = range(len(betas))
@@ -246,12 +225,12 @@ def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Pat
         row[0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
     axes[0][0].legend(fontsize=7)
     fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def prior_floor_figure(study, path: Path) -> Path:
     """Exact online cost against β per σ² (panels) for each prior floor (lines), LQR dashed, β* starred."""
-    plt = _pyplot()
+    plt = pyplot()
     S = len(study.sigma2)
     fig, axes = plt.subplots(1, S, figsize=(4.2 * S, 4.0), dpi=110, sharex=True)
     cmap = plt.get_cmap("viridis")
@@ -260,16 +239,22 @@ def prior_floor_figure(study, path: Path) -> Path:
         for f, floor in enumerate(study.floors):
             color = "k" if floor is None else cmap((f - 1) / max(F - 2, 1))
             label = "minimal prior" if floor is None else f"floor 1e{round(math.log10(floor))}"
-            ax.loglog(study.beta, study.curves[f, :, j], color=color, lw=1.6 if floor is None else 1.0,
-                      ls=":" if floor is None else "-", label=label)
+            ax.loglog(
+                study.beta,
+                study.curves[f, :, j],
+                color=color,
+                lw=1.6 if floor is None else 1.0,
+                ls=":" if floor is None else "-",
+                label=label,
+            )
             b = float(study.beta_star[f, j])
             if math.isfinite(b) and b > 0:
                 ax.plot([b], [float(study.cost_star[f, j])], "*", ms=10, color=color, mec="k", mew=0.5)
         ax.axhline(float(study.cost_lqr[j]), color="r", ls="--", lw=1, label="LQR (β = ∞)")
-        ax.axvspan(10.0, 10 ** 2.7, color="0.92", zorder=0)
+        ax.axvspan(10.0, 10**2.7, color="0.92", zorder=0)
         ax.set_title(f"σ² = {float(study.sigma2[j]):g}", fontsize=10)
         ax.set_xlabel("β")
     axes[0].set_ylabel("exact online cost")
     axes[0].legend(fontsize=6, ncol=2)
     fig.suptitle("The prior's variance floor decides where β* lies (grey: the paper's β grid; ★ β*)", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -6,28 +6,24 @@ import torch
 from torch import nn
 
 from torchbr.checks import check_shape
-from torchbr.costs import QuadraticCost
-from torchbr.systems.linear import LinearSystem
+from torchbr.protocols import check_system, is_linear, is_quadratic
 
 
 class Problem(nn.Module):
     """Minimise Σ_{t<T} c_t(x_t, u_t) + c_T(x_T) subject to x_{t+1} = f(x_t, u_t).
 
-    ``dynamics`` maps (x (..., n), u (..., m)) to (..., n); ``cost`` has ``stage(x, u)`` and
-    ``terminal(x)``; ``horizon`` T is the number of inputs.
+    ``dynamics`` maps (x (..., n), u (..., m)) to (..., n), broadcasting, with integer
+    ``state_dim`` and ``input_dim`` (:class:`torchbr.protocols.Dynamics`); ``cost`` has
+    ``stage(x, u)`` and ``terminal(x)`` (:class:`torchbr.protocols.Cost`); ``horizon`` T is the
+    number of inputs. Both are probed once here on a small batch, so a module that does not fit
+    fails now, saying what is missing, not later inside a controller.
     """
 
     def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int):
         super().__init__()
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
-        for name, obj, attrs in (("dynamics", dynamics, ("forward",)), ("cost", cost, ("stage", "terminal"))):
-            if not all(callable(getattr(obj, a, None)) for a in attrs):
-                raise TypeError(f"{name}: expected an object with {', '.join(attrs)}, got {type(obj).__name__}")
-        for attr in ("state_dim", "input_dim"):
-            d, c = getattr(dynamics, attr, None), getattr(cost, attr, None)
-            if d is not None and c is not None and d != c:
-                raise ValueError(f"cost: expected {attr} {d} to match the dynamics, got {c}")
+        check_system(dynamics, cost)
         self.dynamics = dynamics
         self.cost = cost
         self.horizon = horizon
@@ -42,12 +38,27 @@ class Problem(nn.Module):
 
     @property
     def is_linear_quadratic(self) -> bool:
-        return isinstance(self.dynamics, LinearSystem) and isinstance(self.cost, QuadraticCost)
+        """Whether the dynamics declare the linear form (A, B) and the cost the quadratic one
+        (Q, R, Qf, x_ref, u_ref); see :mod:`torchbr.protocols`."""
+        n, m = self.state_dim, self.input_dim
+        return is_linear(self.dynamics, n, m) and is_quadratic(self.cost, n, m)
+
+    @property
+    def gradient_method(self) -> str:
+        """How :meth:`cost_and_grad` differentiates: "adjoint" (the dynamics' ``vjp`` and the cost's
+        gradients, a hand-fused sweep) or "autograd"."""
+        fused = all(
+            callable(getattr(obj, name, None))
+            for obj, name in ((self.dynamics, "vjp"), (self.cost, "stage_grad"), (self.cost, "terminal_grad"))
+        )
+        return "adjoint" if fused else "autograd"
 
     def require_linear_quadratic(self, who: str) -> None:
         if not self.is_linear_quadratic:
-            raise TypeError(f"problem: {who} needs a LinearSystem with a QuadraticCost, got "
-                            f"{type(self.dynamics).__name__} with {type(self.cost).__name__}")
+            raise TypeError(
+                f"problem: {who} needs linear dynamics (tensors A, B) with a quadratic cost (Q, R, Qf, x_ref, u_ref), "
+                f"got {type(self.dynamics).__name__} with {type(self.cost).__name__}"
+            )
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, t0: int = 0) -> torch.Tensor:
         """States (..., S+1, n) from x0 (..., n) under inputs (..., S, m) applied from step t0."""
@@ -76,11 +87,9 @@ class Problem(nn.Module):
         With ``dynamics.vjp`` and ``cost.stage_grad``/``terminal_grad`` (the built-in systems and
         the quadratic cost) this is a hand-fused adjoint sweep: λ_S = ∇c_T(x_S),
         ∇_{u_s}C = ∇_u c(x_s, u_s) + (∂f/∂u)ᵀλ_{s+1}, λ_s = ∇_x c(x_s, u_s) + (∂f/∂x)ᵀλ_{s+1}.
-        Otherwise it falls back to autograd.
+        Otherwise it uses autograd; :attr:`gradient_method` says which.
         """
-        fused = all(callable(getattr(obj, name, None)) for obj, name in
-                    ((self.dynamics, "vjp"), (self.cost, "stage_grad"), (self.cost, "terminal_grad")))
-        if not fused:
+        if self.gradient_method == "autograd":
             with torch.enable_grad():
                 U = inputs.detach().requires_grad_(True)
                 total = self.cost_to_go(x0.detach(), U)
@@ -99,4 +108,3 @@ class Problem(nn.Module):
             grads[s] = grad_u[..., s, :] + back_u
             adjoint = grad_x[..., s, :] + back_x
         return total, torch.stack(grads, dim=-2)
-

@@ -32,13 +32,20 @@ class Trajectories:
         return self.costs.sum(-1)
 
 
-def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
-             generator: torch.Generator | None = None, keep_states: bool = True, memory_budget=None) -> Trajectories:
+def simulate(
+    problem: Problem,
+    policy,
+    x0: torch.Tensor,
+    error=None,
+    generator: torch.Generator | None = None,
+    keep_states: bool = True,
+    memory_budget=None,
+) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
     ``x0`` (N, n) initial states shared by every batch element. ``error`` is an error model
     (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
-    ``draw``/``apply``/``batch_shape``). Its draws are made up front, for a Gaussian one
+    ``draw``/``perturb``/``batch_shape``). Its draws are made up front, for a Gaussian one
     standard-normal ξ of shape (T, N, n): independent per trial and per step and shared across β,
     σ² and controllers (common random numbers), so two policies simulated with the same seed meet
     the same errors. The policy draws its own randomness from ``generator``.
@@ -69,20 +76,25 @@ def simulate(problem: Problem, policy, x0: torch.Tensor, error=None,
     for piece in slices:
         generator.set_state(state)
         parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, keep_states))
-    return Trajectories(*(None if field[0] is None else torch.cat(field) for field in
-                          zip(*((p.states, p.estimates, p.inputs, p.costs) for p in parts))))
+    return Trajectories(
+        *(
+            None if field[0] is None else torch.cat(field)
+            for field in zip(*((p.states, p.estimates, p.inputs, p.costs) for p in parts))
+        )
+    )
 
 
 def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, keep_states: bool) -> Trajectories:
     """One batch of :func:`simulate`."""
     T, N = problem.horizon, x0.shape[0]
-    batch = torch.broadcast_shapes(getattr(policy, "batch_shape", torch.Size()),
-                                   getattr(error, "batch_shape", torch.Size()))
+    batch = torch.broadcast_shapes(
+        getattr(policy, "batch_shape", torch.Size()), getattr(error, "batch_shape", torch.Size())
+    )
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi = None if error is None else error.draw(T, N, len(batch), x0, generator)
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
-        x_hat = x if error is None else error.apply(x, xi[t])
+        x_hat = x if error is None else error.perturb(x, xi[t])
         u = policy(x_hat, t, generator=generator)
         costs.append(problem.cost.stage(x, u))
         x = problem.dynamics(x, u)

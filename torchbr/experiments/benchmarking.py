@@ -42,10 +42,14 @@ def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="
 def machine(device) -> dict:
     """The device, its name, the torch version and the thread count, for a report."""
     device = torch.device(device)
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor()
-                                                                              or platform.machine())
-    return {"device": str(device), "device_name": name, "torch": torch.__version__,
-            "threads": torch.get_num_threads(), "cpu_count": torch.multiprocessing.cpu_count()}
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor() or platform.machine())
+    return {
+        "device": str(device),
+        "device_name": name,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpu_count": torch.multiprocessing.cpu_count(),
+    }
 
 
 def fastest_svmpc_path(device) -> bool | str:
@@ -53,21 +57,40 @@ def fastest_svmpc_path(device) -> bool | str:
     return "native" if torch.device(device).type == "cpu" else "inductor"
 
 
-def svmpc_closed_loop(setup, beta: torch.Tensor, s: torch.Tensor, trials: int, particles: int, iterations: int,
-                      compile: bool | str, seed: int, warm_start: bool = False) -> torch.Tensor:
+def svmpc_closed_loop(
+    setup,
+    beta: torch.Tensor,
+    s: torch.Tensor,
+    trials: int,
+    particles: int,
+    iterations: int,
+    compile: bool | str,
+    seed: int,
+    warm_start: bool = False,
+) -> torch.Tensor:
     """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
     :class:`~torchbr.experiments.paper_setups.NonlinearSetup`, β (B,) × noise level s (S,) × trials,
     through the ``SVMPC(compile=...)`` path ``compile``."""
-    policy = SVMPC(setup.problem, setup.prior, beta[:, None], num_particles=particles, iterations=iterations,
-                   lr=0.1, clip=1.0, compile=compile, warm_start=warm_start)
-    error = GaussianError(s ** 2, setup.error_scale ** 2)
+    policy = SVMPC(
+        setup.problem,
+        setup.prior,
+        beta[:, None],
+        num_particles=particles,
+        iterations=iterations,
+        lr=0.1,
+        clip=1.0,
+        compile=compile,
+        warm_start=warm_start,
+    )
+    error = GaussianError(s**2, setup.error_scale**2)
     gen = torch.Generator(setup.x0.mean.device).manual_seed(seed)
     x0 = sample_mvn(setup.x0, trials, gen)
     return simulate(setup.problem, policy, x0, error, generator=gen, keep_states=False).total_cost
 
 
-def svmpc_trial_flops(particles: int, iterations: int, horizon: int, state_dim: int = 6, input_dim: int = 2,
-                      step_flops: int = 120) -> float:
+def svmpc_trial_flops(
+    particles: int, iterations: int, horizon: int, state_dim: int = 6, input_dim: int = 2, step_flops: int = 120
+) -> float:
     """A model of the floating-point operations of one closed-loop SV-MPC trial.
 
     At step t, H = T − t inputs remain; each of ``iterations`` SVGD steps per particle costs a

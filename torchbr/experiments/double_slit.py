@@ -20,11 +20,17 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.files import atomic_write_csv
 from torchbr.inference import effective_sample_size, log_weights
-from torchbr.plots import double_slit_figure
+from torchbr.plots import pyplot, save_figure
 from torchbr.problem import Problem
-from torchbr.systems.workspace import (DOUBLE_SLIT_GOAL, DOUBLE_SLIT_OBSTACLES, DOUBLE_SLIT_START, GOAL, GOAL_RULES,
-                                       MOVING, NARROW_SLIT, WIDE_SLIT, BoxWorkspace, PathLengthCost)
+from torchbr.systems.workspace import GOAL, GOAL_RULES, MOVING, BoxWorkspace, PathLengthCost
 
+#: The paper's double slit: a wall at x ∈ [0.475, 0.525] with pieces y ∈ [0, 0.1], [0.13, 0.53],
+#: [0.9, 1]; the narrow slit is y ∈ [0.10, 0.13], the wide slit y ∈ [0.53, 0.90].
+DOUBLE_SLIT_OBSTACLES = ((0.475, 0.0, 0.525, 0.1), (0.475, 0.13, 0.525, 0.53), (0.475, 0.9, 0.525, 1.0))
+DOUBLE_SLIT_GOAL = (0.7625, 0.0, 1.0, 0.2)
+DOUBLE_SLIT_START = (0.15, 0.4)
+WIDE_SLIT = (0.53, 0.90)
+NARROW_SLIT = (0.10, 0.13)
 WALL_X = 0.5
 
 
@@ -35,19 +41,30 @@ class DoubleSlit:
     start: torch.Tensor
 
 
-def double_slit(dtype=torch.float32, device=None, horizon: int = 100, prior_var: float = 0.0008,
-                compile: bool = False, goal_rule: str = "endpoint") -> DoubleSlit:
+def double_slit(
+    dtype=torch.float32,
+    device=None,
+    horizon: int = 100,
+    prior_var: float = 0.0008,
+    compile: bool = False,
+    goal_rule: str = "endpoint",
+) -> DoubleSlit:
     """The paper's geometry, goal, start, prior N(0, 0.0008 I) per step and horizon 100.
 
     ``goal_rule`` as for :class:`~torchbr.systems.workspace.BoxWorkspace`: the paper code's
     "endpoint" by default, or "segment". ``compile=True`` compiles the workspace step used to
     evaluate sequences (for the samplers).
     """
-    workspace = BoxWorkspace(torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=dtype, device=device),
-                             torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device), goal_rule=goal_rule)
+    workspace = BoxWorkspace(
+        torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=dtype, device=device),
+        torch.tensor(DOUBLE_SLIT_GOAL, dtype=dtype, device=device),
+        goal_rule=goal_rule,
+    )
     problem = Problem(workspace, PathLengthCost(workspace, compile=compile), horizon)
-    prior = MultivariateNormal(torch.zeros(horizon, 2, dtype=dtype, device=device),
-                               prior_var * torch.eye(2, dtype=dtype, device=device).expand(horizon, 2, 2))
+    prior = MultivariateNormal(
+        torch.zeros(horizon, 2, dtype=dtype, device=device),
+        prior_var * torch.eye(2, dtype=dtype, device=device).expand(horizon, 2, 2),
+    )
     start = torch.tensor(DOUBLE_SLIT_START + (0.0,), dtype=dtype, device=device)
     return DoubleSlit(problem, prior, start)
 
@@ -96,8 +113,14 @@ def _advance(workspace: BoxWorkspace, state: torch.Tensor, u: torch.Tensor) -> t
     return torch.stack((px, py, status, state[3]))
 
 
-def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generator | None = None,
-                   chunk: int = 1 << 17, max_rollouts: int = 10**9, compile: bool = True) -> Rollouts:
+def prior_rollouts(
+    setup: DoubleSlit,
+    num_success: int,
+    generator: torch.Generator | None = None,
+    chunk: int = 1 << 17,
+    max_rollouts: int = 10**9,
+    compile: bool = True,
+) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
 
     A batch is one (4, chunk) tensor of rows p_x, p_y, status and roll-out id, advanced by one
@@ -129,7 +152,7 @@ def prior_rollouts(setup: DoubleSlit, num_success: int, generator: torch.Generat
         succeeded = torch.cat(arrived).sort().values
         if succeeded.numel():
             inputs = torch.zeros(succeeded.numel(), T, 2, dtype=std.dtype, device=std.device)
-            for t, (who, u) in enumerate(drawn):          # ids stay sorted: compaction keeps order
+            for t, (who, u) in enumerate(drawn):  # ids stay sorted: compaction keeps order
                 pos = torch.searchsorted(who, succeeded).clamp_max(who.numel() - 1)
                 there = who[pos] == succeeded
                 inputs[there, t] = u[:, pos[there]].mT
@@ -157,9 +180,18 @@ class RouteTable:
 
 def route_rows(rollouts: Rollouts, table: RouteTable) -> list[dict]:
     """metrics.csv rows: beta, p_wide_slit, p_wide_slit_se, cost_mean, ess, n_success, n_rollouts."""
-    return [{"beta": b, "p_wide_slit": float(table.p_wide[i]), "p_wide_slit_se": float(table.p_wide_se[i]),
-             "cost_mean": float(table.cost_mean[i]), "ess": float(table.ess[i]), "n_success": len(rollouts.cost),
-             "n_rollouts": rollouts.n_rollouts} for i, b in enumerate(table.beta.tolist())]
+    return [
+        {
+            "beta": b,
+            "p_wide_slit": float(table.p_wide[i]),
+            "p_wide_slit_se": float(table.p_wide_se[i]),
+            "cost_mean": float(table.cost_mean[i]),
+            "ess": float(table.ess[i]),
+            "n_success": len(rollouts.cost),
+            "n_rollouts": rollouts.n_rollouts,
+        }
+        for i, b in enumerate(table.beta.tolist())
+    ]
 
 
 def route_statistics(rollouts: Rollouts, beta: torch.Tensor) -> RouteTable:
@@ -202,12 +234,22 @@ class ClosedLoopTable:
     def rows(self) -> list[dict]:
         """One row per (β, σ²): the rates, the path length and the route fractions."""
         keys = ("success", "crash", "timeout", "length", "wide", "narrow")
-        return [{"beta": b, "sigma2": s, **{k: float(getattr(self, k)[i, j]) for k in keys}, "n_trials": self.trials}
-                for i, b in enumerate(self.beta.tolist()) for j, s in enumerate(self.sigma2.tolist())]
+        return [
+            {"beta": b, "sigma2": s, **{k: float(getattr(self, k)[i, j]) for k in keys}, "n_trials": self.trials}
+            for i, b in enumerate(self.beta.tolist())
+            for j, s in enumerate(self.sigma2.tolist())
+        ]
 
 
-def closed_loop(setup: DoubleSlit, beta: torch.Tensor, sigma2: torch.Tensor, trials: int, num_samples: int,
-                seed: int = 0, proposal: MultivariateNormal | None = None) -> ClosedLoopTable:
+def closed_loop(
+    setup: DoubleSlit,
+    beta: torch.Tensor,
+    sigma2: torch.Tensor,
+    trials: int,
+    num_samples: int,
+    seed: int = 0,
+    proposal: MultivariateNormal | None = None,
+) -> ClosedLoopTable:
     """Receding-horizon importance sampling (mode "sample") with position-estimation error
     x̂ = x + N(0, σ² I) on (p_x, p_y); the whole (β, σ², trial) grid in one simulation."""
     from torchbr.estimation import GaussianError
@@ -217,31 +259,94 @@ def closed_loop(setup: DoubleSlit, beta: torch.Tensor, sigma2: torch.Tensor, tri
     dtype = setup.start.dtype
     beta, sigma2 = beta.to(dtype), sigma2.to(dtype)
     error = GaussianError(sigma2, torch.tensor([1.0, 1.0, 0.0], dtype=dtype))
-    policy = ImportanceSampling(setup.problem, setup.prior, beta[:, None], num_samples,
-                                proposal=goal_drift_proposal(setup) if proposal is None else proposal)
+    policy = ImportanceSampling(
+        setup.problem,
+        setup.prior,
+        beta[:, None],
+        num_samples,
+        proposal=goal_drift_proposal(setup) if proposal is None else proposal,
+    )
     start = time.perf_counter()
-    sim = simulate(setup.problem, policy, setup.start.expand(trials, 3).clone(), error,
-                   torch.Generator().manual_seed(seed))
+    sim = simulate(
+        setup.problem, policy, setup.start.expand(trials, 3).clone(), error, torch.Generator().manual_seed(seed)
+    )
     seconds = time.perf_counter() - start
     status = sim.states[..., -1, 2]
     y = crossing_height(sim.states[..., :2])
     ok = status == GOAL
     length = torch.where(ok, sim.total_cost, torch.full_like(sim.total_cost, math.nan)).nanmean(-1)
     rate = lambda m: m.to(dtype).mean(-1)  # noqa: E731
-    return ClosedLoopTable(beta, sigma2, rate(ok), rate(status == 2), rate(status == 0), length,
-                           rate((y >= WIDE_SLIT[0]) & (y <= WIDE_SLIT[1])),
-                           rate((y >= NARROW_SLIT[0]) & (y <= NARROW_SLIT[1])), trials, seconds)
+    return ClosedLoopTable(
+        beta,
+        sigma2,
+        rate(ok),
+        rate(status == 2),
+        rate(status == 0),
+        length,
+        rate((y >= WIDE_SLIT[0]) & (y <= WIDE_SLIT[1])),
+        rate((y >= NARROW_SLIT[0]) & (y <= NARROW_SLIT[1])),
+        trials,
+        seconds,
+    )
 
 
 def format_closed_loop(table: ClosedLoopTable) -> str:
-    lines = [f"{'beta':>6} {'sigma2':>8} {'success':>8} {'crash':>7} {'timeout':>8} {'length':>7} {'wide':>6} {'narrow':>7}"]
+    lines = [
+        f"{'beta':>6} {'sigma2':>8} {'success':>8} {'crash':>7} {'timeout':>8} {'length':>7} {'wide':>6} {'narrow':>7}"
+    ]
     for i, b in enumerate(table.beta.tolist()):
         for j, s in enumerate(table.sigma2.tolist()):
-            lines.append(f"{b:6g} {s:8.2g} {table.success[i, j]:8.2f} {table.crash[i, j]:7.2f} "
-                         f"{table.timeout[i, j]:8.2f} {table.length[i, j]:7.3f} {table.wide[i, j]:6.2f} "
-                         f"{table.narrow[i, j]:7.2f}")
+            lines.append(
+                f"{b:6g} {s:8.2g} {table.success[i, j]:8.2f} {table.crash[i, j]:7.2f} "
+                f"{table.timeout[i, j]:8.2f} {table.length[i, j]:7.3f} {table.wide[i, j]:6.2f} "
+                f"{table.narrow[i, j]:7.2f}"
+            )
     lines.append(f"{table.trials} trials per cell, {table.seconds:.1f} s")
     return "\n".join(lines)
+
+
+def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generator=None, paths: int = 25) -> Path:
+    """Weighted trajectory densities for two β values with resampled paths (the paper's Fig. 1)."""
+    plt = pyplot()
+    from matplotlib.patches import Rectangle
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.3), dpi=110)
+    pts = rollouts.paths.reshape(-1, 2).cpu()
+    # Count each path's points only until it is absorbed at the goal (it stays put afterwards).
+    moved = torch.cat(
+        (
+            torch.ones_like(rollouts.paths[:, :1, 0], dtype=torch.bool),
+            (rollouts.paths[:, 1:] != rollouts.paths[:, :-1]).any(-1),
+        ),
+        1,
+    )
+    for ax, b in zip(axes, betas):
+        lw = log_weights(rollouts.cost, torch.tensor(b, dtype=rollouts.cost.dtype))
+        w = lw.exp()
+        per_point = (w[:, None] * moved.to(w)).reshape(-1).cpu()
+        ax.hist2d(
+            pts[:, 0].numpy(),
+            pts[:, 1].numpy(),
+            bins=60,
+            range=[[0, 1], [0, 1]],
+            weights=per_point.numpy(),
+            cmap="Blues",
+        )
+        idx = torch.multinomial(w, paths, replacement=True, generator=generator)
+        for k in idx.tolist():
+            ax.plot(rollouts.paths[k, :, 0].cpu(), rollouts.paths[k, :, 1].cpu(), lw=0.6, color="k", alpha=0.5)
+        for box in DOUBLE_SLIT_OBSTACLES:
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
+        g = DOUBLE_SLIT_GOAL
+        ax.add_patch(Rectangle(g[:2], g[2] - g[0], g[3] - g[1], color="tab:green", alpha=0.4))
+        ax.plot(*DOUBLE_SLIT_START, "o", color="tab:red")
+        p_wide = float((w * rollouts.wide.to(w)).sum())
+        ax.set_title(f"β = {b:g}: P(wide slit) = {p_wide:.2f}", fontsize=10)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+    fig.suptitle(f"{len(rollouts.cost)} successful prior roll-outs of {rollouts.n_rollouts:,}", fontsize=10)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -252,12 +357,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the workspace step")
-    parser.add_argument("--goal-rule", choices=GOAL_RULES, default="endpoint",
-                        help="endpoint (the default, the paper code's: a step arrives when its end point is in the "
-                             "goal and costs nothing) or segment (a segment entering the goal, charged up to its "
-                             "boundary)")
-    parser.add_argument("--closed-loop", action="store_true",
-                        help="also run receding-horizon importance sampling under position-estimation error")
+    parser.add_argument(
+        "--goal-rule",
+        choices=GOAL_RULES,
+        default="endpoint",
+        help="endpoint (the default, the paper code's: a step arrives when its end point is in the "
+        "goal and costs nothing) or segment (a segment entering the goal, charged up to its "
+        "boundary)",
+    )
+    parser.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also run receding-horizon importance sampling under position-estimation error",
+    )
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-4, 1e-3])
     parser.add_argument("--trials", type=int, default=50, help="closed-loop trials per (beta, sigma2)")
     parser.add_argument("--samples", type=int, default=1024, help="closed-loop importance samples per step")
@@ -267,17 +379,28 @@ def main(argv: list[str] | None = None) -> None:
     gen = torch.Generator().manual_seed(args.seed)
     roll = prior_rollouts(setup, 100 if args.quick else args.successes, gen, compile=not args.eager)
     table = route_statistics(roll, torch.tensor(args.betas))
-    print(f"goal rule: {args.goal_rule}; {len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
-          f"({len(roll.cost) / roll.n_rollouts:.2e}) in {roll.seconds:.1f} s: {roll.n_rollouts / roll.seconds:,.0f} roll-outs/s")
+    print(
+        f"goal rule: {args.goal_rule}; {len(roll.cost)} successes of {roll.n_rollouts:,} prior roll-outs "
+        f"({len(roll.cost) / roll.n_rollouts:.2e}) in {roll.seconds:.1f} s: "
+        f"{roll.n_rollouts / roll.seconds:,.0f} roll-outs/s"
+    )
     print(f"{'beta':>6} {'P(wide)':>8} {'± se':>6} {'mean length':>12} {'ESS':>8}")
     for i, b in enumerate(args.betas):
         print(f"{b:6g} {table.p_wide[i]:8.3f} {table.p_wide_se[i]:6.3f} {table.cost_mean[i]:12.4f} {table.ess[i]:8.1f}")
     atomic_write_csv(args.out / "metrics.csv", route_rows(roll, table))
-    fig = double_slit_figure(roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen)
+    fig = double_slit_figure(
+        roll, (args.betas[0], args.betas[-1] if len(args.betas) > 1 else 8.0), args.out / "figure1.png", gen
+    )
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
     if args.closed_loop:
-        loop = closed_loop(double_slit(compile=not args.eager, goal_rule=args.goal_rule), torch.tensor(args.betas), torch.tensor(args.sigma2),
-                           4 if args.quick else args.trials, 128 if args.quick else args.samples, args.seed)
+        loop = closed_loop(
+            double_slit(compile=not args.eager, goal_rule=args.goal_rule),
+            torch.tensor(args.betas),
+            torch.tensor(args.sigma2),
+            4 if args.quick else args.trials,
+            128 if args.quick else args.samples,
+            args.seed,
+        )
         print(format_closed_loop(loop))
         atomic_write_csv(args.out / "closed_loop.csv", loop.rows())
         print(f"wrote {args.out / 'closed_loop.csv'}")

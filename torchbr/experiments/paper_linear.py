@@ -16,8 +16,8 @@ import torch
 from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
-from torchbr.files import atomic_write_csv
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear
+from torchbr.files import atomic_write_csv
 from torchbr.plots import cost_against_beta
 from torchbr.policies.lq import LQBR
 from torchbr.policies.prior import PAPER_FLOOR
@@ -49,8 +49,13 @@ def paper_beta_grid(num: int = 50, dtype=torch.float64) -> torch.Tensor:
     return 10.0 ** torch.linspace(1.0, 2.7, num, dtype=dtype)
 
 
-def run(setup: LinearSetup | None = None, beta: torch.Tensor | None = None, sigma2=(0.0, 1.0, 4.0, 9.0),
-        trials: int = 1000, seed: int = 0) -> LinearTable:
+def run(
+    setup: LinearSetup | None = None,
+    beta: torch.Tensor | None = None,
+    sigma2=(0.0, 1.0, 4.0, 9.0),
+    trials: int = 1000,
+    seed: int = 0,
+) -> LinearTable:
     """Exact online cost and its Monte-Carlo estimate for every (β, σ²) in one batched call each."""
     setup = setup or paper_linear()
     problem, x0, prior = setup.problem, setup.x0, setup.prior
@@ -70,9 +75,17 @@ def run(setup: LinearSetup | None = None, beta: torch.Tensor | None = None, sigm
     total = simulate(problem, policy, states0, error, generator=generator).total_cost
     finite = beta[:-1]
     lo, hi = math.log10(float(finite.min())), math.log10(float(finite.max()))
-    return LinearTable(beta, sigma2, exact, total.mean(-1), total.std(-1) / math.sqrt(trials), trials,
-                       exact_beta_star(problem, prior, x0, error, (lo, hi), edges=(math.inf,)),
-                       exact_beta_star(problem, prior, x0, error), seconds)
+    return LinearTable(
+        beta,
+        sigma2,
+        exact,
+        total.mean(-1),
+        total.std(-1) / math.sqrt(trials),
+        trials,
+        exact_beta_star(problem, prior, x0, error, (lo, hi), edges=(math.inf,)),
+        exact_beta_star(problem, prior, x0, error),
+        seconds,
+    )
 
 
 def format_table(table: LinearTable) -> str:
@@ -82,26 +95,44 @@ def format_table(table: LinearTable) -> str:
     lines = [head, sub]
     for i, b in enumerate(table.beta.tolist()):
         name = "LQR (inf)" if math.isinf(b) else f"{b:.4g}"
-        cells = [f"{table.exact[i, j]:12.6g} {table.mc_mean[i, j]:9.5g} ± {table.mc_se[i, j]:<6.3g}"
-                 for j in range(len(table.sigma2))]
+        cells = [
+            f"{table.exact[i, j]:12.6g} {table.mc_mean[i, j]:9.5g} ± {table.mc_se[i, j]:<6.3g}"
+            for j in range(len(table.sigma2))
+        ]
         lines.append(f"{name:>10} " + " ".join(cells))
     lines.append("")
-    for label, star in (("in the grid's range", table.beta_star_grid), ("over the wide range, 0 and inf", table.beta_star)):
+    for label, star in (
+        ("in the grid's range", table.beta_star_grid),
+        ("over the wide range, 0 and inf", table.beta_star),
+    ):
         lo, hi = star.log10_range
         lines.append(f"beta* {label} [10^{lo:g}, 10^{hi:g}] ({star.method}; inf: LQR is best, 0: the prior is best):")
         for s, b, c in zip(table.sigma2.tolist(), star.beta.tolist(), star.cost.tolist()):
             lines.append(f"  sigma2={s:g}: beta*={b:.6g}  online cost {c:.6g}")
-    lines.append(f"exact {table.exact.shape[0]}x{table.exact.shape[1]} table in {table.seconds_exact * 1e3:.1f} ms; "
-                 f"Monte Carlo over {table.trials} trials per cell")
+    lines.append(
+        f"exact {table.exact.shape[0]}x{table.exact.shape[1]} table in {table.seconds_exact * 1e3:.1f} ms; "
+        f"Monte Carlo over {table.trials} trials per cell"
+    )
     return "\n".join(lines)
 
 
 def write_csv(table: LinearTable, path: Path) -> None:
     """One row per (β, σ²): beta, sigma2, cost_online_exact, cost_online, cost_online_se, n_trials."""
-    atomic_write_csv(path, [{"beta": b, "sigma2": s, "cost_online_exact": table.exact[i, j].item(),
-                             "cost_online": table.mc_mean[i, j].item(), "cost_online_se": table.mc_se[i, j].item(),
-                             "n_trials": table.trials}
-                            for i, b in enumerate(table.beta.tolist()) for j, s in enumerate(table.sigma2.tolist())])
+    atomic_write_csv(
+        path,
+        [
+            {
+                "beta": b,
+                "sigma2": s,
+                "cost_online_exact": table.exact[i, j].item(),
+                "cost_online": table.mc_mean[i, j].item(),
+                "cost_online_se": table.mc_se[i, j].item(),
+                "n_trials": table.trials,
+            }
+            for i, b in enumerate(table.beta.tolist())
+            for j, s in enumerate(table.sigma2.tolist())
+        ],
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -110,12 +141,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--betas", type=int, default=50, help="number of grid points in 10^[1, 2.7]")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1.0, 4.0, 9.0])
-    parser.add_argument("--floor", type=_floor, default=PAPER_FLOOR,
-                        help="the prior's absolute variance floor (default the paper code's 1e-11); "
-                             "'minimal' for only the jitter the Cholesky factorisation needs")
+    parser.add_argument(
+        "--floor",
+        type=_floor,
+        default=PAPER_FLOOR,
+        help="the prior's absolute variance floor (default the paper code's 1e-11); "
+        "'minimal' for only the jitter the Cholesky factorisation needs",
+    )
     parser.add_argument("--csv", type=Path, default=None, help="also write the table to this CSV file")
-    parser.add_argument("--plot", type=Path, default=None,
-                        help="also save a figure of the exact online cost over a wide β range (PNG)")
+    parser.add_argument(
+        "--plot", type=Path, default=None, help="also save a figure of the exact online cost over a wide β range (PNG)"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     setup = paper_linear(floor=args.floor)
@@ -149,9 +185,16 @@ def plot(table: LinearTable, path: Path, setup: LinearSetup | None = None) -> Pa
     error = GaussianError(table.sigma2, setup.error_scale)
     cost = expected_cost(setup.problem, LQBR(setup.problem, setup.prior, wide[:, None]), setup.x0, error)
     finite = table.beta[:-1]
-    return cost_against_beta(wide, table.sigma2, cost, table.exact[-1], table.beta_star, path,
-                             (float(finite.min()), float(finite.max())),
-                             "Paper's linearised quadrotor: exact online cost of LQBR")
+    return cost_against_beta(
+        wide,
+        table.sigma2,
+        cost,
+        table.exact[-1],
+        table.beta_star,
+        path,
+        (float(finite.min()), float(finite.max())),
+        "Paper's linearised quadrotor: exact online cost of LQBR",
+    )
 
 
 if __name__ == "__main__":

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import torch
 
+from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError, ReplayError
+from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv
 from torchbr.plots import svmpc_cost_figure
-from torchbr.distributions import sample_mvn
-from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
 from torchbr.simulate import simulate
 
@@ -44,8 +44,14 @@ class QuadrotorConfig:
 
     @classmethod
     def quick(cls, **kw) -> "QuadrotorConfig":
-        base = dict(betas=[0.0, 1e4, math.inf], noise_levels=[0.0, 2.0], trials=6, particles=4, iterations=30,
-                    baseline_iterations=30)
+        base = dict(
+            betas=[0.0, 1e4, math.inf],
+            noise_levels=[0.0, 2.0],
+            trials=6,
+            particles=4,
+            iterations=30,
+            baseline_iterations=30,
+        )
         base.update(kw)
         return cls(**base)
 
@@ -78,17 +84,36 @@ class CostTable:
         beta = [float(cell[c, levels[0]]["beta"]) for c in labels]
         best = mean[:-1].argmin(0)
         first = rows[0]
-        return cls(labels, beta, levels, mean, stat("std"), stat("median"), stat("se"),
-                   [beta[int(i)] for i in best], seconds, int(first["n_trials"]),
-                   str(first["shared_noise"]) == "True", first["variant"])
+        return cls(
+            labels,
+            beta,
+            levels,
+            mean,
+            stat("std"),
+            stat("median"),
+            stat("se"),
+            [beta[int(i)] for i in best],
+            seconds,
+            int(first["n_trials"]),
+            str(first["shared_noise"]) == "True",
+            first["variant"],
+        )
 
     def rows(self):
         for i, label in enumerate(self.labels):
             for j, s in enumerate(self.noise_levels):
-                yield {"controller": label, "variant": self.variant if i < len(self.labels) - 1 else "",
-                       "shared_noise": self.shared_noise, "beta": self.beta[i], "noise_std_scale": s,
-                       "mean": float(self.mean[i, j]), "std": float(self.std[i, j]),
-                       "median": float(self.median[i, j]), "se": float(self.se[i, j]), "n_trials": self.trials}
+                yield {
+                    "controller": label,
+                    "variant": self.variant if i < len(self.labels) - 1 else "",
+                    "shared_noise": self.shared_noise,
+                    "beta": self.beta[i],
+                    "noise_std_scale": s,
+                    "mean": float(self.mean[i, j]),
+                    "std": float(self.std[i, j]),
+                    "median": float(self.median[i, j]),
+                    "se": float(self.se[i, j]),
+                    "n_trials": self.trials,
+                }
 
 
 def _stats(total: torch.Tensor):
@@ -113,23 +138,46 @@ def run(config: QuadrotorConfig, setup: NonlinearSetup | None = None) -> CostTab
         xi = torch.randn(problem.horizon, 6, dtype=dtype, generator=torch.Generator().manual_seed(config.seed + 2))
         error = ReplayError(setup.error_scale * xi, s)
     else:
-        error = GaussianError(s ** 2, setup.error_scale ** 2)
-    controller = SVMPC(problem, setup.prior, beta[:, None], num_particles=config.particles,
-                       iterations=config.iterations, lr=config.lr, optimizer="adam", bandwidth="median",
-                       clip=config.clip, compile=config.compile, variant=config.variant)
-    baseline = GradientMPC(problem, iterations=config.baseline_iterations, lr=config.lr,
-                           init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2))
+        error = GaussianError(s**2, setup.error_scale**2)
+    controller = SVMPC(
+        problem,
+        setup.prior,
+        beta[:, None],
+        num_particles=config.particles,
+        iterations=config.iterations,
+        lr=config.lr,
+        optimizer="adam",
+        bandwidth="median",
+        clip=config.clip,
+        compile=config.compile,
+        variant=config.variant,
+    )
+    baseline = GradientMPC(
+        problem,
+        iterations=config.baseline_iterations,
+        lr=config.lr,
+        init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2),
+    )
     start = time.perf_counter()
     gen = torch.Generator().manual_seed(config.seed)
     x0 = sample_mvn(setup.x0, config.trials, gen)
     totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (B, S, N)
-    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost    # (S, N)
+    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (S, N)
     seconds = time.perf_counter() - start
     stats = [torch.cat((a, b[None]), 0) for a, b in zip(_stats(totals), _stats(base))]
     best = stats[0][:-1].argmin(0)
     labels = [f"svmpc beta={b:g}" for b in config.betas] + ["gradient_mpc"]
-    return CostTable(labels, list(config.betas) + [math.inf], list(config.noise_levels), *stats,
-                     [config.betas[int(i)] for i in best], seconds, config.trials, config.shared_noise, config.variant)
+    return CostTable(
+        labels,
+        list(config.betas) + [math.inf],
+        list(config.noise_levels),
+        *stats,
+        [config.betas[int(i)] for i in best],
+        seconds,
+        config.trials,
+        config.shared_noise,
+        config.variant,
+    )
 
 
 def format_table(table: CostTable) -> str:
@@ -137,15 +185,20 @@ def format_table(table: CostTable) -> str:
     sub = f"{'':>24} " + " ".join(f"{'mean':>9} {'std':>8} {'median':>8} {'se':>8}" for _ in table.noise_levels)
     lines = [head, sub]
     for i, label in enumerate(table.labels):
-        cells = [f"{table.mean[i, j]:9.4g} {table.std[i, j]:8.3g} {table.median[i, j]:8.4g} {table.se[i, j]:8.3g}"
-                 for j in range(len(table.noise_levels))]
+        cells = [
+            f"{table.mean[i, j]:9.4g} {table.std[i, j]:8.3g} {table.median[i, j]:8.4g} {table.se[i, j]:8.3g}"
+            for j in range(len(table.noise_levels))
+        ]
         lines.append(f"{label:>24} " + " ".join(cells))
     lines.append("")
     lines.append("beta* per s (grid argmin of the mean total cost over the SV-MPC rows):")
     for s, b in zip(table.noise_levels, table.beta_star):
         lines.append(f"  s={s:g}: beta*={b:g}")
-    noise = "ONE shared noise sequence for every trial (the paper code's behaviour)" if table.shared_noise \
+    noise = (
+        "ONE shared noise sequence for every trial (the paper code's behaviour)"
+        if table.shared_noise
         else "independent noise per trial and step"
+    )
     lines.append(f"SV-MPC variant {table.variant}; {table.trials} trials, {noise}; {table.seconds:.1f} s")
     return "\n".join(lines)
 
@@ -154,8 +207,17 @@ def save(table: CostTable, out: Path) -> None:
     """``costs.csv`` (one row per controller and s) and ``summary.json`` (β* and timing) in ``out``."""
     atomic_write_csv(out / "costs.csv", list(table.rows()))
     with open(out / "summary.json", "w") as fh:
-        json.dump({"beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)), "seconds": table.seconds,
-                   "trials": table.trials, "shared_noise": table.shared_noise, "variant": table.variant}, fh, indent=2)
+        json.dump(
+            {
+                "beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)),
+                "seconds": table.seconds,
+                "trials": table.trials,
+                "shared_noise": table.shared_noise,
+                "variant": table.variant,
+            },
+            fh,
+            indent=2,
+        )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -163,22 +225,35 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="a small size (seconds) for tests and a first look")
     parser.add_argument("--trials", type=int, default=None)
     parser.add_argument("--iterations", type=int, default=None, help="SV-MPC and baseline Adam steps")
-    parser.add_argument("--shared-noise", action="store_true",
-                        help="reuse one noise sequence for every trial, as the paper's code did")
-    parser.add_argument("--compile", nargs="?", const="native", default=False, choices=["native", "inductor"],
-                        help="the SV-MPC inner loop as the C++ kernel (native, the default of the flag) or "
-                             "through torch.compile (inductor)")
-    parser.add_argument("--variant", choices=list(VARIANTS), default="standard",
-                        help="standard (this package's SV-MPC) or paper (exactly what the paper's code runs)")
+    parser.add_argument(
+        "--shared-noise", action="store_true", help="reuse one noise sequence for every trial, as the paper's code did"
+    )
+    parser.add_argument(
+        "--compile",
+        nargs="?",
+        const="native",
+        default=False,
+        choices=["native", "inductor"],
+        help="the SV-MPC inner loop as the C++ kernel (native, the default of the flag) or "
+        "through torch.compile (inductor)",
+    )
+    parser.add_argument(
+        "--variant",
+        choices=list(VARIANTS),
+        default="standard",
+        help="standard (this package's SV-MPC) or paper (exactly what the paper's code runs)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--betas", type=float, nargs="+", default=None, help="the β grid (0 and inf allowed)")
     parser.add_argument("--out", type=Path, default=None, help="write costs.csv and summary.json here")
-    parser.add_argument("--plot", type=Path, default=None,
-                        help="also run the other noise mode and save both, side by side, to this PNG")
+    parser.add_argument(
+        "--plot", type=Path, default=None, help="also run the other noise mode and save both, side by side, to this PNG"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    overrides = {k: v for k, v in (("trials", args.trials), ("seed", args.seed), ("betas", args.betas))
-                 if v is not None}
+    overrides = {
+        k: v for k, v in (("trials", args.trials), ("seed", args.seed), ("betas", args.betas)) if v is not None
+    }
     if args.iterations is not None:
         overrides.update(iterations=args.iterations, baseline_iterations=args.iterations)
     overrides.update(shared_noise=args.shared_noise, compile=args.compile, variant=args.variant)

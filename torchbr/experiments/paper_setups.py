@@ -28,8 +28,7 @@ class LinearSetup:
     error_scale: torch.Tensor
 
 
-def paper_linear(dtype: torch.dtype = torch.float64, device=None, horizon: int = 12,
-                 floor=PAPER_FLOOR) -> LinearSetup:
+def paper_linear(dtype: torch.dtype = torch.float64, device=None, horizon: int = 12, floor=PAPER_FLOOR) -> LinearSetup:
     """Crazyflie, dt 0.3, horizon 12, Q = 0.1 I, R = 0.01 I, Qf = 10 I, x₀ ~ N(m₀, diag(std)²).
 
     The prior is the LQR input marginals (:func:`torchbr.lqr_input_prior`) with the paper code's
@@ -41,9 +40,10 @@ def paper_linear(dtype: torch.dtype = torch.float64, device=None, horizon: int =
     eye = lambda k: torch.eye(k, dtype=dtype, device=device)  # noqa: E731
     problem = Problem(system, QuadraticCost(0.1 * eye(6), 0.01 * eye(2), 10 * eye(6)), horizon)
     std = torch.tensor(X0_STD, dtype=dtype, device=device)
-    x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std ** 2))
-    return LinearSetup(problem, x0, lqr_input_prior(problem, x0, floor=floor),
-                       torch.tensor(ERROR_SCALE, dtype=dtype, device=device))
+    x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std**2))
+    return LinearSetup(
+        problem, x0, lqr_input_prior(problem, x0, floor=floor), torch.tensor(ERROR_SCALE, dtype=dtype, device=device)
+    )
 
 
 @dataclass
@@ -57,8 +57,7 @@ class NonlinearSetup:
     error_scale: torch.Tensor
 
 
-def paper_quadrotor(dtype: torch.dtype = torch.float64, device=None, horizon: int = 12,
-                    floor=None) -> NonlinearSetup:
+def paper_quadrotor(dtype: torch.dtype = torch.float64, device=None, horizon: int = 12, floor=None) -> NonlinearSetup:
     """Planar quadrotor, mass 1, gravity 9.82, inertia 1, dt 0.3; Q = I, R = 0.1 I, Qf = 100 I about
     hover (u_ref = (9.82, 0)); x₀ as in the linear experiment.
 
@@ -74,7 +73,7 @@ def paper_quadrotor(dtype: torch.dtype = torch.float64, device=None, horizon: in
     system = linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover)
     linear = Problem(system, QuadraticCost(eye(6), 0.1 * eye(2), 100 * eye(6)), horizon)
     std = torch.tensor(X0_STD, dtype=dtype, device=device)
-    x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std ** 2))
+    x0 = MultivariateNormal(torch.tensor(X0_MEAN, dtype=dtype, device=device), torch.diag(std**2))
     lin_prior = lqr_input_prior(linear, x0, floor=floor)
     variances = lin_prior.covariance_matrix.diagonal(dim1=-2, dim2=-1)
     prior = MultivariateNormal(lin_prior.mean + hover, torch.diag_embed(variances))

@@ -20,14 +20,19 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_csv
+from torchbr.plots import pyplot, save_figure
 from torchbr.policies.sampling import SVMPC, ImportanceSampling
 from torchbr.problem import Problem
 from torchbr.simulate import simulate
-from torchbr.plots import arm_figure
-from torchbr.systems.arm import (ARM_GOAL, ARM_NARROW, ARM_START, ARM_WALL, ARM_WALL_X, ARM_WIDE, ArmReachCost,
-                                 PlanarArm)
+from torchbr.systems.arm import ArmReachCost, PlanarArm
 
-WALL_X, NARROW, WIDE, WALL, GOAL, START = ARM_WALL_X, ARM_NARROW, ARM_WIDE, ARM_WALL, ARM_GOAL, ARM_START
+#: The reaching scene: a wall at x ∈ [0.45, 0.5] with a narrow opening y ∈ [0, 0.08] and a wide
+#: one y ∈ [0.25, 0.55]; the goal behind it; a folded start that touches nothing.
+WALL_X = (0.45, 0.5)
+NARROW, WIDE = (0.0, 0.08), (0.25, 0.55)
+WALL = ((0.45, -1.0, 0.5, 0.0), (0.45, 0.08, 0.5, 0.25), (0.45, 0.55, 0.5, 1.0))
+GOAL = (0.65, 0.1)
+START = (1.4, -1.8, -0.8)
 
 
 @dataclass
@@ -41,8 +46,9 @@ def planar_arm(dtype=torch.float64, horizon: int = 20, prior_std: float = 1.0) -
     """The arm, the wall, the goal, a zero-mean prior N(0, prior_std² I) on joint velocities."""
     arm = PlanarArm(dt=0.1)
     problem = Problem(arm, ArmReachCost(arm, GOAL, WALL), horizon)
-    prior = MultivariateNormal(torch.zeros(horizon, 3, dtype=dtype),
-                               prior_std ** 2 * torch.eye(3, dtype=dtype).expand(horizon, 3, 3))
+    prior = MultivariateNormal(
+        torch.zeros(horizon, 3, dtype=dtype), prior_std**2 * torch.eye(3, dtype=dtype).expand(horizon, 3, 3)
+    )
     return ArmSetup(problem, prior, torch.tensor(START, dtype=dtype))
 
 
@@ -76,13 +82,30 @@ class ArmTable:
     def rows(self, controller: str) -> list[dict]:
         """One row per (β, σ²): success, collision, route fractions and mean total cost."""
         keys = ("success", "collision", "narrow", "wide", "cost")
-        return [{"controller": controller, "beta": b, "sigma2": s, **{k: float(getattr(self, k)[i, j]) for k in keys},
-                 "n_trials": self.trials}
-                for i, b in enumerate(self.beta.tolist()) for j, s in enumerate(self.sigma2.tolist())]
+        return [
+            {
+                "controller": controller,
+                "beta": b,
+                "sigma2": s,
+                **{k: float(getattr(self, k)[i, j]) for k in keys},
+                "n_trials": self.trials,
+            }
+            for i, b in enumerate(self.beta.tolist())
+            for j, s in enumerate(self.sigma2.tolist())
+        ]
 
 
-def study(setup: ArmSetup, beta: torch.Tensor, sigma2: torch.Tensor, trials: int, controller: str = "svmpc",
-          particles: int = 8, iterations: int = 50, samples: int = 512, seed: int = 0) -> ArmTable:
+def study(
+    setup: ArmSetup,
+    beta: torch.Tensor,
+    sigma2: torch.Tensor,
+    trials: int,
+    controller: str = "svmpc",
+    particles: int = 8,
+    iterations: int = 50,
+    samples: int = 512,
+    seed: int = 0,
+) -> ArmTable:
     """The whole (β, σ², trial) grid as one closed-loop simulation."""
     problem, arm = setup.problem, setup.problem.dynamics
     b = beta.to(setup.start)[:, None]
@@ -104,18 +127,57 @@ def study(setup: ArmSetup, beta: torch.Tensor, sigma2: torch.Tensor, trials: int
     narrow = (y >= NARROW[0]) & (y <= NARROW[1])
     wide = (y >= WIDE[0]) & (y <= WIDE[1])
     rate = lambda m: m.to(ee.dtype).mean(-1)  # noqa: E731
-    return ArmTable(beta, sigma2, rate(success), rate(collided), rate(narrow), rate(wide),
-                    sim.total_cost.mean(-1), final, trials, seconds)
+    return ArmTable(
+        beta,
+        sigma2,
+        rate(success),
+        rate(collided),
+        rate(narrow),
+        rate(wide),
+        sim.total_cost.mean(-1),
+        final,
+        trials,
+        seconds,
+    )
 
 
 def format_table(table: ArmTable) -> str:
     lines = [f"{'beta':>8} {'sigma2':>7} {'success':>8} {'collision':>10} {'narrow':>7} {'wide':>6} {'cost':>9}"]
     for i, b in enumerate(table.beta.tolist()):
         for j, s in enumerate(table.sigma2.tolist()):
-            lines.append(f"{b:8g} {s:7.3g} {table.success[i, j]:8.2f} {table.collision[i, j]:10.2f} "
-                         f"{table.narrow[i, j]:7.2f} {table.wide[i, j]:6.2f} {table.cost[i, j]:9.4g}")
+            lines.append(
+                f"{b:8g} {s:7.3g} {table.success[i, j]:8.2f} {table.collision[i, j]:10.2f} "
+                f"{table.narrow[i, j]:7.2f} {table.wide[i, j]:6.2f} {table.cost[i, j]:9.4g}"
+            )
     lines.append(f"{table.trials} trials per cell, {table.seconds:.1f} s")
     return "\n".join(lines)
+
+
+def arm_figure(table, arm, path: Path) -> Path:
+    """Final arm configurations per β (columns) at the largest σ², with the wall and the goal."""
+    plt = pyplot()
+    from matplotlib.patches import Rectangle
+
+    B = table.beta.numel()
+    fig, axes = plt.subplots(1, B, figsize=(3.2 * B, 3.4), dpi=110, squeeze=False)
+    for i, ax in enumerate(axes[0]):
+        q = table.final_q[i, -1]
+        joints = arm.joint_positions(q).detach()
+        chain = torch.cat((torch.zeros_like(joints[:, :1]), joints), 1)
+        for c in chain:
+            ax.plot(c[:, 0], c[:, 1], "-o", ms=2, lw=1, alpha=0.6)
+        for box in WALL:
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], color="0.3"))
+        ax.plot(*GOAL, "*", ms=12, color="tab:green")
+        ax.set_xlim(-0.2, 0.9)
+        ax.set_ylim(-0.3, 0.8)
+        ax.set_aspect("equal")
+        ax.set_title(
+            f"β = {float(table.beta[i]):g}, σ² = {float(table.sigma2[-1]):g}\n"
+            f"narrow {float(table.narrow[i, -1]):.2f}, wide {float(table.wide[i, -1]):.2f}",
+            fontsize=8,
+        )
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -132,10 +194,19 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     setup = planar_arm()
-    sizes = dict(particles=4, iterations=10, samples=64) if args.quick else dict(
-        particles=args.particles, iterations=args.iterations, samples=args.samples)
-    table = study(setup, torch.tensor(args.betas), torch.tensor(args.sigma2), 3 if args.quick else args.trials,
-                  args.controller, **sizes)
+    sizes = (
+        dict(particles=4, iterations=10, samples=64)
+        if args.quick
+        else dict(particles=args.particles, iterations=args.iterations, samples=args.samples)
+    )
+    table = study(
+        setup,
+        torch.tensor(args.betas),
+        torch.tensor(args.sigma2),
+        3 if args.quick else args.trials,
+        args.controller,
+        **sizes,
+    )
     print(format_table(table))
     atomic_write_csv(args.out / "metrics.csv", table.rows(args.controller))
     print(f"wrote {args.out / 'metrics.csv'} and {arm_figure(table, setup.problem.dynamics, args.out / 'arm.png')}")

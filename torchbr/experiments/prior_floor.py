@@ -24,7 +24,7 @@ from torchbr.plots import prior_floor_figure
 from torchbr.policies.lq import LQBR, LQR
 
 #: The floors of the study; None is the minimal prior (only the jitter the Cholesky factorisation needs).
-FLOORS = (None,) + tuple(10.0 ** k for k in range(-16, -7))
+FLOORS = (None,) + tuple(10.0**k for k in range(-16, -7))
 
 
 @dataclass
@@ -51,11 +51,19 @@ class FloorStudy:
         for f, floor in enumerate(self.floors):
             for j, s in enumerate(self.sigma2.tolist()):
                 star, lqr = float(self.cost_star[f, j]), float(self.cost_lqr[j])
-                out.append({"floor": "minimal" if floor is None else f"{floor:g}", "sigma2": s,
-                            "beta_star": float(self.beta_star[f, j]), "cost_beta_star": star,
-                            "cost_beta_zero": float(self.cost_zero[f, j]), "cost_lqr": lqr,
-                            "gain_over_lqr": 1 - star / lqr, "half_gain_beta_thrust": float(self.half_gain[f, 0]),
-                            "half_gain_beta_moment": float(self.half_gain[f, 1])})
+                out.append(
+                    {
+                        "floor": "minimal" if floor is None else f"{floor:g}",
+                        "sigma2": s,
+                        "beta_star": float(self.beta_star[f, j]),
+                        "cost_beta_star": star,
+                        "cost_beta_zero": float(self.cost_zero[f, j]),
+                        "cost_lqr": lqr,
+                        "gain_over_lqr": 1 - star / lqr,
+                        "half_gain_beta_thrust": float(self.half_gain[f, 0]),
+                        "half_gain_beta_moment": float(self.half_gain[f, 1]),
+                    }
+                )
         return out
 
 
@@ -68,7 +76,7 @@ def run(sigma2=(1.0, 4.0, 9.0), floors=FLOORS, beta: torch.Tensor | None = None)
     sigma2 = torch.as_tensor(sigma2, dtype=dtype)
     error = GaussianError(sigma2, base.error_scale)
     lqr = LQR(problem)
-    lqr_gain = lqr.K.norm(dim=-1).norm(dim=0)                                         # (m,) over all steps
+    lqr_gain = lqr.K.norm(dim=-1).norm(dim=0)  # (m,) over all steps
     curves, stars, costs, zeros, halves, variances = [], [], [], [], [], []
     for floor in floors:
         prior = paper_linear(floor=floor).prior
@@ -77,12 +85,21 @@ def run(sigma2=(1.0, 4.0, 9.0), floors=FLOORS, beta: torch.Tensor | None = None)
         stars.append(star.beta)
         costs.append(star.cost)
         zeros.append(expected_cost(problem, LQBR(problem, prior, 0.0), x0, error))
-        gain = LQBR(problem, prior, beta).K.norm(dim=-1).norm(dim=-2) / lqr_gain       # (B, m)
+        gain = LQBR(problem, prior, beta).K.norm(dim=-1).norm(dim=-2) / lqr_gain  # (B, m)
         halves.append(_first_crossing(beta, gain, 0.5))
         variances.append(prior.covariance_matrix[:, 1, 1])
-    return FloorStudy(tuple(floors), sigma2, beta, torch.stack(curves), torch.stack(stars), torch.stack(costs),
-                      torch.stack(zeros), expected_cost(problem, lqr, x0, error), torch.stack(halves),
-                      torch.stack(variances))
+    return FloorStudy(
+        tuple(floors),
+        sigma2,
+        beta,
+        torch.stack(curves),
+        torch.stack(stars),
+        torch.stack(costs),
+        torch.stack(zeros),
+        expected_cost(problem, lqr, x0, error),
+        torch.stack(halves),
+        torch.stack(variances),
+    )
 
 
 def _first_crossing(beta: torch.Tensor, ratio: torch.Tensor, level: float) -> torch.Tensor:
@@ -100,26 +117,38 @@ def _first_crossing(beta: torch.Tensor, ratio: torch.Tensor, level: float) -> to
 
 def format_study(study: FloorStudy) -> str:
     """The table as text, one line per (floor, σ²), and the gain analysis per floor."""
-    lines = [f"{'floor':>8} {'sigma2':>6} {'beta*':>11} {'J(beta*)':>10} {'J(beta->0)':>11} {'J(LQR)':>9} "
-             f"{'below LQR':>9}"]
+    lines = [
+        f"{'floor':>8} {'sigma2':>6} {'beta*':>11} {'J(beta*)':>10} {'J(beta->0)':>11} {'J(LQR)':>9} {'below LQR':>9}"
+    ]
     for r in study.rows():
-        lines.append(f"{r['floor']:>8} {r['sigma2']:6g} {r['beta_star']:11.4g} {r['cost_beta_star']:10.5g} "
-                     f"{r['cost_beta_zero']:11.5g} {r['cost_lqr']:9.5g} {100 * r['gain_over_lqr']:8.1f}%")
-    lines += ["", "gains over all steps, ‖K_i‖_F/‖K_i^LQR‖_F for input i: the β where each reaches one half, "
-                  "beside β* at the first σ²",
-              f"{'floor':>8} {'thrust':>10} {'moment':>10} {'beta*':>10} {'beta*/moment':>13} {'moment·floor':>13}"]
+        lines.append(
+            f"{r['floor']:>8} {r['sigma2']:6g} {r['beta_star']:11.4g} {r['cost_beta_star']:10.5g} "
+            f"{r['cost_beta_zero']:11.5g} {r['cost_lqr']:9.5g} {100 * r['gain_over_lqr']:8.1f}%"
+        )
+    lines += [
+        "",
+        "gains over all steps, ‖K_i‖_F/‖K_i^LQR‖_F for input i: the β where each reaches one half, "
+        "beside β* at the first σ²",
+        f"{'floor':>8} {'thrust':>10} {'moment':>10} {'beta*':>10} {'beta*/moment':>13} {'moment·floor':>13}",
+    ]
     for f, floor in enumerate(study.floors):
         half, star = study.half_gain[f], float(study.beta_star[f, 0])
         scaled = "" if floor is None else f"{float(half[1]) * floor:.3g}"
-        lines.append(f"{'minimal' if floor is None else f'{floor:g}':>8} {half[0]:10.3g} {half[1]:10.3g} {star:10.4g} "
-                     f"{star / float(half[1]):13.3g} {scaled:>13}")
+        lines.append(
+            f"{'minimal' if floor is None else f'{floor:g}':>8} {half[0]:10.3g} {half[1]:10.3g} {star:10.4g} "
+            f"{star / float(half[1]):13.3g} {scaled:>13}"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("outputs/prior_floor"),
-                        help="write floor_study.csv, floor_study.txt and floor_study.png here")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("outputs/prior_floor"),
+        help="write floor_study.csv, floor_study.txt and floor_study.png here",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     study = run()
@@ -127,7 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     atomic_write_csv(args.out / "floor_study.csv", study.rows())
     atomic_write_text(args.out / "floor_study.txt", text + "\n")
-    print(f"wrote {args.out / 'floor_study.csv'}, floor_study.txt and {prior_floor_figure(study, args.out / 'floor_study.png')}")
+    figure = prior_floor_figure(study, args.out / "floor_study.png")
+    print(f"wrote {args.out / 'floor_study.csv'}, floor_study.txt and {figure}")
 
 
 if __name__ == "__main__":

@@ -60,17 +60,23 @@ def _load(folder: Path, config: pq.QuadrotorConfig) -> pq.CostTable | None:
         return None
     summary = json.loads((folder / "summary.json").read_text())
     table = pq.CostTable.from_rows(read_csv(folder / "costs.csv"), summary["seconds"])
-    same = (table.trials == config.trials and table.beta[:-1] == list(config.betas)
-            and table.noise_levels == list(config.noise_levels) and table.variant == config.variant
-            and table.shared_noise == config.shared_noise)
+    same = (
+        table.trials == config.trials
+        and table.beta[:-1] == list(config.betas)
+        and table.noise_levels == list(config.noise_levels)
+        and table.variant == config.variant
+        and table.shared_noise == config.shared_noise
+    )
     return table if same else None
 
 
 def summarise(tables: dict[str, pq.CostTable]) -> str:
     """Per run and noise level: β* with its mean ± s.e., β = ∞, gradient MPC, and whether β* beats
     β = ∞ by more than two standard errors of the difference."""
-    lines = [f"{'run':>28} {'s':>3} {'beta*':>8} {'J(beta*)':>17} {'J(beta=inf)':>17} {'J(gradient MPC)':>17} "
-             f"{'beta* better?':>14}"]
+    lines = [
+        f"{'run':>28} {'s':>3} {'beta*':>8} {'J(beta*)':>17} {'J(beta=inf)':>17} {'J(gradient MPC)':>17} "
+        f"{'beta* better?':>14}"
+    ]
     for name, t in tables.items():
         inf_row = t.beta.index(math.inf)
         for j, s in enumerate(t.noise_levels):
@@ -79,8 +85,10 @@ def summarise(tables: dict[str, pq.CostTable]) -> str:
             se = math.hypot(float(t.se[inf_row, j]), float(t.se[i, j]))
             verdict = "inf is best" if i == inf_row else ("yes" if gap > 2 * se else "within 2 s.e.")
             cell = lambda r: f"{float(t.mean[r, j]):8.4g} ± {float(t.se[r, j]):<6.3g}"  # noqa: E731
-            lines.append(f"{name:>28} {s:3g} {t.beta_star[j]:8.3g} {cell(i):>17} {cell(inf_row):>17} "
-                         f"{cell(-1):>17} {verdict:>14}")
+            lines.append(
+                f"{name:>28} {s:3g} {t.beta_star[j]:8.3g} {cell(i):>17} {cell(inf_row):>17} "
+                f"{cell(-1):>17} {verdict:>14}"
+            )
     return "\n".join(lines)
 
 
@@ -89,18 +97,26 @@ class GibbsRow:
     variant: str
     t: int
     beta: float
-    progress: float       # 1 − d(particle mean, Gibbs mean)/d(prior mean, Gibbs mean), Gibbs-whitened
-    spread: float         # RMS whitened deviation of the particles from their mean (1: the Gibbs spread)
+    progress: float  # 1 − d(particle mean, Gibbs mean)/d(prior mean, Gibbs mean), Gibbs-whitened
+    spread: float  # RMS whitened deviation of the particles from their mean (1: the Gibbs spread)
     std_ratio_thrust: float
     std_ratio_moment: float
-    mean_first: tuple     # particle mean of u_t (thrust, moment), deviations from hover
+    mean_first: tuple  # particle mean of u_t (thrust, moment), deviations from hover
     gibbs_first: tuple
     prior_first: tuple
 
 
-def gibbs_comparison(betas=(1e3, 1e4, 1e5), times=(0, 6), repeats: int = 8, particles: int = 16,
-                     iterations: int = 2000, lr: float = 0.1, clip: float = 1.0, seed: int = 0,
-                     noise_level: float = 2.0) -> list[GibbsRow]:
+def gibbs_comparison(
+    betas=(1e3, 1e4, 1e5),
+    times=(0, 6),
+    repeats: int = 8,
+    particles: int = 16,
+    iterations: int = 2000,
+    lr: float = 0.1,
+    clip: float = 1.0,
+    seed: int = 0,
+    noise_level: float = 2.0,
+) -> list[GibbsRow]:
     """Both variants' particles on the linearised quadrotor against the exact Gibbs measure.
 
     At step t the estimate is the LQR closed loop's mean state from x₀'s mean, off by an
@@ -127,7 +143,7 @@ def gibbs_comparison(betas=(1e3, 1e4, 1e5), times=(0, 6), repeats: int = 8, part
             prior = jittered if variant == "paper" else base
             svmpc = SVMPC(problem, base, beta, particles, iterations, lr, clip=clip, variant=variant)
             svmpc(x.expand(repeats, 1, 6), t, generator=torch.Generator().manual_seed(seed))
-            U = svmpc.particles.flatten(-2).movedim(1, 0).flatten(1, 2)                # (B, R·P, D)
+            U = svmpc.particles.flatten(-2).movedim(1, 0).flatten(1, 2)  # (B, R·P, D)
             target = gibbs_sequence(problem, prior, beta, x, t)
             L = target.scale_tril
             white = lambda v: torch.linalg.solve_triangular(L, v[..., None], upper=False)[..., 0]  # noqa: E731
@@ -139,24 +155,41 @@ def gibbs_comparison(betas=(1e3, 1e4, 1e5), times=(0, 6), repeats: int = 8, part
             gibbs_std = target.covariance_matrix.diagonal(dim1=-2, dim2=-1)[:, :2].sqrt()
             ratio = U[..., :2].std(1) / gibbs_std
             for i, b in enumerate(betas):
-                rows.append(GibbsRow(variant, t, b, float(progress[i]), float(spread[i]), float(ratio[i, 0]),
-                                     float(ratio[i, 1]), tuple(mean[i, :2].tolist()),
-                                     tuple(target.mean[i, :2].tolist()), tuple(prior_mean[:2].tolist())))
+                rows.append(
+                    GibbsRow(
+                        variant,
+                        t,
+                        b,
+                        float(progress[i]),
+                        float(spread[i]),
+                        float(ratio[i, 0]),
+                        float(ratio[i, 1]),
+                        tuple(mean[i, :2].tolist()),
+                        tuple(target.mean[i, :2].tolist()),
+                        tuple(prior_mean[:2].tolist()),
+                    )
+                )
     return rows
 
 
 def format_gibbs(rows: list[GibbsRow]) -> str:
-    lines = [f"{'variant':>9} {'t':>2} {'beta':>7} {'progress':>9} {'spread':>8} {'std thrust':>11} {'std moment':>11}"
-             f"   u_t mean (particles | Gibbs | prior)"]
+    lines = [
+        f"{'variant':>9} {'t':>2} {'beta':>7} {'progress':>9} {'spread':>8} {'std thrust':>11} {'std moment':>11}"
+        f"   u_t mean (particles | Gibbs | prior)"
+    ]
     for r in rows:
         fmt = lambda v: f"({v[0]:+.4f}, {v[1]:+.4f})"  # noqa: E731
-        lines.append(f"{r.variant:>9} {r.t:2d} {r.beta:7.0e} {r.progress:9.3f} {r.spread:8.3g} "
-                     f"{r.std_ratio_thrust:11.3g} {r.std_ratio_moment:11.3g}   {fmt(r.mean_first)} | "
-                     f"{fmt(r.gibbs_first)} | {fmt(r.prior_first)}")
-    lines.append("progress: 1 = the particles' mean is the Gibbs mean, 0 = still the prior mean (Gibbs-whitened "
-                 "distances over the whole remaining sequence); spread: RMS Gibbs-whitened deviation of the "
-                 "particles from their mean (1 = as spread as the Gibbs measure); std: the u_t coordinates' "
-                 "standard deviation over the Gibbs one")
+        lines.append(
+            f"{r.variant:>9} {r.t:2d} {r.beta:7.0e} {r.progress:9.3f} {r.spread:8.3g} "
+            f"{r.std_ratio_thrust:11.3g} {r.std_ratio_moment:11.3g}   {fmt(r.mean_first)} | "
+            f"{fmt(r.gibbs_first)} | {fmt(r.prior_first)}"
+        )
+    lines.append(
+        "progress: 1 = the particles' mean is the Gibbs mean, 0 = still the prior mean (Gibbs-whitened "
+        "distances over the whole remaining sequence); spread: RMS Gibbs-whitened deviation of the "
+        "particles from their mean (1 = as spread as the Gibbs measure); std: the u_t coordinates' "
+        "standard deviation over the Gibbs one"
+    )
     return "\n".join(lines)
 
 
@@ -166,8 +199,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--betas", type=float, nargs="+", default=BETAS)
     parser.add_argument("--iterations", type=int, default=2000, help="SV-MPC and baseline Adam steps")
     parser.add_argument("--repeats", type=int, default=8, help="independent particle sets per β in the Gibbs check")
-    parser.add_argument("--quick", action="store_true",
-                        help="tiny sizes, for a first look and the tests (ignores --trials, --betas, --iterations)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny sizes, for a first look and the tests (ignores --trials, --betas, --iterations)",
+    )
     parser.add_argument("--out", type=Path, default=Path("outputs/svmpc_variants"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -175,8 +211,13 @@ def main(argv: list[str] | None = None) -> None:
         config = pq.QuadrotorConfig.quick(trials=4, compile="native")
         gibbs_kw = dict(times=(6,), repeats=2, iterations=30, betas=(1e4,))
     else:
-        config = pq.QuadrotorConfig(betas=args.betas, trials=args.trials, iterations=args.iterations,
-                                    baseline_iterations=args.iterations, compile="native")
+        config = pq.QuadrotorConfig(
+            betas=args.betas,
+            trials=args.trials,
+            iterations=args.iterations,
+            baseline_iterations=args.iterations,
+            compile="native",
+        )
         gibbs_kw = dict(repeats=args.repeats, iterations=args.iterations)
     tables = run_all(config, args.out / "runs")
     text = summarise(tables)

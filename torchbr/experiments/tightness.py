@@ -17,10 +17,10 @@ from torch.distributions import MultivariateNormal
 from torchbr.bounds import BoundRecord, theorem_bound
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
-from torchbr.files import atomic_write_csv
 from torchbr.experiments.paper_setups import paper_linear
-from torchbr.policies.lq import LQBR
+from torchbr.files import atomic_write_csv
 from torchbr.plots import tightness_figure
+from torchbr.policies.lq import LQBR
 from torchbr.problem import Problem
 from torchbr.systems.linear import LinearSystem
 
@@ -31,8 +31,11 @@ def single_step_case():
     """A double integrator, one step: x' = Ax + Bu, Q = Qf = I, R = 0.1, prior N(0, 1)."""
     A = torch.tensor([[1.0, 0.1], [0.0, 1.0]], dtype=F64)
     B = torch.tensor([[0.0], [0.1]], dtype=F64)
-    problem = Problem(LinearSystem(A, B), QuadraticCost(torch.eye(2, dtype=F64), 0.1 * torch.eye(1, dtype=F64),
-                                                        torch.eye(2, dtype=F64)), 1)
+    problem = Problem(
+        LinearSystem(A, B),
+        QuadraticCost(torch.eye(2, dtype=F64), 0.1 * torch.eye(1, dtype=F64), torch.eye(2, dtype=F64)),
+        1,
+    )
     prior = MultivariateNormal(torch.zeros(1, 1, dtype=F64), torch.eye(1, dtype=F64)[None])
     x0 = MultivariateNormal(torch.tensor([1.0, 0.0], dtype=F64), 0.01 * torch.eye(2, dtype=F64))
     return problem, prior, x0, torch.ones(2, dtype=F64)
@@ -43,34 +46,80 @@ def study(num_trials: int = 4096, seed: int = 0) -> list[dict]:
     rows = []
     cases = []
     problem, prior, x0, scale = single_step_case()
-    cases.append(("single-step LQ (Theorem 1)", problem, prior, x0, scale, "single",
-                  10.0 ** torch.linspace(-3, 3, 13, dtype=F64), [1e-4, 1e-2, 1.0]))
+    cases.append(
+        (
+            "single-step LQ (Theorem 1)",
+            problem,
+            prior,
+            x0,
+            scale,
+            "single",
+            10.0 ** torch.linspace(-3, 3, 13, dtype=F64),
+            [1e-4, 1e-2, 1.0],
+        )
+    )
     paper = paper_linear()
-    cases.append(("paper linear quadrotor (Theorem 2)", paper.problem, paper.prior, paper.x0, paper.error_scale,
-                  "multi", 10.0 ** torch.linspace(1.0, 2.7, 6, dtype=F64), [1.0, 4.0, 9.0]))
+    cases.append(
+        (
+            "paper linear quadrotor (Theorem 2)",
+            paper.problem,
+            paper.prior,
+            paper.x0,
+            paper.error_scale,
+            "multi",
+            10.0 ** torch.linspace(1.0, 2.7, 6, dtype=F64),
+            [1.0, 4.0, 9.0],
+        )
+    )
     for name, problem, prior, x0, scale, statement, beta, sigma2 in cases:
         error = GaussianError(torch.tensor(sigma2, dtype=F64), scale)
-        rec: BoundRecord = theorem_bound(problem, LQBR(problem, prior, beta[:, None]), prior, x0, error,
-                                         statement=statement, num_trials=num_trials,
-                                         generator=torch.Generator().manual_seed(seed))
+        rec: BoundRecord = theorem_bound(
+            problem,
+            LQBR(problem, prior, beta[:, None]),
+            prior,
+            x0,
+            error,
+            statement=statement,
+            num_trials=num_trials,
+            generator=torch.Generator().manual_seed(seed),
+        )
         for i, b in enumerate(beta.tolist()):
             for j, s in enumerate(sigma2):
-                rows.append({"case": name, "beta": b, "sigma2": s, "delta_j": float(rec.delta_j[i, j]),
-                             "log10_bound": float(rec.log10_bound[i, j]), "gamma": float(rec.gamma[i, j]),
-                             "vacuous": bool(rec.vacuous[i, j]), "kl": float(rec.kl[i, j]),
-                             "log10_slack": float(rec.log10_slack[i, j])})
+                rows.append(
+                    {
+                        "case": name,
+                        "beta": b,
+                        "sigma2": s,
+                        "delta_j": float(rec.delta_j[i, j]),
+                        "log10_bound": float(rec.log10_bound[i, j]),
+                        "gamma": float(rec.gamma[i, j]),
+                        "vacuous": bool(rec.vacuous[i, j]),
+                        "kl": float(rec.kl[i, j]),
+                        "log10_slack": float(rec.log10_slack[i, j]),
+                    }
+                )
     return rows
 
 
 def format_rows(rows: list[dict]) -> str:
-    lines = [f"{'case':>36} {'beta':>9} {'sigma2':>7} {'delta_J':>11} {'log10 bound':>13} {'gamma':>7} "
-             f"{'log10(bound/dJ)':>16}  verdict"]
+    lines = [
+        f"{'case':>36} {'beta':>9} {'sigma2':>7} {'delta_J':>11} {'log10 bound':>13} {'gamma':>7} "
+        f"{'log10(bound/dJ)':>16}  verdict"
+    ]
     for r in rows:
-        verdict = "vacuous (gamma >= 1)" if r["vacuous"] else \
-            (f"holds, stated w.p. >= {1 - r['gamma']:.2g}"
-             if r["log10_bound"] >= math.log10(max(r["delta_j"], 1e-300)) else "VIOLATED")
-        lines.append(f"{r['case']:>36} {r['beta']:9.3g} {r['sigma2']:7.3g} {r['delta_j']:11.4g} "
-                     f"{r['log10_bound']:13.4g} {r['gamma']:7.3g} {r['log10_slack']:16.4g}  {verdict}")
+        verdict = (
+            "vacuous (gamma >= 1)"
+            if r["vacuous"]
+            else (
+                f"holds, stated w.p. >= {1 - r['gamma']:.2g}"
+                if r["log10_bound"] >= math.log10(max(r["delta_j"], 1e-300))
+                else "VIOLATED"
+            )
+        )
+        lines.append(
+            f"{r['case']:>36} {r['beta']:9.3g} {r['sigma2']:7.3g} {r['delta_j']:11.4g} "
+            f"{r['log10_bound']:13.4g} {r['gamma']:7.3g} {r['log10_slack']:16.4g}  {verdict}"
+        )
     return "\n".join(lines)
 
 

@@ -1,10 +1,19 @@
 """Policies called as ``policy(x_hat, t, generator=None)`` on estimates (..., n), returning (..., m)."""
 
+from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.prior import lqr_input_prior
-from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.sampling import SVMPC, GradientMPC, ImportanceSampling
 
-__all__ = ["LinearGaussianPolicy", "Moments", "LQR", "LQBR", "lqr_input_prior", "gibbs_sequence",
-           "ImportanceSampling", "SVMPC", "GradientMPC"]
+__all__ = [
+    "LinearGaussianPolicy",
+    "Moments",
+    "LQR",
+    "LQBR",
+    "lqr_input_prior",
+    "gibbs_sequence",
+    "ImportanceSampling",
+    "SVMPC",
+    "GradientMPC",
+]

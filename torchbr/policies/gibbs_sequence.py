@@ -23,11 +23,11 @@ def open_loop_quadratic(problem: Problem, x: torch.Tensor, t: int = 0):
     powers = [torch.eye(n, dtype=x.dtype, device=x.device)]
     for _ in range(r):
         powers.append(A @ powers[-1])
-    Phi = torch.cat(powers, 0)                                        # ((r+1)n, n)
+    Phi = torch.cat(powers, 0)  # ((r+1)n, n)
     Gamma = x.new_zeros((r + 1) * n, r * m)
     for k in range(1, r + 1):
         for j in range(k):
-            Gamma[k * n:(k + 1) * n, j * m:(j + 1) * m] = powers[k - 1 - j] @ B
+            Gamma[k * n : (k + 1) * n, j * m : (j + 1) * m] = powers[k - 1 - j] @ B
     Qbar = torch.block_diag(*([cost.Q.to(x)] * r + [cost.Qf.to(x)]))
     Rbar = torch.block_diag(*([cost.R.to(x)] * r))
     H = symmetrize(Gamma.mT @ Qbar @ Gamma + Rbar)
@@ -54,7 +54,8 @@ def gibbs_sequence(problem: Problem, prior: MultivariateNormal, beta, x, t: int 
     The two differ as controllers, not as measures: a receding-horizon sampler re-solves from each
     new estimate x̂ and discards the rest of the sequence, while its later inputs, read open-loop,
     ignore the feedback that LQBR applies; with process noise the measures differ too. At horizon
-    1 every reading coincides. At β = ∞ the covariance is zero and the distribution is returned with ``validate_args=False``.
+    1 every reading coincides. At β = ∞ the covariance is zero and the distribution is returned
+    with ``validate_args=False``.
     """
     problem.require_linear_quadratic("gibbs_sequence")
     t = check_time(t, problem.horizon)
@@ -68,5 +69,6 @@ def gibbs_sequence(problem: Problem, prior: MultivariateNormal, beta, x, t: int 
     L = torch.block_diag(*seq.scale_tril[t:].to(x))
     batch = torch.broadcast_shapes(beta.shape, h.shape[:-1])
     gibbs = gaussian_gibbs(H, h, mu, S, L, beta.expand(batch))
-    return MultivariateNormal(gibbs.mean.expand(batch + mu.shape), scale_tril=gibbs.scale_tril.expand(batch + S.shape),
-                              validate_args=False)
+    return MultivariateNormal(
+        gibbs.mean.expand(batch + mu.shape), scale_tril=gibbs.scale_tril.expand(batch + S.shape), validate_args=False
+    )

@@ -45,8 +45,13 @@ class LinearGaussianPolicy(nn.Module):
     leading dims of x̂ like torch tensors (right-aligned), so trial or sample dims go in front.
     """
 
-    def __init__(self, K: torch.Tensor, eta_mean: torch.Tensor, eta_cov: torch.Tensor | None = None,
-                 eta_scale_tril: torch.Tensor | None = None):
+    def __init__(
+        self,
+        K: torch.Tensor,
+        eta_mean: torch.Tensor,
+        eta_cov: torch.Tensor | None = None,
+        eta_scale_tril: torch.Tensor | None = None,
+    ):
         super().__init__()
         check_shape(K, "K", (None, None, None), batch=True)
         T, m, n = K.shape[-3:]
@@ -73,8 +78,9 @@ class LinearGaussianPolicy(nn.Module):
 
     def batch_slice(self, index: slice) -> "LinearGaussianPolicy":
         """The policy restricted to ``index`` of its leading batch dim (for memory-bounded sweeps)."""
-        return LinearGaussianPolicy(self.K[index], self.eta_mean[index], self.eta_cov[index],
-                                    self.eta_scale_tril[index])
+        return LinearGaussianPolicy(
+            self.K[index], self.eta_mean[index], self.eta_cov[index], self.eta_scale_tril[index]
+        )
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t."""
@@ -82,13 +88,23 @@ class LinearGaussianPolicy(nn.Module):
         check_shape(x_hat, "x_hat", (self.K.shape[-1],), batch=True)
         u = (self.K[..., t, :, :] @ x_hat[..., None])[..., 0] + self.eta_mean[..., t, :]
         if self.stochastic:
-            xi = torch.randn(noise_shape(x_hat, self.batch_shape, self.K.shape[-2]), dtype=u.dtype,
-                             device=u.device, generator=generator)
+            xi = torch.randn(
+                noise_shape(x_hat, self.batch_shape, self.K.shape[-2]),
+                dtype=u.dtype,
+                device=u.device,
+                generator=generator,
+            )
             u = u + (self.eta_scale_tril[..., t, :, :] @ xi[..., None])[..., 0]
         return u
 
-    def moments(self, A: torch.Tensor, B: torch.Tensor, x0_mean: torch.Tensor, x0_cov: torch.Tensor,
-                error_cov: torch.Tensor | None = None) -> Moments:
+    def moments(
+        self,
+        A: torch.Tensor,
+        B: torch.Tensor,
+        x0_mean: torch.Tensor,
+        x0_cov: torch.Tensor,
+        error_cov: torch.Tensor | None = None,
+    ) -> Moments:
         """Exact moments of x_{t+1} = A x_t + B u_t, u_t = K_t(x_t + e_t) + η_t from x₀ ~ N(m₀, C₀).
 
         ū = K m + η̄, C_u = K(C + Σ_e)Kᵀ + Σ_η, m' = (A+BK)m + Bη̄,

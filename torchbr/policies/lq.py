@@ -64,8 +64,10 @@ class LQBR(LinearGaussianPolicy):
             raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
         T, m = problem.horizon, problem.input_dim
         if tuple(prior.event_shape) != (m,) or len(prior.batch_shape) < 1 or prior.batch_shape[-1] != T:
-            raise ValueError(f"prior: expected batch shape (..., {T}) and event shape ({m},), got batch shape "
-                             f"{tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}")
+            raise ValueError(
+                f"prior: expected batch shape (..., {T}) and event shape ({m},), got batch shape "
+                f"{tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}"
+            )
         check_spd(prior.covariance_matrix, "prior covariance")
         beta_t = as_beta(beta)
         sol = _solve(problem, beta_t, prior)

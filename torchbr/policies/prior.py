@@ -13,8 +13,9 @@ from torchbr.problem import Problem
 PAPER_FLOOR = 1e-11
 
 
-def lqr_input_prior(problem: Problem, x0: MultivariateNormal, floor=None, jitter: float | None = None,
-                    max_tries: int = 12) -> MultivariateNormal:
+def lqr_input_prior(
+    problem: Problem, x0: MultivariateNormal, floor=None, jitter: float | None = None, max_tries: int = 12
+) -> MultivariateNormal:
     """N(K_t m_t + k_t, K_t C_t K_tᵀ + ε_t I), batch shape (T,), event shape (m,).
 
     "Projecting the initial distribution through the LQR solution": m_t, C_t are the state
@@ -33,8 +34,9 @@ def lqr_input_prior(problem: Problem, x0: MultivariateNormal, floor=None, jitter
     if not isinstance(x0, MultivariateNormal):
         raise TypeError(f"x0: expected a torch.distributions.MultivariateNormal, got {type(x0).__name__}")
     if floor is not None and jitter is not None:
-        raise ValueError(f"jitter: applies to the minimal prior (floor=None) only, got floor={floor!r} and "
-                         f"jitter={jitter!r}")
+        raise ValueError(
+            f"jitter: applies to the minimal prior (floor=None) only, got floor={floor!r} and jitter={jitter!r}"
+        )
     lqr = LQR(problem)
     A, B = problem.dynamics.A, problem.dynamics.B
     dtype = lqr.K.dtype
@@ -63,14 +65,17 @@ def _floor(floor, T: int, cov: torch.Tensor) -> torch.Tensor:
     try:
         value = value.expand(T)
     except RuntimeError as exc:
-        raise ValueError(f"floor: expected a float or a tensor broadcasting to the {T} steps, got shape "
-                         f"{tuple(value.shape)}") from exc
+        raise ValueError(
+            f"floor: expected a float or a tensor broadcasting to the {T} steps, got shape {tuple(value.shape)}"
+        ) from exc
     if bool((value < 0).any()):
         raise ValueError(f"floor: expected non-negative variances, got {value.tolist()}")
     eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
     failed = torch.linalg.cholesky_ex(cov + value[:, None, None] * eye).info != 0
     if bool(failed.any()):
         steps = failed.nonzero().flatten().tolist()
-        raise ValueError(f"floor: {value.tolist() if value.numel() < 13 else 'the floor'} leaves the input "
-                         f"covariance of steps {steps} singular; use a larger floor or floor=None")
+        raise ValueError(
+            f"floor: {value.tolist() if value.numel() < 13 else 'the floor'} leaves the input "
+            f"covariance of steps {steps} singular; use a larger floor or floor=None"
+        )
     return value

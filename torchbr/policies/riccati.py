@@ -41,9 +41,19 @@ def _quad(v: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
     return (v[..., None, :] @ W @ v[..., None])[..., 0, 0]
 
 
-def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
-                 prior_mean: torch.Tensor | None = None, prior_cov: torch.Tensor | None = None
-                 ) -> SoftRiccatiSolution:
+def soft_riccati(
+    A,
+    B,
+    Q,
+    R,
+    Qf,
+    x_ref,
+    u_ref,
+    horizon: int,
+    beta: torch.Tensor,
+    prior_mean: torch.Tensor | None = None,
+    prior_cov: torch.Tensor | None = None,
+) -> SoftRiccatiSolution:
     """Solve the recursion backwards from P_T = Q_f, b_T = −Q_f x_r, d_T = ½x_rᵀQ_f x_r.
 
     ``beta`` (...) ≥ 0 with 0 and inf exact; ``prior_mean`` (..., T, m) and ``prior_cov``
@@ -68,9 +78,15 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
         gibbs = gaussian_gibbs(M, g, mu, S, L, beta)
         K, eta, sigma, tril = -(gibbs.gain @ F), gibbs.mean, gibbs.cov, gibbs.scale_tril
         # Free energy constant: V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β.
-        expected_h = (d + 0.5 * _quad(x_ref, Q) + 0.5 * _quad(u_ref, R) + 0.5 * _quad(eta, M)
-                      + (eta * g).sum(-1) + 0.5 * (M * sigma).sum((-1, -2)))
-        finite_pos = ((beta > 0) & ~torch.isinf(beta))
+        expected_h = (
+            d
+            + 0.5 * _quad(x_ref, Q)
+            + 0.5 * _quad(u_ref, R)
+            + 0.5 * _quad(eta, M)
+            + (eta * g).sum(-1)
+            + 0.5 * (M * sigma).sum((-1, -2))
+        )
+        finite_pos = (beta > 0) & ~torch.isinf(beta)
         safe_tril = torch.where(finite_pos[..., None, None], tril, L)
         kl = gaussian_kl(eta, safe_tril, mu, L)
         d = expected_h + torch.where(finite_pos, kl / torch.where(finite_pos, beta, 1.0), 0.0)
@@ -78,8 +94,9 @@ def soft_riccati(A, B, Q, R, Qf, x_ref, u_ref, horizon: int, beta: torch.Tensor,
         b = -(Q @ x_ref) + (A.mT @ b[..., None])[..., 0] + (F.mT @ eta[..., None])[..., 0]
         for lst, v in ((Ks, K), (means, eta), (covs, sigma), (trils, tril), (Ps, P), (bs, b), (ds, d)):
             lst.append(v)
-    return SoftRiccatiSolution(*(_stack_reversed(v, e) for v, e in
-                                 ((Ks, 2), (means, 1), (covs, 2), (trils, 2), (Ps, 2), (bs, 1), (ds, 0))))
+    return SoftRiccatiSolution(
+        *(_stack_reversed(v, e) for v, e in ((Ks, 2), (means, 1), (covs, 2), (trils, 2), (Ps, 2), (bs, 1), (ds, 0)))
+    )
 
 
 def _stack_reversed(tensors: list[torch.Tensor], event_ndim: int) -> torch.Tensor:

@@ -12,7 +12,6 @@ only Python loops.
 from __future__ import annotations
 
 import copy
-
 from typing import Callable
 
 import torch
@@ -37,8 +36,13 @@ VARIANTS = ("standard", "paper")
 #: N(0, PAPER_PADDING_VAR) on the entries past the remaining steps.
 PAPER_PRIOR_JITTER, PAPER_PADDING_VAR = 1e-12, 1e-12
 
-_OPTIMIZERS = {"adam": torch.optim.Adam, "adamw": torch.optim.AdamW, "sgd": torch.optim.SGD,
-               "rmsprop": torch.optim.RMSprop, "adagrad": torch.optim.Adagrad}
+_OPTIMIZERS = {
+    "adam": torch.optim.Adam,
+    "adamw": torch.optim.AdamW,
+    "sgd": torch.optim.SGD,
+    "rmsprop": torch.optim.RMSprop,
+    "adagrad": torch.optim.Adagrad,
+}
 
 
 def make_optimizer(spec, params: list[torch.Tensor], lr: float) -> torch.optim.Optimizer:
@@ -71,8 +75,9 @@ def _first_input(U: torch.Tensor, idx: torch.Tensor, full: torch.Size) -> torch.
     return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
 
 
-def descend(U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], iterations: int,
-            optimizer, lr: float) -> torch.Tensor:
+def descend(
+    U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], iterations: int, optimizer, lr: float
+) -> torch.Tensor:
     """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction)."""
     U = U.detach().clone().requires_grad_(True)
     opt = make_optimizer(optimizer, [U], lr)
@@ -127,8 +132,15 @@ class ImportanceSampling(SequenceSampler):
     sample size of the last call.
     """
 
-    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_samples: int, mode: str = "sample",
-                 proposal: MultivariateNormal | None = None):
+    def __init__(
+        self,
+        problem: Problem,
+        prior: MultivariateNormal,
+        beta,
+        num_samples: int,
+        mode: str = "sample",
+        proposal: MultivariateNormal | None = None,
+    ):
         super().__init__(problem, prior, beta)
         self.num_samples = _check_positive_int(num_samples, "num_samples")
         if mode not in ("sample", "mean"):
@@ -140,7 +152,7 @@ class ImportanceSampling(SequenceSampler):
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
         source = self.prior if self.proposal is None else self.proposal
-        U = source.sample(lead + (self.num_samples,), t, generator, x_hat)           # (*lead, K, r, m)
+        U = source.sample(lead + (self.num_samples,), t, generator, x_hat)  # (*lead, K, r, m)
         costs = self.problem.cost_to_go(x_hat[..., None, :], U).expand(full + (self.num_samples,))
         ratio = None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
@@ -184,18 +196,34 @@ class SVMPC(SequenceSampler):
     prior alone. Particles are redrawn at every step (no ``warm_start``).
     """
 
-    def __init__(self, problem: Problem, prior: MultivariateNormal, beta, num_particles: int, iterations: int,
-                 lr: float, optimizer="adam", bandwidth="median", clip=None, warm_start: bool = False,
-                 clip_norm: str = "inf", compile: bool | str = False, variant: str = "standard"):
+    def __init__(
+        self,
+        problem: Problem,
+        prior: MultivariateNormal,
+        beta,
+        num_particles: int,
+        iterations: int,
+        lr: float,
+        optimizer="adam",
+        bandwidth="median",
+        clip=None,
+        warm_start: bool = False,
+        clip_norm: str = "inf",
+        compile: bool | str = False,
+        variant: str = "standard",
+    ):
         super().__init__(problem, prior, beta)
         if variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
         if variant == "paper" and warm_start:
-            raise ValueError("warm_start: the paper variant redraws its particles at every step, as the paper's "
-                             "code does; use variant='standard' for warm starts")
+            raise ValueError(
+                "warm_start: the paper variant redraws its particles at every step, as the paper's "
+                "code does; use variant='standard' for warm starts"
+            )
         if variant == "paper" and compile not in (False, "native"):
-            raise ValueError(f"compile: the paper variant runs eager (False) or as the C++ kernel ('native'), got "
-                             f"{compile!r}")
+            raise ValueError(
+                f"compile: the paper variant runs eager (False) or as the C++ kernel ('native'), got {compile!r}"
+            )
         self.variant = variant
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
@@ -217,19 +245,26 @@ class SVMPC(SequenceSampler):
         self._paper_prior = _paper_prior(self.prior) if variant == "paper" else None
         if compile == "native":
             used = self.prior if self._paper_prior is None else self._paper_prior
-            self._native = NativeSVGD(problem, used.mean, used.precision, bandwidth, clip, clip_norm,
-                                      paper=variant == "paper")
+            self._native = NativeSVGD(
+                problem, used.mean, used.precision, bandwidth, clip, clip_norm, paper=variant == "paper"
+            )
         elif compile:
             self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step)
 
     def _initial(self, lead, full, t, generator, like):
         P = self.num_particles
         prev = self.particles
-        if self.warm_start and t > 0 and prev is not None and prev.shape[:-2] == full + (P,) \
-                and prev.shape[-2] == self.horizon - t + 1:
+        if (
+            self.warm_start
+            and t > 0
+            and prev is not None
+            and prev.shape[:-2] == full + (P,)
+            and prev.shape[-2] == self.horizon - t + 1
+        ):
             return prev[..., 1:, :]
-        return self.prior.sample(lead + (P,), t, generator, like).expand(full + (P, self.horizon - t,
-                                                                                  self.problem.input_dim))
+        return self.prior.sample(lead + (P,), t, generator, like).expand(
+            full + (P, self.horizon - t, self.problem.input_dim)
+        )
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
@@ -240,8 +275,17 @@ class SVMPC(SequenceSampler):
 
         def direction(U):
             _, grad_c = self.problem.cost_and_grad(x, U)
-            return _svgd_step(U, grad_c, self.prior.grad_log_prob(U, t), b_finite, zero, infinite,
-                              self.bandwidth, self.clip, self.clip_norm)
+            return _svgd_step(
+                U,
+                grad_c,
+                self.prior.grad_log_prob(U, t),
+                b_finite,
+                zero,
+                infinite,
+                self.bandwidth,
+                self.clip,
+                self.clip_norm,
+            )
 
         if self._paper_prior is not None:
             return self._forward_paper(x_hat, t, lead, full, beta, generator)
@@ -249,8 +293,9 @@ class SVMPC(SequenceSampler):
         if self._native is not None:
             shape = U.shape
             flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
-            U = self._native.adam(flat(U, shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]),
-                                  flat(beta, ()), t, self.iterations, self.lr).view(shape)
+            U = self._native.adam(
+                flat(U, shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]), flat(beta, ()), t, self.iterations, self.lr
+            ).view(shape)
         elif self._fused is None:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr)
         else:
@@ -269,7 +314,9 @@ class SVMPC(SequenceSampler):
         """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
         self.particles = U
         costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
-        pick = (draw_uniform(lead + (1,), generator, like) * self.num_particles).long().clamp(max=self.num_particles - 1)
+        pick = (
+            (draw_uniform(lead + (1,), generator, like) * self.num_particles).long().clamp(max=self.num_particles - 1)
+        )
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
         return _first_input(U, idx, full)
 
@@ -289,13 +336,30 @@ class SVMPC(SequenceSampler):
         def direction(U):
             _, grad_c = self.problem.cost_and_grad(x, U[..., :remaining, :])
             grad_c = torch.cat((grad_c, grad_c.new_zeros(grad_c.shape[:-2] + (t, m))), -2)
-            return _svgd_step(U, grad_c, prior.grad_log_prob(U, t), b_finite, torch.zeros_like(infinite), infinite,
-                              bandwidth, self.clip, norm, paper=True)
+            return _svgd_step(
+                U,
+                grad_c,
+                prior.grad_log_prob(U, t),
+                b_finite,
+                torch.zeros_like(infinite),
+                infinite,
+                bandwidth,
+                self.clip,
+                norm,
+                paper=True,
+            )
 
         if self._native is not None:
             flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
-            U = self._native.adam(flat(U, U.shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]), flat(beta, ()), t,
-                                  self.iterations, self.lr, active=remaining).view(U.shape)
+            U = self._native.adam(
+                flat(U, U.shape[-3:]),
+                flat(x_hat.detach(), x_hat.shape[-1:]),
+                flat(beta, ()),
+                t,
+                self.iterations,
+                self.lr,
+                active=remaining,
+            ).view(U.shape)
         else:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr)
         return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)

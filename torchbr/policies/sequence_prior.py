@@ -19,8 +19,10 @@ class SequencePrior(nn.Module):
         if not isinstance(prior, MultivariateNormal):
             raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
         if tuple(prior.batch_shape) != (horizon,) or tuple(prior.event_shape) != (input_dim,):
-            raise ValueError(f"prior: expected batch shape ({horizon},) and event shape ({input_dim},), got batch "
-                             f"shape {tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}")
+            raise ValueError(
+                f"prior: expected batch shape ({horizon},) and event shape ({input_dim},), got batch "
+                f"shape {tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}"
+            )
         check_spd(prior.covariance_matrix, "prior covariance")
         self.register_buffer("mean", prior.mean)
         self.register_buffer("cov", prior.covariance_matrix)
@@ -29,8 +31,14 @@ class SequencePrior(nn.Module):
         eye = torch.eye(input_dim, dtype=prior.mean.dtype, device=prior.mean.device)
         self.register_buffer("whitener", torch.linalg.solve_triangular(prior.scale_tril, eye, upper=False))
 
-    def sample(self, shape: tuple[int, ...], t: int, generator: torch.Generator | None, like: torch.Tensor,
-               steps: int | None = None) -> torch.Tensor:
+    def sample(
+        self,
+        shape: tuple[int, ...],
+        t: int,
+        generator: torch.Generator | None,
+        like: torch.Tensor,
+        steps: int | None = None,
+    ) -> torch.Tensor:
         """Draws of the remaining sequence u_t … u_{T−1}, shape (*shape, T−t, m), in like's dtype
         (of u_t … u_{t+steps−1} with ``steps``)."""
         window = slice(t, None if steps is None else t + steps)
@@ -51,7 +59,7 @@ class SequencePrior(nn.Module):
         Whitened by the inverse Cholesky factors L_s⁻¹, computed once: one einsum, no per-sample solve.
         """
         dev = U - self.mean[t:].to(U)
-        white = torch.einsum("sij,...sj->...si", self.whitener[t:].to(U), dev)      # L_s⁻¹(u_s − μ_s)
+        white = torch.einsum("sij,...sj->...si", self.whitener[t:].to(U), dev)  # L_s⁻¹(u_s − μ_s)
         logdet = self.scale_tril[t:].to(U).diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
         m = U.shape[-1]
         return -0.5 * white.square().sum((-1, -2)) - logdet - 0.5 * m * U.shape[-2] * math.log(2 * math.pi)

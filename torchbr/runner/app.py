@@ -44,8 +44,10 @@ def check(cfg) -> None:
 
     extra = unknown_keys(cfg)
     if extra:
-        raise ConfigError(f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
-                          f"closed, '+' cannot add keys; check the spelling)")
+        raise ConfigError(
+            f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
+            f"closed, '+' cannot add keys; check the spelling)"
+        )
     missing = [k for k in OmegaConf.missing_keys(cfg)]
     if missing:
         hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""

@@ -54,13 +54,16 @@ def setup(cfg, dtype: torch.dtype, device) -> Setup:
     quad = PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia)
     hover = quad.hover_input(dtype, device)
     eye = lambda k: torch.eye(k, dtype=dtype, device=device)  # noqa: E731
-    linear_problem = Problem(linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover).to(device),
-                             QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6)), s.horizon)
+    linear_problem = Problem(
+        linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover).to(device),
+        QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6)),
+        s.horizon,
+    )
     mean = _vector(s.x0_mean, "system.x0_mean", 6, dtype, device)
     std = _vector(s.x0_std, "system.x0_std", 6, dtype, device)
     if bool((std < 0).any()) or not bool(torch.isfinite(std).all()):
         raise ConfigError(f"system.x0_std: expected non-negative standard deviations, got {list(s.x0_std)}")
-    x0 = MultivariateNormal(mean, torch.diag(std ** 2))
+    x0 = MultivariateNormal(mean, torch.diag(std**2))
     try:
         prior = lqr_input_prior(linear_problem, x0, floor=cfg.prior.floor)
     except ValueError as exc:
@@ -79,8 +82,10 @@ def beta_grid(cfg, dtype) -> torch.Tensor:
     sw = cfg.sweep
     values = list(sw.beta)
     if sw.beta_logspace is not None:
-        values += (10.0 ** torch.linspace(sw.beta_logspace.start, sw.beta_logspace.stop,
-                                          sw.beta_logspace.num, dtype=torch.float64)).tolist()
+        values += (
+            10.0
+            ** torch.linspace(sw.beta_logspace.start, sw.beta_logspace.stop, sw.beta_logspace.num, dtype=torch.float64)
+        ).tolist()
     if sw.include_zero and 0.0 not in values:
         values = [0.0] + values
     if sw.include_inf and math.inf not in values:
@@ -132,10 +137,16 @@ def error_model(cfg, setup_: Setup, sigma2: torch.Tensor):
         raise ConfigError("error.file: error=replay needs a file of errors (.pt or .npy, shape (T, n) or (N, T, n))")
     errors = load_errors(e.file).to(setup_.error_scale)
     n, T, N = setup_.problem.state_dim, setup_.problem.horizon, cfg.sweep.trials
-    if errors.dim() not in (2, 3) or errors.shape[-1] != n or errors.shape[-2] < T \
-            or (errors.dim() == 3 and errors.shape[0] != N):
-        raise ConfigError(f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}) (more "
-                          f"steps are replayed from the start), got {tuple(errors.shape)} in {e.file}")
+    if (
+        errors.dim() not in (2, 3)
+        or errors.shape[-1] != n
+        or errors.shape[-2] < T
+        or (errors.dim() == 3 and errors.shape[0] != N)
+    ):
+        raise ConfigError(
+            f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}) (more "
+            f"steps are replayed from the start), got {tuple(errors.shape)} in {e.file}"
+        )
     try:
         return ReplayError(errors, sigma2.sqrt())
     except ValueError as exc:
@@ -152,6 +163,7 @@ def load_errors(path: str) -> torch.Tensor:
     try:
         if file.suffix == ".npy":
             import numpy as np
+
             return torch.from_numpy(np.load(file)).to(torch.float64)
         value = torch.load(file, map_location="cpu", weights_only=True) if file.suffix == ".pt" else None
     except Exception as exc:  # a corrupt file: numpy and torch raise many kinds
@@ -169,15 +181,19 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
     if c.compile not in COMPILE_PATHS:
         raise ConfigError(f"controller.compile: expected false, true, inductor or native, got {c.compile!r}")
     if c.compile == "native" and setup_.x0.mean.device.type != "cpu":
-        raise ConfigError(f"controller.compile: native runs on the CPU; on device {setup_.x0.mean.device} use "
-                          f"controller.compile=inductor")
+        raise ConfigError(
+            f"controller.compile: native runs on the CPU; on device {setup_.x0.mean.device} use "
+            f"controller.compile=inductor"
+        )
     if c.variant not in VARIANTS:
         raise ConfigError(f"controller.variant: expected one of {', '.join(VARIANTS)}, got {c.variant!r}")
     if c.variant == "paper" and c.name == "svmpc" and c.compile not in (False, "native"):
         raise ConfigError(f"controller.variant: paper runs eager (compile=false) or native, got compile={c.compile!r}")
     if c.name in LINEAR_ONLY and not setup_.linear:
-        raise ConfigError(f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
-                          f"(use system.dynamics=linearized or a sampling controller)")
+        raise ConfigError(
+            f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
+            f"(use system.dynamics=linearized or a sampling controller)"
+        )
     b = beta[:, None].to(setup_.x0.mean.device)
     problem, prior = setup_.problem, setup_.prior
     if c.name == "lqr":
@@ -193,7 +209,19 @@ def controller(cfg, setup_: Setup, beta: torch.Tensor):
     if not (bandwidth == "median" or bandwidth > 0):
         raise ConfigError(f"controller.bandwidth: expected 'median' or a positive number, got {c.bandwidth!r}")
     if c.name == "svmpc":
-        return SVMPC(problem, prior, b, c.num_particles, c.iterations, c.lr, c.optimizer, bandwidth, c.clip,
-                     c.warm_start, compile=c.compile, variant=c.variant)
+        return SVMPC(
+            problem,
+            prior,
+            b,
+            c.num_particles,
+            c.iterations,
+            c.lr,
+            c.optimizer,
+            bandwidth,
+            c.clip,
+            c.warm_start,
+            compile=c.compile,
+            variant=c.variant,
+        )
     hover = problem.cost.u_ref.expand(problem.horizon, problem.input_dim)
     return GradientMPC(problem, c.iterations, c.lr, c.optimizer, init=hover)

@@ -48,8 +48,8 @@ class ControllerConfig:
     bandwidth: str = "median"
     optimizer: str = "adam"
     warm_start: bool = False
-    compile: Any = False          # false | true (= inductor) | inductor | native (SV-MPC only)
-    variant: str = "standard"     # SV-MPC: standard | paper (exactly what the paper's code runs)
+    compile: Any = False  # false | true (= inductor) | inductor | native (SV-MPC only)
+    variant: str = "standard"  # SV-MPC: standard | paper (exactly what the paper's code runs)
 
 
 @dataclass
@@ -108,7 +108,7 @@ class DoubleSlitConfig:
     trials: int = 50
     samples: int = 1024
     compile: bool = True
-    goal_rule: str = "endpoint"   # the paper code's; "segment" counts a segment entering the goal
+    goal_rule: str = "endpoint"  # the paper code's; "segment" counts a segment entering the goal
     seed: int = 0
 
 
@@ -151,8 +151,12 @@ def register() -> None:
     """Store the schemas: ``base_config`` and ``base_<group>`` in each group."""
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
-    for group, node in (("system", SystemConfig), ("controller", ControllerConfig), ("error", ErrorConfig),
-                        ("sweep", SweepConfig)):
+    for group, node in (
+        ("system", SystemConfig),
+        ("controller", ControllerConfig),
+        ("error", ErrorConfig),
+        ("sweep", SweepConfig),
+    ):
         cs.store(group=group, name=f"base_{group}", node=node)
 
 
@@ -176,4 +180,5 @@ def unknown_keys(cfg, schema=Config, prefix: str = "") -> list[str]:
 
 def _missing(cfg, key) -> bool:
     from omegaconf import OmegaConf
+
     return OmegaConf.is_missing(cfg, key)

@@ -20,14 +20,14 @@ from omegaconf import OmegaConf
 from torch import nn
 
 from torchbr.analytic import expected_cost
-from torchbr.chunking import parse_budget
 from torchbr.bounds import beta_star, theorem_bound
+from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
+from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.runner.tensorboard_log import fresh_log_dir
-from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
 from torchbr.simulate import simulate
 
 METRICS = "metrics.csv"
@@ -56,11 +56,13 @@ class _Progress(nn.Module):
             part = _Progress(inner(index), self.bar)
             part.share = (index.stop - index.start) / self.batch_shape[0]
             return part
+
         return batch_slice
 
 
 def _bar(total: int, enabled: bool, desc: str):
     from tqdm import tqdm
+
     return tqdm(total=total, desc=desc, disable=not (enabled and sys.stderr.isatty()), leave=False)
 
 
@@ -106,6 +108,7 @@ def run_job(cfg, out_dir: Path) -> dict:
     torch.set_num_threads(1)
     if cfg.task != "control":
         from torchbr.runner.tasks import TASKS
+
         if cfg.task not in TASKS:
             raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
         rows = TASKS[cfg.task](cfg, out_dir)
@@ -131,23 +134,38 @@ def run_job(cfg, out_dir: Path) -> dict:
     # the online run's too (common random numbers): ΔJ is paired, and exactly 0 at σ² = 0.
     with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
         tracked = _Progress(policy, bar)
-        online = simulate(st.problem, tracked, x0, error, torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
-                          memory_budget=budget)
-        offline = simulate(st.problem, tracked, x0, build.error_model(cfg, st, torch.zeros_like(sigma2[:1])),
-                           torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1), memory_budget=budget)
+        online = simulate(
+            st.problem,
+            tracked,
+            x0,
+            error,
+            torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
+            memory_budget=budget,
+        )
+        offline = simulate(
+            st.problem,
+            tracked,
+            x0,
+            build.error_model(cfg, st, torch.zeros_like(sigma2[:1])),
+            torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
+            memory_budget=budget,
+        )
     on = online.total_cost.expand(B, S, N)
     off = offline.total_cost.reshape(-1, N).expand(B, N)
     gap = on - off[:, None]
     metrics = {
-        "cost_online": on.mean(-1), "cost_online_se": on.std(-1) / math.sqrt(N),
+        "cost_online": on.mean(-1),
+        "cost_online_se": on.std(-1) / math.sqrt(N),
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
-        "delta_j": gap.mean(-1), "delta_j_se": gap.std(-1) / math.sqrt(N),
+        "delta_j": gap.mean(-1),
+        "delta_j_se": gap.std(-1) / math.sqrt(N),
     }
     metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
     if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
         st64 = build.setup(cfg, torch.float64, device)
-        star = beta_star(st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()),
-                         objective="online_cost")
+        star = beta_star(
+            st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()), objective="online_cost"
+        )
     else:
         star = beta_star(betas=beta, costs=metrics["cost_online"])
     rows = []
@@ -160,30 +178,44 @@ def run_job(cfg, out_dir: Path) -> dict:
     seconds = time.perf_counter() - start
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    results = {"beta": beta, "sigma2": sigma2, **metrics, "total_cost_online": on, "total_cost_offline": off,
-               "beta_star": star.beta, "beta_star_cost": star.cost, "states_sample": online.states[..., :8, :, :]}
+    results = {
+        "beta": beta,
+        "sigma2": sigma2,
+        **metrics,
+        "total_cost_online": on,
+        "total_cost_offline": off,
+        "beta_star": star.beta,
+        "beta_star_cost": star.cost,
+        "states_sample": online.states[..., :8, :, :],
+    }
     # Own, compact CPU copies: a saved view would drag its whole storage along.
     results = {k: v.detach().cpu().clone() for k, v in results.items()}
     atomic_torch_save(out_dir / "results.pt", results)
-    summary = {"beta_star": {f"{s:g}": float(b) for s, b in zip(sigma2.tolist(), star.beta.tolist())},
-               "beta_star_method": star.method, "seconds": seconds, "controller": cfg.controller.name,
-               "system": cfg.system.name, "grid": [B, S, N]}
+    summary = {
+        "beta_star": {f"{s:g}": float(b) for s, b in zip(sigma2.tolist(), star.beta.tolist())},
+        "beta_star_method": star.method,
+        "seconds": seconds,
+        "controller": cfg.controller.name,
+        "system": cfg.system.name,
+        "grid": [B, S, N],
+    }
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if cfg.tensorboard or cfg.figures:
         from torchbr.runner.tensorboard_log import log_job
+
         log_job(cfg, out_dir, rows, results, summary)
     atomic_write_csv(out_dir / METRICS, rows)
     _finish(out_dir, digest)
     for s, b in summary["beta_star"].items():
         print(f"torchbr: sigma2={s}: beta*={b:.6g} ({star.method})")
-    print(f"torchbr: {B}x{S}x{N} grid in {seconds:.2f} s; results in {out_dir}; "
-          f"tensorboard --logdir {out_dir.parent}")
+    print(f"torchbr: {B}x{S}x{N} grid in {seconds:.2f} s; results in {out_dir}; tensorboard --logdir {out_dir.parent}")
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
 
 
 def _finish(out_dir: Path, digest: str) -> None:
     """Mark the job finished with this config: ``job.json``, written last."""
     import torchbr
+
     atomic_write_text(out_dir / JOB, json.dumps({"config_hash": digest, "torchbr": torchbr.__version__}) + "\n")
 
 
@@ -196,11 +228,20 @@ def _exact(cfg, policy, error, beta, sigma2, device) -> dict:
     st = build.setup(cfg, torch.float64, device)
     policy = build.controller(cfg, st, beta.double())
     error = build.error_model(cfg, st, sigma2.double())
-    out = {"cost_online_exact": expected_cost(st.problem, policy, st.x0, error).expand(B, S),
-           "cost_offline_exact": expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S)}
+    out = {
+        "cost_online_exact": expected_cost(st.problem, policy, st.x0, error).expand(B, S),
+        "cost_offline_exact": expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S),
+    }
     out["delta_j_exact"] = out["cost_online_exact"] - out["cost_offline_exact"]
     if cfg.bounds and cfg.controller.name == "lqbr":
-        rec = theorem_bound(st.problem, policy, st.prior, st.x0, error, num_trials=cfg.bound_trials,
-                            generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2))
+        rec = theorem_bound(
+            st.problem,
+            policy,
+            st.prior,
+            st.x0,
+            error,
+            num_trials=cfg.bound_trials,
+            generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
+        )
         out["log10_bound"], out["gamma"] = rec.log10_bound.expand(B, S), rec.gamma.expand(B, S)
     return out

@@ -13,7 +13,6 @@ from pathlib import Path
 import torch
 
 from torchbr.files import atomic_write_csv, atomic_write_text
-from torchbr.plots import arm_figure, double_slit_figure
 from torchbr.runner.build import ConfigError
 
 
@@ -28,8 +27,10 @@ def _scalars(out_dir: Path, enabled: bool, series: dict[str, list[float]], figur
                 writer.add_scalar(tag, value, step)
         if figure is not None:
             import matplotlib
+
             matplotlib.use("Agg")
             import matplotlib.pyplot as plt
+
             image = plt.imread(figure)
             writer.add_image(f"figures/{figure.stem}", torch.as_tensor(image[..., :3]).permute(2, 0, 1), 0)
 
@@ -50,13 +51,22 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
     table = ds.route_statistics(roll, torch.tensor(list(c.betas)))
     rows = ds.route_rows(roll, table)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figure = double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
+    figure = ds.double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
     summary = {"rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
-    series = {"double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows], "double_slit/ess": [r["ess"] for r in rows],
-              "double_slit/beta": list(c.betas)}
+    series = {
+        "double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows],
+        "double_slit/ess": [r["ess"] for r in rows],
+        "double_slit/beta": list(c.betas),
+    }
     if c.closed_loop:
-        loop = ds.closed_loop(ds.double_slit(compile=c.compile, goal_rule=c.goal_rule), torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)),
-                              c.trials, c.samples, c.seed)
+        loop = ds.closed_loop(
+            ds.double_slit(compile=c.compile, goal_rule=c.goal_rule),
+            torch.tensor(list(c.betas)),
+            torch.tensor(list(c.sigma2)),
+            c.trials,
+            c.samples,
+            c.seed,
+        )
         atomic_write_csv(out_dir / "closed_loop.csv", loop.rows())
         for j, s in enumerate(c.sigma2):
             series[f"closed_loop/success/sigma2={s:g}"] = loop.success[:, j].tolist()
@@ -65,8 +75,10 @@ def double_slit_job(cfg, out_dir: Path) -> list[dict]:
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     _scalars(out_dir, cfg.tensorboard, series, figure)
     atomic_write_csv(out_dir / "metrics.csv", rows)
-    print(f"torchbr: {len(roll.cost)} successes of {roll.n_rollouts:,} roll-outs "
-          f"({summary['rollouts_per_s']:,.0f}/s); results in {out_dir}")
+    print(
+        f"torchbr: {len(roll.cost)} successes of {roll.n_rollouts:,} roll-outs "
+        f"({summary['rollouts_per_s']:,.0f}/s); results in {out_dir}"
+    )
     return rows
 
 
@@ -77,11 +89,20 @@ def planar_arm_job(cfg, out_dir: Path) -> list[dict]:
     if any(b < 0 or b != b for b in c.betas):
         raise ConfigError(f"arm.betas: expected non-negative values, got {list(c.betas)}")
     setup = pa.planar_arm()
-    table = pa.study(setup, torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)), c.trials, c.controller,
-                     c.particles, c.iterations, c.samples, c.seed)
+    table = pa.study(
+        setup,
+        torch.tensor(list(c.betas)),
+        torch.tensor(list(c.sigma2)),
+        c.trials,
+        c.controller,
+        c.particles,
+        c.iterations,
+        c.samples,
+        c.seed,
+    )
     rows = table.rows(c.controller)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figure = arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
+    figure = pa.arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
     series = {}
     for j, s in enumerate(c.sigma2):
         finite = [i for i, b in enumerate(c.betas) if math.isfinite(b)]

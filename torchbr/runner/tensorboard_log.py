@@ -30,8 +30,14 @@ def point_hparams(flat: dict, controller: str, beta: float, sigma2: float) -> di
     as a number (∞ → 1e30) and as log10 β (0 → −999, ∞ → 999)."""
     log10 = LOG10_BETA_INF if math.isinf(beta) else (-LOG10_BETA_INF if beta == 0 else math.log10(beta))
     keys = {k: v for k, v in flat.items() if k.startswith(HPARAM_KEYS)}
-    return dict(keys, controller=controller, sigma2=sigma2, beta=beta if math.isfinite(beta) else INF_SENTINEL,
-                beta_label="inf" if math.isinf(beta) else f"{beta:g}", log10_beta=log10)
+    return dict(
+        keys,
+        controller=controller,
+        sigma2=sigma2,
+        beta=beta if math.isfinite(beta) else INF_SENTINEL,
+        beta_label="inf" if math.isinf(beta) else f"{beta:g}",
+        log10_beta=log10,
+    )
 
 
 def finite_metric(value: float) -> float:
@@ -102,5 +108,6 @@ def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) 
 
 def _close(figures):
     import matplotlib.pyplot as plt
+
     for fig in figures.values():
         plt.close(fig)

@@ -15,25 +15,21 @@ from torchbr.checks import check_shape
 
 LINKS = (0.4, 0.3, 0.2)
 
-#: The reaching scene: a wall at x ∈ [0.45, 0.5] with a narrow opening y ∈ [0, 0.08] and a wide
-#: one y ∈ [0.25, 0.55]; the goal behind it; a folded start that touches nothing.
-ARM_WALL_X = (0.45, 0.5)
-ARM_NARROW, ARM_WIDE = (0.0, 0.08), (0.25, 0.55)
-ARM_WALL = ((0.45, -1.0, 0.5, 0.0), (0.45, 0.08, 0.5, 0.25), (0.45, 0.55, 0.5, 1.0))
-ARM_GOAL = (0.65, 0.1)
-ARM_START = (1.4, -1.8, -0.8)
-
 
 def planar_arm_urdf(lengths=LINKS) -> bytes:
     """URDF of a serial planar arm: revolute joints about z, links along x, an end-effector frame."""
     parts = ['<robot name="planar_arm"><link name="base"/>']
     parents, origins = ["base"] + [f"link{i}" for i in range(len(lengths) - 1)], [0.0] + list(lengths[:-1])
     for i, (parent, origin) in enumerate(zip(parents, origins)):
-        parts.append(f'<link name="link{i}"/><joint name="joint{i}" type="revolute"><parent link="{parent}"/>'
-                     f'<child link="link{i}"/><origin xyz="{origin} 0 0"/><axis xyz="0 0 1"/>'
-                     f'<limit lower="-6.3" upper="6.3" effort="1" velocity="10"/></joint>')
-    parts.append(f'<link name="ee"/><joint name="tip" type="fixed"><parent link="link{len(lengths) - 1}"/>'
-                 f'<child link="ee"/><origin xyz="{lengths[-1]} 0 0"/></joint></robot>')
+        parts.append(
+            f'<link name="link{i}"/><joint name="joint{i}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="link{i}"/><origin xyz="{origin} 0 0"/><axis xyz="0 0 1"/>'
+            f'<limit lower="-6.3" upper="6.3" effort="1" velocity="10"/></joint>'
+        )
+    parts.append(
+        f'<link name="ee"/><joint name="tip" type="fixed"><parent link="link{len(lengths) - 1}"/>'
+        f'<child link="ee"/><origin xyz="{lengths[-1]} 0 0"/></joint></robot>'
+    )
     return "".join(parts).encode()
 
 
@@ -46,7 +42,7 @@ class PlanarArm(nn.Module):
 
         self.dt, self.lengths = float(dt), tuple(float(v) for v in lengths)
         self.chain = pk.build_serial_chain_from_urdf(planar_arm_urdf(self.lengths), "ee")
-        self.frames = [f"link{i}" for i in range(1, len(self.lengths))] + ["ee"]      # each link's tip
+        self.frames = [f"link{i}" for i in range(1, len(self.lengths))] + ["ee"]  # each link's tip
         self.state_dim = self.input_dim = len(self.lengths)
         self._chain_key = None
 
@@ -96,8 +92,9 @@ class ArmReachCost(nn.Module):
     penalty from points along the links, so SV-MPC has gradients and importance sampling weights.
     """
 
-    def __init__(self, arm: PlanarArm, goal, obstacles, r: float = 0.05, w: float = 200.0, kappa: float = 2e4,
-                 per_link: int = 6):
+    def __init__(
+        self, arm: PlanarArm, goal, obstacles, r: float = 0.05, w: float = 200.0, kappa: float = 2e4, per_link: int = 6
+    ):
         super().__init__()
         self.arm = arm
         self.register_buffer("goal", torch.as_tensor(goal, dtype=torch.float64))

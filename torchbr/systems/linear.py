@@ -42,7 +42,10 @@ class LinearSystem(nn.Module):
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
         dtype = torch.promote_types(x.dtype, u.dtype)
-        return x.to(dtype) @ self.A.to(dtype=dtype, device=x.device).mT + u.to(dtype) @ self.B.to(dtype=dtype, device=x.device).mT
+        return (
+            x.to(dtype) @ self.A.to(dtype=dtype, device=x.device).mT
+            + u.to(dtype) @ self.B.to(dtype=dtype, device=x.device).mT
+        )
 
     def vjp(self, x: torch.Tensor, u: torch.Tensor, adjoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(Aᵀλ, Bᵀλ) for λ = ``adjoint`` (..., n)."""
@@ -61,6 +64,5 @@ def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
     check_shape(x, "x", (None,))
     check_shape(u, "u", (None,))
     dtype = common_dtype(x, u)
-    A, B = torch.autograd.functional.jacobian(lambda a, b: dynamics(a, b),
-                                              (x.detach().to(dtype), u.detach().to(dtype)))
+    A, B = torch.autograd.functional.jacobian(lambda a, b: dynamics(a, b), (x.detach().to(dtype), u.detach().to(dtype)))
     return LinearSystem(A, B)

@@ -20,8 +20,7 @@ class PlanarQuadrotor(nn.Module):
     state_dim = 6
     input_dim = 2
 
-    def __init__(self, dt: float = 0.3, mass: float = 0.03, gravity: float = 9.82,
-                 inertia: float = 1.43e-5):
+    def __init__(self, dt: float = 0.3, mass: float = 0.03, gravity: float = 9.82, inertia: float = 1.43e-5):
         super().__init__()
         for name, value in (("dt", dt), ("mass", mass), ("inertia", inertia)):
             if not float(value) > 0:
@@ -39,9 +38,14 @@ class PlanarQuadrotor(nn.Module):
         x, u = x.expand(batch + (6,)), u.expand(batch + (2,))
         theta, vel = x[..., 2], x[..., 3:]
         thrust, moment = u[..., 0], u[..., 1]
-        acc = torch.stack((-thrust * torch.sin(theta) / self.mass,
-                           thrust * torch.cos(theta) / self.mass - self.gravity,
-                           moment / self.inertia), dim=-1)
+        acc = torch.stack(
+            (
+                -thrust * torch.sin(theta) / self.mass,
+                thrust * torch.cos(theta) / self.mass - self.gravity,
+                moment / self.inertia,
+            ),
+            dim=-1,
+        )
         return torch.cat((vel, acc), dim=-1)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -55,8 +59,17 @@ class PlanarQuadrotor(nn.Module):
         s, c = torch.sin(theta), torch.cos(theta)
         l_y, l_z, l_th, l_vy, l_vz, l_w = adjoint.unbind(-1)
         k = self.dt / self.mass
-        grad_x = torch.stack((l_y, l_z, l_th - k * thrust * (c * l_vy + s * l_vz),
-                              self.dt * l_y + l_vy, self.dt * l_z + l_vz, self.dt * l_th + l_w), dim=-1)
+        grad_x = torch.stack(
+            (
+                l_y,
+                l_z,
+                l_th - k * thrust * (c * l_vy + s * l_vz),
+                self.dt * l_y + l_vy,
+                self.dt * l_z + l_vz,
+                self.dt * l_th + l_w,
+            ),
+            dim=-1,
+        )
         grad_u = torch.stack((k * (c * l_vz - s * l_vy), (self.dt / self.inertia) * l_w), dim=-1)
         return grad_x, grad_u
 

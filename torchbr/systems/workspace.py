@@ -171,12 +171,3 @@ class PathLengthCost(nn.Module):
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
         return torch.where(x[..., 2] == GOAL, torch.zeros_like(x[..., 0]), torch.full_like(x[..., 0], math.inf))
-
-
-#: The paper's double slit: a wall at x ∈ [0.475, 0.525] with pieces y ∈ [0, 0.1], [0.13, 0.53],
-#: [0.9, 1]; the narrow slit is y ∈ [0.10, 0.13], the wide slit y ∈ [0.53, 0.90].
-DOUBLE_SLIT_OBSTACLES = ((0.475, 0.0, 0.525, 0.1), (0.475, 0.13, 0.525, 0.53), (0.475, 0.9, 0.525, 1.0))
-DOUBLE_SLIT_GOAL = (0.7625, 0.0, 1.0, 0.2)
-DOUBLE_SLIT_START = (0.15, 0.4)
-WIDE_SLIT = (0.53, 0.90)
-NARROW_SLIT = (0.10, 0.13)
