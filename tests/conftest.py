@@ -1,6 +1,14 @@
+import importlib.util
+import os
+import shutil
+
 import pytest
 import torch
 from hypothesis import settings
+
+#: The native SV-MPC kernel is built on first use with the local C++ compiler and ninja.
+HAS_COMPILER = bool(shutil.which(os.environ.get("CXX", "c++")) and importlib.util.find_spec("ninja"))
+needs_compiler = pytest.mark.skipif(not HAS_COMPILER, reason="the native SV-MPC kernel needs a C++ compiler and ninja")
 
 torch.set_num_threads(1)
 # Property tests draw the same examples on every run (CI included): failures reproduce.

@@ -104,6 +104,7 @@ def test_sequence_cost_equals_stage_and_terminal_sums():
     assert bool(torch.isfinite(by_steps).any()) and bool(torch.isinf(by_steps).any())
 
 
+@pytest.mark.slow
 def test_closed_loop_with_zero_and_nonzero_noise():
     setup = ds.double_slit()
     table = ds.closed_loop(setup, torch.tensor([0.0, 8.0]), torch.tensor([0.0, 1e-3]), trials=3, num_samples=64)

@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+from conftest import needs_compiler
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -11,6 +12,8 @@ import torchbr as br
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
 from torchbr.native_svgd import extension
+
+pytestmark = [pytest.mark.slow, needs_compiler]
 
 
 @pytest.mark.parametrize("dtype, span, exp_floor", [(torch.float32, 1e3, -87.0), (torch.float64, 1e6, -708.0)])

@@ -61,6 +61,7 @@ def test_table_has_lqr_row_and_mc_within_4_se(paper):
     assert "LQR (inf)" in text and "beta*" in text
 
 
+@pytest.mark.slow
 def test_script_prints_the_table_and_writes_csv(tmp_path):
     out = tmp_path / "table.csv"
     proc = subprocess.run(

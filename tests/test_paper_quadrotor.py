@@ -7,6 +7,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import pytest
 import torch
 
 import torchbr as br
@@ -58,6 +59,7 @@ def test_compiled_svmpc_equals_the_eager_path():
         torch.testing.assert_close(compiled, eager, rtol=1e-7, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_quick_script_with_independent_and_shared_noise(tmp_path):
     for flag in ([], ["--shared-noise"]):
         out = tmp_path / ("shared" if flag else "independent")

@@ -17,6 +17,8 @@ from torchbr.files import atomic_write_text, read_csv
 from torchbr.runner.app import config_dir
 from torchbr.runner.config import register
 
+pytestmark = pytest.mark.slow
+
 TINY = [
     "sweep.trials=40",
     "sweep.beta=[10.0,100.0]",

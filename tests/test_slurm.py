@@ -28,11 +28,15 @@ TINY = [
 ]
 SWEEP = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4"]
 
-pytestmark = pytest.mark.skipif(
-    os.geteuid() != 0 or not all(shutil.which(d) for d in ("slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd")),
-    reason="a Slurm cluster needs root and slurm-wlm, slurmdbd, munge, mariadb-server "
-    "(scripts/slurm_cluster.sh install)",
-)
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        os.geteuid() != 0
+        or not all(shutil.which(d) for d in ("slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd")),
+        reason="a Slurm cluster needs root and slurm-wlm, slurmdbd, munge, mariadb-server "
+        "(scripts/slurm_cluster.sh install)",
+    ),
+]
 
 
 @pytest.fixture(scope="module")
