@@ -68,7 +68,7 @@ def test_local_lipschitz_estimate_for_a_nonlinear_problem():
     h = 1e-6
     e = torch.zeros(6, dtype=F64)
     e[0] = h
-    fd = (setup.problem.cost_to_go(x + e, U) - setup.problem.cost_to_go(x - e, U)) / (2 * h)
+    fd = (setup.problem.sequence_cost(x + e, U) - setup.problem.sequence_cost(x - e, U)) / (2 * h)
     assert bool((l >= fd.abs() - 1e-6).all()) and l.shape == (4,)
     with pytest.raises(ValueError, match="x"):
         bounds.lipschitz(setup.problem, None, U)

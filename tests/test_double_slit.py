@@ -82,7 +82,7 @@ def test_compiled_and_eager_rollouts_agree_and_wide_slit_is_preferred_at_low_bet
     states = setup.problem.rollout(setup.start, roll.inputs)
     torch.testing.assert_close(states[..., :2], roll.paths)
     assert bool((states[:, -1, 2] == GOAL).all())
-    torch.testing.assert_close(setup.problem.cost_to_go(setup.start, roll.inputs), roll.cost)
+    torch.testing.assert_close(setup.problem.sequence_cost(setup.start, roll.inputs), roll.cost)
     assert len(roll.cost) == 30 and roll.n_rollouts > 30
     assert bool((roll.wide | roll.narrow).all())  # every success went through a slit
     assert bool(torch.isfinite(roll.cost).all()) and bool((roll.cost > 0.6).all())
@@ -100,7 +100,7 @@ def test_sequence_cost_equals_stage_and_terminal_sums():
     problem = setup.problem
     states = problem.rollout(setup.start, U)
     by_steps = problem.cost.stage(states[..., :-1, :], U).sum(-1) + problem.cost.terminal(states[..., -1, :])
-    torch.testing.assert_close(problem.cost_to_go(setup.start, U), by_steps)
+    torch.testing.assert_close(problem.sequence_cost(setup.start, U), by_steps)
     assert bool(torch.isfinite(by_steps).any()) and bool(torch.isinf(by_steps).any())
 
 

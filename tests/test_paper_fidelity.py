@@ -113,7 +113,7 @@ def _paper_direction(problem, prior, x, U, t, beta, c, padding=True, all_pairs=T
     grads = []
     for p in range(P):
         u = U[p].clone().requires_grad_(True)
-        total = problem.cost_to_go(x, u[:R])
+        total = problem.sequence_cost(x, u[:R])
         (grad_c,) = torch.autograd.grad(total, u)
         grad_prior = -torch.einsum("sij,sj->si", prec, U[p] - mean)
         if not padding:

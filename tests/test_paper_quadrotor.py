@@ -38,7 +38,7 @@ def test_fused_sweep_matches_autograd():
         U = setup.problem.cost.u_ref + torch.randn(3, 5, S, 2, generator=gen, dtype=torch.float64)
         with torch.enable_grad():
             Ur = U.clone().requires_grad_(True)
-            C = setup.problem.cost_to_go(x, Ur)
+            C = setup.problem.sequence_cost(x, Ur)
             (G,) = torch.autograd.grad(C.sum(), Ur)
         for total, grad in (fused(x, U), setup.problem.cost_and_grad(x, U)):
             torch.testing.assert_close(total, C.detach(), rtol=1e-12, atol=0)

@@ -40,7 +40,7 @@ def test_gibbs_sequence_at_horizon_one_is_the_lqbr_policy_and_limits_are_exact()
     # The exact Gibbs density: log N(U) − (log p(U) − βC(U)) is constant in U.
     U = torch.randn(5, 4, generator=torch.Generator().manual_seed(0), dtype=F64)
     prior_lp = MultivariateNormal(lq3.prior.mean[1:], lq3.prior.covariance_matrix[1:]).log_prob(U.view(5, 2, 2)).sum(-1)
-    gap = g3.log_prob(U[:, None, :])[:, 2] - (prior_lp - 5.0 * lq3.problem.cost_to_go(x, U.view(5, 2, 2)))
+    gap = g3.log_prob(U[:, None, :])[:, 2] - (prior_lp - 5.0 * lq3.problem.sequence_cost(x, U.view(5, 2, 2)))
     torch.testing.assert_close(gap, gap[0].expand(5), rtol=0, atol=1e-9)
 
 
@@ -133,7 +133,7 @@ def test_beta_infinity_importance_sampling_returns_the_best_sample():
     u = policy(x.expand(7, 2), 0, generator=torch.Generator().manual_seed(4))
     prior = br.policies.sequence_prior.SequencePrior(lq.prior, 3, 2)
     U = prior.sample((7, 50), 0, torch.Generator().manual_seed(4), x)
-    best = lq.problem.cost_to_go(x, U).argmin(-1)
+    best = lq.problem.sequence_cost(x, U).argmin(-1)
     torch.testing.assert_close(u, U[torch.arange(7), best, 0])
     for mode in ("sample", "mean"):
         same = br.ImportanceSampling(lq.problem, lq.prior, math.inf, num_samples=50, mode=mode)

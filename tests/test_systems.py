@@ -72,5 +72,5 @@ def test_linear_system_and_rollout_shapes():
     states = problem.rollout(x0, U)
     assert states.shape == (3, 5, 5, 2)
     torch.testing.assert_close(states[0, 0, -1], torch.linalg.matrix_power(A, 4) @ x0[0])
-    total = problem.cost_to_go(x0, U)
+    total = problem.sequence_cost(x0, U)
     assert total.shape == (3, 5)

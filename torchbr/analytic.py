@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr.checks import broadcast_batch
 from torchbr.distributions import gaussian_kl
 from torchbr.estimation import GaussianError
 from torchbr.optimize import grid_then_golden
@@ -48,7 +49,9 @@ def closed_loop_moments(
     _check(problem, policy, x0, "closed_loop_moments")
     dtype = policy.K.dtype
     A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
-    error_cov = None if error is None else _gaussian(error).cov.to(dtype)
+    if error is not None:
+        broadcast_batch(policy=policy.batch_shape, error=_gaussian(error).batch_shape)
+    error_cov = None if error is None else error.cov.to(dtype)
     return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov)
 
 
@@ -105,7 +108,8 @@ def expected_cost(
     if error is None:
         return offline
     G = error_cost_weight(problem, policy)
-    Sigma = _gaussian(error).cov.to(G.dtype)
+    broadcast_batch(policy=policy.batch_shape, error=_gaussian(error).batch_shape)
+    Sigma = error.cov.to(G.dtype)
     return offline + (G * Sigma).sum((-1, -2))
 
 

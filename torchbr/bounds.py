@@ -78,7 +78,7 @@ def lipschitz(
             raise ValueError("x: the local Lipschitz estimate needs states x and a step t")
         with torch.enable_grad():
             xs = x.detach().requires_grad_(True)
-            (grad,) = torch.autograd.grad(problem.cost_to_go(xs, u.detach()).sum(), xs)
+            (grad,) = torch.autograd.grad(problem.sequence_cost(xs, u.detach()).sum(), xs)
         return grad.norm(dim=-1)
     dyn, cost = problem.dynamics, problem.cost
     dtype = policy.K.dtype
@@ -135,7 +135,7 @@ def trajectory_kl(
     like = prior.mean
     xs = sample_mvn(x0, num_states, generator)  # (N, n)
     U = seq.sample((num_states, num_samples), 0, generator, like)  # (N, K, T, m)
-    costs = problem.cost_to_go(xs[:, None, :], U)  # (N, K)
+    costs = problem.sequence_cost(xs[:, None, :], U)  # (N, K)
     b = beta.to(like)
     costs = costs.reshape((num_states,) + (1,) * b.dim() + (num_samples,))  # (N, *β, K)
     lw = log_weights(costs, b, dim=-1)

@@ -106,3 +106,22 @@ def check_time(t: int, horizon: int, name: str = "t") -> int:
     if not isinstance(t, int) or isinstance(t, bool) or not 0 <= t < horizon:
         raise ValueError(f"{name}: expected an integer time step in [0, {horizon}), got {t!r}")
     return t
+
+
+def broadcast_batch(**shapes) -> torch.Size:
+    """The broadcast of named batch shapes, or a ``ValueError`` naming each and its shape."""
+    try:
+        return torch.broadcast_shapes(*shapes.values())
+    except RuntimeError:
+        listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
+        raise ValueError(f"batch shapes do not broadcast (right-aligned, like torch tensors): {listed}") from None
+
+
+def input_dtype(x: torch.Tensor, name: str, like: torch.Tensor) -> torch.dtype:
+    """The dtype a module computes in for input ``x``: x's own (modules cast their tensors to it);
+    a ``ValueError`` if x and the module's tensor ``like`` sit on different devices."""
+    if x.device != like.device:
+        raise ValueError(
+            f"{name}: on device {x.device}, but the module's tensors are on {like.device}; move one with .to()"
+        )
+    return x.dtype

@@ -13,7 +13,8 @@ class QuadraticCost(nn.Module):
 
     Q, Qf (n, n) and R (m, m) symmetric positive definite; x_ref (n,) and u_ref (m,) default to 0.
     Plain numbers and lists become float64; all tensors are promoted to one dtype and kept as
-    buffers (a tensor that requires grad keeps its graph, so costs are differentiable in Q and R).
+    buffers (a tensor that requires grad keeps its graph, so costs are differentiable in Q and R),
+    except ``nn.Parameter`` weights, which stay parameters of the cost (learnable Q, R).
     """
 
     def __init__(self, Q, R, Qf, x_ref=None, u_ref=None):
@@ -36,7 +37,15 @@ class QuadraticCost(nn.Module):
         check_finite(u_ref, "u_ref")
         dtype = common_dtype(Q, R, Qf, x_ref, u_ref)
         for name, t in (("Q", Q), ("R", R), ("Qf", Qf), ("x_ref", x_ref), ("u_ref", u_ref)):
-            self.register_buffer(name, t.to(dtype=dtype, device=Q.device))
+            if isinstance(t, nn.Parameter):  # a learnable weight stays a parameter of the cost
+                if t.dtype != dtype or t.device != Q.device:
+                    raise ValueError(
+                        f"{name}: a parameter must have the cost's dtype {dtype} and device {Q.device}, "
+                        f"got {t.dtype} on {t.device}"
+                    )
+                self.register_parameter(name, t)
+            else:
+                self.register_buffer(name, t.to(dtype=dtype, device=Q.device))
         # Diagonal weights take a cheaper path (a matrix-vector product of squares) unless they need grad.
         self._diagonal = {
             name: bool((W == torch.diag_embed(W.diagonal())).all()) for name, W in (("Q", Q), ("R", R), ("Qf", Qf))

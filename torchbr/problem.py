@@ -70,7 +70,7 @@ class Problem(nn.Module):
         shape = torch.broadcast_shapes(*(x.shape for x in states))
         return torch.stack([x.expand(shape) for x in states], dim=-2)
 
-    def cost_to_go(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+    def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).
 
         Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost. A
@@ -92,7 +92,7 @@ class Problem(nn.Module):
         if self.gradient_method == "autograd":
             with torch.enable_grad():
                 U = inputs.detach().requires_grad_(True)
-                total = self.cost_to_go(x0.detach(), U)
+                total = self.sequence_cost(x0.detach(), U)
                 (grad,) = torch.autograd.grad(total.sum(), U)
             return total.detach(), grad
         check_shape(x0, "x0", (self.state_dim,), batch=True)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchbr.checks import check_shape
+from torchbr.checks import broadcast_batch, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.problem import Problem
 
@@ -60,7 +60,7 @@ def simulate(
     check_shape(x0, "x0", (None, problem.state_dim))
     budget = parse_budget(memory_budget)
     policy_batch = getattr(policy, "batch_shape", torch.Size())
-    batch = torch.broadcast_shapes(policy_batch, getattr(error, "batch_shape", torch.Size()))
+    batch = broadcast_batch(policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()))
     T, n, m = problem.horizon, problem.state_dim, problem.input_dim
     per_loop = x0.element_size() * ((T + 1) * (2 * n + m + 1) if keep_states else T + 1 + 8 * n)
     total = per_loop * x0.shape[0] * math.prod(batch)
@@ -87,8 +87,8 @@ def simulate(
 def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, keep_states: bool) -> Trajectories:
     """One batch of :func:`simulate`."""
     T, N = problem.horizon, x0.shape[0]
-    batch = torch.broadcast_shapes(
-        getattr(policy, "batch_shape", torch.Size()), getattr(error, "batch_shape", torch.Size())
+    batch = broadcast_batch(
+        policy=getattr(policy, "batch_shape", torch.Size()), error=getattr(error, "batch_shape", torch.Size())
     )
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi = None if error is None else error.draw(T, N, len(batch), x0, generator)

@@ -127,7 +127,7 @@ def prior_rollouts(
     vectorised elementwise step, and only the roll-outs still moving are kept: a crashed or
     arrived roll-out is absorbed, so it draws no more inputs (about half are gone by step 50).
     Each step's inputs are kept beside the ids that drew them; the successes' sequences are
-    gathered from them and replayed through the problem (``rollout`` for the paths, ``cost_to_go``
+    gathered from them and replayed through the problem (``rollout`` for the paths, ``sequence_cost``
     for the lengths, finite only at the goal: a check that they arrive).
     ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
     which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs.
@@ -161,7 +161,7 @@ def prior_rollouts(
         n += chunk
     inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
     paths = setup.problem.rollout(start, inputs)[..., :2]
-    cost = setup.problem.cost_to_go(start, inputs)
+    cost = setup.problem.sequence_cost(start, inputs)
     if not bool(torch.isfinite(cost).all()):
         raise RuntimeError("prior_rollouts: a replayed success did not reach the goal")
     return Rollouts(inputs, paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)

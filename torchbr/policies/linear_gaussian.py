@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from torchbr.checks import check_shape, check_time
+from torchbr.checks import broadcast_batch, check_shape, check_time, input_dtype
 from torchbr.distributions import symmetrize
 
 
@@ -86,7 +86,9 @@ class LinearGaussianPolicy(nn.Module):
         """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t."""
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.K.shape[-1],), batch=True)
-        u = (self.K[..., t, :, :] @ x_hat[..., None])[..., 0] + self.eta_mean[..., t, :]
+        broadcast_batch(x_hat=x_hat.shape[:-1], policy=self.batch_shape)
+        dtype = input_dtype(x_hat, "x_hat", self.K)
+        u = (self.K[..., t, :, :].to(dtype) @ x_hat[..., None])[..., 0] + self.eta_mean[..., t, :].to(dtype)
         if self.stochastic:
             xi = torch.randn(
                 noise_shape(x_hat, self.batch_shape, self.K.shape[-2]),
@@ -94,7 +96,7 @@ class LinearGaussianPolicy(nn.Module):
                 device=u.device,
                 generator=generator,
             )
-            u = u + (self.eta_scale_tril[..., t, :, :] @ xi[..., None])[..., 0]
+            u = u + (self.eta_scale_tril[..., t, :, :].to(dtype) @ xi[..., None])[..., 0]
         return u
 
     def moments(

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 from torch.distributions import MultivariateNormal
 
-from torchbr.checks import as_beta, as_tensor, check_shape, check_time
+from torchbr.checks import as_beta, as_tensor, broadcast_batch, check_shape, check_time
 from torchbr.fused import FusedSVGD, active_steps, to_batch_major, to_time_major
 from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
 from torchbr.native_svgd import NativeSVGD
@@ -114,7 +114,7 @@ class SequenceSampler(nn.Module):
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
         lead = noise_shape(x_hat, self.batch_shape, 1)[:-1]
-        full = torch.broadcast_shapes(x_hat.shape[:-1], self.batch_shape)
+        full = broadcast_batch(x_hat=x_hat.shape[:-1], beta=self.batch_shape)
         return t, lead, full, self.beta.to(x_hat)
 
 
@@ -153,7 +153,7 @@ class ImportanceSampling(SequenceSampler):
         t, lead, full, beta = self._start(x_hat, t)
         source = self.prior if self.proposal is None else self.proposal
         U = source.sample(lead + (self.num_samples,), t, generator, x_hat)  # (*lead, K, r, m)
-        costs = self.problem.cost_to_go(x_hat[..., None, :], U).expand(full + (self.num_samples,))
+        costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
         ratio = None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         self.last_ess = effective_sample_size(log_w).detach()
@@ -313,7 +313,7 @@ class SVMPC(SequenceSampler):
     def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
         """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
         self.particles = U
-        costs = self.problem.cost_to_go(x, U).expand(full + (self.num_particles,))
+        costs = self.problem.sequence_cost(x, U).expand(full + (self.num_particles,))
         pick = (
             (draw_uniform(lead + (1,), generator, like) * self.num_particles).long().clamp(max=self.num_particles - 1)
         )

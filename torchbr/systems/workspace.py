@@ -140,7 +140,7 @@ class PathLengthCost(nn.Module):
     stage(x, u): the length travelled this step, +inf on the step that crashes, 0 once absorbed;
     terminal(x): 0 at the goal, +inf otherwise. The samplers give +inf zero weight.
     ``sequence_cost`` evaluates whole input sequences with one workspace step per time step
-    (``Problem.cost_to_go`` uses it); ``compile=True`` runs that step through ``torch.compile``.
+    (``Problem.sequence_cost`` uses it); ``compile=True`` runs that step through ``torch.compile``.
     """
 
     def __init__(self, workspace: BoxWorkspace, compile: bool = False):
