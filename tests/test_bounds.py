@@ -173,17 +173,19 @@ def test_extreme_beta_and_rho_give_finite_log_bounds(paper):
 
 
 def test_beta_star_methods(paper):
+    from torchbr.beta_star import bound_beta_star, exact_beta_star, grid_beta_star
+
     error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=F64), paper.error_scale)
-    exact = bounds.beta_star(paper.problem, paper.prior, paper.x0, error)
+    exact = exact_beta_star(paper.problem, paper.prior, paper.x0, error)
     assert "exact online cost" in exact.method
     grid = torch.tensor([1.0, 10.0, 100.0], dtype=F64)
     costs = torch.tensor([[3.0, 1.0], [2.0, 5.0], [4.0, 0.5]], dtype=F64)
-    pick = bounds.beta_star(betas=grid, costs=costs)
-    assert pick.beta.tolist() == [10.0, 100.0] and "grid" in pick.method
-    via_bound = bounds.beta_star(
-        paper.problem, paper.prior, paper.x0, error, objective="bound", log10_range=(0.0, 4.0), num_trials=64
-    )
+    pick = grid_beta_star(grid, costs)
+    assert pick.beta.tolist() == [10.0, 100.0] and "grid" in pick.method and pick.log10_range == (0.0, 2.0)
+    via_bound = bound_beta_star(paper.problem, paper.prior, paper.x0, error, log10_range=(0.0, 4.0), num_trials=64)
     assert "bound" in via_bound.method and bool(torch.isfinite(via_bound.cost).all())
+    with pytest.raises(ValueError, match=r"costs: expected grid results .* got costs \(2, 2\) and betas \(3,\)"):
+        grid_beta_star(grid, costs[:2])
 
 
 def test_bad_inputs_raise_clear_errors(paper):
@@ -199,8 +201,6 @@ def test_bad_inputs_raise_clear_errors(paper):
         bounds.theorem_bound(paper.problem, policy, paper.prior, paper.x0, None)
     with pytest.raises(ValueError, match="x_hat"):
         bounds.rho(torch.zeros(3), torch.zeros(4))
-    with pytest.raises(ValueError, match="objective"):
-        bounds.beta_star(paper.problem, paper.prior, paper.x0, error, objective="kl")
 
 
 def test_tightness_study_runs_and_every_non_vacuous_bound_holds(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import torchbr as br
-from torchbr.analytic import exact_beta_star
+from torchbr.beta_star import exact_beta_star
 from torchbr.experiments import paper_linear as exp
 from torchbr.optimize import golden_section, grid_then_golden
 

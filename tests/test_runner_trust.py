@@ -194,12 +194,15 @@ def test_figures_sort_beta_and_show_beta_zero(tmp_path):
 
 def test_an_installed_wheel_runs_from_any_folder(tmp_path):
     wheels = tmp_path / "wheels"
+    leftover = not (ROOT / "build").exists()  # setuptools builds in the source tree: clean up after it
     build = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels), str(ROOT)],
         capture_output=True,
         text=True,
         timeout=600,
     )
+    if leftover:
+        shutil.rmtree(ROOT / "build", ignore_errors=True)
     assert build.returncode == 0, build.stderr
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)

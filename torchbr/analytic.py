@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import broadcast_batch
 from torchbr.distributions import gaussian_kl
 from torchbr.estimation import GaussianError
-from torchbr.optimize import grid_then_golden
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
-from torchbr.policies.lq import LQBR
 from torchbr.problem import Problem
 
 
@@ -133,50 +128,3 @@ def expected_kl(
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix.to(dtype))
     kl = gaussian_kl(mean_at_mean, policy.eta_scale_tril, prior.mean.to(dtype), prior_tril, extra_cov_p=spread)
     return kl.sum(-1)
-
-
-@dataclass
-class BetaStar:
-    """β* minimising the exact online cost for each σ² (the error's batch shape).
-
-    ``beta`` is inf where LQR (β = ∞) beats every finite β in the range, 0 where the prior does;
-    ``cost`` the online cost there; ``log10_range`` the searched interval of log10 β.
-    """
-
-    beta: torch.Tensor
-    cost: torch.Tensor
-    log10_range: tuple[float, float]
-    method: str = "grid in log10 beta, then golden section on the exact online cost"
-
-
-def exact_beta_star(
-    problem: Problem,
-    prior: MultivariateNormal,
-    x0: MultivariateNormal,
-    error: GaussianError | None = None,
-    log10_range: tuple[float, float] = (-6.0, 12.0),
-    grid: int = 181,
-    iterations: int = 80,
-    edges=(math.inf, 0.0),
-) -> BetaStar:
-    """argmin_β J_on(β) per σ² by bounded one-dimensional optimisation in log10 β.
-
-    The whole σ² batch is searched at once: a grid brackets the global minimum, golden section
-    refines it (the exact cost is smooth in β). The β values in ``edges`` (default ∞ and 0) are
-    compared as well; ``edges=(math.inf,)`` restricts the search to the range and LQR.
-    """
-    batch = torch.Size(() if error is None else error.batch_shape)
-    dtype = problem.dynamics.A.dtype
-
-    def cost(log_beta: torch.Tensor) -> torch.Tensor:
-        return expected_cost(problem, LQBR(problem, prior, 10.0**log_beta), x0, error).expand(log_beta.shape)
-
-    lo, hi = log10_range
-    log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
-    beta = 10.0**log_beta
-    for edge in edges:
-        edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)
-        wins = edge_cost < best
-        beta = torch.where(wins, torch.full_like(beta, edge), beta)
-        best = torch.where(wins, edge_cost, best)
-    return BetaStar(beta, best, (lo, hi))

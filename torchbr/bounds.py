@@ -19,14 +19,12 @@ from dataclasses import dataclass
 import torch
 from torch.distributions import MultivariateNormal
 
-from torchbr.analytic import BetaStar, exact_beta_star, expected_cost, expected_kl
+from torchbr.analytic import expected_cost, expected_kl
 from torchbr.checks import check_shape
 from torchbr.distributions import gaussian_kl, sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.inference import log_weights
-from torchbr.optimize import grid_then_golden
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
-from torchbr.policies.lq import LQBR
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.problem import Problem
 from torchbr.simulate import simulate
@@ -297,73 +295,3 @@ def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: to
     mean = (policy.K[..., None, 0, :, :] @ x[..., None])[..., 0] + policy.eta_mean[..., None, 0, :]
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix[0].to(x))
     return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)
-
-
-def beta_star(
-    problem: Problem | None = None,
-    prior: MultivariateNormal | None = None,
-    x0: MultivariateNormal | None = None,
-    error: GaussianError | None = None,
-    *,
-    objective: str = "online_cost",
-    betas: torch.Tensor | None = None,
-    costs: torch.Tensor | None = None,
-    log10_range: tuple[float, float] = (-6.0, 12.0),
-    num_trials: int = 2048,
-    seed: int = 0,
-) -> BetaStar:
-    """β* per σ², saying which method found it.
-
-    - ``betas`` (B,) and ``costs`` (B, …) given (grid results, e.g. of a sampling controller): the
-      grid argmin over dim 0;
-    - ``objective="online_cost"`` (LQ): bounded one-dimensional optimisation in log10 β of the
-      exact online cost (:func:`torchbr.analytic.exact_beta_star`);
-    - ``objective="bound"`` (LQ): the same search on log10 of the Theorem 2 bound, with common
-      random numbers (one seed) so that the Monte-Carlo bound is a smooth function of β.
-    """
-    if betas is not None or costs is not None:
-        if betas is None or costs is None or costs.shape[0] != betas.shape[0]:
-            raise ValueError("costs: expected grid results of shape (B, ...) with betas of shape (B,)")
-        idx = costs.argmin(0)
-        return BetaStar(
-            betas[idx],
-            costs.gather(0, idx[None])[0],
-            (float(betas.min().log10()), float(betas.max().log10())),
-            "argmin over the grid results",
-        )
-    if objective == "online_cost":
-        return exact_beta_star(problem, prior, x0, error, log10_range)
-    if objective != "bound":
-        raise ValueError(f"objective: expected 'online_cost' or 'bound', got {objective!r}")
-    batch = torch.Size(error.batch_shape)
-
-    def log_bound(log_beta: torch.Tensor) -> torch.Tensor:
-        policy = LQBR(problem, prior, 10.0**log_beta)
-        rec = theorem_bound(
-            problem,
-            policy,
-            prior,
-            x0,
-            error,
-            num_trials=num_trials,
-            generator=torch.Generator(device=x0.mean.device).manual_seed(seed),
-        )
-        return rec.log10_bound.expand(log_beta.shape)
-
-    lo, hi = log10_range
-    log_beta, best = grid_then_golden(
-        log_bound,
-        lo,
-        hi,
-        batch,
-        grid=37,
-        iterations=40,
-        dtype=problem.dynamics.A.dtype,
-        device=problem.dynamics.A.device,
-    )
-    return BetaStar(
-        10.0**log_beta,
-        best,
-        (lo, hi),
-        "grid in log10 beta, then golden section on log10 of the Theorem 2 bound (value: log10 bound)",
-    )

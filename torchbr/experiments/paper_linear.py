@@ -13,7 +13,8 @@ from pathlib import Path
 
 import torch
 
-from torchbr.analytic import BetaStar, exact_beta_star, expected_cost
+from torchbr.analytic import expected_cost
+from torchbr.beta_star import BetaStar, exact_beta_star
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import LinearSetup, paper_linear

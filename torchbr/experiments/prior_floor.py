@@ -16,7 +16,8 @@ from pathlib import Path
 
 import torch
 
-from torchbr.analytic import exact_beta_star, expected_cost
+from torchbr.analytic import expected_cost
+from torchbr.beta_star import exact_beta_star
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import paper_linear
 from torchbr.files import atomic_write_csv, atomic_write_text

@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 from torch import nn
 
 from torchbr.analytic import expected_cost
-from torchbr.bounds import beta_star, theorem_bound
+from torchbr.beta_star import exact_beta_star, grid_beta_star
+from torchbr.bounds import theorem_bound
 from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
@@ -163,11 +164,9 @@ def run_job(cfg, out_dir: Path) -> dict:
     metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
     if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
         st64 = build.setup(cfg, torch.float64, device)
-        star = beta_star(
-            st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()), objective="online_cost"
-        )
+        star = exact_beta_star(st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()))
     else:
-        star = beta_star(betas=beta, costs=metrics["cost_online"])
+        star = grid_beta_star(beta, metrics["cost_online"])
     rows = []
     for i, b in enumerate(beta.tolist()):
         for j, s in enumerate(sigma2.tolist()):
