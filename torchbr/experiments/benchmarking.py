@@ -69,7 +69,7 @@ def svmpc_closed_loop(
     warm_start: bool = False,
 ) -> torch.Tensor:
     """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
-    :class:`~torchbr.experiments.paper_setups.NonlinearSetup`, β (B,) × noise level s (S,) × trials,
+    :class:`~torchbr.experiments.paper_setups.QuadrotorSetup`, β (B,) × noise level s (S,) × trials,
     through the ``SVMPC(compile=...)`` path ``compile``."""
     policy = SVMPC(
         setup.problem,

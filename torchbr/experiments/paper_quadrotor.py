@@ -17,7 +17,7 @@ import torch
 
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError, ReplayError
-from torchbr.experiments.paper_setups import NonlinearSetup, paper_quadrotor
+from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv
 from torchbr.plots import svmpc_cost_figure
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
@@ -122,7 +122,7 @@ def _stats(total: torch.Tensor):
     return total.mean(-1), total.std(-1), total.median(-1).values, total.std(-1) / math.sqrt(n)
 
 
-def run(config: QuadrotorConfig, setup: NonlinearSetup | None = None) -> CostTable:
+def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTable:
     """All (β, s, trial) SV-MPC closed loops in one batched simulation, then the GradientMPC baseline.
 
     Noise std s·v (variance s²·v²): independent per trial and step, or with ``shared_noise`` one

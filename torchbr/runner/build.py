@@ -3,19 +3,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
-from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta
-from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError, ReplayError
+from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
 from torchbr.policies.lq import LQBR, LQR
-from torchbr.policies.prior import lqr_input_prior
 from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, VARIANTS, GradientMPC, ImportanceSampling
-from torchbr.problem import Problem
-from torchbr.systems import PlanarQuadrotor, linearize
+from torchbr.systems import PlanarQuadrotor
 
 SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")
 DYNAMICS = ("linearized", "nonlinear")
@@ -23,58 +19,55 @@ CONTROLLERS = ("lqr", "lqbr", "importance_sampling", "svmpc", "mpc")
 LINEAR_ONLY = ("lqr", "lqbr")
 
 
+#: The config key behind each argument of ``quadrotor_setup``, for its error messages.
+CONFIG_KEYS = {
+    "floor": "prior.floor",
+    "x0_std": "system.x0_std",
+    "x0_mean": "system.x0_mean",
+    "error_scale": "error.scale",
+}
+
+
 class ConfigError(ValueError):
     """A config value that does not fit; the runner prints it on one line and exits non-zero."""
 
 
-@dataclass
-class Setup:
-    problem: Problem
-    prior: MultivariateNormal
-    x0: MultivariateNormal
-    error_scale: torch.Tensor
-    linear: bool
+def _values(values, name: str) -> list[float]:
+    if len(values) != 6:
+        raise ConfigError(f"{name}: expected 6 values, got {len(values)}")
+    return list(values)
 
 
-def _vector(values, name: str, n: int, dtype, device) -> torch.Tensor:
-    if len(values) != n:
-        raise ConfigError(f"{name}: expected {n} values, got {len(values)}")
-    return torch.tensor(list(values), dtype=dtype, device=device)
-
-
-def setup(cfg, dtype: torch.dtype, device) -> Setup:
-    """The planar-quadrotor problem of ``cfg.system``; the prior is the LQR input marginals of the
-    linearisation with ``cfg.prior.floor`` (shifted by hover and kept per-step diagonal for the
-    nonlinear plant)."""
+def setup(cfg, dtype: torch.dtype, device) -> QuadrotorSetup:
+    """The planar-quadrotor problem of ``cfg.system`` (:func:`~torchbr.experiments.paper_setups.quadrotor_setup`)
+    with the prior floor ``cfg.prior.floor``."""
     s = cfg.system
     if s.name not in SYSTEMS:
         raise ConfigError(f"system.name: expected one of {', '.join(SYSTEMS)}, got {s.name!r}")
     if s.dynamics not in DYNAMICS:
         raise ConfigError(f"system.dynamics: expected one of {', '.join(DYNAMICS)}, got {s.dynamics!r}")
-    quad = PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia)
-    hover = quad.hover_input(dtype, device)
-    eye = lambda k: torch.eye(k, dtype=dtype, device=device)  # noqa: E731
-    linear_problem = Problem(
-        linearize(quad, torch.zeros(6, dtype=dtype, device=device), hover).to(device),
-        QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6)),
-        s.horizon,
-    )
-    mean = _vector(s.x0_mean, "system.x0_mean", 6, dtype, device)
-    std = _vector(s.x0_std, "system.x0_std", 6, dtype, device)
-    if bool((std < 0).any()) or not bool(torch.isfinite(std).all()):
-        raise ConfigError(f"system.x0_std: expected non-negative standard deviations, got {list(s.x0_std)}")
-    x0 = MultivariateNormal(mean, torch.diag(std**2))
-    try:
-        prior = lqr_input_prior(linear_problem, x0, floor=cfg.prior.floor)
-    except ValueError as exc:
-        raise ConfigError(f"prior.{exc}") from exc
     scale = cfg.error.scale if cfg.error.scale is not None else s.error_scale
-    scale = _vector(scale, "error.scale", 6, dtype, device)
-    if s.dynamics == "linearized":
-        return Setup(linear_problem, prior, x0, scale, True)
-    problem = Problem(quad, QuadraticCost(s.q * eye(6), s.r * eye(2), s.qf * eye(6), u_ref=hover), s.horizon)
-    variances = prior.covariance_matrix.diagonal(dim1=-2, dim2=-1)
-    return Setup(problem, MultivariateNormal(prior.mean + hover, torch.diag_embed(variances)), x0, scale, False)
+    args = dict(
+        x0_mean=_values(s.x0_mean, "system.x0_mean"),
+        x0_std=_values(s.x0_std, "system.x0_std"),
+        error_scale=_values(scale, "error.scale"),
+    )
+    try:
+        return quadrotor_setup(
+            PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia),
+            s.q,
+            s.r,
+            s.qf,
+            s.horizon,
+            floor=cfg.prior.floor,
+            nonlinear=s.dynamics == "nonlinear",
+            dtype=dtype,
+            device=device,
+            **args,
+        )
+    except ValueError as exc:
+        key, _, rest = str(exc).partition(":")
+        raise ConfigError(f"{CONFIG_KEYS.get(key, key)}:{rest}") from exc
 
 
 def beta_grid(cfg, dtype) -> torch.Tensor:
@@ -125,7 +118,7 @@ def trials(cfg) -> int:
 ERRORS = ("gaussian", "replay")
 
 
-def error_model(cfg, setup_: Setup, sigma2: torch.Tensor):
+def error_model(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
     """GaussianError(σ², scale), or ReplayError(errors of ``error.file``, gain σ)."""
     e = cfg.error
     if e.name not in ERRORS:
@@ -173,7 +166,7 @@ def load_errors(path: str) -> torch.Tensor:
     raise ConfigError(f"error.file: expected a .npy array or a .pt file holding one tensor, got {path!r}")
 
 
-def controller(cfg, setup_: Setup, beta: torch.Tensor):
+def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
     """The controller with β as a (B, 1) batch, so that it broadcasts against the σ² grid."""
     c = cfg.controller
     if c.name not in CONTROLLERS:
