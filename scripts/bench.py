@@ -29,6 +29,7 @@ import torch
 import torchbr as br
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.benchmarking import (
+    cpu_info,
     fastest_svmpc_path,
     machine,
     report,
@@ -47,12 +48,11 @@ TARGETS_S = {
     "c_svmpc_sweep": 30.0,
     "d_double_slit": 60.0,
 }
-PEAK_FLOPS = {"cpu": 166e9}  # this 2-core machine in float32, as the issue states
 
 
 def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
-    """The timing with its extras, the process's peak resident memory so far, and the issue's
-    target where it applies (full sizes only)."""
+    """The timing with its extras, the process's peak resident memory so far, and the goal where
+    one applies (full sizes only)."""
     out = dict(timing, **extra, peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     if name in TARGETS_S and not quick:
         out["target_s"] = TARGETS_S[name]
@@ -133,7 +133,7 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
         model_flops=flops,
         flops_per_s=flops / timing["median_s"],
     )
-    peak = PEAK_FLOPS.get(torch.device(device).type)
+    peak = cpu_info().get("peak_flops_f32") if torch.device(device).type == "cpu" else None
     if peak:
         out["fraction_of_peak"] = out["flops_per_s"] / peak
     out["eager_s_per_iteration"] = eager["median_s"] / eager_iters

@@ -4,8 +4,8 @@
 each independent problem (one β, one trial) in a few kilobytes of per-thread scratch with the
 particle index innermost. It computes what the eager :class:`torchbr.SVMPC` computes, to
 rounding; the source is ``torchbr/csrc/svgd_quadrotor.cpp``. The extension is built with
-``torch.utils.cpp_extension`` on first use (a C++ compiler and ninja are needed; about 40 s,
-cached per machine and torch version afterwards), the analogue of torch.compile's first call.
+``torch.utils.cpp_extension`` on first use (a C++ compiler and ninja are needed), then cached
+per machine and torch version: the analogue of torch.compile's first call.
 """
 
 from __future__ import annotations

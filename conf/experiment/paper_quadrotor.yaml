@@ -8,7 +8,7 @@ name: paper_quadrotor
 dtype: float32
 error:
   scale: [0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01]
-# SV-MPC as the C++ kernel (CPU; about 2.5x torch.compile; builds once per machine, about a minute).
+# SV-MPC as the C++ kernel (CPU, the fastest there; built once per machine).
 # On a GPU use controller.compile=inductor.
 controller:
   compile: native

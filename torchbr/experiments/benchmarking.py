@@ -39,11 +39,37 @@ def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="
     return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
 
 
-def machine(device) -> dict:
-    """The device, its name, the torch version and the thread count, for a report."""
-    device = torch.device(device)
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else (platform.processor() or platform.machine())
+def cpu_info() -> dict:
+    """The CPU's model name, clock (MHz), core count and widest float32 FMA vector (lanes), read
+    from ``/proc/cpuinfo`` (empty where there is none), and the float32 peak they imply:
+    cores × clock × lanes × 2 (an FMA) × 2 (FMA units)."""
+    try:
+        text = open("/proc/cpuinfo").read()
+    except OSError:
+        return {}
+    fields = dict(line.split(":", 1) for line in text.splitlines() if ":" in line)
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    flags = set(fields.get("flags", "").split())
+    lanes = 16 if "avx512f" in flags else (8 if "avx2" in flags and "fma" in flags else 4)
+    cores = text.count("processor\t:") or 1
+    mhz = float(fields.get("cpu MHz", "0") or 0)
     return {
+        "cpu_model": fields.get("model name", platform.processor()),
+        "cpu_mhz": mhz,
+        "cpu_cores": cores,
+        "fma_lanes_f32": lanes,
+        "peak_flops_f32": cores * mhz * 1e6 * lanes * 2 * 2,
+    }
+
+
+def machine(device) -> dict:
+    """The device, its name, the torch version and the thread count (and the CPU's, from
+    ``/proc/cpuinfo``), for a report."""
+    device = torch.device(device)
+    info = cpu_info() if device.type == "cpu" else {}
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else info.get("cpu_model", platform.machine())
+    return {
+        **info,
         "device": str(device),
         "device_name": name,
         "torch": torch.__version__,

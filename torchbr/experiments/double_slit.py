@@ -352,7 +352,7 @@ def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generat
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--successes", type=int, default=2000)
-    parser.add_argument("--quick", action="store_true", help="100 successes (about a minute)")
+    parser.add_argument("--quick", action="store_true", help="100 successes, for a first look")
     parser.add_argument("--betas", type=float, nargs="+", default=[0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("outputs/double_slit"))

@@ -175,9 +175,8 @@ class SVMPC(SequenceSampler):
     ``"inductor"`` runs each iteration as one ``torch.compile`` graph on particles padded to the
     full horizon (:class:`torchbr.fused.FusedSVGD`; any device); ``"native"`` runs the whole
     optimisation in a C++ kernel, one problem per thread task (:class:`torchbr.native_svgd.NativeSVGD`;
-    CPU, Adam only, 3–4× faster than inductor there). Both give the eager numbers to rounding and
-    build on the first call (inductor about a minute per process; the native build about 40 s,
-    then cached per machine).
+    CPU, Adam only; the fastest there). Both give the eager numbers to rounding and build on
+    the first call (inductor once per process; the native kernel once per machine, then cached).
 
     Output: the first input of one particle chosen uniformly at random (the particles are the
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
