@@ -71,3 +71,14 @@ def reference_lqbr(lq: RandomLQ, beta: float, propagate: str = "free_energy"):
         etas.append(eta)
         sigmas.append(sigma)
     return np.stack(Ks[::-1]), np.stack(etas[::-1]), np.stack(sigmas[::-1])
+
+
+def numpy_lqr_expected_cost(problem: br.Problem, x0: MultivariateNormal) -> float:
+    """E[V₀(x₀)] = ½m₀ᵀP₀m₀ + ½tr(P₀C₀) of finite-horizon LQR (zero references), by numpy's Riccati."""
+    A, B = problem.dynamics.A.numpy(), problem.dynamics.B.numpy()
+    Q, R, P = problem.cost.Q.numpy(), problem.cost.R.numpy(), problem.cost.Qf.numpy()
+    for _ in range(problem.horizon):
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + K.T @ R @ K + (A + B @ K).T @ P @ (A + B @ K)
+    m, C = x0.mean.numpy(), x0.covariance_matrix.numpy()
+    return float(0.5 * m @ P @ m + 0.5 * np.trace(P @ C))

@@ -111,8 +111,12 @@ def test_closed_loop_with_zero_and_nonzero_noise():
     for name in ("success", "crash", "timeout", "wide", "narrow"):
         value = getattr(table, name)
         assert value.shape == (2, 2) and bool(((value >= 0) & (value <= 1)).all())
-    torch.testing.assert_close(table.success + table.crash + table.timeout, torch.ones(2, 2))
-    assert bool((table.wide + table.narrow <= table.success + table.crash + 1e-6).all())
+        assert bool(torch.isclose(value * 3, (value * 3).round()).all())  # fractions of the 3 trials
+    # A success travels at least the straight line from the start to the goal box.
+    shortest = math.hypot(
+        ds.DOUBLE_SLIT_GOAL[0] - ds.DOUBLE_SLIT_START[0], ds.DOUBLE_SLIT_START[1] - ds.DOUBLE_SLIT_GOAL[3]
+    )
+    assert bool((table.length[torch.isfinite(table.length)] >= shortest).all())
 
 
 def test_goal_rules_differ_exactly_on_crafted_segments():

@@ -121,7 +121,10 @@ def test_long_horizon_lqr_approaches_the_algebraic_riccati_solution():
 
 def test_paper_lqr_cost(paper):
     lqr = br.LQR(paper.problem)
-    assert br.expected_cost(paper.problem, lqr, paper.x0).item() == pytest.approx(0.630766, abs=5e-7)
+    from lq_random import numpy_lqr_expected_cost
+
+    reference = numpy_lqr_expected_cost(paper.problem, paper.x0)
+    assert br.expected_cost(paper.problem, lqr, paper.x0).item() == pytest.approx(reference, rel=1e-10)
 
 
 def test_paper_prior_is_lqr_input_marginals(paper):

@@ -12,8 +12,9 @@ pytestmark = pytest.mark.slow
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_notebooks_exist():
-    assert len(NOTEBOOKS) >= 5
+def test_every_notebook_is_listed_in_the_readme():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert NOTEBOOKS and all(f"`{p.stem}`" in readme for p in NOTEBOOKS)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])

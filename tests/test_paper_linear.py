@@ -55,7 +55,9 @@ def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
 def test_table_has_lqr_row_and_mc_within_4_se(paper):
     table = exp.run(paper, beta=exp.paper_beta_grid(6), trials=400, seed=1)
     assert table.exact.shape == (7, 4) and math.isinf(float(table.beta[-1]))
-    assert float(table.exact[-1, 0]) == pytest.approx(0.630766, abs=1e-6)
+    from lq_random import numpy_lqr_expected_cost
+
+    assert float(table.exact[-1, 0]) == pytest.approx(numpy_lqr_expected_cost(paper.problem, paper.x0), rel=1e-10)
     assert bool((((table.mc_mean - table.exact) / table.mc_se).abs() < 4).all())
     text = exp.format_table(table)
     assert "LQR (inf)" in text and "beta*" in text

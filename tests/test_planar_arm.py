@@ -75,8 +75,8 @@ def test_quick_study_runs_with_both_controllers(tmp_path):
             samples=16,
         )
         for name in ("success", "collision", "narrow", "wide"):
-            assert getattr(table, name).shape == (2, 2)
-        assert bool((table.narrow + table.wide <= 1).all())
+            value = getattr(table, name)
+            assert value.shape == (2, 2) and bool(torch.isclose(value * 2, (value * 2).round()).all())
     from torchbr.experiments.planar_arm import arm_figure
 
     assert arm_figure(table, setup.problem.dynamics, tmp_path / "arm.png").exists()

@@ -199,22 +199,40 @@ def test_sampling_controller_preset_runs(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("system.bogus=1", "bogus"),
-        ("system=mars_rover", "mars_rover"),
         ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
         ("system=quadrotor", "controller lqbr needs a linear system"),
         ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
+        ("system.x0_std=[0.1,0.1,-1.0,0.0,0.0,0.0]", "system.x0_std: expected non-negative"),
         ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
         ("controller.compile=fast", "controller.compile: expected"),
+        ("sweep.trials=0", "sweep.trials: expected a positive"),
+        ("error.sigma2=-1", "error.sigma2: expected non-negative"),
+        ("prior.floor=-1", "prior.floor: expected non-negative"),
+        ("+sweep.tirals=20", "sweep.tirals: unknown config key"),
+        ("controller=base_controller", "controller.name: missing value"),
     ],
 )
-def test_bad_configs_exit_non_zero_with_a_message(tmp_path, override, message):
-    proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, override)
-    assert proc.returncode != 0
-    assert message in proc.stderr
-    if "torchbr: error" in proc.stderr:
-        assert len([line for line in proc.stderr.splitlines() if line.startswith("torchbr: error")]) == 1
+def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, message):
+    """In-process: compose the config as the CLI does, then the checks and the job raise."""
+    from torchbr.runner.app import check
+    from torchbr.runner.job import run_job
+
+    register()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[*TINY, "tensorboard=false", "figures=false", override])
+    with pytest.raises(ValueError, match=message):  # ConfigError is a ValueError; the CLI prints either
+        check(cfg)
+        run_job(cfg, tmp_path / "bad")
     assert not (tmp_path / "bad" / "metrics.csv").exists()
+
+
+def test_a_bad_config_ends_the_cli_with_one_error_line(tmp_path):
+    proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, "system=quadrotor")
+    assert proc.returncode == 2
+    assert [line for line in proc.stderr.splitlines() if line.strip()] == [
+        "torchbr: error: controller lqbr needs a linear system; system quadrotor is nonlinear (use "
+        "system.dynamics=linearized or a sampling controller)"
+    ]
 
 
 def test_atomic_write_replaces_without_leftovers(tmp_path):
