@@ -107,14 +107,21 @@ def run_job(cfg, out_dir: Path) -> dict:
     (out_dir / JOB).unlink(missing_ok=True)
     fresh_log_dir(out_dir)
     torch.set_num_threads(1)
-    if cfg.task != "control":
+    if cfg.task == "control":
+        rows = control_job(cfg, out_dir)
+    else:
         from torchbr.runner.tasks import TASKS
 
         if cfg.task not in TASKS:
             raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
         rows = TASKS[cfg.task](cfg, out_dir)
-        _finish(out_dir, digest)
-        return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
+    _finish(out_dir, digest)
+    return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
+
+
+def control_job(cfg, out_dir: Path) -> list[dict]:
+    """The control task: the whole β × σ² × trial grid of ``cfg`` simulated online and offline,
+    its metrics, β*, and the result files; returns the ``metrics.csv`` rows."""
     if cfg.dtype not in ("float32", "float64"):
         raise build.ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
@@ -126,89 +133,101 @@ def run_job(cfg, out_dir: Path) -> dict:
     sigma2 = build.sigma2_grid(cfg, dtype).to(device)
     error = build.error_model(cfg, st, sigma2)
     policy = build.controller(cfg, st, beta)
-    budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
-    B, S, N, T = beta.numel(), sigma2.numel(), build.trials(cfg), st.problem.horizon
-
-    gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed)
-    x0 = sample_mvn(st.x0, N, gen)
-    # The offline run meets the same draws with zero error, so the policy's own random numbers are
-    # the online run's too (common random numbers): ΔJ is paired, and exactly 0 at σ² = 0.
-    with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
-        tracked = _Progress(policy, bar)
-        online = simulate(
-            st.problem,
-            tracked,
-            x0,
-            error,
-            torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
-            memory_budget=budget,
-        )
-        offline = simulate(
-            st.problem,
-            tracked,
-            x0,
-            build.error_model(cfg, st, torch.zeros_like(sigma2[:1])),
-            torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1),
-            memory_budget=budget,
-        )
-    on = online.total_cost.expand(B, S, N)
-    off = offline.total_cost.reshape(-1, N).expand(B, N)
-    gap = on - off[:, None]
-    metrics = {
-        "cost_online": on.mean(-1),
-        "cost_online_se": on.std(-1) / math.sqrt(N),
-        "cost_offline": off.mean(-1)[:, None].expand(B, S),
-        "delta_j": gap.mean(-1),
-        "delta_j_se": gap.std(-1) / math.sqrt(N),
-    }
+    online, offline = _closed_loops(cfg, st, policy, error, sigma2, device)
+    metrics = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel())
     metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
     if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
         st64 = build.setup(cfg, torch.float64, device)
         star = exact_beta_star(st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()))
     else:
         star = grid_beta_star(beta, metrics["cost_online"])
-    rows = []
-    for i, b in enumerate(beta.tolist()):
-        for j, s in enumerate(sigma2.tolist()):
-            row = {"controller": cfg.controller.name, "system": cfg.system.name, "beta": b, "sigma2": s}
-            row.update({k: float(v[i, j]) for k, v in metrics.items()})
-            row["n_trials"] = N
-            rows.append(row)
-    seconds = time.perf_counter() - start
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    rows = _rows(cfg, beta, sigma2, metrics, online.total_cost.shape[-1])
     results = {
         "beta": beta,
         "sigma2": sigma2,
         **metrics,
-        "total_cost_online": on,
-        "total_cost_offline": off,
         "beta_star": star.beta,
         "beta_star_cost": star.cost,
         "states_sample": online.states[..., :8, :, :],
     }
-    # Own, compact CPU copies: a saved view would drag its whole storage along.
-    results = {k: v.detach().cpu().clone() for k, v in results.items()}
-    atomic_torch_save(out_dir / "results.pt", results)
     summary = {
         "beta_star": {f"{s:g}": float(b) for s, b in zip(sigma2.tolist(), star.beta.tolist())},
         "beta_star_method": star.method,
-        "seconds": seconds,
+        "seconds": time.perf_counter() - start,
         "controller": cfg.controller.name,
         "system": cfg.system.name,
-        "grid": [B, S, N],
+        "grid": [beta.numel(), sigma2.numel(), online.total_cost.shape[-1]],
     }
+    _write(cfg, out_dir, rows, results, summary)
+    for s, b in summary["beta_star"].items():
+        print(f"torchbr: sigma2={s}: beta*={b:.6g} ({star.method})")
+    B, S, N = summary["grid"]
+    print(
+        f"torchbr: {B}x{S}x{N} grid in {summary['seconds']:.2f} s; results in {out_dir}; tensorboard --logdir {out_dir}"
+    )
+    return rows
+
+
+def _closed_loops(cfg, st, policy, error, sigma2, device):
+    """The online and offline closed loops. The offline run meets the same draws with zero error,
+    so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
+    paired, and exactly 0 at σ² = 0."""
+    budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
+    N, T = build.trials(cfg), st.problem.horizon
+    x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
+    no_error = build.error_model(cfg, st, torch.zeros_like(sigma2[:1]))
+    runs = []
+    with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
+        tracked = _Progress(policy, bar)
+        for model in (error, no_error):
+            gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
+            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget))
+    return runs
+
+
+def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int) -> dict:
+    """Mean costs, their standard errors and the paired ΔJ per (β, σ²) from per-trial totals."""
+    N = online.shape[-1]
+    on = online.expand(B, S, N)
+    off = offline.reshape(-1, N).expand(B, N)
+    gap = on - off[:, None]
+    return {
+        "cost_online": on.mean(-1),
+        "cost_online_se": on.std(-1) / math.sqrt(N),
+        "cost_offline": off.mean(-1)[:, None].expand(B, S),
+        "delta_j": gap.mean(-1),
+        "delta_j_se": gap.std(-1) / math.sqrt(N),
+        "total_cost_online": on,
+        "total_cost_offline": off,
+    }
+
+
+def _rows(cfg, beta, sigma2, metrics: dict, trials: int) -> list[dict]:
+    """One ``metrics.csv`` row per (β, σ²) with every (B, S) metric."""
+    table = {k: v for k, v in metrics.items() if v.dim() == 2}
+    rows = []
+    for i, b in enumerate(beta.tolist()):
+        for j, s in enumerate(sigma2.tolist()):
+            row = {"controller": cfg.controller.name, "system": cfg.system.name, "beta": b, "sigma2": s}
+            row.update({k: float(v[i, j]) for k, v in table.items()})
+            row["n_trials"] = trials
+            rows.append(row)
+    return rows
+
+
+def _write(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -> None:
+    """config.yaml, results.pt, summary.json, TensorBoard and figures, then metrics.csv."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    # Own, compact CPU copies: a saved view would drag its whole storage along.
+    results = {k: v.detach().cpu().clone() for k, v in results.items()}
+    atomic_torch_save(out_dir / "results.pt", results)
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if cfg.tensorboard or cfg.figures:
         from torchbr.runner.tensorboard_log import log_job
 
         log_job(cfg, out_dir, rows, results, summary)
     atomic_write_csv(out_dir / METRICS, rows)
-    _finish(out_dir, digest)
-    for s, b in summary["beta_star"].items():
-        print(f"torchbr: sigma2={s}: beta*={b:.6g} ({star.method})")
-    print(f"torchbr: {B}x{S}x{N} grid in {seconds:.2f} s; results in {out_dir}; tensorboard --logdir {out_dir.parent}")
-    return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
 
 
 def _finish(out_dir: Path, digest: str) -> None:
