@@ -1,5 +1,6 @@
 """The Hydra runner: compose, CLI runs, result files, TensorBoard read-back, launchers, reruns, errors."""
 
+import json
 import math
 import os
 import subprocess
@@ -271,6 +272,8 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     assert list(rows[0])[:7] == ["beta", "p_wide_slit", "p_wide_slit_se", "cost_mean", "ess", "n_success", "n_rollouts"]
     assert [float(r["beta"]) for r in rows] == [0.0, 8.0] and rows[0]["n_success"] == "3"
     assert len(read_csv(out / "closed_loop.csv")) == 4
+    assert json.loads((out / "summary.json").read_text())["goal_rule"] == "endpoint"
+    assert "goal_rule: endpoint" in (out / "config.yaml").read_text() and "goal rule endpoint" in proc.stdout
     ea = EventAccumulator(str(out))
     ea.Reload()
     assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(

@@ -349,6 +349,44 @@ def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generat
     return save_figure(fig, path)
 
 
+def runner_task(c, out_dir: Path) -> dict:
+    """The runner's ``double_slit`` task on its config section ``c`` (``double_slit.*``): the
+    offline roll-outs and, with ``c.closed_loop``, the closed loop (``closed_loop.csv``). Returns
+    the ``metrics.csv`` rows, a summary, TensorBoard series, the figure and a text to print."""
+    if c.successes < 1:
+        raise ValueError(f"double_slit.successes: expected a positive integer, got {c.successes}")
+    if any(not b >= 0 for b in c.betas):
+        raise ValueError(f"double_slit.betas: expected non-negative values, got {list(c.betas)}")
+    if c.goal_rule not in GOAL_RULES:
+        raise ValueError(f"double_slit.goal_rule: expected one of {', '.join(GOAL_RULES)}, got {c.goal_rule!r}")
+    gen = torch.Generator().manual_seed(c.seed)
+    roll = prior_rollouts(double_slit(goal_rule=c.goal_rule), c.successes, gen, compile=c.compile)
+    table = route_statistics(roll, torch.tensor(list(c.betas)))
+    rows = route_rows(roll, table)
+    figure = double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
+    summary = {"goal_rule": c.goal_rule, "rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
+    series = {
+        "double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows],
+        "double_slit/ess": [r["ess"] for r in rows],
+        "double_slit/beta": list(c.betas),
+    }
+    text = [
+        f"{len(roll.cost)} successes of {roll.n_rollouts:,} roll-outs ({summary['rollouts_per_s']:,.0f}/s), "
+        f"goal rule {c.goal_rule}"
+    ]
+    if c.closed_loop:
+        setup = double_slit(compile=c.compile, goal_rule=c.goal_rule)
+        loop = closed_loop(
+            setup, torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)), c.trials, c.samples, c.seed
+        )
+        atomic_write_csv(out_dir / "closed_loop.csv", loop.rows())
+        for j, s in enumerate(c.sigma2):
+            series[f"closed_loop/success/sigma2={s:g}"] = loop.success[:, j].tolist()
+            series[f"closed_loop/wide/sigma2={s:g}"] = loop.wide[:, j].tolist()
+        text.insert(0, format_closed_loop(loop))
+    return {"rows": rows, "summary": summary, "series": series, "figure": figure, "text": "\n".join(text)}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--successes", type=int, default=2000)

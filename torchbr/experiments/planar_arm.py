@@ -180,6 +180,38 @@ def arm_figure(table, arm, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+def runner_task(c, out_dir: Path) -> dict:
+    """The runner's ``planar_arm`` task on its config section ``c`` (``arm.*``): the study, its rows,
+    a summary, TensorBoard series, the figure and a text to print."""
+    if any(not b >= 0 for b in c.betas):
+        raise ValueError(f"arm.betas: expected non-negative values, got {list(c.betas)}")
+    setup = planar_arm()
+    table = study(
+        setup,
+        torch.tensor(list(c.betas)),
+        torch.tensor(list(c.sigma2)),
+        c.trials,
+        c.controller,
+        c.particles,
+        c.iterations,
+        c.samples,
+        c.seed,
+    )
+    figure = arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
+    finite = [i for i, b in enumerate(c.betas) if math.isfinite(b)]
+    series = {}
+    for j, s in enumerate(c.sigma2):
+        series[f"arm/success/sigma2={s:g}"] = [float(table.success[i, j]) for i in finite]
+        series[f"arm/collision/sigma2={s:g}"] = [float(table.collision[i, j]) for i in finite]
+    return {
+        "rows": table.rows(c.controller),
+        "summary": {"controller": c.controller, "seconds": table.seconds},
+        "series": series,
+        "figure": figure,
+        "text": format_table(table),
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")

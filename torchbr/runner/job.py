@@ -110,11 +110,11 @@ def run_job(cfg, out_dir: Path) -> dict:
     if cfg.task == "control":
         rows = control_job(cfg, out_dir)
     else:
-        from torchbr.runner.tasks import TASKS
+        from torchbr.runner.tasks import TASKS, run_task
 
         if cfg.task not in TASKS:
             raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
-        rows = TASKS[cfg.task](cfg, out_dir)
+        rows = run_task(cfg, out_dir)
     _finish(out_dir, digest)
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
 
