@@ -233,25 +233,11 @@ def theorem_bound(
     (1/β)E[exp(2βlρ(X, X̂) + KL(π(·|X) ‖ p))]. Monte Carlo over ``num_trials`` offline closed loops;
     the log-mean-exp never overflows (β up to 1e12 and large ρ give finite log10 values).
     """
-    if statement not in ("multi", "single"):
-        raise ValueError(f"statement: expected 'multi' or 'single', got {statement!r}")
-    if statement == "single" and problem.horizon != 1:
-        raise ValueError(
-            f"problem: Theorem 1 ('single') is a single-step statement; expected horizon 1, got {problem.horizon}"
-        )
-    if not (0 < l_quantile <= 1):
-        raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
-    if not isinstance(error, GaussianError):
-        raise TypeError(f"error: expected a GaussianError, got {type(error).__name__}")
-    problem.require_linear_quadratic("theorem_bound")
+    _check_statement(problem, error, statement, l_quantile)
     beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
     states, inputs, estimates, rho_t = offline_error_samples(problem, policy, x0, error, num_trials, generator)
     l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)  # (…, N, T)
-    if l is None:
-        q = torch.quantile(l_u, l_quantile, dim=-2)
-        l_t = torch.nextafter(q, torch.full_like(q, math.inf))  # U_t(l) needs l_t(U_t) < l strictly
-    else:
-        l_t = torch.as_tensor(l, dtype=l_u.dtype, device=l_u.device).expand(l_u.shape[:-2] + l_u.shape[-1:])
+    l_t = _levels(l_u, l, l_quantile)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
     rho_t = rho_t.expand(batch + rho_t.shape[-2:])
     l_t = l_t.expand(batch + l_t.shape[-1:])
@@ -288,6 +274,29 @@ def theorem_bound(
         log10_bound - log10_delta,
         statement,
     )
+
+
+def _check_statement(problem: Problem, error, statement: str, l_quantile: float) -> None:
+    if statement not in ("multi", "single"):
+        raise ValueError(f"statement: expected 'multi' or 'single', got {statement!r}")
+    if statement == "single" and problem.horizon != 1:
+        raise ValueError(
+            f"problem: Theorem 1 ('single') is a single-step statement; expected horizon 1, got {problem.horizon}"
+        )
+    if not (0 < l_quantile <= 1):
+        raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
+    if not isinstance(error, GaussianError):
+        raise TypeError(f"error: expected a GaussianError, got {type(error).__name__}")
+    problem.require_linear_quadratic("theorem_bound")
+
+
+def _levels(l_u: torch.Tensor, l, l_quantile: float) -> torch.Tensor:
+    """l_t (…, T): ``l`` broadcast, or the next float above the ``l_quantile`` quantile of l_t(U_t)
+    (…, N, T) over the samples, since U_t(l) needs l_t(U_t) < l strictly."""
+    if l is not None:
+        return torch.as_tensor(l, dtype=l_u.dtype, device=l_u.device).expand(l_u.shape[:-2] + l_u.shape[-1:])
+    q = torch.quantile(l_u, l_quantile, dim=-2)
+    return torch.nextafter(q, torch.full_like(q, math.inf))
 
 
 def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: torch.Tensor) -> torch.Tensor:

@@ -61,8 +61,12 @@ def cost_against_beta(
 
 
 def runner_figures(title: str, results: dict) -> dict:
-    """``cost_vs_beta`` (β = 0 panel, finite β > 0 sorted with ★ at β*, β = ∞ panel) and
-    ``trajectories`` (y–z paths of up to four (β, σ²) points, named in the legend)."""
+    """``cost_vs_beta`` and ``trajectories`` of a runner job's results (unsaved figures)."""
+    return {"cost_vs_beta": cost_vs_beta_figure(title, results), "trajectories": trajectories_figure(results)}
+
+
+def cost_vs_beta_figure(title: str, results: dict):
+    """Online cost ± s.e. per σ²: a β = 0 panel, finite β > 0 sorted with ★ at β*, a β = ∞ panel."""
     plt = pyplot()
 
     beta, sigma2 = results["beta"], results["sigma2"]
@@ -119,6 +123,13 @@ def runner_figures(title: str, results: dict) -> dict:
         a.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
         a.set_xlabel("σ²")
     fig.tight_layout()
+    return fig
+
+
+def trajectories_figure(results: dict):
+    """y–z paths of up to four (β, σ²) points of a job, each named in the legend."""
+    plt = pyplot()
+    sigma2 = results["sigma2"]
     states = results["states_sample"]  # (B, S, ≤8, T+1, n)
     B, S = len(results["beta"]), len(sigma2)
     states = states.expand((B, S) + tuple(states.shape[-3:])).reshape((B * S,) + tuple(states.shape[-3:]))
@@ -141,7 +152,7 @@ def runner_figures(title: str, results: dict) -> dict:
     ax2.set_title(f"{states.shape[1]} sampled closed loops per (β, σ²) point shown", fontsize=10)
     ax2.legend(fontsize=7)
     fig2.tight_layout()
-    return {"cost_vs_beta": fig, "trajectories": fig2}
+    return fig2
 
 
 def sweep_costs(rows: list[dict], path: Path) -> Path:
