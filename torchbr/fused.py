@@ -19,6 +19,12 @@ from torchbr.systems.quadrotor import PlanarQuadrotor
 ADAM_BETAS, ADAM_EPS = (0.9, 0.999), 1e-8
 
 
+def lr_gamma(iterations: int, lr_decay: float) -> float:
+    """The per-iteration factor γ of a learning rate that falls geometrically by ``lr_decay`` over
+    ``iterations`` steps: step k (from 0) runs at lr·γ^k, the last one at lr·lr_decay."""
+    return lr_decay ** (1.0 / (iterations - 1)) if iterations > 1 else 1.0
+
+
 def active_steps(horizon: int, remaining: int, device=None) -> torch.Tensor:
     """Mask (T,) of the last ``remaining`` steps: the padded layout of a remaining sequence."""
     return torch.arange(horizon, device=device) >= horizon - remaining
@@ -151,12 +157,13 @@ class FusedSVGD:
         v = v * ADAM_BETAS[1] + (1.0 - ADAM_BETAS[1]) * g * g
         return V - step_size * m / (v.sqrt() / bias2_sqrt + ADAM_EPS), m, v
 
-    def adam(self, V, iterations: int, lr: float, *args):
+    def adam(self, V, iterations: int, lr: float, *args, lr_decay: float = 1.0):
         """``iterations`` Adam steps (torch.optim.Adam's defaults and update) along the direction,
         each one compiled graph with the direction; ``args`` as for ``__call__`` after V."""
         m, v = torch.zeros_like(V), torch.zeros_like(V)
+        gamma = lr_gamma(iterations, lr_decay)
         for k in range(1, iterations + 1):
-            step_size = torch.tensor(lr / (1.0 - ADAM_BETAS[0] ** k), dtype=V.dtype, device=V.device)
+            step_size = torch.tensor(lr * gamma ** (k - 1) / (1.0 - ADAM_BETAS[0] ** k), dtype=V.dtype, device=V.device)
             bias2_sqrt = torch.tensor((1.0 - ADAM_BETAS[1] ** k) ** 0.5, dtype=V.dtype, device=V.device)
             V, m, v = self._adam_step(V, m, v, step_size, bias2_sqrt, *args)
         return V

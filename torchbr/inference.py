@@ -6,8 +6,10 @@ Sample or particle dims are explicit arguments; everything else broadcasts like 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
+from torch.distributions import MultivariateNormal
 
 
 def log_weights(
@@ -144,3 +146,51 @@ def clip(direction: torch.Tensor, max_norm: float | None, norm: str = "inf") -> 
         return direction.clamp(-max_norm, max_norm)
     length = direction.norm(dim=-1, keepdim=True) if norm == "2" else direction.abs().amax(-1, keepdim=True)
     return direction * (max_norm / length.clamp_min(max_norm))
+
+
+@dataclass
+class Discrepancy:
+    """How particles (..., P, d) compare with a Gaussian target N(μ, Σ), per coordinate i:
+    ``mean_error`` |mean_i − μ_i| / sqrt(Σ_ii) (0: the target's mean), ``variance_ratio``
+    var_i / Σ_ii (1: the target's spread), and ``whitened_spread`` the RMS of L⁻¹(u − mean) over
+    particles and coordinates (Σ = LLᵀ; 1: as spread as the target in every direction)."""
+
+    mean_error: torch.Tensor
+    variance_ratio: torch.Tensor
+    whitened_spread: torch.Tensor
+
+
+def gibbs_discrepancy(particles: torch.Tensor, target: MultivariateNormal) -> Discrepancy:
+    """Particles (..., P, d) against a Gaussian target of batch (...) and event (d,), for instance
+    the exact Gibbs measure of an LQ problem (:func:`torchbr.gibbs_sequence`)."""
+    if particles.shape[-1] != target.event_shape[-1]:
+        raise ValueError(
+            f"particles: expected {target.event_shape[-1]} coordinates (the target's), got shape "
+            f"{tuple(particles.shape)}"
+        )
+    mean = particles.mean(-2)
+    sd = target.covariance_matrix.diagonal(dim1=-2, dim2=-1).sqrt()
+    dev = particles - mean[..., None, :]
+    var = dev.square().sum(-2) / max(particles.shape[-2] - 1, 1)
+    L = target.scale_tril
+    white = torch.linalg.solve_triangular(L[..., None, :, :], dev[..., None], upper=False)[..., 0]
+    return Discrepancy((mean - target.mean).abs() / sd, var / sd.square(), white.square().mean((-1, -2)).sqrt())
+
+
+def kernel_stein_discrepancy(x: torch.Tensor, score: torch.Tensor, bandwidth="median") -> torch.Tensor:
+    """The kernel Stein discrepancy (a V-statistic, squared) of particles x (..., P, d) against the
+    density whose score ∇log p at the particles is ``score`` (..., P, d), with the RBF kernel
+    k = exp(−‖x − y‖²/h) (``bandwidth`` a number or ``"median"``). 0 for an exact sample in the
+    limit, larger the further the particles are from the target:
+
+        KSD² = (1/P²) Σ_ij k_ij [s_iᵀs_j + (2/h)(s_i − s_j)ᵀ(x_i − x_j) + 2d/h − 4‖x_i − x_j‖²/h²].
+    """
+    d2 = pairwise_sq_dists(x)
+    h = median_bandwidth(d2) if isinstance(bandwidth, str) else torch.as_tensor(bandwidth, dtype=x.dtype)
+    h = h[..., None, None]
+    k = torch.exp(-d2 / h)
+    diff_s = score[..., :, None, :] - score[..., None, :, :]
+    diff_x = x[..., :, None, :] - x[..., None, :, :]
+    d = x.shape[-1]
+    u = score @ score.mT + (2 / h) * (diff_s * diff_x).sum(-1) + 2 * d / h - 4 * d2 / h.square()
+    return (k * u).mean((-1, -2))

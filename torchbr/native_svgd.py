@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from torchbr.fused import ADAM_BETAS, ADAM_EPS, QuadrotorCostAndGrad
+from torchbr.fused import ADAM_BETAS, ADAM_EPS, QuadrotorCostAndGrad, lr_gamma
 from torchbr.problem import Problem
 
 SOURCE = Path(__file__).with_name("csrc") / "svgd_quadrotor.cpp"
@@ -84,10 +84,12 @@ class NativeSVGD:
         iterations: int,
         lr: float,
         active: int | None = None,
+        lr_decay: float = 1.0,
     ) -> torch.Tensor:
         """Particles after ``iterations`` Adam steps from U (N, P, H, 2) holding u_t … u_{t+H−1},
         for states x (N, 6) and β (N,) (0 and ∞ included), one problem per row; same shape out.
-        Only the first ``active`` steps (default H) enter the cost; the rest is padding."""
+        Only the first ``active`` steps (default H) enter the cost; the rest is padding. The
+        learning rate falls geometrically by ``lr_decay`` over the run."""
         if U.device.type != "cpu":
             raise ValueError(
                 f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use SVMPC(compile=True))"
@@ -112,5 +114,6 @@ class NativeSVGD:
             self.clip_rule,
             H if active is None else active,
             self.paper,
+            lr_gamma(iterations, lr_decay),
             torch.get_num_threads(),
         )

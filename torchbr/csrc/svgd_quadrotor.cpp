@@ -38,6 +38,7 @@ struct Settings {
   int64_t clip_rule;  // 0: clamp each coordinate; 1: rescale by the 2-norm; 2: rescale by the inf-norm
   int64_t active;     // steps in the cost; the rest of the H steps is padding
   bool paper;
+  double lr_gamma;    // the learning rate of iteration it (from 1) is lr * lr_gamma^(it - 1)
 };
 
 using torchbr::broadcast;
@@ -300,7 +301,8 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
         stein(st, w);
       }
       clip(st, w);
-      const T step_size = static_cast<T>(st.lr / (1.0 - std::pow(st.beta1, static_cast<double>(it))));
+      const T step_size = static_cast<T>(st.lr * std::pow(st.lr_gamma, static_cast<double>(it - 1)) /
+                                         (1.0 - std::pow(st.beta1, static_cast<double>(it))));
       const T bias2_sqrt = static_cast<T>(std::sqrt(1.0 - std::pow(st.beta2, static_cast<double>(it))));
       for (int64_t i = 0; i < D * Pp; ++i) {
         const T g = -step[i];
@@ -343,7 +345,7 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
                         std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
                         std::vector<double> u_ref, int64_t iterations, double lr, double beta1, double beta2,
                         double eps, double bandwidth, double max_norm, int64_t clip_rule, int64_t active,
-                        bool paper, int64_t threads) {
+                        bool paper, double lr_gamma, int64_t threads) {
   TORCH_CHECK(U.dim() == 4 && U.size(3) == 2, "U: expected (N, P, H, 2), got ", U.sizes());
   TORCH_CHECK(U.device().is_cpu(), "U: the native kernel runs on the CPU");
   const int64_t N = U.size(0), H = U.size(2);
@@ -358,7 +360,7 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
                   u_ref.size() == 2,
               "settings: expected 4 dynamics constants, Q 36, R 4, Qf 36, x_ref 6 and u_ref 2 entries");
   Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, iterations, lr,
-              beta1, beta2, eps, bandwidth, max_norm, clip_rule, active, paper};
+              beta1, beta2, eps, bandwidth, max_norm, clip_rule, active, paper, lr_gamma};
   U = U.contiguous();
   x = x.to(U.dtype()).contiguous();
   beta = beta.to(torch::kFloat64).contiguous();

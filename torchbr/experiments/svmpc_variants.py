@@ -30,6 +30,7 @@ from torch.distributions import MultivariateNormal
 from torchbr.experiments import paper_quadrotor as pq
 from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, read_csv
+from torchbr.inference import gibbs_discrepancy
 from torchbr.plots import svmpc_cost_figure
 from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.lq import LQR
@@ -106,6 +107,22 @@ class GibbsRow:
     prior_first: tuple
 
 
+def linearised_scene(t: int, noise_level: float = 2.0):
+    """The linearised paper quadrotor (deviation coordinates), its SV-MPC prior, and the estimate
+    at step t: the LQR closed loop's mean state from x₀'s mean, off by ``noise_level`` error
+    standard deviations s·v with alternating signs (there the prior mean, the nominal LQR plan,
+    is not the Gibbs mean)."""
+    setup = paper_quadrotor()
+    problem = setup.linear_problem
+    hover = setup.problem.dynamics.hover_input(torch.float64)
+    prior = MultivariateNormal(setup.prior.mean - hover, setup.prior.covariance_matrix)
+    lqr = LQR(problem)
+    x = setup.x0.mean.clone()
+    for s in range(t):
+        x = problem.dynamics(x, lqr(x, s))
+    return problem, prior, x + noise_level * setup.error_scale * torch.tensor([1.0, -1.0] * 3, dtype=torch.float64)
+
+
 def gibbs_comparison(
     betas=(1e3, 1e4, 1e5),
     times=(0, 6),
@@ -117,43 +134,28 @@ def gibbs_comparison(
     seed: int = 0,
     noise_level: float = 2.0,
 ) -> list[GibbsRow]:
-    """Both variants' particles on the linearised quadrotor against the exact Gibbs measure.
-
-    At step t the estimate is the LQR closed loop's mean state from x₀'s mean, off by an
-    estimation error of ``noise_level`` standard deviations s·v with alternating signs (there the
-    prior mean, the nominal LQR plan, is not the Gibbs mean); ``repeats`` independent particle sets
-    per β (a trial dim), pooled. Each variant is compared with the Gibbs measure of the prior it
-    uses (the paper variant adds 1e-12 to the prior's variances).
-    """
-    setup = paper_quadrotor()
-    problem = setup.linear_problem
-    hover = setup.problem.dynamics.hover_input(torch.float64)
-    base = MultivariateNormal(setup.prior.mean - hover, setup.prior.covariance_matrix)
-    eye = torch.eye(2, dtype=torch.float64)
-    jittered = MultivariateNormal(base.mean, base.covariance_matrix + PAPER_PRIOR_JITTER * eye)
-    lqr = LQR(problem)
+    """Both variants' particles on the linearised quadrotor (:func:`linearised_scene`) against the
+    exact Gibbs measure; ``repeats`` independent particle sets per β (a trial dim), pooled. Each
+    variant is compared with the Gibbs measure of the prior it uses (the paper variant adds 1e-12
+    to the prior's variances)."""
     beta = torch.tensor(betas, dtype=torch.float64)
+    eye = torch.eye(2, dtype=torch.float64)
     rows = []
     for t in times:
-        x = setup.x0.mean.clone()
-        for s in range(t):
-            x = problem.dynamics(x, lqr(x, s))
-        x = x + noise_level * setup.error_scale * torch.tensor([1.0, -1.0] * 3, dtype=torch.float64)
+        problem, base, x = linearised_scene(t, noise_level)
+        jittered = MultivariateNormal(base.mean, base.covariance_matrix + PAPER_PRIOR_JITTER * eye)
         for variant in VARIANTS:
             prior = jittered if variant == "paper" else base
             svmpc = SVMPC(problem, base, beta, particles, iterations, lr, clip=clip, variant=variant)
             svmpc(x.expand(repeats, 1, 6), t, generator=torch.Generator().manual_seed(seed))
             U = svmpc.particles.flatten(-2).movedim(1, 0).flatten(1, 2)  # (B, R·P, D)
             target = gibbs_sequence(problem, prior, beta, x, t)
+            fit = gibbs_discrepancy(U, target)
             L = target.scale_tril
             white = lambda v: torch.linalg.solve_triangular(L, v[..., None], upper=False)[..., 0]  # noqa: E731
-            mean = U.mean(1)
-            prior_mean = prior.mean[t:].flatten()
+            mean, prior_mean = U.mean(1), prior.mean[t:].flatten()
             progress = 1 - white(mean - target.mean).norm(dim=-1) / white(prior_mean - target.mean).norm(dim=-1)
-            dev = torch.linalg.solve_triangular(L[:, None], (U - mean[:, None])[..., None], upper=False)[..., 0]
-            spread = dev.square().mean((1, 2)).sqrt()
-            gibbs_std = target.covariance_matrix.diagonal(dim1=-2, dim2=-1)[:, :2].sqrt()
-            ratio = U[..., :2].std(1) / gibbs_std
+            ratio = fit.variance_ratio[:, :2].sqrt()
             for i, b in enumerate(betas):
                 rows.append(
                     GibbsRow(
@@ -161,7 +163,7 @@ def gibbs_comparison(
                         t,
                         b,
                         float(progress[i]),
-                        float(spread[i]),
+                        float(fit.whitened_spread[i]),
                         float(ratio[i, 0]),
                         float(ratio[i, 1]),
                         tuple(mean[i, :2].tolist()),

@@ -19,7 +19,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, as_tensor, broadcast_batch, check_shape, check_time
-from torchbr.fused import FusedSVGD, active_steps, to_batch_major, to_time_major
+from torchbr.fused import FusedSVGD, active_steps, lr_gamma, to_batch_major, to_time_major
 from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
 from torchbr.native_svgd import NativeSVGD
 from torchbr.policies.linear_gaussian import noise_shape
@@ -76,14 +76,23 @@ def _first_input(U: torch.Tensor, idx: torch.Tensor, full: torch.Size) -> torch.
 
 
 def descend(
-    U: torch.Tensor, direction: Callable[[torch.Tensor], torch.Tensor], iterations: int, optimizer, lr: float
+    U: torch.Tensor,
+    direction: Callable[[torch.Tensor], torch.Tensor],
+    iterations: int,
+    optimizer,
+    lr: float,
+    lr_decay: float = 1.0,
 ) -> torch.Tensor:
-    """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction)."""
+    """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction),
+    the learning rate falling geometrically by ``lr_decay`` over the run."""
     U = U.detach().clone().requires_grad_(True)
     opt = make_optimizer(optimizer, [U], lr)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, lr_gamma(iterations, lr_decay)) if lr_decay != 1 else None
     for _ in range(iterations):
         U.grad = -direction(U.detach())
         opt.step()
+        if schedule is not None:
+            schedule.step()
     return U.detach()
 
 
@@ -210,6 +219,7 @@ class SVMPC(SequenceSampler):
         clip_norm: str = "inf",
         compile: bool | str = False,
         variant: str = "standard",
+        lr_decay: float = 1.0,
     ):
         super().__init__(problem, prior, beta)
         if variant not in VARIANTS:
@@ -233,7 +243,11 @@ class SVMPC(SequenceSampler):
         if clip_norm not in ("inf", "2"):  # the paper variant applies "inf" as the paper code's rescale
             raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
         _check_optimizer(optimizer, lr)
-        self.lr, self.optimizer, self.bandwidth = float(lr), optimizer, bandwidth
+        if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
+            raise ValueError(
+                f"lr_decay: expected a factor in (0, 1] (the last step's lr over the first's), got {lr_decay!r}"
+            )
+        self.lr, self.optimizer, self.bandwidth, self.lr_decay = float(lr), optimizer, bandwidth, float(lr_decay)
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
         if compile not in COMPILE_PATHS:
@@ -293,19 +307,27 @@ class SVMPC(SequenceSampler):
             shape = U.shape
             flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
             U = self._native.adam(
-                flat(U, shape[-3:]), flat(x_hat.detach(), x_hat.shape[-1:]), flat(beta, ()), t, self.iterations, self.lr
+                flat(U, shape[-3:]),
+                flat(x_hat.detach(), x_hat.shape[-1:]),
+                flat(beta, ()),
+                t,
+                self.iterations,
+                self.lr,
+                lr_decay=self.lr_decay,
             ).view(shape)
         elif self._fused is None:
-            U = descend(U, direction, self.iterations, self.optimizer, self.lr)
+            U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
         else:
             T = self.horizon
             active = active_steps(T, T - t, U.device)
             padded = to_time_major(torch.cat((U.new_zeros(U.shape[:-2] + (t, U.shape[-1])), U), -2)).contiguous()
             args = (x, active, b_finite, zero, infinite, self.bandwidth, self.clip, self.clip_norm)
             if self.optimizer == "adam":
-                V = self._fused.adam(padded, self.iterations, self.lr, *args)
+                V = self._fused.adam(padded, self.iterations, self.lr, *args, lr_decay=self.lr_decay)
             else:
-                V = descend(padded, lambda V: self._fused(V, *args), self.iterations, self.optimizer, self.lr)
+                V = descend(
+                    padded, lambda V: self._fused(V, *args), self.iterations, self.optimizer, self.lr, self.lr_decay
+                )
             U = to_batch_major(V)[..., t:, :]
         return self._output(x, U, lead, full, beta, generator, x_hat)
 
@@ -358,9 +380,10 @@ class SVMPC(SequenceSampler):
                 self.iterations,
                 self.lr,
                 active=remaining,
+                lr_decay=self.lr_decay,
             ).view(U.shape)
         else:
-            U = descend(U, direction, self.iterations, self.optimizer, self.lr)
+            U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
         return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)
 
 
