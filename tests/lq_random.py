@@ -42,7 +42,7 @@ def reference_lqbr(lq: RandomLQ, beta: float, propagate: str = "free_energy"):
     """The textbook recursion with explicit inverses in numpy: K, eta_mean, eta_cov, each (T, ...).
 
     ``propagate="expected_cost"`` carries E_π[H] backwards instead of the free energy: the kind
-    of recursion DESIGN.md says is not the minimiser (the tests show it loses).
+    of recursion that is not the minimiser of BR-MS (the tests show it loses).
     """
     p, c = lq.problem.dynamics, lq.problem.cost
     A, B, Q, R, Qf = (t.numpy() for t in (p.A, p.B, c.Q, c.R, c.Qf))

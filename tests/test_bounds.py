@@ -64,13 +64,13 @@ def test_local_lipschitz_estimate_for_a_nonlinear_problem():
     setup = paper_quadrotor()
     x = setup.x0.mean.expand(4, 6)
     U = setup.prior.mean[3:].expand(4, 9, 2)
-    l = bounds.lipschitz(setup.problem, None, U, t=3, x=x)
+    l = bounds.local_lipschitz(setup.problem, U, x)
     h = 1e-6
     e = torch.zeros(6, dtype=F64)
     e[0] = h
     fd = (setup.problem.sequence_cost(x + e, U) - setup.problem.sequence_cost(x - e, U)) / (2 * h)
     assert bool((l >= fd.abs() - 1e-6).all()) and l.shape == (4,)
-    with pytest.raises(ValueError, match="x"):
+    with pytest.raises(TypeError, match="use local_lipschitz"):
         bounds.lipschitz(setup.problem, None, U)
 
 
@@ -101,7 +101,7 @@ def test_importance_sampling_kl_converges_to_the_closed_form():
     beta = torch.tensor([0.05, 0.2], dtype=F64)
     closed = bounds.trajectory_kl(lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.prior, lq.x0).value
     sampler = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=4096)
-    est = bounds.trajectory_kl(
+    est = bounds.sampled_trajectory_kl(
         lq.problem,
         sampler,
         lq.prior,
@@ -111,10 +111,12 @@ def test_importance_sampling_kl_converges_to_the_closed_form():
         generator=torch.Generator().manual_seed(0),
     )
     assert "importance sampling" in est.method
+    with pytest.raises(TypeError, match="sampled_trajectory_kl"):
+        bounds.trajectory_kl(lq.problem, sampler, lq.prior, lq.x0)
     assert bool(((est.value - closed).abs() < 4 * est.se + 0.02 * closed).all()), (est.value, closed, est.se)
     assert bool((est.se < 0.05 * closed).all())
     # A sampler at β = ∞ targets a point mass: the estimate saturates at log K (the true KL is ∞).
-    greedy = bounds.trajectory_kl(
+    greedy = bounds.sampled_trajectory_kl(
         lq.problem,
         br.ImportanceSampling(lq.problem, lq.prior, math.inf, 8),
         lq.prior,

@@ -56,28 +56,21 @@ def _value_function(policy, t: int):
     return P[..., t + 1, :, :], b[..., t + 1, :]
 
 
-def lipschitz(
-    problem: Problem, policy, u: torch.Tensor, t: int | None = None, x: torch.Tensor | None = None
-) -> torch.Tensor:
-    """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ.
+def lipschitz(problem: Problem, policy, u: torch.Tensor, t: int | None = None) -> torch.Tensor:
+    """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ, in closed form for an
+    LQ problem with an LQR/LQBR policy (its value function P, b).
 
-    LQ problem with an LQR/LQBR policy (closed form, DESIGN.md §1): H_t = c_t + V_{t+1}(Ax + Bu)
-    is ½xᵀ(Q + AᵀP_{t+1}A)x + xᵀg + const with g = AᵀP_{t+1}Bu + Aᵀb_{t+1} − Qx_r, so
-    l_t(u) = max(‖Q + AᵀP_{t+1}A‖_F, ‖g‖₂). ``u`` (..., m) at step ``t``, or (..., T, m) for
-    every step with ``t=None``; u's leading dims broadcast with the policy's batch (right-aligned,
-    so trial dims go in front, as for policy calls).
-
-    Any other problem: a *local estimate* ‖∇ₓC_t(x, U)‖₂ of the open-loop cost of the remaining
-    sequence U = ``u`` (..., T−t, m) at the states ``x`` (..., n) by autograd. Since ρ ≥ ‖x − x̂‖,
-    it bounds |ΔC| ≤ l·ρ to first order near x; it is not a global constant.
+    H_t = c_t + V_{t+1}(Ax + Bu) is ½xᵀ(Q + AᵀP_{t+1}A)x + xᵀg + const with
+    g = AᵀP_{t+1}Bu + Aᵀb_{t+1} − Qx_r, so l_t(u) = max(‖Q + AᵀP_{t+1}A‖_F, ‖g‖₂). ``u`` (..., m) at
+    step ``t``, or (..., T, m) for every step with ``t=None``; u's leading dims broadcast with the
+    policy's batch (right-aligned, so trial dims go in front, as for policy calls). Other problems:
+    :func:`local_lipschitz`.
     """
     if not (problem.is_linear_quadratic and hasattr(policy, "P")):
-        if x is None or t is None:
-            raise ValueError("x: the local Lipschitz estimate needs states x and a step t")
-        with torch.enable_grad():
-            xs = x.detach().requires_grad_(True)
-            (grad,) = torch.autograd.grad(problem.sequence_cost(xs, u.detach()).sum(), xs)
-        return grad.norm(dim=-1)
+        raise TypeError(
+            f"policy: the closed-form l_t needs an LQ problem and an LQR/LQBR policy, got "
+            f"{type(policy).__name__}; use local_lipschitz for any other"
+        )
     dyn, cost = problem.dynamics, problem.cost
     dtype = policy.K.dtype
     A, B, Q, x_ref = (v.to(dtype) for v in (dyn.A, dyn.B, cost.Q, cost.x_ref))
@@ -93,6 +86,16 @@ def lipschitz(
     return torch.stack(out, -1) if t is None else out[0]
 
 
+def local_lipschitz(problem: Problem, U: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """A *local estimate* ‖∇ₓC_t(x, U)‖₂ of the Lipschitz constant of the open-loop cost of the
+    remaining sequence U (..., T−t, m) at the states x (..., n), by autograd, shape (...). Since
+    ρ ≥ ‖x − x̂‖ it bounds |ΔC| ≤ l·ρ to first order near x; it is not a global constant."""
+    with torch.enable_grad():
+        xs = x.detach().requires_grad_(True)
+        (grad,) = torch.autograd.grad(problem.sequence_cost(xs, U.detach()).sum(), xs)
+    return grad.norm(dim=-1)
+
+
 @dataclass
 class Estimate:
     """A value with its Monte-Carlo standard error (0 for closed forms) and how it was computed."""
@@ -102,7 +105,20 @@ class Estimate:
     method: str
 
 
-def trajectory_kl(
+def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal) -> Estimate:
+    """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's, in closed form
+    for a linear-Gaussian policy on an LQ problem: Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under the offline
+    state distribution (:func:`torchbr.expected_kl`). Sampling controllers: :func:`sampled_trajectory_kl`."""
+    if not (isinstance(policy, LinearGaussianPolicy) and problem.is_linear_quadratic):
+        raise TypeError(
+            f"policy: the closed-form KL needs a linear-Gaussian policy on an LQ problem, got "
+            f"{type(policy).__name__}; use sampled_trajectory_kl for a sampling controller"
+        )
+    value = expected_kl(problem, policy, prior, x0)
+    return Estimate(value, torch.zeros_like(value), "closed form (Gaussian KL per step, offline moments)")
+
+
+def sampled_trajectory_kl(
     problem: Problem,
     policy,
     prior: MultivariateNormal,
@@ -111,23 +127,16 @@ def trajectory_kl(
     num_samples: int = 4096,
     generator: torch.Generator | None = None,
 ) -> Estimate:
-    """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's.
-
-    Linear-Gaussian policy on an LQ problem: the closed form Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under
-    the offline state distribution (:func:`torchbr.expected_kl`). A controller that targets the
-    sequence Gibbs measure p(U)e^{−βC(x₀,U)} (importance sampling, SV-MPC; deterministic
-    dynamics make it the trajectory law): the importance-sampling estimate
-    KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over ``num_samples`` prior sequences, averaged
-    over ``num_states`` draws of x₀, with its standard error over x₀ (the estimator's own bias,
-    O(1/ESS), is not included). At β = ∞ the estimate is log K, a lower bound of the infinite KL.
-    """
-    if isinstance(policy, LinearGaussianPolicy) and problem.is_linear_quadratic:
-        value = expected_kl(problem, policy, prior, x0)
-        return Estimate(value, torch.zeros_like(value), "closed form (Gaussian KL per step, offline moments)")
+    """E_{x₀}[KL(T^β ‖ T̄)] for a controller that targets the sequence Gibbs measure
+    p(U)e^{−βC(x₀,U)} (importance sampling, SV-MPC; deterministic dynamics make it the trajectory
+    law), by importance sampling: KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over ``num_samples``
+    prior sequences, averaged over ``num_states`` draws of x₀, with its standard error over x₀ (the
+    estimator's own bias, O(1/ESS), is not included). At β = ∞ the estimate is log K, a lower bound
+    of the infinite KL."""
     beta = getattr(policy, "beta", None)
     if beta is None:
         raise TypeError(
-            f"policy: expected a linear-Gaussian policy or a Gibbs sampler with beta, got {type(policy).__name__}"
+            f"policy: expected a Gibbs sampler with beta (ImportanceSampling, SVMPC), got {type(policy).__name__}"
         )
     seq = SequencePrior(prior, problem.horizon, problem.input_dim)
     like = prior.mean
