@@ -30,7 +30,6 @@ import torchbr as br
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.benchmarking import (
     cpu_info,
-    fastest_svmpc_path,
     machine,
     report,
     svmpc_closed_loop,
@@ -112,15 +111,15 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     beta = torch.logspace(3, 6, B, device=device)
     s = torch.arange(S, dtype=torch.float32, device=device)
     closed_loops = trials * B * S
-    path = fastest_svmpc_path(device)
+    path = "native" if torch.device(device).type == "cpu" else "compiled"
 
-    def run(iters=iterations, compile=path):
-        return svmpc_closed_loop(setup, beta, s, trials, particles, iters, compile, 0)
+    def run(iters=iterations, backend=path):
+        return svmpc_closed_loop(setup, beta, s, trials, particles, iters, backend, 0)
 
     timing = timed_runs(run, repeats, 1, device)
     flops = closed_loops * svmpc_trial_flops(particles, iterations, setup.problem.horizon)
     eager_iters = 10 if quick else 100
-    eager = timed_runs(lambda: run(eager_iters, False), max(1, repeats // 2), 1, device)
+    eager = timed_runs(lambda: run(eager_iters, "eager"), max(1, repeats // 2), 1, device)
     out = _result(
         "c_svmpc_sweep",
         timing,
@@ -165,7 +164,7 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
     grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
-    path = fastest_svmpc_path(device)
+    path = "native" if torch.device(device).type == "cpu" else "compiled"
     svmpc_closed_loop(setup, beta, s, trials, particles, 2, path, 0)  # build or compile
     start = time.perf_counter()
     cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, path, 0)[0, 0]

@@ -4,8 +4,8 @@
 
 Each measurement runs full closed loops (12 steps, 16 particles, ``--iterations`` Adam steps per
 step) of the paper's nonlinear quadrotor with independent estimation noise, all trials in one
-batch, on one thread unless ``--threads`` says otherwise. ``--path`` picks the ``SVMPC(compile=...)``
-path: ``native`` (the C++ kernel, the default), ``inductor`` (torch.compile) or ``eager``; any
+batch, on one thread unless ``--threads`` says otherwise. ``--backend`` picks SV-MPC's
+engine: ``native`` (the C++ kernel, the default), ``compiled`` (torch.compile) or ``eager``; any
 build or compilation happens during the warm-up.
 """
 
@@ -25,26 +25,26 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--path", choices=["native", "inductor", "eager"], default="native")
+    parser.add_argument("--backend", choices=["native", "compiled", "eager"], default="native")
     parser.add_argument("--dtype", default="float32")
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     setup = paper_quadrotor(getattr(torch, args.dtype))
-    compile = False if args.path == "eager" else args.path
+    backend = args.backend
     results = {
         "machine": machine("cpu"),
-        "path": args.path,
+        "backend": args.backend,
         "dtype": args.dtype,
         "settings": f"16 particles x {args.iterations} Adam steps x 12 steps",
         "runs": {},
     }
     for trials in args.trials:
         one = (torch.tensor([1e4]), torch.tensor([1.0]))  # β = 1e4, s = 1
-        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), compile, 0)  # warm-up (compiles)
+        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), backend, 0)  # warm-up (compiles)
         seeds = iter(range(args.repeats))
         timing = timed_runs(
-            lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, compile, next(seeds)), args.repeats, 0
+            lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, backend, next(seeds)), args.repeats, 0
         )
         med = timing["median_s"]
         results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": timing["times_s"]}

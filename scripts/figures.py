@@ -61,7 +61,7 @@ GALLERY = {
     "fig2_nonlinear": Figure(
         "paper_quadrotor.py",
         paper_quadrotor.main,
-        ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--compile", "--plot", "{tmp}/fig.png"],
+        ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--backend", "auto", "--plot", "{tmp}/fig.png"],
         ["--quick", "--plot", "{tmp}/fig.png"],
         "fig.png",
     ),

@@ -72,8 +72,8 @@ def test_lr_decay_is_the_same_schedule_on_the_kernel_the_compiled_and_the_eager_
     x = setup.x0.mean + 0.05 * torch.randn(2, 1, 1, 6, generator=torch.Generator().manual_seed(1), dtype=F64)
     kw = dict(num_particles=5, iterations=12, lr=0.1, clip=1.0, lr_decay=0.05)
     runs = []
-    for compile in (False, "native"):
-        svmpc = br.SVMPC(setup.problem, setup.prior, beta, compile=compile, **kw)
+    for backend in ("eager", "native"):
+        svmpc = br.SVMPC(setup.problem, setup.prior, beta, backend=backend, **kw)
         svmpc(x, 3, generator=torch.Generator().manual_seed(2))
         runs.append(svmpc.particles)
     torch.testing.assert_close(runs[1], runs[0], rtol=1e-7, atol=1e-7)

@@ -1,4 +1,4 @@
-"""The C++ SV-MPC kernel (SVMPC(compile="native")) against the eager path and torch's math."""
+"""The C++ SV-MPC kernel (SVMPC(backend="native")) against the eager path and torch's math."""
 
 import math
 
@@ -48,8 +48,8 @@ def test_radix_select_gives_torch_median(n, kind, seed, dtype):
     assert torch.equal(extension().lower_median(x), x.median())
 
 
-def _policies(setup, beta, compile_paths, **kw):
-    return [br.SVMPC(setup.problem, setup.prior, beta, compile=c, **kw) for c in compile_paths]
+def _policies(setup, beta, backends, **kw):
+    return [br.SVMPC(setup.problem, setup.prior, beta, backend=b, **kw) for b in backends]
 
 
 @pytest.mark.parametrize(
@@ -66,7 +66,7 @@ def test_native_path_equals_the_eager_path(particles, settings):
     beta = torch.tensor([0.0, 1e3, 1e4, math.inf], dtype=torch.float64)[:, None]
     x = setup.x0.mean + 0.05 * torch.randn(3, 1, 1, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     eager, native = _policies(
-        setup, beta, (False, "native"), num_particles=particles, iterations=15, lr=0.1, **settings
+        setup, beta, ("eager", "native"), num_particles=particles, iterations=15, lr=0.1, **settings
     )
     for t in (0, 7, 11):
         u_e = eager(x, t, generator=torch.Generator().manual_seed(2))
@@ -82,7 +82,7 @@ def test_native_float32_agrees_and_ignores_the_thread_count():
     setup = paper_quadrotor(torch.float32)
     beta = torch.tensor([1e3, 1e4, math.inf])[:, None]
     x = setup.x0.mean + 0.05 * torch.randn(6, 1, 1, 6, generator=torch.Generator().manual_seed(3))
-    eager, native = _policies(setup, beta, (False, "native"), num_particles=16, iterations=10, lr=0.1, clip=1.0)
+    eager, native = _policies(setup, beta, ("eager", "native"), num_particles=16, iterations=10, lr=0.1, clip=1.0)
     u_e = eager(x, 3, generator=torch.Generator().manual_seed(4))
     threads = torch.get_num_threads()
     outs = []
@@ -102,7 +102,7 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
     x0 = sample_mvn(setup.x0, 4, torch.Generator().manual_seed(0))
     error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=torch.float64), setup.error_scale**2)
     costs = []
-    for compile in (False, "native"):
+    for backend in ("eager", "native"):
         policy = br.SVMPC(
             setup.problem,
             setup.prior,
@@ -112,7 +112,7 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
             lr=0.1,
             clip=1.0,
             warm_start=True,
-            compile=compile,
+            backend=backend,
         )
         costs.append(
             br.simulate(
@@ -122,12 +122,22 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
     torch.testing.assert_close(costs[1], costs[0], rtol=1e-7, atol=1e-7)
 
 
-def test_native_path_rejects_what_it_cannot_run():
+def test_backends_say_what_they_serve_and_auto_picks_the_fastest():
     setup = paper_quadrotor()
-    with pytest.raises(ValueError, match="compile: expected one of"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, compile="fast")
-    with pytest.raises(ValueError, match="compile: 'native' runs Adam only"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", compile="native")
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="fast")
+    with pytest.raises(ValueError, match="backend: 'native' serves .* with Adam.* but the optimizer is 'sgd'"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="native")
     linear = paper_linear()
-    with pytest.raises(TypeError, match="PlanarQuadrotor with a QuadraticCost"):
-        br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, compile="native")
+    for backend in ("native", "compiled"):
+        with pytest.raises(
+            ValueError,
+            match=f"backend: '{backend}' serves the planar quadrotor .* but this problem is "
+            f"LinearSystem with QuadraticCost; backend='eager' serves any system",
+        ):
+            br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend=backend)
+    with pytest.raises(ValueError, match="the paper variant has no compiled engine"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="compiled", variant="paper")
+    assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "native"
+    assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="auto").backend == "eager"
+    assert br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "eager"

@@ -176,7 +176,7 @@ def test_paper_variant_kernel_equals_eager(particles):
     x = setup.x0.mean + 0.05 * torch.randn(2, 1, 1, 6, generator=torch.Generator().manual_seed(1), dtype=F64)
     kw = dict(num_particles=particles, iterations=10, lr=0.1, clip=1.0, variant="paper")
     eager = br.SVMPC(setup.problem, setup.prior, beta, **kw)
-    native = br.SVMPC(setup.problem, setup.prior, beta, compile="native", **kw)
+    native = br.SVMPC(setup.problem, setup.prior, beta, backend="native", **kw)
     for t in (0, 7, 11):
         u_e = eager(x, t, generator=torch.Generator().manual_seed(2))
         u_n = native(x, t, generator=torch.Generator().manual_seed(2))
@@ -194,8 +194,8 @@ def test_paper_variant_rejects_what_it_does_not_run():
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, variant="jax")
     with pytest.raises(ValueError, match="warm_start"):
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, warm_start=True, variant="paper")
-    with pytest.raises(ValueError, match="compile"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, compile=True, variant="paper")
+    with pytest.raises(ValueError, match="backend: 'compiled'"):
+        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, backend="compiled", variant="paper")
 
 
 @pytest.mark.slow

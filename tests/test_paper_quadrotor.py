@@ -50,9 +50,9 @@ def test_compiled_svmpc_equals_the_eager_path():
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=torch.float64)
     x = setup.x0.mean + 0.05 * torch.randn(3, 1, 6, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     outs = []
-    for compile in (False, True):
+    for backend in ("eager", "compiled"):
         policy = br.SVMPC(
-            setup.problem, setup.prior, beta, num_particles=4, iterations=15, lr=0.1, clip=1.0, compile=compile
+            setup.problem, setup.prior, beta, num_particles=4, iterations=15, lr=0.1, clip=1.0, backend=backend
         )
         outs.append([policy(x, t, generator=torch.Generator().manual_seed(2)) for t in (0, 7)])
     for eager, compiled in zip(*outs):

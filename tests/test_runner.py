@@ -189,7 +189,7 @@ def test_sampling_controller_preset_runs(tmp_path):
         f"hydra.run.dir={out}",
         "sweep.trials=2",
         "controller.iterations=3",
-        "controller.compile=native",
+        "controller.backend=native",
         "progress=false",
     )
     assert proc.returncode == 0, proc.stderr
@@ -205,7 +205,7 @@ def test_sampling_controller_preset_runs(tmp_path):
         ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
         ("system.x0_std=[0.1,0.1,-1.0,0.0,0.0,0.0]", "system.x0_std: expected non-negative"),
         ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
-        ("controller.compile=fast", "controller.compile: expected"),
+        ("controller.backend=fast", "controller.backend: expected one of"),
         ("sweep.trials=0", "sweep.trials: expected a positive"),
         ("error.sigma2=-1", "error.sigma2: expected non-negative"),
         ("prior.floor=-1", "prior.floor: expected non-negative"),

@@ -38,8 +38,8 @@ def extension():
         return load(name=name, sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
     except (OSError, RuntimeError) as exc:
         raise RuntimeError(
-            f"compile='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
-            f"compiler and ninja); compile=True (torch.compile) or False (eager) run without "
+            f"backend='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
+            f"compiler and ninja); backend='compiled' (torch.compile) or 'eager' run without "
             f"it"
         ) from exc
 
@@ -92,7 +92,8 @@ class NativeSVGD:
         learning rate falls geometrically by ``lr_decay`` over the run."""
         if U.device.type != "cpu":
             raise ValueError(
-                f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} (on a GPU use SVMPC(compile=True))"
+                f"U: the native SV-MPC kernel runs on the CPU, got device {U.device} "
+                f"(on a GPU use SVMPC(backend='compiled'))"
             )
         H = U.shape[-2]
         window = slice(t, t + H)

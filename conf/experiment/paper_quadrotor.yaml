@@ -8,9 +8,8 @@ name: paper_quadrotor
 dtype: float32
 error:
   scale: [0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01]
-# SV-MPC as the C++ kernel (CPU, the fastest there; built once per machine).
-# On a GPU use controller.compile=inductor.
+# SV-MPC on the fastest engine that serves the device: the C++ kernel on a CPU, torch.compile on a GPU.
 controller:
-  compile: native
+  backend: auto
 # controller.variant=paper runs exactly what the paper's code runs (padded particles, rescaling
 # clip, median over all P² distances); the default is this package's SV-MPC.

@@ -78,11 +78,6 @@ def machine(device) -> dict:
     }
 
 
-def fastest_svmpc_path(device) -> bool | str:
-    """The fastest ``SVMPC(compile=...)`` on a device: the C++ kernel on a CPU, torch.compile elsewhere."""
-    return "native" if torch.device(device).type == "cpu" else "inductor"
-
-
 def svmpc_closed_loop(
     setup,
     beta: torch.Tensor,
@@ -90,13 +85,13 @@ def svmpc_closed_loop(
     trials: int,
     particles: int,
     iterations: int,
-    compile: bool | str,
+    backend: str,
     seed: int,
     warm_start: bool = False,
 ) -> torch.Tensor:
     """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
     :class:`~torchbr.experiments.paper_setups.QuadrotorSetup`, β (B,) × noise level s (S,) × trials,
-    through the ``SVMPC(compile=...)`` path ``compile``."""
+    through the SV-MPC engine ``backend``."""
     policy = SVMPC(
         setup.problem,
         setup.prior,
@@ -105,7 +100,7 @@ def svmpc_closed_loop(
         iterations=iterations,
         lr=0.1,
         clip=1.0,
-        compile=compile,
+        backend=backend,
         warm_start=warm_start,
     )
     error = GaussianError(s**2, setup.error_scale**2)

@@ -21,6 +21,7 @@ from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv
 from torchbr.plots import svmpc_cost_figure
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
+from torchbr.policies.svgd_backends import BACKENDS
 from torchbr.simulate import simulate
 
 
@@ -38,7 +39,7 @@ class QuadrotorConfig:
     baseline_iterations: int = 2000
     shared_noise: bool = False
     seed: int = 0
-    compile: bool | str = False
+    backend: str = "eager"
     dtype: str = "float32"
     variant: str = "standard"
 
@@ -149,7 +150,7 @@ def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTab
         optimizer="adam",
         bandwidth="median",
         clip=config.clip,
-        compile=config.compile,
+        backend=config.backend,
         variant=config.variant,
     )
     baseline = GradientMPC(
@@ -229,13 +230,11 @@ def main(argv: list[str] | None = None) -> None:
         "--shared-noise", action="store_true", help="reuse one noise sequence for every trial, as the paper's code did"
     )
     parser.add_argument(
-        "--compile",
-        nargs="?",
-        const="native",
-        default=False,
-        choices=["native", "inductor"],
-        help="the SV-MPC inner loop as the C++ kernel (native, the default of the flag) or "
-        "through torch.compile (inductor)",
+        "--backend",
+        choices=list(BACKENDS),
+        default="auto",
+        help="SV-MPC's engine: auto (the default: the C++ kernel on a CPU, torch.compile on a GPU), eager, "
+        "compiled or native",
     )
     parser.add_argument(
         "--variant",
@@ -256,7 +255,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     if args.iterations is not None:
         overrides.update(iterations=args.iterations, baseline_iterations=args.iterations)
-    overrides.update(shared_noise=args.shared_noise, compile=args.compile, variant=args.variant)
+    overrides.update(shared_noise=args.shared_noise, backend=args.backend, variant=args.variant)
     config = QuadrotorConfig.quick(**overrides) if args.quick else QuadrotorConfig(**overrides)
     table = run(config)
     print(format_table(table))

@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.quick:
-        config = pq.QuadrotorConfig.quick(trials=4, compile="native")
+        config = pq.QuadrotorConfig.quick(trials=4, backend="auto")
         gibbs_kw = dict(times=(6,), repeats=2, iterations=30, betas=(1e4,))
     else:
         config = pq.QuadrotorConfig(
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> None:
             trials=args.trials,
             iterations=args.iterations,
             baseline_iterations=args.iterations,
-            compile="native",
+            backend="auto",
         )
         gibbs_kw = dict(repeats=args.repeats, iterations=args.iterations)
     tables = run_all(config, args.out / "runs")

@@ -24,10 +24,8 @@ from torchbr.inference import clip, draw_uniform, effective_sample_size, log_wei
 from torchbr.native_svgd import NativeSVGD
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.policies.svgd_backends import choose_backend
 from torchbr.problem import Problem
-
-#: Values of ``SVMPC(compile=...)``: eager, torch.compile (True is "inductor"), the C++ kernel.
-COMPILE_PATHS = (False, True, "inductor", "native")
 
 #: Values of ``SVMPC(variant=...)``: this package's SV-MPC, and exactly what the paper's code runs.
 VARIANTS = ("standard", "paper")
@@ -180,12 +178,15 @@ class SVMPC(SequenceSampler):
     ``"median"``, recomputed at every iteration), through a ``torch.optim`` optimiser (name, class
     or callable) at learning rate ``lr``. ``clip`` projects each particle's direction onto the
     ball of that radius in the ``clip_norm`` norm ("inf": coordinatewise clamp, or "2").
-    ``compile`` picks the path for a planar quadrotor with a quadratic cost: ``True`` or
-    ``"inductor"`` runs each iteration as one ``torch.compile`` graph on particles padded to the
-    full horizon (:class:`torchbr.fused.FusedSVGD`; any device); ``"native"`` runs the whole
-    optimisation in a C++ kernel, one problem per thread task (:class:`torchbr.native_svgd.NativeSVGD`;
-    CPU, Adam only; the fastest there). Both give the eager numbers to rounding and build on
-    the first call (inductor once per process; the native kernel once per machine, then cached).
+    ``backend`` picks the engine (:mod:`torchbr.policies.svgd_backends`): ``"eager"`` (any system),
+    ``"compiled"`` (each iteration one ``torch.compile`` graph on particles padded to the full
+    horizon, :class:`torchbr.fused.FusedSVGD`; the planar quadrotor, any device), ``"native"`` (the
+    whole optimisation in a C++ kernel, one problem per thread task,
+    :class:`torchbr.native_svgd.NativeSVGD`; the planar quadrotor, Adam, CPU, the fastest there) or
+    ``"auto"`` (the fastest that serves the problem and device). The faster engines give the eager
+    numbers to rounding and build on the first call (once per process, or once per machine for
+    the kernel); ``backend`` holds the engine chosen. ``lr_decay`` lets the learning rate fall
+    geometrically by that factor over the iterations, so the particles settle.
 
     Output: the first input of one particle chosen uniformly at random (the particles are the
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
@@ -217,9 +218,9 @@ class SVMPC(SequenceSampler):
         clip=None,
         warm_start: bool = False,
         clip_norm: str = "inf",
-        compile: bool | str = False,
         variant: str = "standard",
         lr_decay: float = 1.0,
+        backend: str = "eager",
     ):
         super().__init__(problem, prior, beta)
         if variant not in VARIANTS:
@@ -228,10 +229,6 @@ class SVMPC(SequenceSampler):
             raise ValueError(
                 "warm_start: the paper variant redraws its particles at every step, as the paper's "
                 "code does; use variant='standard' for warm starts"
-            )
-        if variant == "paper" and compile not in (False, "native"):
-            raise ValueError(
-                f"compile: the paper variant runs eager (False) or as the C++ kernel ('native'), got {compile!r}"
             )
         self.variant = variant
         self.num_particles = _check_positive_int(num_particles, "num_particles")
@@ -250,18 +247,15 @@ class SVMPC(SequenceSampler):
         self.lr, self.optimizer, self.bandwidth, self.lr_decay = float(lr), optimizer, bandwidth, float(lr_decay)
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
-        if compile not in COMPILE_PATHS:
-            raise ValueError(f"compile: expected one of {COMPILE_PATHS}, got {compile!r}")
-        if compile == "native" and optimizer != "adam":
-            raise ValueError(f"compile: 'native' runs Adam only, got optimizer {optimizer!r}")
+        self.backend = choose_backend(backend, problem, optimizer, self.prior.mean.device, variant)
         self._fused = self._native = None
         self._paper_prior = _paper_prior(self.prior) if variant == "paper" else None
-        if compile == "native":
+        if self.backend == "native":
             used = self.prior if self._paper_prior is None else self._paper_prior
             self._native = NativeSVGD(
                 problem, used.mean, used.precision, bandwidth, clip, clip_norm, paper=variant == "paper"
             )
-        elif compile:
+        elif self.backend == "compiled":
             self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step)
 
     def _initial(self, lead, full, t, generator, like):

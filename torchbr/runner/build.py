@@ -10,7 +10,8 @@ from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
 from torchbr.policies.lq import LQBR, LQR
-from torchbr.policies.sampling import COMPILE_PATHS, SVMPC, VARIANTS, GradientMPC, ImportanceSampling
+from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC, ImportanceSampling
+from torchbr.policies.svgd_backends import BACKENDS, choose_backend
 from torchbr.systems import PlanarQuadrotor
 
 SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")
@@ -171,17 +172,15 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
     c = cfg.controller
     if c.name not in CONTROLLERS:
         raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
-    if c.compile not in COMPILE_PATHS:
-        raise ConfigError(f"controller.compile: expected false, true, inductor or native, got {c.compile!r}")
-    if c.compile == "native" and setup_.x0.mean.device.type != "cpu":
-        raise ConfigError(
-            f"controller.compile: native runs on the CPU; on device {setup_.x0.mean.device} use "
-            f"controller.compile=inductor"
-        )
     if c.variant not in VARIANTS:
         raise ConfigError(f"controller.variant: expected one of {', '.join(VARIANTS)}, got {c.variant!r}")
-    if c.variant == "paper" and c.name == "svmpc" and c.compile not in (False, "native"):
-        raise ConfigError(f"controller.variant: paper runs eager (compile=false) or native, got compile={c.compile!r}")
+    if c.backend not in BACKENDS:
+        raise ConfigError(f"controller.backend: expected one of {', '.join(BACKENDS)}, got {c.backend!r}")
+    if c.name == "svmpc":
+        try:
+            choose_backend(c.backend, setup_.problem, c.optimizer, setup_.x0.mean.device, c.variant)
+        except ValueError as exc:
+            raise ConfigError(f"controller.{exc}") from exc
     if c.name in LINEAR_ONLY and not setup_.linear:
         raise ConfigError(
             f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
@@ -213,7 +212,7 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
             bandwidth,
             c.clip,
             c.warm_start,
-            compile=c.compile,
+            backend=c.backend,
             variant=c.variant,
         )
     hover = problem.cost.u_ref.expand(problem.horizon, problem.input_dim)

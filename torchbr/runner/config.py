@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
@@ -48,7 +48,7 @@ class ControllerConfig:
     bandwidth: str = "median"
     optimizer: str = "adam"
     warm_start: bool = False
-    compile: Any = False  # false | true (= inductor) | inductor | native (SV-MPC only)
+    backend: str = "eager"  # SV-MPC's engine: eager | compiled | native | auto (torchbr.policies.svgd_backends)
     variant: str = "standard"  # SV-MPC: standard | paper (exactly what the paper's code runs)
 
 
