@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import torchbr as br
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
-from torchbr.native_svgd import extension
+from torchbr.native_svgd import NativeSVGD, extension
 
 pytestmark = [pytest.mark.slow, needs_compiler]
 
@@ -141,3 +141,20 @@ def test_backends_say_what_they_serve_and_auto_picks_the_fastest():
     assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "native"
     assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="auto").backend == "eager"
     assert br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "eager"
+
+
+def test_the_kernels_dynamics_and_adjoint_equal_the_python_quadrotor_by_autograd():
+    """The C++ copy of the quadrotor's roll-out and adjoint against PlanarQuadrotor.forward, by
+    autograd through Problem.sequence_cost (no hand-written gradient on the Python side)."""
+    setup = paper_quadrotor()
+    problem = setup.problem
+    gen = torch.Generator().manual_seed(3)
+    for active in (12, 5, 1):
+        U = setup.prior.mean[:12] + 0.3 * torch.randn(7, 12, 2, generator=gen, dtype=torch.float64)
+        x = setup.x0.mean + 0.2 * torch.randn(6, generator=gen, dtype=torch.float64)
+        native = NativeSVGD(problem, setup.prior.mean, setup.prior.precision_matrix, "median", None, "inf")
+        got = extension().cost_gradient(U, x, native.dynamics, *native.weights, active)
+        V = U[:, :active].clone().requires_grad_(True)
+        (want,) = torch.autograd.grad(problem.sequence_cost(x, V).sum(), V)
+        torch.testing.assert_close(got[:, :active], want, rtol=1e-10, atol=1e-10)
+        assert bool((got[:, active:] == 0).all())  # padding is not in the cost

@@ -397,6 +397,31 @@ std::vector<torch::Tensor> vector_math(torch::Tensor x) {
   return {s, c, e};
 }
 
+// The kernel's cost gradient dC/dU (P, H, 2) of particles U (P, H, 2) from x (6), its first
+// `active` steps in the cost (float64), for the tests: its copy of the dynamics and adjoint.
+torch::Tensor cost_gradient(torch::Tensor U, torch::Tensor x, std::vector<double> dynamics, std::vector<double> Q,
+                            std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
+                            std::vector<double> u_ref, int64_t active) {
+  TORCH_CHECK(U.dim() == 3 && U.size(2) == 2 && U.scalar_type() == torch::kFloat64, "U: expected (P, H, 2) float64");
+  const int64_t P = U.size(0), H = U.size(1);
+  TORCH_CHECK(active >= 1 && active <= H, "active: expected 1 to ", H, " steps, got ", active);
+  Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, 0, 0.0, 0.0, 0.0, 0.0, 0.0,
+              0.0, 0, active, false, 1.0};
+  Scratch<double> w(H, P);
+  U = U.contiguous();
+  x = x.to(torch::kFloat64).contiguous();
+  const double* up = U.data_ptr<double>();
+  std::fill(w.u.begin(), w.u.end(), 0.0);
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t d = 0; d < 2 * H; ++d) w.u[d * w.Pp + p] = up[p * 2 * H + d];
+  cost_grad<double>(st, x.data_ptr<double>(), w);
+  auto out = torch::empty_like(U);
+  double* op = out.data_ptr<double>();
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t d = 0; d < 2 * H; ++d) op[p * 2 * H + d] = w.gc[d * w.Pp + p];
+  return out;
+}
+
 // The lower median of x (>= 0) by the kernel's radix select, for the tests.
 torch::Tensor lower_median(torch::Tensor x) {
   x = x.contiguous();
@@ -416,5 +441,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("svgd_adam", &svgd_adam, "SV-MPC Adam loop for the planar quadrotor (see the file's header)",
         py::call_guard<py::gil_scoped_release>());
   m.def("lower_median", &lower_median, "the lower median of x >= 0 by the kernel's radix select");
+  m.def("cost_gradient", &cost_gradient, "the kernel's cost gradient of particles (P, H, 2) from x (6)");
   m.def("vector_math", &vector_math, "(sin x, cos x, exp(-|x|)) by the kernel's vector routines");
 }
