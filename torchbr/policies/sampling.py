@@ -223,27 +223,10 @@ class SVMPC(SequenceSampler):
         backend: str = "eager",
     ):
         super().__init__(problem, prior, beta)
-        if variant not in VARIANTS:
-            raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
-        if variant == "paper" and warm_start:
-            raise ValueError(
-                "warm_start: the paper variant redraws its particles at every step, as the paper's "
-                "code does; use variant='standard' for warm starts"
-            )
+        _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay)
         self.variant = variant
         self.num_particles = _check_positive_int(num_particles, "num_particles")
         self.iterations = _check_positive_int(iterations, "iterations")
-        if not (bandwidth == "median" or (isinstance(bandwidth, (int, float)) and bandwidth > 0)):
-            raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
-        if clip is not None and not clip > 0:
-            raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
-        if clip_norm not in ("inf", "2"):  # the paper variant applies "inf" as the paper code's rescale
-            raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
-        _check_optimizer(optimizer, lr)
-        if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
-            raise ValueError(
-                f"lr_decay: expected a factor in (0, 1] (the last step's lr over the first's), got {lr_decay!r}"
-            )
         self.lr, self.optimizer, self.bandwidth, self.lr_decay = float(lr), optimizer, bandwidth, float(lr_decay)
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
@@ -379,6 +362,28 @@ class SVMPC(SequenceSampler):
         else:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
         return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)
+
+
+def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
+    """SVMPC's settings, each checked with a message naming it."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+    if variant == "paper" and warm_start:
+        raise ValueError(
+            "warm_start: the paper variant redraws its particles at every step, as the paper's "
+            "code does; use variant='standard' for warm starts"
+        )
+    if not (bandwidth == "median" or (isinstance(bandwidth, (int, float)) and bandwidth > 0)):
+        raise ValueError(f"bandwidth: expected a positive number or 'median', got {bandwidth!r}")
+    if clip is not None and not clip > 0:
+        raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
+    if clip_norm not in ("inf", "2"):  # the paper variant applies "inf" as the paper code's rescale
+        raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
+    _check_optimizer(optimizer, lr)
+    if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
+        raise ValueError(
+            f"lr_decay: expected a factor in (0, 1] (the last step's lr over the first's), got {lr_decay!r}"
+        )
 
 
 def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm, paper=False):
