@@ -240,3 +240,24 @@ def test_an_installed_wheel_runs_from_any_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     found = list((elsewhere / "outputs" / "paper_linear").rglob("metrics.csv"))
     assert len(found) == 1 and len(read_csv(found[0])) == 3 * 2
+
+
+def test_metrics_rows_hold_only_per_point_metrics_even_with_fewer_trials_than_sigma2(tmp_path):
+    out = tmp_path / "job"
+    proc = cli(
+        f"hydra.run.dir={out}",
+        "sweep.trials=2",
+        "sweep.beta=[10.0]",
+        "sweep.beta_logspace=null",
+        "sweep.sigma2=[0.0,1.0,4.0,9.0]",
+        "progress=false",
+        *QUIET,
+        "bounds=false",
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 2 * 4 and not any(k.startswith("total_cost") for k in rows[0])
+    import torch
+
+    results = torch.load(out / "results.pt")
+    assert results["total_cost_online"].shape == (2, 4, 2) and results["total_cost_offline"].shape == (2, 2)

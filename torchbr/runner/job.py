@@ -134,7 +134,7 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
     error = build.error_model(cfg, st, sigma2)
     policy = build.controller(cfg, st, beta)
     online, offline = _closed_loops(cfg, st, policy, error, sigma2, device)
-    metrics = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel())
+    metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel())
     metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
     if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
         st64 = build.setup(cfg, torch.float64, device)
@@ -146,6 +146,7 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
         "beta": beta,
         "sigma2": sigma2,
         **metrics,
+        **totals,
         "beta_star": star.beta,
         "beta_star_cost": star.cost,
         "states_sample": online.states[..., :8, :, :],
@@ -185,31 +186,30 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     return runs
 
 
-def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int) -> dict:
-    """Mean costs, their standard errors and the paired ΔJ per (β, σ²) from per-trial totals."""
+def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int) -> tuple[dict, dict]:
+    """Mean costs, their standard errors and the paired ΔJ per (β, σ²), each (B, S), from per-trial
+    totals; and the totals: ``total_cost_online`` (B, S, N), ``total_cost_offline`` (B, N)."""
     N = online.shape[-1]
     on = online.expand(B, S, N)
     off = offline.reshape(-1, N).expand(B, N)
     gap = on - off[:, None]
-    return {
+    metrics = {
         "cost_online": on.mean(-1),
         "cost_online_se": on.std(-1) / math.sqrt(N),
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
         "delta_j": gap.mean(-1),
         "delta_j_se": gap.std(-1) / math.sqrt(N),
-        "total_cost_online": on,
-        "total_cost_offline": off,
     }
+    return metrics, {"total_cost_online": on, "total_cost_offline": off}
 
 
 def _rows(cfg, beta, sigma2, metrics: dict, trials: int) -> list[dict]:
-    """One ``metrics.csv`` row per (β, σ²) with every (B, S) metric."""
-    table = {k: v for k, v in metrics.items() if v.dim() == 2}
+    """One ``metrics.csv`` row per (β, σ²) with every metric, each of shape (B, S)."""
     rows = []
     for i, b in enumerate(beta.tolist()):
         for j, s in enumerate(sigma2.tolist()):
             row = {"controller": cfg.controller.name, "system": cfg.system.name, "beta": b, "sigma2": s}
-            row.update({k: float(v[i, j]) for k, v in table.items()})
+            row.update({k: float(v[i, j]) for k, v in metrics.items()})
             row["n_trials"] = trials
             rows.append(row)
     return rows
