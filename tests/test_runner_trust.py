@@ -54,7 +54,7 @@ def test_a_changed_yaml_reruns_the_job_and_the_same_config_skips(tmp_path):
     assert cli(*args, env=env).returncode == 0
     yaml.write_text(yaml.read_text().replace("trials: 50", "trials: 70"))
     again = cli(*args, env=env)
-    assert again.returncode == 0 and "rerunning" in again.stdout and "config differs" in again.stdout
+    assert again.returncode == 0 and "rerunning" in again.stdout and "changed: sweep.trials)" in again.stdout
     assert {r["n_trials"] for r in read_csv(out / "metrics.csv")} == {"70"}
     same = cli(*args, env=env)
     assert same.returncode == 0 and "skipping" in same.stdout
@@ -118,7 +118,7 @@ def test_exact_columns_are_float64_in_a_float32_job(tmp_path):
     for a, b in zip(rows["float32"], rows["float64"]):
         assert float(a["cost_online_exact"]) == pytest.approx(float(b["cost_online_exact"]), rel=1e-12)
     summary = (tmp_path / "float32" / "summary.json").read_text()
-    assert '"0": Infinity' in summary  # β* at σ² = 0 is LQR, as in float64
+    assert '"0": "inf"' in summary  # β* at σ² = 0 is LQR, as in float64 (strict JSON: a string)
 
 
 def test_delta_j_is_paired_and_exactly_zero_without_error(tmp_path):

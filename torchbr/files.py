@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -50,3 +52,19 @@ def atomic_torch_save(path: Path, obj) -> None:
 def read_csv(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+def json_text(obj) -> str:
+    """Strict JSON (no Infinity or NaN literals): non-finite floats become the strings "inf",
+    "-inf" and "nan", which ``float()`` reads back."""
+
+    def safe(value):
+        if isinstance(value, float) and not math.isfinite(value):
+            return str(value)
+        if isinstance(value, dict):
+            return {k: safe(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [safe(v) for v in value]
+        return value
+
+    return json.dumps(safe(obj), indent=2, allow_nan=False) + "\n"

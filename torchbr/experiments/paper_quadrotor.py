@@ -7,7 +7,6 @@ paper's (16 particles × 2000 Adam steps, 100 trials); ``--help`` lists the opti
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -18,7 +17,7 @@ import torch
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
-from torchbr.files import atomic_write_csv
+from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 from torchbr.plots import svmpc_cost_figure
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
 from torchbr.policies.svgd_backends import BACKENDS
@@ -207,18 +206,14 @@ def format_table(table: CostTable) -> str:
 def save(table: CostTable, out: Path) -> None:
     """``costs.csv`` (one row per controller and s) and ``summary.json`` (β* and timing) in ``out``."""
     atomic_write_csv(out / "costs.csv", list(table.rows()))
-    with open(out / "summary.json", "w") as fh:
-        json.dump(
-            {
-                "beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)),
-                "seconds": table.seconds,
-                "trials": table.trials,
-                "shared_noise": table.shared_noise,
-                "variant": table.variant,
-            },
-            fh,
-            indent=2,
-        )
+    summary = {
+        "beta_star": dict(zip(map(str, table.noise_levels), table.beta_star)),
+        "seconds": table.seconds,
+        "trials": table.trials,
+        "shared_noise": table.shared_noise,
+        "variant": table.variant,
+    }
+    atomic_write_text(out / "summary.json", json_text(summary))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -25,7 +25,7 @@ from torchbr.bounds import theorem_bound
 from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
-from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, read_csv
+from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, json_text, read_csv
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.runner.tensorboard_log import fresh_log_dir
@@ -72,17 +72,34 @@ JOB = "job.json"
 UNHASHED = ("force", "progress")
 
 
+def hashed_config(cfg) -> dict:
+    """The resolved config without ``UNHASHED``, as plain data: what a job's hash covers."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    for key in UNHASHED:
+        data.pop(key, None)
+    return data
+
+
 def config_hash(cfg) -> str:
     """SHA-256 of the resolved config (without ``UNHASHED``) and the package version."""
     import hashlib
 
     import torchbr
 
-    data = OmegaConf.to_container(cfg, resolve=True)
-    for key in UNHASHED:
-        data.pop(key, None)
-    text = json.dumps({"config": data, "torchbr": torchbr.__version__}, sort_keys=True, default=str)
+    text = json.dumps({"config": hashed_config(cfg), "torchbr": torchbr.__version__}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def changed_keys(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested configs."""
+    keys = []
+    for key in sorted(set(old) | set(new), key=str):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += changed_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(f"{prefix}{key}")
+    return keys
 
 
 def finished_hash(out_dir: Path) -> str | None:
@@ -102,7 +119,7 @@ def run_job(cfg, out_dir: Path) -> dict:
         print(f"torchbr: {out_dir} already holds this config's results; skipping (force=true reruns)")
         return {"skipped": True, "rows": read_csv(out_dir / METRICS), "out_dir": str(out_dir)}
     if done is not None or (out_dir / METRICS).exists():
-        why = "force=true" if done == digest else "its config differs from the one there"
+        why = "force=true" if done == digest else _difference(out_dir, cfg)
         print(f"torchbr: rerunning {out_dir} ({why}); the old results are replaced")
     (out_dir / JOB).unlink(missing_ok=True)
     fresh_log_dir(out_dir)
@@ -115,7 +132,7 @@ def run_job(cfg, out_dir: Path) -> dict:
         if cfg.task not in TASKS:
             raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
         rows = run_task(cfg, out_dir)
-    _finish(out_dir, digest)
+    _finish(out_dir, digest, cfg)
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
 
 
@@ -222,7 +239,7 @@ def _write(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -
     # Own, compact CPU copies: a saved view would drag its whole storage along.
     results = {k: v.detach().cpu().clone() for k, v in results.items()}
     atomic_torch_save(out_dir / "results.pt", results)
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out_dir / "summary.json", json_text(summary))
     if cfg.tensorboard or cfg.figures:
         from torchbr.runner.tensorboard_log import log_job
 
@@ -230,11 +247,22 @@ def _write(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -
     atomic_write_csv(out_dir / METRICS, rows)
 
 
-def _finish(out_dir: Path, digest: str) -> None:
-    """Mark the job finished with this config: ``job.json``, written last."""
+def _difference(out_dir: Path, cfg) -> str:
+    """Why a finished folder does not match ``cfg``: the keys that changed, where it recorded them."""
+    old = json.loads((out_dir / JOB).read_text()).get("config") if (out_dir / JOB).exists() else None
+    if old is None:
+        return "its config differs from the one there"
+    keys = changed_keys(old, json.loads(json.dumps(hashed_config(cfg), default=str)))
+    shown = ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
+    return f"changed: {shown}" if keys else "the package version differs"
+
+
+def _finish(out_dir: Path, digest: str, cfg) -> None:
+    """Mark the job finished with this config: ``job.json`` (its hash and the config), written last."""
     import torchbr
 
-    atomic_write_text(out_dir / JOB, json.dumps({"config_hash": digest, "torchbr": torchbr.__version__}) + "\n")
+    record = {"config_hash": digest, "torchbr": torchbr.__version__, "config": hashed_config(cfg)}
+    atomic_write_text(out_dir / JOB, json.dumps(record, default=str) + "\n")
 
 
 def _exact(cfg, policy, error, beta, sigma2, device) -> dict:

@@ -9,14 +9,13 @@ TensorBoard run, and ``metrics.csv`` last. Adding an experiment is one module wi
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 
 from torchbr.experiments import double_slit, planar_arm
-from torchbr.files import atomic_write_csv, atomic_write_text
+from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 
 TASKS = {"double_slit": ("double_slit", double_slit.runner_task), "planar_arm": ("arm", planar_arm.runner_task)}
 
@@ -27,7 +26,7 @@ def run_task(cfg, out_dir: Path) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     result = task(cfg[section], out_dir)
-    atomic_write_text(out_dir / "summary.json", json.dumps(result["summary"], indent=2) + "\n")
+    atomic_write_text(out_dir / "summary.json", json_text(result["summary"]))
     if cfg.tensorboard:
         _scalars(out_dir, result["series"], result["figure"])
     atomic_write_csv(out_dir / "metrics.csv", result["rows"])
