@@ -281,17 +281,7 @@ class SVMPC(SequenceSampler):
             return self._forward_paper(x_hat, t, lead, full, beta, generator)
         U = self._initial(lead, full, t, generator, x_hat)
         if self._native is not None:
-            shape = U.shape
-            flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
-            U = self._native.adam(
-                flat(U, shape[-3:]),
-                flat(x_hat.detach(), x_hat.shape[-1:]),
-                flat(beta, ()),
-                t,
-                self.iterations,
-                self.lr,
-                lr_decay=self.lr_decay,
-            ).view(shape)
+            U = self._run_native(U, x_hat, beta, full, t)
         elif self._fused is None:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
         else:
@@ -307,6 +297,21 @@ class SVMPC(SequenceSampler):
                 )
             U = to_batch_major(V)[..., t:, :]
         return self._output(x, U, lead, full, beta, generator, x_hat)
+
+    def _run_native(self, U, x_hat, beta, full, t, active=None) -> torch.Tensor:
+        """The C++ kernel on every (β, trial) problem as one row: particles U (*full, P, H, m) out."""
+        flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
+        rows = self._native.adam(
+            flat(U, U.shape[-3:]),
+            flat(x_hat.detach(), x_hat.shape[-1:]),
+            flat(beta, ()),
+            t,
+            self.iterations,
+            self.lr,
+            active=active,
+            lr_decay=self.lr_decay,
+        )
+        return rows.view(U.shape)
 
     def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
         """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
@@ -348,17 +353,7 @@ class SVMPC(SequenceSampler):
             )
 
         if self._native is not None:
-            flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
-            U = self._native.adam(
-                flat(U, U.shape[-3:]),
-                flat(x_hat.detach(), x_hat.shape[-1:]),
-                flat(beta, ()),
-                t,
-                self.iterations,
-                self.lr,
-                active=remaining,
-                lr_decay=self.lr_decay,
-            ).view(U.shape)
+            U = self._run_native(U, x_hat, beta, full, t, active=remaining)
         else:
             U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
         return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)

@@ -33,12 +33,6 @@ class ConfigError(ValueError):
     """A config value that does not fit; the runner prints it on one line and exits non-zero."""
 
 
-def _values(values, name: str) -> list[float]:
-    if len(values) != 6:
-        raise ConfigError(f"{name}: expected 6 values, got {len(values)}")
-    return list(values)
-
-
 def setup(cfg, dtype: torch.dtype, device) -> QuadrotorSetup:
     """The planar-quadrotor problem of ``cfg.system`` (:func:`~torchbr.experiments.paper_setups.quadrotor_setup`)
     with the prior floor ``cfg.prior.floor``."""
@@ -48,11 +42,7 @@ def setup(cfg, dtype: torch.dtype, device) -> QuadrotorSetup:
     if s.dynamics not in DYNAMICS:
         raise ConfigError(f"system.dynamics: expected one of {', '.join(DYNAMICS)}, got {s.dynamics!r}")
     scale = cfg.error.scale if cfg.error.scale is not None else s.error_scale
-    args = dict(
-        x0_mean=_values(s.x0_mean, "system.x0_mean"),
-        x0_std=_values(s.x0_std, "system.x0_std"),
-        error_scale=_values(scale, "error.scale"),
-    )
+    args = dict(x0_mean=list(s.x0_mean), x0_std=list(s.x0_std), error_scale=list(scale))
     try:
         return quadrotor_setup(
             PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia),

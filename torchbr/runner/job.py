@@ -152,10 +152,13 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
     policy = build.controller(cfg, st, beta)
     online, offline = _closed_loops(cfg, st, policy, error, sigma2, device)
     metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel())
-    metrics.update(_exact(cfg, policy, error, beta, sigma2, device))
-    if "cost_online_exact" in metrics and cfg.controller.name == "lqbr":
+    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
+    if exact:  # the closed forms and β* in float64, whatever the job's dtype
         st64 = build.setup(cfg, torch.float64, device)
-        star = exact_beta_star(st64.problem, st64.prior, st64.x0, build.error_model(cfg, st64, sigma2.double()))
+        error64 = build.error_model(cfg, st64, sigma2.double())
+        metrics.update(_exact(cfg, st64, error64, beta, device))
+    if exact and cfg.controller.name == "lqbr":
+        star = exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
     else:
         star = grid_beta_star(beta, metrics["cost_online"])
     rows = _rows(cfg, beta, sigma2, metrics, online.total_cost.shape[-1])
@@ -265,15 +268,12 @@ def _finish(out_dir: Path, digest: str, cfg) -> None:
     atomic_write_text(out_dir / JOB, json.dumps(record, default=str) + "\n")
 
 
-def _exact(cfg, policy, error, beta, sigma2, device) -> dict:
-    """The closed-form columns for linear-Gaussian policies under Gaussian errors, always in float64
-    (a float32 job's Monte Carlo stays float32; its closed forms and β* do not lose digits)."""
-    if not (isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)):
-        return {}
-    B, S = beta.numel(), sigma2.numel()
-    st = build.setup(cfg, torch.float64, device)
+def _exact(cfg, st, error, beta, device) -> dict:
+    """The closed-form columns of a linear-Gaussian policy under Gaussian errors, from the float64
+    set-up ``st`` and error model (a float32 job's Monte Carlo stays float32; its closed forms and
+    β* do not lose digits)."""
+    B, S = beta.numel(), error.batch_shape.numel()
     policy = build.controller(cfg, st, beta.double())
-    error = build.error_model(cfg, st, sigma2.double())
     out = {
         "cost_online_exact": expected_cost(st.problem, policy, st.x0, error).expand(B, S),
         "cost_offline_exact": expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S),
