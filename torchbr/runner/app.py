@@ -48,10 +48,10 @@ def check(cfg) -> None:
             f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
             f"closed, '+' cannot add keys; check the spelling)"
         )
-    missing = [k for k in OmegaConf.missing_keys(cfg)]
+    missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""
-        raise ConfigError(f"{', '.join(sorted(missing))}: missing value{'s' if len(missing) > 1 else ''}{hint}")
+        raise ConfigError(f"{', '.join(missing)}: missing value{'s' if len(missing) > 1 else ''}{hint}")
 
 
 def _message(exc: BaseException) -> str:
