@@ -217,6 +217,6 @@ def test_tightness_study_runs_and_every_non_vacuous_bound_holds(tmp_path):
     assert all(r["vacuous"] for r in rows if r["case"].startswith("paper"))
     text = tightness.format_rows(rows)
     assert "vacuous" in text and "holds" in text
-    from torchbr.plots import tightness_figure
+    from torchbr.experiments.tightness import tightness_figure
 
     assert tightness_figure(rows, tmp_path / "t.png").stat().st_size > 10_000

@@ -56,6 +56,31 @@ def test_compose_presets_and_schema_errors():
             compose(config_name="config", overrides=["sweep.trials=many"])
         with pytest.raises(ConfigCompositionException):
             compose(config_name="config", overrides=["system=mars_rover"])
+        arm = compose(config_name="config", overrides=["experiment=planar_arm", "params.trials=3"])
+        assert arm.task == "planar_arm" and arm.params.trials == 3 and arm.params.controller == "importance_sampling"
+        with pytest.raises(ConfigCompositionException, match="tirals"):  # each task's settings are closed too
+            compose(config_name="config", overrides=["experiment=planar_arm", "params.tirals=3"])
+        with pytest.raises(ConfigCompositionException, match="params.successes"):
+            compose(config_name="config", overrides=["experiment=double_slit", "params.successes=many"])
+
+
+def test_every_experiment_task_has_a_preset_and_a_task_needs_its_settings():
+    from torchbr.runner.app import check
+    from torchbr.runner.build import ConfigError
+    from torchbr.runner.tasks import tasks
+
+    assert set(tasks()) == {"double_slit", "planar_arm"}
+    presets = {p.stem: p.read_text() for p in (config_dir() / "experiment").glob("*.yaml")}
+    for name in tasks():
+        assert f"task: {name}" in presets[name] and f"/params: {name}" in presets[name]
+    register()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        for override, message in (
+            ("task=planar_arm", "params: task=planar_arm needs"),
+            ("task=moon", "task: expected"),
+        ):
+            with pytest.raises(ConfigError, match=message):
+                check(compose(config_name="config", overrides=[override]))
 
 
 @pytest.fixture(scope="module")
@@ -260,12 +285,12 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     proc = run_cli(
         "experiment=double_slit_closed_loop",
         f"hydra.run.dir={out}",
-        "double_slit.successes=3",
-        "double_slit.betas=[0.0,8.0]",
-        "double_slit.sigma2=[0.0,0.001]",
-        "double_slit.trials=2",
-        "double_slit.samples=32",
-        "double_slit.compile=false",
+        "params.successes=3",
+        "params.betas=[0.0,8.0]",
+        "params.sigma2=[0.0,0.001]",
+        "params.trials=2",
+        "params.samples=32",
+        "params.compile=false",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = read_csv(out / "metrics.csv")
@@ -283,14 +308,14 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     proc = run_cli(
         "experiment=planar_arm",
         f"hydra.run.dir={arm}",
-        "arm.trials=2",
-        "arm.controller=svmpc",
-        "arm.iterations=2",
-        "arm.particles=2",
-        "arm.betas=[1.0,inf]",
-        "arm.sigma2=[0.0]",
+        "params.trials=2",
+        "params.controller=svmpc",
+        "params.iterations=2",
+        "params.particles=2",
+        "params.betas=[1.0,inf]",
+        "params.sigma2=[0.0]",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert {r["controller"] for r in read_csv(arm / "metrics.csv")} == {"svmpc"}
-    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "arm.betas=[-1.0]")
-    assert bad.returncode != 0 and "arm.betas" in bad.stderr
+    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "params.betas=[-1.0]")
+    assert bad.returncode != 0 and "params.betas" in bad.stderr

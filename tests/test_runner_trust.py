@@ -157,7 +157,7 @@ def test_tensorboard_is_clean_after_a_forced_rerun_and_keeps_beta_infinity(tmp_p
     assert start.hparams["beta_label"].string_value == "inf"
     assert start.hparams["log10_beta"].number_value == 999.0 and start.hparams["beta"].number_value == 1e30
     assert start.hparams["controller"].string_value == "lqbr"
-    assert not any(k.startswith(("double_slit.", "arm.", "tensorboard")) for k in start.hparams)
+    assert not any(k.startswith(("params", "tensorboard")) for k in start.hparams)
     assert len(start.hparams) < 40
     bound = hp.Scalars("log10_bound")[0].value
     assert math.isfinite(bound) and bound == pytest.approx(1e30, rel=1e-6)  # the infinite bound's sentinel

@@ -1,6 +1,6 @@
-"""Figures of torchbr: one place for the pictures that the scripts, the runner (and its
-TensorBoard runs) and the notebooks draw. Headless safe: every function selects matplotlib's Agg
-backend before importing pyplot.
+"""Figures that several parts of torchbr draw: cost against β (the runner, its TensorBoard runs,
+the sweeps and the linear experiment) and the plotting set-up. Each experiment draws its own
+figure in its module. Headless safe: every function selects matplotlib's Agg backend first.
 """
 
 from __future__ import annotations
@@ -182,90 +182,4 @@ def sweep_costs(rows: list[dict], path: Path) -> Path:
     ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
     if len(keys) <= 12 and ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=6)
-    return save_figure(fig, path)
-
-
-def tightness_figure(rows: list[dict], path: Path) -> Path:
-    """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
-    plt = pyplot()
-
-    names = list(dict.fromkeys(r["case"] for r in rows))
-    fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
-    for ax, name in zip(axes, names):
-        sub = [r for r in rows if r["case"] == name]
-        for s in sorted({r["sigma2"] for r in sub}):
-            pts = [r for r in sub if r["sigma2"] == s]
-            bs = [r["beta"] for r in pts]
-            (line,) = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
-            ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
-            vac = [r for r in pts if r["vacuous"]]
-            ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
-        ax.set_yscale("symlog", linthresh=10.0)
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("β")
-        ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
-        ax.legend(fontsize=7)
-    return save_figure(fig, path)
-
-
-def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Path:
-    """Mean total cost ± s.e. against β per noise level s, one panel per table (for instance
-    independent against shared noise); the gradient-MPC baseline as dashed lines.
-
-    ``tables`` maps a panel title to a :class:`torchbr.experiments.paper_quadrotor.CostTable`,
-    whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
-    ``ncols`` panels per row (default all in one row).
-    """
-    plt = pyplot()
-    ncols = ncols or len(tables)
-    nrows = math.ceil(len(tables) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows), dpi=110, sharey=True, squeeze=False)
-    for ax, (title, table) in zip(axes.flat, tables.items()):
-        betas = table.beta[:-1]
-        xs = range(len(betas))
-        for j, s in enumerate(table.noise_levels):
-            line = ax.errorbar(xs, table.mean[:-1, j], yerr=table.se[:-1, j], marker="o", ms=3, label=f"s = {s:g}")
-            ax.axhline(float(table.mean[-1, j]), ls="--", lw=0.8, color=line[0].get_color())
-        step = max(1, len(betas) // 8)
-        ax.set_xticks(list(xs)[::step], [f"{b:.3g}" for b in betas][::step], rotation=45, fontsize=7)
-        if bool((table.mean > 0).all()):
-            ax.set_yscale("log")
-        ax.set_title(f"{title} ({table.trials} trials)", fontsize=9)
-        ax.set_xlabel("β")
-    for row in axes:
-        row[0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
-    axes[0][0].legend(fontsize=7)
-    fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
-    return save_figure(fig, path)
-
-
-def prior_floor_figure(study, path: Path) -> Path:
-    """Exact online cost against β per σ² (panels) for each prior floor (lines), LQR dashed, β* starred."""
-    plt = pyplot()
-    S = len(study.sigma2)
-    fig, axes = plt.subplots(1, S, figsize=(4.2 * S, 4.0), dpi=110, sharex=True)
-    cmap = plt.get_cmap("viridis")
-    F = len(study.floors)
-    for j, ax in enumerate(axes):
-        for f, floor in enumerate(study.floors):
-            color = "k" if floor is None else cmap((f - 1) / max(F - 2, 1))
-            label = "minimal prior" if floor is None else f"floor 1e{round(math.log10(floor))}"
-            ax.loglog(
-                study.beta,
-                study.curves[f, :, j],
-                color=color,
-                lw=1.6 if floor is None else 1.0,
-                ls=":" if floor is None else "-",
-                label=label,
-            )
-            b = float(study.beta_star[f, j])
-            if math.isfinite(b) and b > 0:
-                ax.plot([b], [float(study.cost_star[f, j])], "*", ms=10, color=color, mec="k", mew=0.5)
-        ax.axhline(float(study.cost_lqr[j]), color="r", ls="--", lw=1, label="LQR (β = ∞)")
-        ax.axvspan(10.0, 10**2.7, color="0.92", zorder=0)
-        ax.set_title(f"σ² = {float(study.sigma2[j]):g}", fontsize=10)
-        ax.set_xlabel("β")
-    axes[0].set_ylabel("exact online cost")
-    axes[0].legend(fontsize=6, ncol=2)
-    fig.suptitle("The prior's variance floor decides where β* lies (grey: the paper's β grid; ★ β*)", fontsize=10)
     return save_figure(fig, path)

@@ -4,5 +4,5 @@ defaults:
   - double_slit
   - _self_
 name: double_slit_closed_loop
-double_slit:
+params:
   closed_loop: true

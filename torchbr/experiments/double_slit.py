@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -349,16 +349,33 @@ def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generat
     return save_figure(fig, path)
 
 
+@dataclass
+class RunnerSettings:
+    """The runner's ``params.*`` for ``task=double_slit``: offline successes and β list, and
+    (``closed_loop``) the importance-sampling closed loop over ``sigma2``. ``goal_rule`` is the
+    paper code's "endpoint" or "segment" (a segment entering the goal counts)."""
+
+    successes: int = 2000
+    betas: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 4.0, 8.0, 16.0])
+    closed_loop: bool = False
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
+    trials: int = 50
+    samples: int = 1024
+    compile: bool = True
+    goal_rule: str = "endpoint"
+    seed: int = 0
+
+
 def runner_task(c, out_dir: Path) -> dict:
-    """The runner's ``double_slit`` task on its config section ``c`` (``double_slit.*``): the
+    """The runner's ``double_slit`` task on its config settings ``c`` (:class:`RunnerSettings`): the
     offline roll-outs and, with ``c.closed_loop``, the closed loop (``closed_loop.csv``). Returns
     the ``metrics.csv`` rows, a summary, TensorBoard series, the figure and a text to print."""
     if c.successes < 1:
-        raise ValueError(f"double_slit.successes: expected a positive integer, got {c.successes}")
+        raise ValueError(f"params.successes: expected a positive integer, got {c.successes}")
     if any(not b >= 0 for b in c.betas):
-        raise ValueError(f"double_slit.betas: expected non-negative values, got {list(c.betas)}")
+        raise ValueError(f"params.betas: expected non-negative values, got {list(c.betas)}")
     if c.goal_rule not in GOAL_RULES:
-        raise ValueError(f"double_slit.goal_rule: expected one of {', '.join(GOAL_RULES)}, got {c.goal_rule!r}")
+        raise ValueError(f"params.goal_rule: expected one of {', '.join(GOAL_RULES)}, got {c.goal_rule!r}")
     gen = torch.Generator().manual_seed(c.seed)
     roll = prior_rollouts(double_slit(goal_rule=c.goal_rule), c.successes, gen, compile=c.compile)
     table = route_statistics(roll, torch.tensor(list(c.betas)))

@@ -18,7 +18,7 @@ from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
-from torchbr.plots import svmpc_cost_figure
+from torchbr.plots import pyplot, save_figure
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
 from torchbr.policies.svgd_backends import BACKENDS
 from torchbr.simulate import simulate
@@ -214,6 +214,37 @@ def save(table: CostTable, out: Path) -> None:
         "variant": table.variant,
     }
     atomic_write_text(out / "summary.json", json_text(summary))
+
+
+def svmpc_cost_figure(tables: dict, path: Path, ncols: int | None = None) -> Path:
+    """Mean total cost ± s.e. against β per noise level s, one panel per table (for instance
+    independent against shared noise); the gradient-MPC baseline as dashed lines.
+
+    ``tables`` maps a panel title to a :class:`torchbr.experiments.paper_quadrotor.CostTable`,
+    whose last row is the baseline and whose β rows may include 0 and ∞ (drawn as the ends).
+    ``ncols`` panels per row (default all in one row).
+    """
+    plt = pyplot()
+    ncols = ncols or len(tables)
+    nrows = math.ceil(len(tables) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows), dpi=110, sharey=True, squeeze=False)
+    for ax, (title, table) in zip(axes.flat, tables.items()):
+        betas = table.beta[:-1]
+        xs = range(len(betas))
+        for j, s in enumerate(table.noise_levels):
+            line = ax.errorbar(xs, table.mean[:-1, j], yerr=table.se[:-1, j], marker="o", ms=3, label=f"s = {s:g}")
+            ax.axhline(float(table.mean[-1, j]), ls="--", lw=0.8, color=line[0].get_color())
+        step = max(1, len(betas) // 8)
+        ax.set_xticks(list(xs)[::step], [f"{b:.3g}" for b in betas][::step], rotation=45, fontsize=7)
+        if bool((table.mean > 0).all()):
+            ax.set_yscale("log")
+        ax.set_title(f"{title} ({table.trials} trials)", fontsize=9)
+        ax.set_xlabel("β")
+    for row in axes:
+        row[0].set_ylabel("mean total cost ± s.e. (dashed: gradient MPC)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("SV-MPC on the nonlinear quadrotor (paper Fig. 2, right)", fontsize=10)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -180,11 +180,26 @@ def arm_figure(table, arm, path: Path) -> Path:
     return save_figure(fig, path)
 
 
+@dataclass
+class RunnerSettings:
+    """The runner's ``params.*`` for ``task=planar_arm``: the controller (importance_sampling or
+    svmpc), the β and σ² lists and the sampler sizes."""
+
+    controller: str = "importance_sampling"
+    betas: list[float] = field(default_factory=lambda: [10.0, 100.0, 1000.0, float("inf")])
+    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.001, 0.01])
+    trials: int = 20
+    particles: int = 8
+    iterations: int = 300
+    samples: int = 512
+    seed: int = 0
+
+
 def runner_task(c, out_dir: Path) -> dict:
-    """The runner's ``planar_arm`` task on its config section ``c`` (``arm.*``): the study, its rows,
+    """The runner's ``planar_arm`` task on its config settings ``c`` (:class:`RunnerSettings`): the study, its rows,
     a summary, TensorBoard series, the figure and a text to print."""
     if any(not b >= 0 for b in c.betas):
-        raise ValueError(f"arm.betas: expected non-negative values, got {list(c.betas)}")
+        raise ValueError(f"params.betas: expected non-negative values, got {list(c.betas)}")
     setup = planar_arm()
     table = study(
         setup,

@@ -21,7 +21,7 @@ from torchbr.beta_star import exact_beta_star
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import paper_linear
 from torchbr.files import atomic_write_csv, atomic_write_text
-from torchbr.plots import prior_floor_figure
+from torchbr.plots import pyplot, save_figure
 from torchbr.policies.lq import LQBR, LQR
 
 #: The floors of the study; None is the minimal prior (only the jitter the Cholesky factorisation needs).
@@ -140,6 +140,38 @@ def format_study(study: FloorStudy) -> str:
             f"{star / float(half[1]):13.3g} {scaled:>13}"
         )
     return "\n".join(lines)
+
+
+def prior_floor_figure(study, path: Path) -> Path:
+    """Exact online cost against β per σ² (panels) for each prior floor (lines), LQR dashed, β* starred."""
+    plt = pyplot()
+    S = len(study.sigma2)
+    fig, axes = plt.subplots(1, S, figsize=(4.2 * S, 4.0), dpi=110, sharex=True)
+    cmap = plt.get_cmap("viridis")
+    F = len(study.floors)
+    for j, ax in enumerate(axes):
+        for f, floor in enumerate(study.floors):
+            color = "k" if floor is None else cmap((f - 1) / max(F - 2, 1))
+            label = "minimal prior" if floor is None else f"floor 1e{round(math.log10(floor))}"
+            ax.loglog(
+                study.beta,
+                study.curves[f, :, j],
+                color=color,
+                lw=1.6 if floor is None else 1.0,
+                ls=":" if floor is None else "-",
+                label=label,
+            )
+            b = float(study.beta_star[f, j])
+            if math.isfinite(b) and b > 0:
+                ax.plot([b], [float(study.cost_star[f, j])], "*", ms=10, color=color, mec="k", mew=0.5)
+        ax.axhline(float(study.cost_lqr[j]), color="r", ls="--", lw=1, label="LQR (β = ∞)")
+        ax.axvspan(10.0, 10**2.7, color="0.92", zorder=0)
+        ax.set_title(f"σ² = {float(study.sigma2[j]):g}", fontsize=10)
+        ax.set_xlabel("β")
+    axes[0].set_ylabel("exact online cost")
+    axes[0].legend(fontsize=6, ncol=2)
+    fig.suptitle("The prior's variance floor decides where β* lies (grey: the paper's β grid; ★ β*)", fontsize=10)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -31,7 +31,6 @@ from torchbr.experiments import paper_quadrotor as pq
 from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, read_csv
 from torchbr.inference import gibbs_discrepancy
-from torchbr.plots import svmpc_cost_figure
 from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.lq import LQR
 from torchbr.policies.sampling import PAPER_PRIOR_JITTER, SVMPC, VARIANTS
@@ -229,7 +228,7 @@ def main(argv: list[str] | None = None) -> None:
     text += "\n\nOn the linearised quadrotor, against the exact Gibbs measure:\n" + format_gibbs(gibbs)
     print(text)
     atomic_write_text(args.out / "summary.txt", text + "\n")
-    figure = svmpc_cost_figure(tables, args.out / "svmpc_variants.png", ncols=2)
+    figure = pq.svmpc_cost_figure(tables, args.out / "svmpc_variants.png", ncols=2)
     print(f"wrote {args.out / 'costs.csv'}, gibbs.csv, summary.txt and {figure}")
 
 

@@ -19,7 +19,7 @@ from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
 from torchbr.experiments.paper_setups import paper_linear
 from torchbr.files import atomic_write_csv
-from torchbr.plots import tightness_figure
+from torchbr.plots import pyplot, save_figure
 from torchbr.policies.lq import LQBR
 from torchbr.problem import Problem
 from torchbr.systems.linear import LinearSystem
@@ -121,6 +121,29 @@ def format_rows(rows: list[dict]) -> str:
             f"{r['log10_bound']:13.4g} {r['gamma']:7.3g} {r['log10_slack']:16.4g}  {verdict}"
         )
     return "\n".join(lines)
+
+
+def tightness_figure(rows: list[dict], path: Path) -> Path:
+    """Per case, log10 of the bound (solid) and of ΔJ (dashed) against β for each σ²."""
+    plt = pyplot()
+
+    names = list(dict.fromkeys(r["case"] for r in rows))
+    fig, axes = plt.subplots(1, len(names), figsize=(11, 4), dpi=110)
+    for ax, name in zip(axes, names):
+        sub = [r for r in rows if r["case"] == name]
+        for s in sorted({r["sigma2"] for r in sub}):
+            pts = [r for r in sub if r["sigma2"] == s]
+            bs = [r["beta"] for r in pts]
+            (line,) = ax.semilogx(bs, [r["log10_bound"] for r in pts], label=f"bound, σ²={s:g}")
+            ax.semilogx(bs, [math.log10(max(r["delta_j"], 1e-300)) for r in pts], ls="--", color=line.get_color())
+            vac = [r for r in pts if r["vacuous"]]
+            ax.semilogx([r["beta"] for r in vac], [r["log10_bound"] for r in vac], "x", color=line.get_color())
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("β")
+        ax.set_ylabel("log10 (solid: bound, dashed: true ΔJ; ×: γ ≥ 1)")
+        ax.legend(fontsize=7)
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -48,10 +48,23 @@ def check(cfg) -> None:
             f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
             f"closed, '+' cannot add keys; check the spelling)"
         )
+    if cfg.task != "control":
+        _check_task(cfg)
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""
         raise ConfigError(f"{', '.join(missing)}: missing value{'s' if len(missing) > 1 else ''}{hint}")
+
+
+def _check_task(cfg) -> None:
+    from torchbr.runner.build import ConfigError
+    from torchbr.runner.tasks import tasks
+
+    found = tasks()
+    if cfg.task not in found:
+        raise ConfigError(f"task: expected control or one of {', '.join(found)}, got {cfg.task!r}")
+    if cfg.params is None or OmegaConf.get_type(cfg.params) is not found[cfg.task].RunnerSettings:
+        raise ConfigError(f"params: task={cfg.task} needs its settings (run experiment={cfg.task})")
 
 
 def _message(exc: BaseException) -> str:

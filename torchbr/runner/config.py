@@ -9,10 +9,12 @@ from __future__ import annotations
 import dataclasses
 import typing
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
+
+from torchbr.runner.tasks import tasks
 
 
 @dataclass
@@ -98,39 +100,10 @@ class SweepConfig:
 
 
 @dataclass
-class DoubleSlitConfig:
-    """The double slit (task=double_slit): offline successes and β list, optional closed loop."""
-
-    successes: int = 2000
-    betas: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 4.0, 8.0, 16.0])
-    closed_loop: bool = False
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
-    trials: int = 50
-    samples: int = 1024
-    compile: bool = True
-    goal_rule: str = "endpoint"  # the paper code's; "segment" counts a segment entering the goal
-    seed: int = 0
-
-
-@dataclass
-class ArmConfig:
-    """The planar arm (task=planar_arm): controller, β and σ² lists and sampler sizes."""
-
-    controller: str = "importance_sampling"
-    betas: list[float] = field(default_factory=lambda: [10.0, 100.0, 1000.0, float("inf")])
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.001, 0.01])
-    trials: int = 20
-    particles: int = 8
-    iterations: int = 300
-    samples: int = 512
-    seed: int = 0
-
-
-@dataclass
 class Config:
     task: str = "control"
-    double_slit: DoubleSlitConfig = field(default_factory=DoubleSlitConfig)
-    arm: ArmConfig = field(default_factory=ArmConfig)
+    #: The settings of a task other than control (its module's ``RunnerSettings``, set by its preset).
+    params: Any = None
     system: SystemConfig = MISSING
     controller: ControllerConfig = MISSING
     error: ErrorConfig = MISSING
@@ -148,7 +121,8 @@ class Config:
 
 
 def register() -> None:
-    """Store the schemas: ``base_config`` and ``base_<group>`` in each group."""
+    """Store the schemas: ``base_config``, ``base_<group>`` in each group, and each experiment
+    task's settings as ``params/<task>``."""
     cs = ConfigStore.instance()
     cs.store(name="base_config", node=Config)
     for group, node in (
@@ -158,6 +132,8 @@ def register() -> None:
         ("sweep", SweepConfig),
     ):
         cs.store(group=group, name=f"base_{group}", node=node)
+    for name, module in tasks().items():
+        cs.store(group="params", name=name, node=module.RunnerSettings)
 
 
 def unknown_keys(cfg, schema=Config, prefix: str = "") -> list[str]:

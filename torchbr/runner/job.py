@@ -127,10 +127,8 @@ def run_job(cfg, out_dir: Path) -> dict:
     if cfg.task == "control":
         rows = control_job(cfg, out_dir)
     else:
-        from torchbr.runner.tasks import TASKS, run_task
+        from torchbr.runner.tasks import run_task
 
-        if cfg.task not in TASKS:
-            raise build.ConfigError(f"task: expected control, {', '.join(TASKS)}, got {cfg.task!r}")
         rows = run_task(cfg, out_dir)
     _finish(out_dir, digest, cfg)
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}

@@ -1,31 +1,45 @@
 """Runner tasks other than quadrotor control, each provided by its experiment module.
 
-``TASKS`` maps a task name to its config section and the experiment's ``runner_task(section,
-out_dir)``, which computes and returns rows, a summary, TensorBoard series, a figure and a text.
-This module writes them the way the control task does: ``config.yaml``, ``summary.json``, a
-TensorBoard run, and ``metrics.csv`` last. Adding an experiment is one module with a
-``runner_task`` and one entry here (with its config section and preset).
+A module of :mod:`torchbr.experiments` provides the task named after it when it defines
+``RunnerSettings`` (a dataclass: the task's ``params.*`` schema) and ``runner_task(params, out_dir)``,
+which computes and returns rows, a summary, TensorBoard series, a figure and a text. This module
+finds those tasks and writes their results the way the control task does: ``config.yaml``,
+``summary.json``, a TensorBoard run, and ``metrics.csv`` last. Adding an experiment is one module
+and one preset in ``conf/experiment/`` (``task: NAME`` and ``defaults: [/params: NAME]``).
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
+import pkgutil
 from pathlib import Path
+from types import ModuleType
 
 import torch
 from omegaconf import OmegaConf
 
-from torchbr.experiments import double_slit, planar_arm
+import torchbr.experiments
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 
-TASKS = {"double_slit": ("double_slit", double_slit.runner_task), "planar_arm": ("arm", planar_arm.runner_task)}
+
+@functools.cache
+def tasks() -> dict[str, ModuleType]:
+    """The experiment modules that provide a runner task, by name."""
+    found = {}
+    for info in pkgutil.iter_modules(torchbr.experiments.__path__):
+        module = importlib.import_module(f"torchbr.experiments.{info.name}")
+        if hasattr(module, "runner_task") and hasattr(module, "RunnerSettings"):
+            found[info.name] = module
+    return found
 
 
 def run_task(cfg, out_dir: Path) -> list[dict]:
-    """Run the experiment task ``cfg.task`` into ``out_dir``; returns its ``metrics.csv`` rows."""
-    section, task = TASKS[cfg.task]
+    """Run the experiment task ``cfg.task`` on ``cfg.params`` into ``out_dir``; returns its ``metrics.csv`` rows."""
+    module = tasks()[cfg.task]
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    result = task(cfg[section], out_dir)
+    result = module.runner_task(cfg.params, out_dir)
     atomic_write_text(out_dir / "summary.json", json_text(result["summary"]))
     if cfg.tensorboard:
         _scalars(out_dir, result["series"], result["figure"])
