@@ -42,3 +42,13 @@ def test_core_modules_hold_no_scene_constants_of_the_experiments():
     names = ("DOUBLE_SLIT", "ARM_GOAL", "ARM_WALL", "WIDE_SLIT", "NARROW_SLIT", "X0_MEAN", "ERROR_SCALE")
     found = {str(rel): n for rel, path in core_files() for n in names if n in path.read_text()}
     assert not found, found
+
+
+def test_no_function_is_longer_than_fifty_lines():
+    long = {
+        f"{path.relative_to(PACKAGE)}:{node.name}": node.end_lineno - node.lineno + 1
+        for path in sorted(PACKAGE.rglob("*.py"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 50
+    }
+    assert not long, long

@@ -246,11 +246,9 @@ def theorem_bound(
     beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
     states, inputs, estimates, rho_t = offline_error_samples(problem, policy, x0, error, num_trials, generator)
     l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)  # (…, N, T)
-    l_t = _levels(l_u, l, l_quantile)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
-    rho_t = rho_t.expand(batch + rho_t.shape[-2:])
-    l_t = l_t.expand(batch + l_t.shape[-1:])
-    l_u = l_u.expand(batch + l_u.shape[-2:])
+    l_t = _levels(l_u, l, l_quantile).expand(batch + l_u.shape[-1:])
+    rho_t, l_u = rho_t.expand(batch + rho_t.shape[-2:]), l_u.expand(batch + l_u.shape[-2:])
     b = beta.to(rho_t).expand(batch)
     finite = (b > 0) & torch.isfinite(b)
     b_safe = torch.where(finite, b, torch.ones_like(b))
@@ -262,27 +260,21 @@ def theorem_bound(
     else:
         kl_x = _per_state_kl(policy, prior, states[..., 0, :]).expand(batch + exponent.shape[-1:])
         log_bound = torch.logsumexp(exponent + kl_x, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
-    log_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf))
+    log10_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf)) / LN10
     gamma_t = gamma_terms(l_u, l_t, b, rho_t)
     gamma = gamma_t.sum(-1)
-    delta = (expected_cost(problem, policy, x0, error) - expected_cost(problem, policy, x0)).expand(batch)
-    log10_delta = torch.where(
-        delta > 0, delta.clamp_min(torch.finfo(delta.dtype).tiny).log10(), torch.full_like(delta, -math.inf)
-    )
-    log10_bound = log_bound / LN10
+    delta, log10_delta = _exact_gap(problem, policy, x0, error, batch)
     return BoundRecord(
-        log10_bound,
-        gamma,
-        gamma_t,
-        gamma >= 1,
-        kl,
-        exponent.mean(-1),
-        l_t,
-        delta,
-        log10_delta,
-        log10_bound - log10_delta,
-        statement,
-    )
+        log10_bound, gamma, gamma_t, gamma >= 1, kl, exponent.mean(-1), l_t, delta, log10_delta,
+        log10_bound - log10_delta, statement,
+    )  # fmt: skip
+
+
+def _exact_gap(problem, policy, x0, error, batch) -> tuple[torch.Tensor, torch.Tensor]:
+    """ΔJ = J(π; error) − J(π), exact, expanded to ``batch``, and its log10 (−∞ where ΔJ ≤ 0)."""
+    delta = (expected_cost(problem, policy, x0, error) - expected_cost(problem, policy, x0)).expand(batch)
+    tiny = torch.finfo(delta.dtype).tiny
+    return delta, torch.where(delta > 0, delta.clamp_min(tiny).log10(), torch.full_like(delta, -math.inf))
 
 
 def _check_statement(problem: Problem, error, statement: str, l_quantile: float) -> None:

@@ -89,37 +89,23 @@ def cost_vs_beta_figure(title: str, results: dict):
     side = [(panel[n], rows) for n, rows in (("β = 0", zero), ("β = ∞", inf)) if n in panel]
     for j, s in enumerate(sigma2.tolist()):
         (line,) = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
-        ax.fill_between(
-            beta[finite],
-            cost[finite, j] - se[finite, j],
-            cost[finite, j] + se[finite, j],
-            color=line.get_color(),
-            alpha=0.2,
-        )
+        band = (cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j])
+        ax.fill_between(beta[finite], *band, color=line.get_color(), alpha=0.2)
         b_star = float(results["beta_star"][j])
         if bool(finite.any()) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
             ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")
         for a, rows in side:
             star = b_star == float(beta[rows[0]])
-            a.errorbar(
-                [j],
-                cost[rows[0], j],
-                yerr=se[rows[0], j],
-                fmt="*" if star else "o",
-                ms=12 if star else 6,
-                color=line.get_color(),
-                mec="k" if star else None,
-            )
+            style = dict(fmt="*", ms=12, mec="k") if star else dict(fmt="o", ms=6)
+            a.errorbar([j], cost[rows[0], j], yerr=se[rows[0], j], color=line.get_color(), **style)
     if bool((cost > 0).all()):
         ax.set_yscale("log")
-    ax.set_xlabel("β")
+    ax.set(xlabel="β")
     axes[0][0].set_ylabel("online cost (mean ± s.e.)")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
-    for name, a in panel.items():
-        if name == "β":
-            continue
-        a.set_title(name + " (★: β*)", fontsize=9)
+    for a, _ in side:
+        a.set_title(next(n for n, b in panel.items() if b is a) + " (★: β*)", fontsize=9)
         a.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
         a.set_xlabel("σ²")
     fig.tight_layout()

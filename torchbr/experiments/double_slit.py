@@ -151,12 +151,7 @@ def prior_rollouts(
                 break
         succeeded = torch.cat(arrived).sort().values
         if succeeded.numel():
-            inputs = torch.zeros(succeeded.numel(), T, 2, dtype=std.dtype, device=std.device)
-            for t, (who, u) in enumerate(drawn):  # ids stay sorted: compaction keeps order
-                pos = torch.searchsorted(who, succeeded).clamp_max(who.numel() - 1)
-                there = who[pos] == succeeded
-                inputs[there, t] = u[:, pos[there]].mT
-            kept.append(inputs)
+            kept.append(_inputs_of(succeeded, drawn, T))
             found += succeeded.numel()
         n += chunk
     inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
@@ -404,7 +399,19 @@ def runner_task(c, out_dir: Path) -> dict:
     return {"rows": rows, "summary": summary, "series": series, "figure": figure, "text": "\n".join(text)}
 
 
-def main(argv: list[str] | None = None) -> None:
+def _inputs_of(ids: torch.Tensor, drawn: list[tuple[torch.Tensor, torch.Tensor]], T: int) -> torch.Tensor:
+    """The (len(ids), T, 2) input sequences of the roll-outs ``ids`` (sorted), gathered from each
+    step's (ids still moving, (2, M) inputs drawn); ids stay sorted since compaction keeps order."""
+    u0 = drawn[0][1]
+    inputs = torch.zeros(ids.numel(), T, 2, dtype=u0.dtype, device=u0.device)
+    for t, (who, u) in enumerate(drawn):
+        pos = torch.searchsorted(who, ids).clamp_max(who.numel() - 1)
+        there = who[pos] == ids
+        inputs[there, t] = u[:, pos[there]].mT
+    return inputs
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--successes", type=int, default=2000)
     parser.add_argument("--quick", action="store_true", help="100 successes, for a first look")
@@ -428,7 +435,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sigma2", type=float, nargs="+", default=[0.0, 1e-4, 1e-3])
     parser.add_argument("--trials", type=int, default=50, help="closed-loop trials per (beta, sigma2)")
     parser.add_argument("--samples", type=int, default=1024, help="closed-loop importance samples per step")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = _parser().parse_args(argv)
     torch.set_num_threads(1)
     setup = double_slit(goal_rule=args.goal_rule)
     gen = torch.Generator().manual_seed(args.seed)

@@ -131,7 +131,6 @@ def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTab
     dtype = getattr(torch, config.dtype)
     setup = setup or paper_quadrotor(dtype)
     problem = setup.problem
-    beta = torch.tensor(config.betas, dtype=dtype)
     s = torch.tensor(config.noise_levels, dtype=dtype)
     noise_seed = config.seed + 1
     if config.shared_noise:
@@ -139,10 +138,28 @@ def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTab
         error = ReplayError(setup.error_scale * xi, s)
     else:
         error = GaussianError(s**2, setup.error_scale**2)
+    controller, baseline = _controllers(config, setup)
+    start = time.perf_counter()
+    x0 = sample_mvn(setup.x0, config.trials, torch.Generator().manual_seed(config.seed))
+    totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (B, S, N)
+    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (S, N)
+    seconds = time.perf_counter() - start
+    stats = [torch.cat((a, b[None]), 0) for a, b in zip(_stats(totals), _stats(base))]
+    best = stats[0][:-1].argmin(0)
+    labels = [f"svmpc beta={b:g}" for b in config.betas] + ["gradient_mpc"]
+    return CostTable(
+        labels, list(config.betas) + [math.inf], list(config.noise_levels), *stats,
+        [config.betas[int(i)] for i in best], seconds, config.trials, config.shared_noise, config.variant,
+    )  # fmt: skip
+
+
+def _controllers(config: QuadrotorConfig, setup: QuadrotorSetup) -> tuple[SVMPC, GradientMPC]:
+    """SV-MPC over the (B, 1) β batch of ``config`` and the gradient-MPC baseline started at hover."""
+    problem, dtype = setup.problem, getattr(torch, config.dtype)
     controller = SVMPC(
         problem,
         setup.prior,
-        beta[:, None],
+        torch.tensor(config.betas, dtype=dtype)[:, None],
         num_particles=config.particles,
         iterations=config.iterations,
         lr=config.lr,
@@ -152,32 +169,8 @@ def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTab
         backend=config.backend,
         variant=config.variant,
     )
-    baseline = GradientMPC(
-        problem,
-        iterations=config.baseline_iterations,
-        lr=config.lr,
-        init=setup.problem.dynamics.hover_input(dtype).expand(problem.horizon, 2),
-    )
-    start = time.perf_counter()
-    gen = torch.Generator().manual_seed(config.seed)
-    x0 = sample_mvn(setup.x0, config.trials, gen)
-    totals = simulate(problem, controller, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (B, S, N)
-    base = simulate(problem, baseline, x0, error, torch.Generator().manual_seed(noise_seed)).total_cost  # (S, N)
-    seconds = time.perf_counter() - start
-    stats = [torch.cat((a, b[None]), 0) for a, b in zip(_stats(totals), _stats(base))]
-    best = stats[0][:-1].argmin(0)
-    labels = [f"svmpc beta={b:g}" for b in config.betas] + ["gradient_mpc"]
-    return CostTable(
-        labels,
-        list(config.betas) + [math.inf],
-        list(config.noise_levels),
-        *stats,
-        [config.betas[int(i)] for i in best],
-        seconds,
-        config.trials,
-        config.shared_noise,
-        config.variant,
-    )
+    hover = problem.dynamics.hover_input(dtype).expand(problem.horizon, 2)
+    return controller, GradientMPC(problem, iterations=config.baseline_iterations, lr=config.lr, init=hover)
 
 
 def format_table(table: CostTable) -> str:

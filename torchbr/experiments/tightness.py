@@ -43,62 +43,36 @@ def single_step_case():
 
 def study(num_trials: int = 4096, seed: int = 0) -> list[dict]:
     """Rows of (case, β, σ², ΔJ, log10 bound, γ, vacuous, log10 slack) for both cases."""
-    rows = []
-    cases = []
     problem, prior, x0, scale = single_step_case()
-    cases.append(
-        (
-            "single-step LQ (Theorem 1)",
-            problem,
-            prior,
-            x0,
-            scale,
-            "single",
-            10.0 ** torch.linspace(-3, 3, 13, dtype=F64),
-            [1e-4, 1e-2, 1.0],
-        )
-    )
     paper = paper_linear()
-    cases.append(
+    cases = (
+        ("single-step LQ (Theorem 1)", problem, prior, x0, scale, "single", (-3, 3, 13), [1e-4, 1e-2, 1.0]),
         (
             "paper linear quadrotor (Theorem 2)",
-            paper.problem,
-            paper.prior,
-            paper.x0,
-            paper.error_scale,
-            "multi",
-            10.0 ** torch.linspace(1.0, 2.7, 6, dtype=F64),
-            [1.0, 4.0, 9.0],
-        )
+            *(paper.problem, paper.prior, paper.x0, paper.error_scale),
+            *("multi", (1.0, 2.7, 6), [1.0, 4.0, 9.0]),
+        ),
     )
-    for name, problem, prior, x0, scale, statement, beta, sigma2 in cases:
+    rows = []
+    for name, problem, prior, x0, scale, statement, log_beta, sigma2 in cases:
+        beta = 10.0 ** torch.linspace(*log_beta, dtype=F64)
         error = GaussianError(torch.tensor(sigma2, dtype=F64), scale)
-        rec: BoundRecord = theorem_bound(
-            problem,
-            LQBR(problem, prior, beta[:, None]),
-            prior,
-            x0,
-            error,
-            statement=statement,
-            num_trials=num_trials,
-            generator=torch.Generator().manual_seed(seed),
-        )
-        for i, b in enumerate(beta.tolist()):
-            for j, s in enumerate(sigma2):
-                rows.append(
-                    {
-                        "case": name,
-                        "beta": b,
-                        "sigma2": s,
-                        "delta_j": float(rec.delta_j[i, j]),
-                        "log10_bound": float(rec.log10_bound[i, j]),
-                        "gamma": float(rec.gamma[i, j]),
-                        "vacuous": bool(rec.vacuous[i, j]),
-                        "kl": float(rec.kl[i, j]),
-                        "log10_slack": float(rec.log10_slack[i, j]),
-                    }
-                )
+        policy = LQBR(problem, prior, beta[:, None])
+        gen = torch.Generator().manual_seed(seed)
+        rec = theorem_bound(problem, policy, prior, x0, error, statement, num_trials=num_trials, generator=gen)
+        rows += _rows(name, beta.tolist(), sigma2, rec)
     return rows
+
+
+def _rows(name: str, beta: list[float], sigma2: list[float], rec: BoundRecord) -> list[dict]:
+    """One row per (β, σ²) of a (B, S) bound record."""
+    fields = ("delta_j", "log10_bound", "gamma", "vacuous", "kl", "log10_slack")
+    return [
+        {"case": name, "beta": b, "sigma2": s}
+        | {f: (bool if f == "vacuous" else float)(getattr(rec, f)[i, j]) for f in fields}
+        for i, b in enumerate(beta)
+        for j, s in enumerate(sigma2)
+    ]
 
 
 def format_rows(rows: list[dict]) -> str:

@@ -77,19 +77,8 @@ def soft_riccati(
         g = (B.mT @ b[..., None])[..., 0] - R @ u_ref
         gibbs = gaussian_gibbs(M, g, mu, S, L, beta)
         K, eta, sigma, tril = -(gibbs.gain @ F), gibbs.mean, gibbs.cov, gibbs.scale_tril
-        # Free energy constant: V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β.
-        expected_h = (
-            d
-            + 0.5 * _quad(x_ref, Q)
-            + 0.5 * _quad(u_ref, R)
-            + 0.5 * _quad(eta, M)
-            + (eta * g).sum(-1)
-            + 0.5 * (M * sigma).sum((-1, -2))
-        )
-        finite_pos = (beta > 0) & ~torch.isinf(beta)
-        safe_tril = torch.where(finite_pos[..., None, None], tril, L)
-        kl = gaussian_kl(eta, safe_tril, mu, L)
-        d = expected_h + torch.where(finite_pos, kl / torch.where(finite_pos, beta, 1.0), 0.0)
+        h0 = d + 0.5 * _quad(x_ref, Q) + 0.5 * _quad(u_ref, R)  # H_t(0, u) without its u terms
+        d = _free_energy_constant(h0, M, g, eta, sigma, tril, mu, L, beta)
         P = symmetrize(Q + A.mT @ P @ A + F.mT @ K)
         b = -(Q @ x_ref) + (A.mT @ b[..., None])[..., 0] + (F.mT @ eta[..., None])[..., 0]
         for lst, v in ((Ks, K), (means, eta), (covs, sigma), (trils, tril), (Ps, P), (bs, b), (ds, d)):
@@ -97,6 +86,15 @@ def soft_riccati(
     return SoftRiccatiSolution(
         *(_stack_reversed(v, e) for v, e in ((Ks, 2), (means, 1), (covs, 2), (trils, 2), (Ps, 2), (bs, 1), (ds, 0)))
     )
+
+
+def _free_energy_constant(h0, M, g, eta, sigma, tril, mu, L, beta) -> torch.Tensor:
+    """V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β for π(·|0) = N(η, Σ = tril trilᵀ), with
+    H_t(0, u) = h0 + ½uᵀMu + gᵀu; the KL term is 0 at β = 0 (π = p) and β = ∞ (no entropy price)."""
+    expected_h = h0 + 0.5 * _quad(eta, M) + (eta * g).sum(-1) + 0.5 * (M * sigma).sum((-1, -2))
+    finite_pos = (beta > 0) & ~torch.isinf(beta)
+    kl = gaussian_kl(eta, torch.where(finite_pos[..., None, None], tril, L), mu, L)
+    return expected_h + torch.where(finite_pos, kl / torch.where(finite_pos, beta, 1.0), 0.0)
 
 
 def _stack_reversed(tensors: list[torch.Tensor], event_ndim: int) -> torch.Tensor:

@@ -134,14 +134,19 @@ def run_job(cfg, out_dir: Path) -> dict:
     return {"skipped": False, "rows": rows, "out_dir": str(out_dir)}
 
 
-def control_job(cfg, out_dir: Path) -> list[dict]:
-    """The control task: the whole β × σ² × trial grid of ``cfg`` simulated online and offline,
-    its metrics, β*, and the result files; returns the ``metrics.csv`` rows."""
+def _dtype_device(cfg) -> tuple[torch.dtype, torch.device]:
+    """``cfg.dtype`` and ``cfg.device``, checked."""
     if cfg.dtype not in ("float32", "float64"):
         raise build.ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise build.ConfigError(f"device: {cfg.device} requested but CUDA is not available")
-    dtype, device = getattr(torch, cfg.dtype), torch.device(cfg.device)
+    return getattr(torch, cfg.dtype), torch.device(cfg.device)
+
+
+def control_job(cfg, out_dir: Path) -> list[dict]:
+    """The control task: the whole β × σ² × trial grid of ``cfg`` simulated online and offline,
+    its metrics, β*, and the result files; returns the ``metrics.csv`` rows."""
+    dtype, device = _dtype_device(cfg)
     start = time.perf_counter()
     st = build.setup(cfg, dtype, device)
     beta = build.beta_grid(cfg, dtype).to(device)
