@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,3 +25,17 @@ def test_bench_quick_writes_medians_device_and_threads(tmp_path):
         assert "meets_target" not in data[name]  # targets are for the full sizes
     assert data["b_monte_carlo"]["closed_loops"] == 200 * 50 * 4
     assert data["d_double_slit"]["rollouts"] == 2 * (1 << 17)
+
+
+def test_engine_bench_quick_times_eager_and_compiled_on_a_plain_module(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_engines", SCRIPT.with_name("bench_engines.py"))
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules["bench_engines"] = bench  # torch.compile looks the plain modules' classes up by module
+    spec.loader.exec_module(bench)
+    out = tmp_path / "engines.json"
+    data = bench.main(["--quick", "--only", "pendulum", "--json", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(data))
+    runs = data["runs"]["pendulum"]
+    for engine in ("eager", "compiled"):
+        assert runs[engine]["ms_per_iteration"] > 0 and runs[engine]["first_call_s"] > 0
+    assert runs["compiled_speedup_over_eager"] > 0 and data["machine"]["threads"] == 1

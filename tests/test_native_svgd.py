@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
-from torchbr.native_svgd import NativeSVGD, extension
+from torchbr.experiments.paper_setups import paper_quadrotor
+from torchbr.policies.svgd.native import extension, quadrotor_constants
 
 pytestmark = [pytest.mark.slow, needs_compiler]
 
@@ -122,27 +122,6 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
     torch.testing.assert_close(costs[1], costs[0], rtol=1e-7, atol=1e-7)
 
 
-def test_backends_say_what_they_serve_and_auto_picks_the_fastest():
-    setup = paper_quadrotor()
-    with pytest.raises(ValueError, match="backend: expected one of"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="fast")
-    with pytest.raises(ValueError, match="backend: 'native' serves .* with Adam.* but the optimizer is 'sgd'"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="native")
-    linear = paper_linear()
-    for backend in ("native", "compiled"):
-        with pytest.raises(
-            ValueError,
-            match=f"backend: '{backend}' serves the planar quadrotor .* but this problem is "
-            f"LinearSystem with QuadraticCost; backend='eager' serves any system",
-        ):
-            br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend=backend)
-    with pytest.raises(ValueError, match="the paper variant has no compiled engine"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="compiled", variant="paper")
-    assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "native"
-    assert br.SVMPC(setup.problem, setup.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="auto").backend == "eager"
-    assert br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend="auto").backend == "eager"
-
-
 def test_the_kernels_dynamics_and_adjoint_equal_the_python_quadrotor_by_autograd():
     """The C++ copy of the quadrotor's roll-out and adjoint against PlanarQuadrotor.forward, by
     autograd through Problem.sequence_cost (no hand-written gradient on the Python side)."""
@@ -152,8 +131,8 @@ def test_the_kernels_dynamics_and_adjoint_equal_the_python_quadrotor_by_autograd
     for active in (12, 5, 1):
         U = setup.prior.mean[:12] + 0.3 * torch.randn(7, 12, 2, generator=gen, dtype=torch.float64)
         x = setup.x0.mean + 0.2 * torch.randn(6, generator=gen, dtype=torch.float64)
-        native = NativeSVGD(problem, setup.prior.mean, setup.prior.precision_matrix, "median", None, "inf")
-        got = extension().cost_gradient(U, x, native.dynamics, *native.weights, active)
+        dynamics, weights = quadrotor_constants(problem)
+        got = extension().cost_gradient(U, x, dynamics, *weights, active)
         V = U[:, :active].clone().requires_grad_(True)
         (want,) = torch.autograd.grad(problem.sequence_cost(x, V).sum(), V)
         torch.testing.assert_close(got[:, :active], want, rtol=1e-10, atol=1e-10)

@@ -169,14 +169,14 @@ def test_paper_variant_direction_has_each_of_the_paper_codes_details(beta):
 
 @pytest.mark.slow
 @needs_compiler
-@pytest.mark.parametrize("particles", [16, 5])
-def test_paper_variant_kernel_equals_eager(particles):
+@pytest.mark.parametrize("backend, particles", [("native", 16), ("native", 5), ("compiled", 5)])
+def test_paper_variant_engines_equal_eager(backend, particles):
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=F64)[:, None]
     x = setup.x0.mean + 0.05 * torch.randn(2, 1, 1, 6, generator=torch.Generator().manual_seed(1), dtype=F64)
     kw = dict(num_particles=particles, iterations=10, lr=0.1, clip=1.0, variant="paper")
     eager = br.SVMPC(setup.problem, setup.prior, beta, **kw)
-    native = br.SVMPC(setup.problem, setup.prior, beta, backend="native", **kw)
+    native = br.SVMPC(setup.problem, setup.prior, beta, backend=backend, **kw)
     for t in (0, 7, 11):
         u_e = eager(x, t, generator=torch.Generator().manual_seed(2))
         u_n = native(x, t, generator=torch.Generator().manual_seed(2))
@@ -184,7 +184,7 @@ def test_paper_variant_kernel_equals_eager(particles):
         torch.testing.assert_close(native.particles, eager.particles, rtol=1e-7, atol=1e-7)
         torch.testing.assert_close(u_n, u_e, rtol=1e-7, atol=1e-7)
     # β = 0 moves (SVGD on the prior alone), unlike the standard variant.
-    start = native._paper_prior.sample((2, 1, 1, particles), 11, torch.Generator().manual_seed(2), x, steps=12)
+    start = native.padded_prior.sample((2, 1, 1, particles), 11, torch.Generator().manual_seed(2), x, steps=12)
     assert not torch.equal(native.particles[:, 0], start[:, 0, ..., :1, :])
 
 
@@ -194,8 +194,6 @@ def test_paper_variant_rejects_what_it_does_not_run():
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, variant="jax")
     with pytest.raises(ValueError, match="warm_start"):
         br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, warm_start=True, variant="paper")
-    with pytest.raises(ValueError, match="backend: 'compiled'"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, backend="compiled", variant="paper")
 
 
 @pytest.mark.slow

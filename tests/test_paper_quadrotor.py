@@ -1,4 +1,4 @@
-"""The nonlinear SV-MPC experiment: the quick script, shared vs independent noise, fused paths."""
+"""The nonlinear SV-MPC experiment: the quick script, shared vs independent noise, the hand adjoint."""
 
 import json
 import math
@@ -13,7 +13,6 @@ import torch
 import torchbr as br
 from torchbr.experiments import paper_quadrotor as exp
 from torchbr.experiments.paper_setups import paper_quadrotor
-from torchbr.fused import QuadrotorCostAndGrad
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,20 +28,20 @@ def test_setup_matches_the_paper_code():
     torch.testing.assert_close(setup.prior.mean, lin.mean + torch.tensor([9.82, 0.0], dtype=torch.float64))
 
 
-def test_fused_sweep_matches_autograd():
+def test_the_quadrotors_hand_adjoint_matches_autograd():
     setup = paper_quadrotor()
+    assert setup.problem.gradient_method == "adjoint"
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(3, 1, 6, generator=gen, dtype=torch.float64)
-    fused = QuadrotorCostAndGrad(setup.problem)
     for S in (12, 4, 1):
         U = setup.problem.cost.u_ref + torch.randn(3, 5, S, 2, generator=gen, dtype=torch.float64)
         with torch.enable_grad():
             Ur = U.clone().requires_grad_(True)
             C = setup.problem.sequence_cost(x, Ur)
             (G,) = torch.autograd.grad(C.sum(), Ur)
-        for total, grad in (fused(x, U), setup.problem.cost_and_grad(x, U)):
-            torch.testing.assert_close(total, C.detach(), rtol=1e-12, atol=0)
-            torch.testing.assert_close(grad, G, rtol=1e-10, atol=1e-10)
+        total, grad = setup.problem.cost_and_grad(x, U)
+        torch.testing.assert_close(total, C.detach(), rtol=1e-12, atol=0)
+        torch.testing.assert_close(grad, G, rtol=1e-10, atol=1e-10)
 
 
 def test_compiled_svmpc_equals_the_eager_path():

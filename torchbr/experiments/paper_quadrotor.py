@@ -20,7 +20,7 @@ from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 from torchbr.plots import pyplot, save_figure
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
-from torchbr.policies.svgd_backends import BACKENDS
+from torchbr.policies.svgd import BACKENDS
 from torchbr.simulate import simulate
 
 

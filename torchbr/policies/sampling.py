@@ -12,19 +12,17 @@ only Python loops.
 from __future__ import annotations
 
 import copy
-from typing import Callable
 
 import torch
 from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, as_tensor, broadcast_batch, check_shape, check_time
-from torchbr.fused import FusedSVGD, active_steps, lr_gamma, to_batch_major, to_time_major
-from torchbr.inference import clip, draw_uniform, effective_sample_size, log_weights, resample, stein_direction
-from torchbr.native_svgd import NativeSVGD
+from torchbr.inference import draw_uniform, effective_sample_size, log_weights, resample
+from torchbr.policies.descent import check_optimizer, descend
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
-from torchbr.policies.svgd_backends import choose_backend
+from torchbr.policies.svgd import ENGINES, SteinStep, choose_backend
 from torchbr.problem import Problem
 
 #: Values of ``SVMPC(variant=...)``: this package's SV-MPC, and exactly what the paper's code runs.
@@ -34,26 +32,6 @@ VARIANTS = ("standard", "paper")
 #: N(0, PAPER_PADDING_VAR) on the entries past the remaining steps.
 PAPER_PRIOR_JITTER, PAPER_PADDING_VAR = 1e-12, 1e-12
 
-_OPTIMIZERS = {
-    "adam": torch.optim.Adam,
-    "adamw": torch.optim.AdamW,
-    "sgd": torch.optim.SGD,
-    "rmsprop": torch.optim.RMSprop,
-    "adagrad": torch.optim.Adagrad,
-}
-
-
-def make_optimizer(spec, params: list[torch.Tensor], lr: float) -> torch.optim.Optimizer:
-    """A ``torch.optim`` optimiser from a name (adam, adamw, sgd, rmsprop, adagrad), a class, or a
-    callable ``(params, lr) -> Optimizer``."""
-    if isinstance(spec, str):
-        if spec.lower() not in _OPTIMIZERS:
-            raise ValueError(f"optimizer: expected one of {sorted(_OPTIMIZERS)} or a torch.optim class, got {spec!r}")
-        return _OPTIMIZERS[spec.lower()](params, lr=lr)
-    if callable(spec):
-        return spec(params, lr=lr)
-    raise TypeError(f"optimizer: expected a name, a torch.optim class or a callable, got {type(spec).__name__}")
-
 
 def _check_positive_int(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -61,37 +39,10 @@ def _check_positive_int(value, name: str) -> int:
     return value
 
 
-def _check_optimizer(optimizer, lr: float) -> None:
-    if not lr > 0:
-        raise ValueError(f"lr: expected a positive learning rate, got {lr!r}")
-    make_optimizer(optimizer, [torch.zeros(1, requires_grad=True)], lr)
-
-
 def _first_input(U: torch.Tensor, idx: torch.Tensor, full: torch.Size) -> torch.Tensor:
     """u_t of the sample or particle ``idx`` (*full, 1) among U (..., K, T−t, m), shape (*full, m)."""
     first = U[..., 0, :].expand(full + U.shape[-3:-2] + U.shape[-1:])
     return first.gather(-2, idx[..., None].expand(full + (1, first.shape[-1])))[..., 0, :]
-
-
-def descend(
-    U: torch.Tensor,
-    direction: Callable[[torch.Tensor], torch.Tensor],
-    iterations: int,
-    optimizer,
-    lr: float,
-    lr_decay: float = 1.0,
-) -> torch.Tensor:
-    """Run ``iterations`` optimiser steps on a copy of U along ``direction(U)`` (an ascent direction),
-    the learning rate falling geometrically by ``lr_decay`` over the run."""
-    U = U.detach().clone().requires_grad_(True)
-    opt = make_optimizer(optimizer, [U], lr)
-    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, lr_gamma(iterations, lr_decay)) if lr_decay != 1 else None
-    for _ in range(iterations):
-        U.grad = -direction(U.detach())
-        opt.step()
-        if schedule is not None:
-            schedule.step()
-    return U.detach()
 
 
 class SequenceSampler(nn.Module):
@@ -178,14 +129,13 @@ class SVMPC(SequenceSampler):
     ``"median"``, recomputed at every iteration), through a ``torch.optim`` optimiser (name, class
     or callable) at learning rate ``lr``. ``clip`` projects each particle's direction onto the
     ball of that radius in the ``clip_norm`` norm ("inf": coordinatewise clamp, or "2").
-    ``backend`` picks the engine (:mod:`torchbr.policies.svgd_backends`): ``"eager"`` (any system),
-    ``"compiled"`` (each iteration one ``torch.compile`` graph on particles padded to the full
-    horizon, :class:`torchbr.fused.FusedSVGD`; the planar quadrotor, any device), ``"native"`` (the
-    whole optimisation in a C++ kernel, one problem per thread task,
-    :class:`torchbr.native_svgd.NativeSVGD`; the planar quadrotor, Adam, CPU, the fastest there) or
-    ``"auto"`` (the fastest that serves the problem and device). The faster engines give the eager
-    numbers to rounding and build on the first call (once per process, or once per machine for
-    the kernel); ``backend`` holds the engine chosen. ``lr_decay`` lets the learning rate fall
+    ``backend`` picks the engine (:mod:`torchbr.policies.svgd`): ``"eager"`` (any system),
+    ``"compiled"`` (each iteration one ``torch.compile`` graph; any system whose cost has stage and
+    terminal terms, any device), ``"native"`` (the whole optimisation in a C++ kernel; the planar
+    quadrotor with a quadratic cost, Adam, CPU, the fastest there) or ``"auto"`` (the fastest that
+    serves the problem and device). The faster engines give the eager numbers to rounding and
+    build on the first call (once per process and batch shape, or once per machine for the
+    kernel); ``backend`` holds the engine chosen. ``lr_decay`` lets the learning rate fall
     geometrically by that factor over the iterations, so the particles settle.
 
     Output: the first input of one particle chosen uniformly at random (the particles are the
@@ -231,15 +181,19 @@ class SVMPC(SequenceSampler):
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
         self.backend = choose_backend(backend, problem, optimizer, self.prior.mean.device, variant)
-        self._fused = self._native = None
-        self._paper_prior = _paper_prior(self.prior) if variant == "paper" else None
-        if self.backend == "native":
-            used = self.prior if self._paper_prior is None else self._paper_prior
-            self._native = NativeSVGD(
-                problem, used.mean, used.precision, bandwidth, clip, clip_norm, paper=variant == "paper"
-            )
-        elif self.backend == "compiled":
-            self._fused = FusedSVGD(problem, self.prior.mean, self.prior.precision, _svgd_step)
+        paper = variant == "paper"
+        step = SteinStep(
+            "median_all" if paper and bandwidth == "median" else bandwidth,
+            clip,
+            "inf_rescale" if paper and clip_norm == "inf" else clip_norm,
+            paper,
+        )
+        engine_prior = _paper_prior(self.prior) if paper else self.prior
+        if paper:
+            self.padded_prior = engine_prior  # a submodule, so that .to() moves it
+        self.engine = ENGINES[self.backend](
+            problem, engine_prior, step, self.iterations, optimizer, self.lr, self.lr_decay
+        )
 
     def _initial(self, lead, full, t, generator, like):
         P = self.num_particles
@@ -259,59 +213,13 @@ class SVMPC(SequenceSampler):
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
         x = x_hat.detach()[..., None, :]
-        b = beta.reshape(beta.shape + (1, 1, 1))
-        zero, infinite = b == 0, torch.isinf(b)
-        b_finite = torch.where(infinite, torch.zeros_like(b), b)
-
-        def direction(U):
-            _, grad_c = self.problem.cost_and_grad(x, U)
-            return _svgd_step(
-                U,
-                grad_c,
-                self.prior.grad_log_prob(U, t),
-                b_finite,
-                zero,
-                infinite,
-                self.bandwidth,
-                self.clip,
-                self.clip_norm,
-            )
-
-        if self._paper_prior is not None:
-            return self._forward_paper(x_hat, t, lead, full, beta, generator)
-        U = self._initial(lead, full, t, generator, x_hat)
-        if self._native is not None:
-            U = self._run_native(U, x_hat, beta, full, t)
-        elif self._fused is None:
-            U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
+        if self.variant == "paper":  # particles on the padded full horizon, the cost on the remaining steps
+            T, remaining = self.horizon, self.horizon - t
+            U = self.engine.prior.sample(lead + (self.num_particles,), t, generator, x_hat, steps=T)
+            U = self.engine.run(U.expand(full + U.shape[-3:]), x_hat, beta, t, remaining)[..., :remaining, :]
         else:
-            T = self.horizon
-            active = active_steps(T, T - t, U.device)
-            padded = to_time_major(torch.cat((U.new_zeros(U.shape[:-2] + (t, U.shape[-1])), U), -2)).contiguous()
-            args = (x, active, b_finite, zero, infinite, self.bandwidth, self.clip, self.clip_norm)
-            if self.optimizer == "adam":
-                V = self._fused.adam(padded, self.iterations, self.lr, *args, lr_decay=self.lr_decay)
-            else:
-                V = descend(
-                    padded, lambda V: self._fused(V, *args), self.iterations, self.optimizer, self.lr, self.lr_decay
-                )
-            U = to_batch_major(V)[..., t:, :]
+            U = self.engine.run(self._initial(lead, full, t, generator, x_hat), x_hat, beta, t)
         return self._output(x, U, lead, full, beta, generator, x_hat)
-
-    def _run_native(self, U, x_hat, beta, full, t, active=None) -> torch.Tensor:
-        """The C++ kernel on every (β, trial) problem as one row: particles U (*full, P, H, m) out."""
-        flat = lambda a, tail: a.expand(full + tail).reshape((-1,) + tail)  # noqa: E731
-        rows = self._native.adam(
-            flat(U, U.shape[-3:]),
-            flat(x_hat.detach(), x_hat.shape[-1:]),
-            flat(beta, ()),
-            t,
-            self.iterations,
-            self.lr,
-            active=active,
-            lr_decay=self.lr_decay,
-        )
-        return rows.view(U.shape)
 
     def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
         """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
@@ -322,41 +230,6 @@ class SVMPC(SequenceSampler):
         )
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
         return _first_input(U, idx, full)
-
-    def _forward_paper(self, x_hat, t, lead, full, beta, generator) -> torch.Tensor:
-        """The paper code's SV-MPC step: particles on the padded full horizon (see the class doc)."""
-        T, m, P = self.horizon, self.problem.input_dim, self.num_particles
-        remaining = T - t
-        x = x_hat.detach()[..., None, :]
-        b = beta.reshape(beta.shape + (1, 1, 1))
-        infinite = torch.isinf(b)
-        b_finite = torch.where(infinite, torch.zeros_like(b), b)
-        prior = self._paper_prior
-        U = prior.sample(lead + (P,), t, generator, x_hat, steps=T).expand(full + (P, T, m))
-        bandwidth = "median_all" if self.bandwidth == "median" else self.bandwidth
-        norm = "inf_rescale" if self.clip_norm == "inf" else self.clip_norm
-
-        def direction(U):
-            _, grad_c = self.problem.cost_and_grad(x, U[..., :remaining, :])
-            grad_c = torch.cat((grad_c, grad_c.new_zeros(grad_c.shape[:-2] + (t, m))), -2)
-            return _svgd_step(
-                U,
-                grad_c,
-                prior.grad_log_prob(U, t),
-                b_finite,
-                torch.zeros_like(infinite),
-                infinite,
-                bandwidth,
-                self.clip,
-                norm,
-                paper=True,
-            )
-
-        if self._native is not None:
-            U = self._run_native(U, x_hat, beta, full, t, active=remaining)
-        else:
-            U = descend(U, direction, self.iterations, self.optimizer, self.lr, self.lr_decay)
-        return self._output(x, U[..., :remaining, :], lead, full, beta, generator, x_hat)
 
 
 def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
@@ -374,23 +247,11 @@ def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimi
         raise ValueError(f"clip: expected None or a positive radius, got {clip!r}")
     if clip_norm not in ("inf", "2"):  # the paper variant applies "inf" as the paper code's rescale
         raise ValueError(f"clip_norm: expected 'inf' or '2', got {clip_norm!r}")
-    _check_optimizer(optimizer, lr)
+    check_optimizer(optimizer, lr)
     if not (isinstance(lr_decay, (int, float)) and 0 < lr_decay <= 1):
         raise ValueError(
             f"lr_decay: expected a factor in (0, 1] (the last step's lr over the first's), got {lr_decay!r}"
         )
-
-
-def _svgd_step(U, grad_c, grad_log_prior, beta, zero, infinite, bandwidth, max_norm, norm, paper=False):
-    """The per-particle direction: Stein for finite β > 0, 0 at β = 0, −∇C at β = ∞, then clipped.
-    ``paper``: Stein at β = 0 too, −∇C/P at β = ∞ (the paper code's)."""
-    grad = grad_log_prior - beta * grad_c
-    phi = stein_direction(U.flatten(-2), grad.flatten(-2), bandwidth).view_as(U)
-    if paper:
-        step = torch.where(infinite, -grad_c / U.shape[-3], phi)
-    else:
-        step = torch.where(zero, torch.zeros_like(phi), torch.where(infinite, -grad_c, phi))
-    return clip(step.flatten(-2), max_norm, norm).view_as(U)
 
 
 def _paper_prior(prior: SequencePrior) -> SequencePrior:
@@ -416,7 +277,7 @@ class GradientMPC(nn.Module):
         super().__init__()
         self.problem = problem
         self.iterations = _check_positive_int(iterations, "iterations")
-        _check_optimizer(optimizer, lr)
+        check_optimizer(optimizer, lr)
         self.lr, self.optimizer = float(lr), optimizer
         T, m = problem.horizon, problem.input_dim
         if init is None:

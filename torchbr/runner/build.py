@@ -11,7 +11,7 @@ from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC, ImportanceSampling
-from torchbr.policies.svgd_backends import BACKENDS, choose_backend
+from torchbr.policies.svgd import BACKENDS, choose_backend
 from torchbr.systems import PlanarQuadrotor
 
 SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")

@@ -1,0 +1,97 @@
+"""The compiled engine: SV-MPC for any system that follows the package's protocols, each iteration
+one ``torch.compile`` graph (roll-out, its gradient, prior score, Stein step, clip and Adam)."""
+
+from __future__ import annotations
+
+import torch
+
+from torchbr.policies.descent import adam_schedule, adam_update, descend, is_adam
+from torchbr.policies.svgd.engine import Engine, has_compiler
+from torchbr.policies.svgd.scalarize import SplitStackedStates
+from torchbr.policies.svgd.step import beta_masks
+
+
+def masked_cost(problem, x: torch.Tensor, U: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
+    """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` (L,) True, in order; the state is
+    held through the other steps, so C is the cost of the active inputs alone. x (…, n), U (…, L, m)."""
+    dynamics, cost = problem.dynamics, problem.cost
+    total = 0.0
+    for s, u in enumerate(U.unbind(-2)):
+        stage = cost.stage(x, u)
+        total = total + torch.where(on[s], stage, torch.zeros_like(stage))
+        x = torch.where(on[s], dynamics(x, u), x)
+    return total + cost.terminal(x)
+
+
+class CompiledEngine(Engine):
+    """One compiled graph per iteration for any dynamics and stage/terminal cost modules.
+
+    Particles are padded to the full horizon L = T (zeros in front for the steps already taken,
+    masked out of cost and prior), so one graph serves every step t. The gradient of the masked
+    roll-out comes from ``torch.func.grad``; a post-grad pass (:mod:`.scalarize`) keeps stacked
+    states as per-coordinate vectors so inductor vectorises over the batch. With Adam the update
+    is in the graph; another optimiser steps outside it on the compiled direction. The first call
+    compiles (seconds); a new batch shape compiles again.
+    """
+
+    name = "compiled"
+    serves = "any system whose cost has stage and terminal terms, any optimiser, any device, where torch.compile runs"
+
+    def __init__(self, problem, prior, step, iterations, optimizer="adam", lr=0.1, lr_decay=1.0):
+        super().__init__(problem, prior, step, iterations, optimizer, lr, lr_decay)
+        options = {"post_grad_custom_pre_pass": SplitStackedStates()}
+        self._direction = torch.compile(self._direction_impl, dynamic=False, options=options)
+        self._adam = torch.compile(self._adam_impl, dynamic=False, options=options)
+
+    @classmethod
+    def unsupported(cls, problem, optimizer, device, variant) -> str | None:
+        if callable(getattr(problem.cost, "sequence_cost", None)):
+            return f"the cost {type(problem.cost).__name__} evaluates whole sequences (sequence_cost), not stages"
+        if device.type == "cpu" and not has_compiler(ninja=False):
+            return "torch.compile needs a C++ compiler on the CPU and none was found"
+        return None
+
+    def _direction_impl(self, U, x, b, zero, infinite, mean, precision, cost_on, prior_on):
+        grad_c = torch.func.grad(lambda V: masked_cost(self.problem, x, V, cost_on).sum())(U)
+        score = -((U - mean)[..., :, :, None] * precision).sum(-2) * prior_on[:, None].to(U)
+        return self.step(U, grad_c, score, b, zero, infinite)
+
+    def _adam_impl(self, U, m, v, schedule_k, *args):
+        return adam_update(U, m, v, -self._direction_impl(U, *args), schedule_k)
+
+    def run(self, U, x, beta, t, remaining=None):
+        T, H = self.problem.horizon, U.shape[-2]
+        remaining = H if remaining is None else remaining
+        pad = max(T - H, 0)  # the standard variant's steps already taken; the paper's U is full length
+        L = pad + H
+        steps = torch.arange(L, device=U.device)
+        cost_on, prior_on = (steps >= pad) & (steps < pad + remaining), steps >= pad
+        window = slice(t - pad, t + H)
+        mean, precision = self.prior.mean[window].to(U), self.prior.precision[window].to(U)
+        V = torch.cat((U.new_zeros(U.shape[:-2] + (pad, U.shape[-1])), U), -2) if pad else U.clone()
+        args = (x.detach()[..., None, :].to(U), *beta_masks(beta.to(U)), mean, precision, cost_on, prior_on)
+        try:
+            return self._iterate(V, args)[..., pad:, :]
+        except torch.OutOfMemoryError:
+            raise
+        except (RuntimeError, TypeError, NotImplementedError, torch._dynamo.exc.TorchDynamoException) as exc:
+            modules = f"{type(self.problem.dynamics).__name__} with {type(self.problem.cost).__name__}"
+            root = exc.__cause__ or exc
+            first = str(root).strip().splitlines()[0] if str(root).strip() else ""
+            raise ValueError(
+                f"backend='compiled': {modules} failed under torch.compile and torch.func.grad "
+                f"({type(root).__name__}: {first}). The compiled engine differentiates the roll-out with "
+                f"torch.func.grad, where dynamics and costs that update their inputs in place cannot run "
+                f"(Python branches, .item() and numpy only cost speed); backend='eager' runs the module "
+                f"under plain autograd"
+            ) from exc
+
+    def _iterate(self, V, args):
+        if not is_adam(self.optimizer):
+            return descend(
+                V, lambda W: self._direction(W, *args), self.iterations, self.optimizer, self.lr, self.lr_decay
+            )
+        m, v = torch.zeros_like(V), torch.zeros_like(V)
+        for row in adam_schedule(self.iterations, self.lr, self.lr_decay, V):
+            V, m, v = self._adam(V, m, v, row, *args)
+        return V

@@ -1,0 +1,57 @@
+"""What every SV-MPC engine is: the problem, the prior, the Stein step and the optimiser
+settings in; particles after the iterations out; and a statement of what it can serve."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+
+import torch
+
+from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.policies.svgd.step import SteinStep
+from torchbr.problem import Problem
+
+
+def has_compiler(ninja: bool = True) -> bool:
+    """Whether C++ code can be built here: a C++ compiler (what inductor needs on a CPU) and, with
+    ``ninja``, ninja too (what the native kernel's build needs)."""
+    return bool(shutil.which(os.environ.get("CXX", "c++")) and (not ninja or importlib.util.find_spec("ninja")))
+
+
+class Engine:
+    """Runs ``iterations`` optimiser steps of a :class:`SteinStep` on SV-MPC's particles.
+
+    ``prior`` is the sequence prior the particles' score comes from (for the paper variant its
+    padded version); ``optimizer`` a name, class or callable of :mod:`torchbr.policies.descent`.
+    Subclasses set ``name`` and ``serves`` (what they can run, in words) and implement
+    :meth:`unsupported` and :meth:`run`.
+    """
+
+    name = "engine"
+    serves = ""
+
+    def __init__(
+        self,
+        problem: Problem,
+        prior: SequencePrior,
+        step: SteinStep,
+        iterations: int,
+        optimizer="adam",
+        lr: float = 0.1,
+        lr_decay: float = 1.0,
+    ):
+        self.problem, self.prior, self.step = problem, prior, step
+        self.iterations, self.optimizer, self.lr, self.lr_decay = iterations, optimizer, lr, lr_decay
+
+    @classmethod
+    def unsupported(cls, problem: Problem, optimizer, device: torch.device, variant: str) -> str | None:
+        """Why this engine cannot serve the request (in words), or None if it can."""
+        raise NotImplementedError
+
+    def run(self, U: torch.Tensor, x: torch.Tensor, beta: torch.Tensor, t: int, remaining: int | None = None):
+        """Particles after the iterations from U (*full, P, H, m) holding u_t … u_{t+H−1}, for
+        estimates x (*lead, n) and β (*batch) broadcasting to ``full`` (0 and ∞ included). Only the
+        first ``remaining`` steps (default H) enter the cost; the prior scores all H."""
+        raise NotImplementedError
