@@ -96,6 +96,49 @@ def local_lipschitz(problem: Problem, U: torch.Tensor, x: torch.Tensor) -> torch
     return grad.norm(dim=-1)
 
 
+def free_energy_lipschitz(
+    problem: Problem,
+    prior: MultivariateNormal,
+    beta: torch.Tensor,
+    states: torch.Tensor,
+    inputs: torch.Tensor,
+    num_samples: int = 256,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Estimates of l_t(U_t) along closed loops for any problem: ‖∇ₓĤ_t(X_t, U_t)‖₂, shape (…, T).
+
+    H_t(x, u) = c(x, u) + V_{t+1}(f(x, u)) with V_{t+1} the free energy of the remaining sequence,
+    V_{t+1}(y) = −(1/β) log E_p[exp(−βC_{t+1}(y, U))] (V_T = c_T). V̂ replaces the expectation by
+    the mean over ``num_samples`` prior sequences, so autograd gives ∇V̂ = Σ_k w_k ∇C_{t+1}(y, U_k),
+    the self-normalised importance-sampling estimate of E_Gibbs[∇C], consistent as K grows (β = 0:
+    the plain mean; β = ∞: the best sample). ``states`` (…, T+1, n) and ``inputs`` (…, T, m) of
+    offline closed loops; β broadcasts against their leading dims. This is a *local* constant: it
+    bounds |H_t(x̂, u) − H_t(x, u)| ≤ l·ρ(x, x̂) to first order near x, since ρ ≥ ‖x − x̂‖₂.
+    """
+    seq = SequencePrior(prior, problem.horizon, problem.input_dim)
+    T = problem.horizon
+    b = beta.to(states)[..., None]
+    finite = (b > 0) & torch.isfinite(b)
+    out = []
+    for t in range(T):
+        with torch.enable_grad():
+            x = states[..., t, :].detach().requires_grad_(True)
+            u = inputs[..., t, :].detach()
+            y = problem.dynamics(x, u)
+            if t == T - 1:
+                value = problem.cost.terminal(y)
+            else:
+                U = seq.sample((num_samples,), t + 1, generator, states)  # (K, T−t−1, m)
+                costs = problem.sequence_cost(y[..., None, :], U)  # (…, K)
+                soft = -(torch.logsumexp(-torch.where(finite, b, 1.0) * costs, -1) - math.log(num_samples))
+                soft = soft / torch.where(finite, b, 1.0)[..., 0]
+                value = torch.where(finite[..., 0], soft, torch.where(b[..., 0] == 0, costs.mean(-1), costs.amin(-1)))
+            h = problem.cost.stage(x, u) + value
+            (grad,) = torch.autograd.grad(h.sum(), x)
+        out.append(grad.norm(dim=-1))
+    return torch.stack(out, -1)
+
+
 @dataclass
 class Estimate:
     """A value with its Monte-Carlo standard error (0 for closed forms) and how it was computed."""
@@ -167,24 +210,28 @@ def offline_error_samples(
     """Offline closed loops and estimates of their states: the theorem's (X_t, U_t, X̂_t).
 
     Returns states (…, N, T+1, n), inputs (…, N, T, m), estimates (…, N, T, n) and ρ(X_t, X̂_t)
-    (…, N, T): the policy acts on the true X_t; X̂_t = X_t + e_t with e_t drawn independently
-    (one standard-normal draw shared across β and σ²).
+    (…, N, T): the policy acts on the true X_t; X̂_t = X_t + e_t (:func:`estimation_samples`).
     """
     xs = sample_mvn(x0, num_trials, generator)
     sim = simulate(problem, policy, xs, None, generator=generator)
-    states = sim.states[..., :-1, :]
+    return (sim.states, sim.inputs, *estimation_samples(sim.states, error, generator))
+
+
+def estimation_samples(states: torch.Tensor, error: GaussianError | None, generator: torch.Generator | None):
+    """Estimates X̂_t = X_t + e_t of offline states (…, N, T+1, n) at steps t < T, with e_t drawn
+    independently (one standard-normal draw shared across β and σ²), and ρ(X_t, X̂_t) (…, N, T);
+    the error's batch goes right-aligned over the states' leading dims."""
+    states = states[..., :-1, :]
     if error is None:
-        return sim.states, sim.inputs, states, torch.zeros(states.shape[:-1], dtype=states.dtype, device=states.device)
-    xi = torch.randn(
-        (num_trials, problem.horizon, problem.state_dim), dtype=states.dtype, device=states.device, generator=generator
-    )
-    # Align the error's batch (right-aligned over the policy's) ahead of the (N, T, n) dims.
+        return states, torch.zeros(states.shape[:-1], dtype=states.dtype, device=states.device)
+    N, T, n = states.shape[-3:]
+    xi = torch.randn((N, T, n), dtype=states.dtype, device=states.device, generator=generator)
     std = error.std.to(states)
     std = std.reshape(std.shape[:-1] + (1, 1) + std.shape[-1:])
     lead = torch.broadcast_shapes(states.shape[:-3], std.shape[:-3])
     states_b = states.expand(lead + states.shape[-3:])
     estimates = states_b + std * xi
-    return sim.states, sim.inputs, estimates, rho(states_b, estimates)
+    return estimates, rho(states_b, estimates)
 
 
 def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: torch.Tensor) -> torch.Tensor:
@@ -203,9 +250,11 @@ class BoundRecord:
 
     ``log10_bound`` log10 of (1/β)E[exp(Σ 2βl_tρ_t + KL)] (+inf at β = 0 or ∞); ``gamma`` γ and
     ``gamma_t`` (…, T); ``vacuous`` where γ ≥ 1 (the statement then holds with probability 0);
-    ``kl`` E[KL(T^β ‖ T̄)]; ``rho_beta`` E[Σ_t 2βl_tρ_t]; ``l`` the l_t used (…, T);
-    ``delta_j`` the true gap J_on − J_off (exact for LQ policies) and ``log10_delta_j``;
-    ``log10_slack`` = log10_bound − log10 ΔJ, how loose the bound is where ΔJ > 0.
+    ``kl`` E[KL(T^β ‖ T̄)] and ``kl_se`` its standard error (0 in closed form); ``rho_beta``
+    E[Σ_t 2βl_tρ_t]; ``l`` the l_t used (…, T); ``delta_j`` the true gap J_on − J_off (exact for LQ
+    policies, NaN where no closed form exists) and ``log10_delta_j``; ``log10_slack`` =
+    log10_bound − log10 ΔJ, how loose the bound is where ΔJ > 0; ``method`` "closed form" (exact
+    KL and l_t) or "estimated" (sampled KL and free-energy l_t).
     """
 
     log10_bound: torch.Tensor
@@ -213,17 +262,19 @@ class BoundRecord:
     gamma_t: torch.Tensor
     vacuous: torch.Tensor
     kl: torch.Tensor
+    kl_se: torch.Tensor
     rho_beta: torch.Tensor
     l: torch.Tensor
     delta_j: torch.Tensor
     log10_delta_j: torch.Tensor
     log10_slack: torch.Tensor
     statement: str
+    method: str
 
 
 def theorem_bound(
     problem: Problem,
-    policy: LinearGaussianPolicy,
+    policy,
     prior: MultivariateNormal,
     x0: MultivariateNormal,
     error: GaussianError,
@@ -232,20 +283,25 @@ def theorem_bound(
     l: torch.Tensor | None = None,
     num_trials: int = 4096,
     generator: torch.Generator | None = None,
+    offline: tuple[torch.Tensor, torch.Tensor] | None = None,
+    num_samples: int = 256,
 ) -> BoundRecord:
-    """Theorem 2 (``statement="multi"``) or Theorem 1 (``"single"``, horizon 1) for an LQ policy.
+    """Theorem 2 (``statement="multi"``) or Theorem 1 (``"single"``, horizon 1), in log space.
 
-    l_t is ``l`` if given (a tensor broadcasting to (…, T)), else the next float above the
-    ``l_quantile`` quantile of l_t(U_t) over the offline samples (U_t(l) asks l_t(U_t) < l strictly,
-    and on LQ problems l_t(U_t) often equals its constant Frobenius part for every sample).
-    Theorem 1 keeps the per-state KL inside the expectation:
-    (1/β)E[exp(2βlρ(X, X̂) + KL(π(·|X) ‖ p))]. Monte Carlo over ``num_trials`` offline closed loops;
-    the log-mean-exp never overflows (β up to 1e12 and large ρ give finite log10 values).
+    LQR/LQBR on an LQ problem: closed forms (:func:`lipschitz`, :func:`trajectory_kl`, exact ΔJ).
+    ``ImportanceSampling``/``SVMPC`` on any problem, Theorem 2: estimates (:func:`free_energy_lipschitz`,
+    :func:`sampled_trajectory_kl`, ``num_samples`` prior sequences each). ``offline`` = (states
+    (…, N, T+1, n), inputs (…, N, T, m)) reuses the policy's offline closed loops, else
+    ``num_trials`` are simulated. l_t is ``l`` (broadcasting to (…, T)) or the next float above
+    the ``l_quantile`` quantile of l_t(U_t) (U_t(l) asks l_t(U_t) < l strictly). Theorem 1 keeps
+    the per-state KL inside the expectation. Finite for β up to 1e12 and large ρ.
     """
-    _check_statement(problem, error, statement, l_quantile)
+    closed = isinstance(policy, LinearGaussianPolicy)
+    _check_statement(problem, policy, error, statement, l_quantile, closed)
     beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
-    states, inputs, estimates, rho_t = offline_error_samples(problem, policy, x0, error, num_trials, generator)
-    l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)  # (…, N, T)
+    states, inputs = offline or offline_error_samples(problem, policy, x0, None, num_trials, generator)[:2]
+    rho_t = estimation_samples(states, error, generator)[1]
+    l_u, kl = _lipschitz_and_kl(problem, policy, prior, x0, states, inputs, num_samples, generator)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
     l_t = _levels(l_u, l, l_quantile).expand(batch + l_u.shape[-1:])
     rho_t, l_u = rho_t.expand(batch + rho_t.shape[-2:]), l_u.expand(batch + l_u.shape[-2:])
@@ -253,21 +309,32 @@ def theorem_bound(
     finite = (b > 0) & torch.isfinite(b)
     b_safe = torch.where(finite, b, torch.ones_like(b))
     exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)  # (…, N)
-    kl = trajectory_kl(problem, policy, prior, x0).value.expand(batch)
+    kl_value, kl_se = kl.value.to(rho_t).expand(batch), kl.se.to(rho_t).expand(batch)
     if statement == "multi":
-        log_mean = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1])
-        log_bound = log_mean + kl - torch.log(b_safe)
+        log_bound = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1]) + kl_value - torch.log(b_safe)
     else:
         kl_x = _per_state_kl(policy, prior, states[..., 0, :]).expand(batch + exponent.shape[-1:])
         log_bound = torch.logsumexp(exponent + kl_x, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
     log10_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf)) / LN10
     gamma_t = gamma_terms(l_u, l_t, b, rho_t)
     gamma = gamma_t.sum(-1)
-    delta, log10_delta = _exact_gap(problem, policy, x0, error, batch)
+    nan = torch.full_like(gamma, math.nan)
+    delta, log10_delta = _exact_gap(problem, policy, x0, error, batch) if closed else (nan, nan)
     return BoundRecord(
-        log10_bound, gamma, gamma_t, gamma >= 1, kl, exponent.mean(-1), l_t, delta, log10_delta,
-        log10_bound - log10_delta, statement,
+        log10_bound, gamma, gamma_t, gamma >= 1, kl_value, kl_se, exponent.mean(-1), l_t, delta, log10_delta,
+        log10_bound - log10_delta, statement, "closed form" if closed else "estimated",
     )  # fmt: skip
+
+
+def _lipschitz_and_kl(problem, policy, prior, x0, states, inputs, num_samples, generator):
+    """l_t(U_t) (…, N, T) along the offline closed loops and the trajectory KL: closed forms for an
+    LQ policy, else the free-energy and importance-sampling estimates."""
+    if isinstance(policy, LinearGaussianPolicy):
+        l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)
+        return l_u, trajectory_kl(problem, policy, prior, x0)
+    b = policy.beta.to(states)[..., None]
+    l_u = free_energy_lipschitz(problem, prior, b, states, inputs, num_samples, generator)
+    return l_u, sampled_trajectory_kl(problem, policy, prior, x0, states.shape[-3], num_samples, generator)
 
 
 def _exact_gap(problem, policy, x0, error, batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -277,7 +344,9 @@ def _exact_gap(problem, policy, x0, error, batch) -> tuple[torch.Tensor, torch.T
     return delta, torch.where(delta > 0, delta.clamp_min(tiny).log10(), torch.full_like(delta, -math.inf))
 
 
-def _check_statement(problem: Problem, error, statement: str, l_quantile: float) -> None:
+def _check_statement(problem: Problem, policy, error, statement: str, l_quantile: float, closed: bool) -> None:
+    if not closed and getattr(policy, "beta", None) is None:
+        raise TypeError(f"policy: expected an LQ policy or a Gibbs sampler with beta, got {type(policy).__name__}")
     if statement not in ("multi", "single"):
         raise ValueError(f"statement: expected 'multi' or 'single', got {statement!r}")
     if statement == "single" and problem.horizon != 1:
@@ -288,7 +357,10 @@ def _check_statement(problem: Problem, error, statement: str, l_quantile: float)
         raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
     if not isinstance(error, GaussianError):
         raise TypeError(f"error: expected a GaussianError, got {type(error).__name__}")
-    problem.require_linear_quadratic("theorem_bound")
+    if closed:
+        problem.require_linear_quadratic("theorem_bound")
+    elif statement == "single":
+        raise ValueError("statement: a sampling controller's bound is estimated for Theorem 2 ('multi') only")
 
 
 def _levels(l_u: torch.Tensor, l, l_quantile: float) -> torch.Tensor:
@@ -305,3 +377,31 @@ def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: to
     mean = (policy.K[..., None, 0, :, :] @ x[..., None])[..., 0] + policy.eta_mean[..., None, 0, :]
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix[0].to(x))
     return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)
+
+
+def mean_upper_bound(
+    samples: torch.Tensor,
+    level: float = 0.95,
+    resamples: int = 1000,
+    generator: torch.Generator | None = None,
+    max_elements: int = 1 << 24,
+) -> torch.Tensor:
+    """A one-sided ``level`` upper confidence bound on the mean of i.i.d. samples (…, N), shape (…),
+    by the studentised (bootstrap-t) bootstrap: mean − q·s/√N with q the (1 − level) quantile of
+    t* = (mean* − mean)/(s*/√N) over ``resamples`` resamples. Its assumption: the trials are i.i.d.
+    and N is large enough for the bootstrap's second-order accuracy (skewed closed-loop costs: a
+    few hundred trials; tested for coverage on LQ problems). Zero-variance samples give their
+    mean. The resamples are drawn in chunks of at most ``max_elements`` numbers."""
+    N = samples.shape[-1]
+    if N < 2:
+        raise ValueError(f"samples: an upper confidence bound needs at least 2 trials, got {N}")
+    flat = samples.reshape(-1, N)
+    mean, se = flat.mean(-1), flat.std(-1) / math.sqrt(N)
+    chunk = max(1, max_elements // (resamples * N))
+    q = []
+    for part in flat.split(chunk):
+        idx = torch.randint(N, (part.shape[0], resamples, N), generator=generator, device=part.device)
+        boot = part[:, None, :].expand(-1, resamples, -1).gather(-1, idx)
+        t = (boot.mean(-1) - part.mean(-1, keepdim=True)) / (boot.std(-1) / math.sqrt(N))
+        q.append(torch.quantile(torch.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0), 1.0 - level, dim=-1))
+    return (mean - torch.cat(q) * se).reshape(samples.shape[:-1])
