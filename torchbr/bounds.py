@@ -306,8 +306,7 @@ def theorem_bound(
     l_t = _levels(l_u, l, l_quantile).expand(batch + l_u.shape[-1:])
     rho_t, l_u = rho_t.expand(batch + rho_t.shape[-2:]), l_u.expand(batch + l_u.shape[-2:])
     b = beta.to(rho_t).expand(batch)
-    finite = (b > 0) & torch.isfinite(b)
-    b_safe = torch.where(finite, b, torch.ones_like(b))
+    finite, b_safe = (b > 0) & torch.isfinite(b), torch.where((b > 0) & torch.isfinite(b), b, 1.0)
     exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)  # (…, N)
     kl_value, kl_se = kl.value.to(rho_t).expand(batch), kl.se.to(rho_t).expand(batch)
     if statement == "multi":
@@ -317,8 +316,7 @@ def theorem_bound(
         log_bound = torch.logsumexp(exponent + kl_x, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
     log10_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf)) / LN10
     gamma_t = gamma_terms(l_u, l_t, b, rho_t)
-    gamma = gamma_t.sum(-1)
-    nan = torch.full_like(gamma, math.nan)
+    gamma, nan = gamma_t.sum(-1), torch.full(batch, math.nan, dtype=rho_t.dtype, device=rho_t.device)
     delta, log10_delta = _exact_gap(problem, policy, x0, error, batch) if closed else (nan, nan)
     return BoundRecord(
         log10_bound, gamma, gamma_t, gamma >= 1, kl_value, kl_se, exponent.mean(-1), l_t, delta, log10_delta,
