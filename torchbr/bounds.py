@@ -330,7 +330,7 @@ def _lipschitz_and_kl(problem, policy, prior, x0, states, inputs, num_samples, g
     if isinstance(policy, LinearGaussianPolicy):
         l_u = lipschitz(problem, policy, inputs.movedim(-3, 0)).movedim(0, -2)
         return l_u, trajectory_kl(problem, policy, prior, x0)
-    b = policy.beta.to(states)[..., None]
+    b = policy.beta.to(states)[..., None]  # (…, 1): the trials dim of the states
     l_u = free_energy_lipschitz(problem, prior, b, states, inputs, num_samples, generator)
     return l_u, sampled_trajectory_kl(problem, policy, prior, x0, states.shape[-3], num_samples, generator)
 

@@ -1,0 +1,91 @@
+"""The theorem's terms estimated for sampling controllers, and the certificate on the online cost
+and ΔJ: estimates against the closed forms on LQ problems, finite logs, coverage over seeds."""
+
+import math
+
+import pytest
+import torch
+from lq_random import random_lq
+
+import torchbr as br
+from torchbr import bounds
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.paper_setups import paper_linear
+
+F64 = torch.float64
+
+
+def test_free_energy_gradient_converges_to_the_lqbr_value_functions():
+    """On an LQ problem V_{t+1} is LQBR's soft value ½yᵀPy + bᵀy + d, so ∇ₓH_t(x, u) =
+    (Q + AᵀPA)x + AᵀPBu + Aᵀb − Qx_r exactly; the sampled estimate must converge to its norm."""
+    lq = random_lq(5, 2, 1, 3)
+    beta = torch.tensor([0.5, 5.0], dtype=F64)[:, None]
+    lqbr = br.LQBR(lq.problem, lq.prior, beta)
+    sim = br.simulate(lq.problem, lqbr, sample_mvn(lq.x0, 64, torch.Generator().manual_seed(0)), None,
+                      torch.Generator().manual_seed(1))  # fmt: skip
+    got = bounds.free_energy_lipschitz(
+        lq.problem, lq.prior, beta[..., None], sim.states, sim.inputs, 20000, torch.Generator().manual_seed(2)
+    )
+    A, B, Q, x_ref = lq.problem.dynamics.A, lq.problem.dynamics.B, lq.problem.cost.Q, lq.problem.cost.x_ref
+    want = []
+    for t in range(3):
+        P, b = lqbr.P[..., None, t + 1, :, :], lqbr.b[..., None, t + 1, :]
+        x, u = sim.states[..., t, :], sim.inputs[..., t, :]
+        y = x @ A.mT + u @ B.mT
+        grad = (x - x_ref) @ Q + ((y[..., None, :] @ P)[..., 0, :] + b) @ A
+        want.append(grad.norm(dim=-1))
+    want = torch.stack(want, -1)
+    assert got.shape == want.shape == (2, 1, 64, 3)
+    torch.testing.assert_close(got, want, rtol=0.03, atol=0.03 * float(want.mean()))
+
+
+def test_a_sampling_controllers_bound_is_estimated_and_finite_up_to_beta_1e12():
+    lq = random_lq(6, 2, 1, 3)
+    beta = torch.tensor([1.0, 1e6, 1e12], dtype=F64)[:, None]
+    sampler = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=256)
+    error = br.GaussianError(torch.tensor([0.01, 1.0], dtype=F64), torch.ones(2, dtype=F64))
+    rec = bounds.theorem_bound(
+        lq.problem, sampler, lq.prior, lq.x0, error, num_trials=64, generator=torch.Generator().manual_seed(0)
+    )
+    assert rec.method == "estimated" and rec.log10_bound.shape == (3, 2)
+    assert bool(torch.isfinite(rec.log10_bound).all()) and bool((rec.kl_se[0] > 0).all())  # at β ≥ 1e6 KL = log K
+    assert bool(torch.isnan(rec.delta_j).all())  # no closed form for a sampler's gap
+    closed = bounds.theorem_bound(lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.prior, lq.x0, error,
+                              num_trials=64)  # fmt: skip
+    assert closed.method == "closed form" and bool((closed.kl_se == 0).all())
+    with pytest.raises(ValueError, match="single-step statement"):
+        bounds.theorem_bound(lq.problem, sampler, lq.prior, lq.x0, error, statement="single")
+
+
+@pytest.mark.slow
+def test_the_certificate_covers_the_exact_gap_and_cost_in_95_percent_of_seeds():
+    """400 seeds × 1000 paired trials of LQBR on the paper's linear quadrotor: the bootstrap-t
+    bound must lie above the exact ΔJ and online cost in 95% of seeds, up to the coverage
+    estimate's own Monte Carlo error (2 standard errors, 0.022 at 400 seeds)."""
+    st = paper_linear()
+    seeds, N = 400, 1000
+    for beta, sigma2 in ((100.0, 4.0), (1e4, 9.0)):
+        policy = br.LQBR(st.problem, st.prior, beta)
+        error = br.GaussianError(torch.tensor(sigma2, dtype=F64), st.error_scale)
+        no_error = br.GaussianError(torch.tensor(0.0, dtype=F64), st.error_scale)
+        exact_on = br.expected_cost(st.problem, policy, st.x0, error)
+        exact_gap = exact_on - br.expected_cost(st.problem, policy, st.x0)
+        x0 = sample_mvn(st.x0, seeds * N, torch.Generator().manual_seed(1))
+        on, off = (
+            br.simulate(
+                st.problem, policy, x0, e, torch.Generator().manual_seed(2), keep_states=False
+            ).total_cost.reshape(seeds, N)
+            for e in (error, no_error)
+        )
+        gen = torch.Generator().manual_seed(3)
+        gap_cover = (exact_gap <= bounds.mean_upper_bound(on - off, generator=gen)).double().mean()
+        cost_cover = (exact_on <= bounds.mean_upper_bound(on, generator=gen)).double().mean()
+        margin = 2 * math.sqrt(0.95 * 0.05 / seeds)
+        assert float(gap_cover) >= 0.95 - margin and float(cost_cover) >= 0.95 - margin, (gap_cover, cost_cover)
+
+
+def test_the_certificate_is_the_mean_for_constant_samples_and_names_too_few_trials():
+    samples = torch.stack((torch.zeros(50, dtype=F64), torch.full((50,), 3.0, dtype=F64)))
+    torch.testing.assert_close(bounds.mean_upper_bound(samples), torch.tensor([0.0, 3.0], dtype=F64))
+    with pytest.raises(ValueError, match="at least 2 trials"):
+        bounds.mean_upper_bound(torch.ones(3, 1))
