@@ -110,8 +110,13 @@ def test_cli_writes_every_result_file(linear_run):
         "cost_online_exact",
         "log10_bound",
         "gamma",
+        "kl",
+        "kl_se",
+        "cost_online_ucb95",
+        "delta_j_ucb95",
+        "bound_method",
     }
-    assert needed <= set(rows[0])
+    assert needed <= set(rows[0]) and {r["bound_method"] for r in rows} == {"closed form"}
     results = torch.load(out / "results.pt")
     assert results["cost_online"].shape == (3, 2)
 
@@ -152,7 +157,7 @@ def test_tensorboard_scalars_and_hparams_read_back(linear_run):
     assert start.hparams["controller"].string_value == "lqbr"
     assert start.hparams["system.name"].string_value == "linear_quadrotor"
     row = [r for r in rows if float(r["beta"]) == 100.0 and float(r["sigma2"]) == 1.0][0]
-    for metric in ("cost_online", "delta_j", "log10_bound"):
+    for metric in ("cost_online", "delta_j", "log10_bound", "kl", "delta_j_ucb95"):
         assert hp.Scalars(metric)[0].value == pytest.approx(float(row[metric]), rel=1e-6)
     assert "figures/cost_vs_beta" in ea.Tags()["images"]
 
@@ -212,7 +217,7 @@ def test_sampling_controller_preset_runs(tmp_path):
     proc = run_cli(
         "experiment=paper_quadrotor_quick",
         f"hydra.run.dir={out}",
-        "sweep.trials=2",
+        "sweep.trials=6",
         "controller.iterations=3",
         "controller.backend=native",
         "progress=false",
@@ -220,6 +225,16 @@ def test_sampling_controller_preset_runs(tmp_path):
     assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert {float(r["beta"]) for r in rows} == {0.0, 1e3, 1e6, math.inf} and "cost_online_exact" not in rows[0]
+    # Every row carries the certificate; every finite β > 0 row the estimated theorem terms.
+    for r in rows:
+        assert float(r["cost_online_ucb95"]) >= float(r["cost_online"]) and r["bound_method"] == "estimated"
+        assert float(r["delta_j_ucb95"]) >= float(r["delta_j"])
+        if 0 < float(r["beta"]) < math.inf:
+            assert all(math.isfinite(float(r[k])) for k in ("log10_bound", "gamma", "kl", "kl_se", "kl_ess")), r
+    ea = EventAccumulator(str(out))
+    ea.Reload()
+    for tag in ("kl/sigma2=4", "log10_bound/sigma2=4", "delta_j_ucb95/sigma2=4", "cost_online_ucb95/sigma2=0"):
+        assert len(ea.Scalars(tag)) == 3, tag  # β = 0, 1e3 and 1e6
 
 
 @pytest.mark.parametrize(

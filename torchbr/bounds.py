@@ -141,11 +141,14 @@ def free_energy_lipschitz(
 
 @dataclass
 class Estimate:
-    """A value with its Monte-Carlo standard error (0 for closed forms) and how it was computed."""
+    """A value with its Monte-Carlo standard error (0 for closed forms), how it was computed, and
+    for importance sampling the mean effective sample size (∞ for closed forms): near 1 the
+    weights have collapsed onto one sample and a KL estimate saturates at log K, a lower bound."""
 
     value: torch.Tensor
     se: torch.Tensor
     method: str
+    ess: torch.Tensor | None = None
 
 
 def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal) -> Estimate:
@@ -158,7 +161,8 @@ def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: Multi
             f"{type(policy).__name__}; use sampled_trajectory_kl for a sampling controller"
         )
     value = expected_kl(problem, policy, prior, x0)
-    return Estimate(value, torch.zeros_like(value), "closed form (Gaussian KL per step, offline moments)")
+    method = "closed form (Gaussian KL per step, offline moments)"
+    return Estimate(value, torch.zeros_like(value), method, torch.full_like(value, math.inf))
 
 
 def sampled_trajectory_kl(
@@ -194,9 +198,9 @@ def sampled_trajectory_kl(
     kl_x = torch.special.xlogy(w, w).sum(-1) + math.log(num_samples)  # (N, *β)
     value = kl_x.mean(0)
     se = kl_x.std(0) / math.sqrt(num_states)
-    return Estimate(
-        value, se, f"self-normalised importance sampling, {num_samples} prior sequences x {num_states} initial states"
-    )
+    ess = (1.0 / (w * w).sum(-1)).mean(0)
+    method = f"self-normalised importance sampling, {num_samples} prior sequences x {num_states} initial states"
+    return Estimate(value, se, method, ess)
 
 
 def offline_error_samples(
@@ -241,7 +245,8 @@ def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: t
     """
     b = beta[..., None, None]
     inside = (l_u < l[..., None, :]).to(rho_t.dtype)
-    return 1.0 - (inside * torch.exp(-2.0 * b * l[..., None, :] * rho_t)).mean(-2)
+    decay = torch.where(rho_t == 0, 0.0, -2.0 * b * l[..., None, :] * rho_t)  # no error: exp(0), even at β = ∞
+    return 1.0 - (inside * torch.exp(decay)).mean(-2)
 
 
 @dataclass
@@ -250,7 +255,9 @@ class BoundRecord:
 
     ``log10_bound`` log10 of (1/β)E[exp(Σ 2βl_tρ_t + KL)] (+inf at β = 0 or ∞); ``gamma`` γ and
     ``gamma_t`` (…, T); ``vacuous`` where γ ≥ 1 (the statement then holds with probability 0);
-    ``kl`` E[KL(T^β ‖ T̄)] and ``kl_se`` its standard error (0 in closed form); ``rho_beta``
+    ``kl`` E[KL(T^β ‖ T̄)], ``kl_se`` its standard error (0 in closed form) and ``kl_ess`` the
+    importance sampler's mean effective sample size (∞ in closed form; near 1 the KL is only a
+    lower bound, log K); ``rho_beta``
     E[Σ_t 2βl_tρ_t]; ``l`` the l_t used (…, T); ``delta_j`` the true gap J_on − J_off (exact for LQ
     policies, NaN where no closed form exists) and ``log10_delta_j``; ``log10_slack`` =
     log10_bound − log10 ΔJ, how loose the bound is where ΔJ > 0; ``method`` "closed form" (exact
@@ -263,6 +270,7 @@ class BoundRecord:
     vacuous: torch.Tensor
     kl: torch.Tensor
     kl_se: torch.Tensor
+    kl_ess: torch.Tensor
     rho_beta: torch.Tensor
     l: torch.Tensor
     delta_j: torch.Tensor
@@ -308,7 +316,7 @@ def theorem_bound(
     b = beta.to(rho_t).expand(batch)
     finite, b_safe = (b > 0) & torch.isfinite(b), torch.where((b > 0) & torch.isfinite(b), b, 1.0)
     exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)  # (…, N)
-    kl_value, kl_se = kl.value.to(rho_t).expand(batch), kl.se.to(rho_t).expand(batch)
+    kl_value, kl_se, kl_ess = (v.to(rho_t).expand(batch) for v in (kl.value, kl.se, kl.ess))
     if statement == "multi":
         log_bound = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1]) + kl_value - torch.log(b_safe)
     else:
@@ -319,7 +327,7 @@ def theorem_bound(
     gamma, nan = gamma_t.sum(-1), torch.full(batch, math.nan, dtype=rho_t.dtype, device=rho_t.device)
     delta, log10_delta = _exact_gap(problem, policy, x0, error, batch) if closed else (nan, nan)
     return BoundRecord(
-        log10_bound, gamma, gamma_t, gamma >= 1, kl_value, kl_se, exponent.mean(-1), l_t, delta, log10_delta,
+        log10_bound, gamma, gamma_t, gamma >= 1, kl_value, kl_se, kl_ess, exponent.mean(-1), l_t, delta, log10_delta,
         log10_bound - log10_delta, statement, "closed form" if closed else "estimated",
     )  # fmt: skip
 

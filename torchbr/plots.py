@@ -66,12 +66,14 @@ def runner_figures(title: str, results: dict) -> dict:
 
 
 def cost_vs_beta_figure(title: str, results: dict):
-    """Online cost ± s.e. per σ²: a β = 0 panel, finite β > 0 sorted with ★ at β*, a β = ∞ panel."""
+    """Online cost ± s.e. per σ² (hatched up to its 95% upper confidence bound): a β = 0 panel,
+    finite β > 0 sorted with ★ at β*, a β = ∞ panel."""
     plt = pyplot()
 
     beta, sigma2 = results["beta"], results["sigma2"]
     order = torch.argsort(beta)
     beta, cost, se = beta[order], results["cost_online"][order], results["cost_online_se"][order]
+    ucb = results.get("cost_online_ucb95", results["cost_online"])[order]
     finite = (beta > 0) & beta.isfinite()
     zero, inf = (beta == 0).nonzero().flatten(), torch.isinf(beta).nonzero().flatten()
     names = ["β = 0"] * bool(len(zero)) + ["β"] + ["β = ∞"] * bool(len(inf))
@@ -91,6 +93,9 @@ def cost_vs_beta_figure(title: str, results: dict):
         (line,) = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
         band = (cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j])
         ax.fill_between(beta[finite], *band, color=line.get_color(), alpha=0.2)
+        ax.fill_between(  # the certificate: up to the one-sided 95% upper confidence bound
+            beta[finite], cost[finite, j], ucb[finite, j], color=line.get_color(), alpha=0.08, hatch="//"
+        )
         b_star = float(results["beta_star"][j])
         if bool(finite.any()) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
             ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")

@@ -21,7 +21,7 @@ from torch import nn
 
 from torchbr.analytic import expected_cost
 from torchbr.beta_star import exact_beta_star, grid_beta_star
-from torchbr.bounds import theorem_bound
+from torchbr.bounds import mean_upper_bound, theorem_bound
 from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
@@ -154,17 +154,13 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
     error = build.error_model(cfg, st, sigma2)
     policy = build.controller(cfg, st, beta)
     online, offline = _closed_loops(cfg, st, policy, error, sigma2, device)
-    metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel())
-    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
-    if exact:  # the closed forms and β* in float64, whatever the job's dtype
-        st64 = build.setup(cfg, torch.float64, device)
-        error64 = build.error_model(cfg, st64, sigma2.double())
-        metrics.update(_exact(cfg, st64, error64, beta, device))
-    if exact and cfg.controller.name == "lqbr":
-        star = exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
-    else:
-        star = grid_beta_star(beta, metrics["cost_online"])
+    boot = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 3)
+    metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, beta.numel(), sigma2.numel(), boot)
+    star = _theory(cfg, st, policy, error, beta, sigma2, offline, metrics, device)
+    method = metrics.pop("bound_method", None)
     rows = _rows(cfg, beta, sigma2, metrics, online.total_cost.shape[-1])
+    for row in rows if method else ():
+        row["bound_method"] = method
     results = {
         "beta": beta,
         "sigma2": sigma2,
@@ -192,6 +188,21 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
     return rows
 
 
+def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device):
+    """Add the closed forms (LQ policies, in float64 whatever the job's dtype) or the estimated
+    bound (sampling controllers) to ``metrics``; return β* (exact for LQBR, else over the grid)."""
+    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
+    if exact:
+        st64 = build.setup(cfg, torch.float64, device)
+        error64 = build.error_model(cfg, st64, sigma2.double())
+        metrics.update(_exact(cfg, st64, error64, beta, device))
+        if cfg.controller.name == "lqbr":
+            return exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
+    elif cfg.bounds and cfg.controller.name in SAMPLERS and isinstance(error, GaussianError):
+        metrics.update(_estimated_bound(cfg, st, policy, error, offline, device))
+    return grid_beta_star(beta, metrics["cost_online"])
+
+
 def _closed_loops(cfg, st, policy, error, sigma2, device):
     """The online and offline closed loops. The offline run meets the same draws with zero error,
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
@@ -209,9 +220,11 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     return runs
 
 
-def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int) -> tuple[dict, dict]:
-    """Mean costs, their standard errors and the paired ΔJ per (β, σ²), each (B, S), from per-trial
-    totals; and the totals: ``total_cost_online`` (B, S, N), ``total_cost_offline`` (B, N)."""
+def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int, generator) -> tuple[dict, dict]:
+    """Mean costs, their standard errors, the paired ΔJ and one-sided 95% upper confidence bounds on
+    the online cost and ΔJ (bootstrap-t, :func:`torchbr.bounds.mean_upper_bound`) per (β, σ²), each
+    (B, S), from per-trial totals; and the totals: ``total_cost_online`` (B, S, N),
+    ``total_cost_offline`` (B, N)."""
     N = online.shape[-1]
     on = online.expand(B, S, N)
     off = offline.reshape(-1, N).expand(B, N)
@@ -222,6 +235,8 @@ def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int) ->
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
         "delta_j": gap.mean(-1),
         "delta_j_se": gap.std(-1) / math.sqrt(N),
+        "cost_online_ucb95": mean_upper_bound(on, 0.95, generator=generator),
+        "delta_j_ucb95": mean_upper_bound(gap, 0.95, generator=generator),
     }
     return metrics, {"total_cost_online": on, "total_cost_offline": off}
 
@@ -292,5 +307,32 @@ def _exact(cfg, st, error, beta, device) -> dict:
             num_trials=cfg.bound_trials,
             generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
         )
-        out["log10_bound"], out["gamma"] = rec.log10_bound.expand(B, S), rec.gamma.expand(B, S)
+        out.update(_bound_columns(rec, B, S))
     return out
+
+
+#: The controllers whose theorem terms are estimated from their own samples and offline closed loops.
+SAMPLERS = ("importance_sampling", "svmpc")
+
+
+def _bound_columns(rec, B: int, S: int) -> dict:
+    """The bound's columns of a (B, S) grid: log10 bound, γ, the KL, its standard error and its
+    importance sampler's effective sample size (∞ in closed form), and how they were computed."""
+    columns = ("log10_bound", "gamma", "kl", "kl_se", "kl_ess")
+    return {k: getattr(rec, k).expand(B, S) for k in columns} | {"bound_method": rec.method}
+
+
+def _estimated_bound(cfg, st, policy, error, offline, device) -> dict:
+    """The theorem's terms for a sampling controller, estimated along the job's own offline closed
+    loops (:func:`torchbr.bounds.theorem_bound` with ``offline``); the KL and l_t from prior samples."""
+    B, S = policy.beta.shape[0], error.batch_shape.numel()
+    rec = theorem_bound(
+        st.problem,
+        policy,
+        st.prior,
+        st.x0,
+        error,
+        generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
+        offline=(offline.states, offline.inputs),
+    )
+    return _bound_columns(rec, B, S)

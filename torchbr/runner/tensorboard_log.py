@@ -10,7 +10,12 @@ from omegaconf import OmegaConf
 
 from torchbr.plots import runner_figures
 
-HPARAM_METRICS = ("cost_online", "delta_j", "log10_bound")
+HPARAM_METRICS = ("cost_online", "delta_j", "cost_online_ucb95", "delta_j_ucb95", "log10_bound", "gamma", "kl")
+#: The per-point columns logged as scalars against β, per σ², where a job has them.
+SCALARS = (
+    "cost_online", "cost_offline", "delta_j", "cost_online_ucb95", "delta_j_ucb95", "cost_online_exact",
+    "log10_bound", "gamma", "kl", "kl_se", "kl_ess",
+)  # fmt: skip
 #: The config keys an HParams session carries (prefixes): those that set what a control job computes.
 HPARAM_KEYS = ("name", "dtype", "system.", "controller.", "error.", "prior.", "sweep.trials", "sweep.seed")
 #: HParams keep finite numbers only: log10 β of β = ∞ (and −this for β = 0), and ±∞ metrics and β = ∞.
@@ -86,7 +91,7 @@ def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) 
             writer.add_scalar("sweep/log10_beta", math.log10(beta[i]) if beta[i] > 0 else -math.inf, step)
             for j, s in enumerate(sigma2):
                 row = rows[i * len(sigma2) + j]
-                for key in ("cost_online", "cost_offline", "delta_j", "cost_online_exact", "log10_bound", "gamma"):
+                for key in SCALARS:
                     if key in row:
                         writer.add_scalar(f"{key}/sigma2={s:g}", row[key], step)
         for i, b in enumerate(beta):
