@@ -7,8 +7,8 @@
   quadratic cost, on the CPU, where a C++ compiler and ninja exist.
 
 ``backend="auto"`` picks the fastest that serves the problem and device: ``native``, else
-``compiled``, else ``eager`` (the compiled engine's first call compiles for tens of seconds, which
-pays from a few hundred iterations on). A request an engine cannot serve is a ``ValueError``
+``compiled``, else ``eager`` (the compiled engine's first call compiles, which pays on long runs;
+``docs/performance.md`` has the figures). A request an engine cannot serve is a ``ValueError``
 naming ``backend``, what the engine serves and what would work.
 """
 

@@ -31,7 +31,7 @@ class CompiledEngine(Engine):
     roll-out comes from ``torch.func.grad``; a post-grad pass (:mod:`.scalarize`) keeps stacked
     states as per-coordinate vectors so inductor vectorises over the batch. With Adam the update
     is in the graph; another optimiser steps outside it on the compiled direction. The first call
-    compiles (seconds); a new batch shape compiles again.
+    compiles; a new batch shape compiles again.
     """
 
     name = "compiled"
