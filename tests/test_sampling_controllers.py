@@ -79,7 +79,7 @@ def test_importance_sampling_matches_the_exact_first_input_law():
     u = policy(x.expand(N, 1, 2), 0, generator=torch.Generator().manual_seed(0))  # (N, 3, m)
     assert u.shape == (N, 3, 2)
     # With an effective sample size in the hundreds the self-normalised bias is far below 4 s.e.
-    assert float(policy.last_ess.mean(0).min()) > 500, policy.last_ess.mean(0)
+    assert float(policy.ess.mean(0).min()) > 500, policy.ess.mean(0)
     se = (cov.diagonal(dim1=-2, dim2=-1) / N).sqrt()
     assert bool(((u.mean(0) - mean).abs() < 4 * se).all()), (u.mean(0), mean)
     emp = torch.stack([torch.cov(u[:, i].T) for i in range(3)])
@@ -257,7 +257,7 @@ def test_receding_horizon_importance_sampling_reproduces_the_lqbr_online_cost():
     x0 = lq.x0.mean + (lq.x0.scale_tril @ torch.randn(N, 2, 1, generator=gen, dtype=F64))[..., 0]
     policy = br.ImportanceSampling(lq.problem, lq.prior, beta, num_samples=2000)
     total = br.simulate(lq.problem, policy, x0, error, generator=gen).total_cost
-    assert float(policy.last_ess.min()) > 300
+    assert float(policy.ess.min()) > 300
     se = float(total.std() / math.sqrt(N))
     assert abs(float(total.mean()) - float(exact)) < 4 * se, (float(total.mean()), float(exact), se)
 

@@ -17,7 +17,8 @@ class Trajectories:
     """Simulated closed loops; (...) is the broadcast batch of the policy and the error model.
 
     ``states`` (..., N, T+1, n), ``estimates`` (..., N, T, n) the x̂_t the policy saw,
-    ``inputs`` (..., N, T, m), ``costs`` (..., N, T+1) per step with the terminal cost last.
+    ``inputs`` (..., N, T, m), ``costs`` (..., N, T+1) per step with the terminal cost last (T the
+    number of steps simulated: the horizon, or ``steps`` of a receding horizon).
     ``states``, ``estimates`` and ``inputs`` are None when simulated with ``keep_states=False``.
     """
 
@@ -40,8 +41,14 @@ def simulate(
     generator: torch.Generator | None = None,
     keep_states: bool = True,
     memory_budget=None,
+    steps: int | None = None,
 ) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
+
+    By default the horizon shrinks, as in the paper: T steps t = 0 … T−1, each planning to the end
+    of the problem's horizon. ``steps=S`` runs a receding horizon instead: S steps, each calling
+    ``policy(x̂, 0)``, so the policy replans over the full horizon T every time (for a time-invariant
+    problem); the costs are the S stage costs and the terminal cost at x_S.
 
     ``x0`` (N, n) initial states shared by every batch element. ``error`` is an error model
     (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
@@ -58,16 +65,24 @@ def simulate(
     Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
     budget = parse_budget(memory_budget)
     policy_batch = getattr(policy, "batch_shape", torch.Size())
     batch = broadcast_batch(policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()))
-    T, n, m = problem.horizon, problem.state_dim, problem.input_dim
+    T, n, m = steps or problem.horizon, problem.state_dim, problem.input_dim
     per_loop = x0.element_size() * ((T + 1) * (2 * n + m + 1) if keep_states else T + 1 + 8 * n)
     total = per_loop * x0.shape[0] * math.prod(batch)
     sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
     if len(slices) == 1:
-        return _simulate(problem, policy, x0, error, generator, keep_states)
+        return _simulate(problem, policy, x0, error, generator, keep_states, steps)
+    return _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices)
+
+
+def _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices) -> Trajectories:
+    """:func:`_simulate` on each slice of the policy's leading batch dim from the same generator
+    state, concatenated."""
     if generator is None:
         seed = int(torch.randint(0, 2**62, (), device="cpu"))
         generator = torch.Generator(x0.device).manual_seed(seed)
@@ -75,7 +90,7 @@ def simulate(
     parts = []
     for piece in slices:
         generator.set_state(state)
-        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, keep_states))
+        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, keep_states, steps))
     return Trajectories(
         *(
             None if field[0] is None else torch.cat(field)
@@ -84,9 +99,9 @@ def simulate(
     )
 
 
-def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, keep_states: bool) -> Trajectories:
+def _simulate(problem: Problem, policy, x0, error, generator, keep_states: bool, steps) -> Trajectories:
     """One batch of :func:`simulate`."""
-    T, N = problem.horizon, x0.shape[0]
+    T, N = steps or problem.horizon, x0.shape[0]
     batch = broadcast_batch(
         policy=getattr(policy, "batch_shape", torch.Size()), error=getattr(error, "batch_shape", torch.Size())
     )
@@ -95,7 +110,7 @@ def _simulate(problem: Problem, policy, x0: torch.Tensor, error, generator, keep
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
         x_hat = x if error is None else error.perturb(x, xi[t])
-        u = policy(x_hat, t, generator=generator)
+        u = policy(x_hat, 0 if steps else t, generator=generator)
         costs.append(problem.cost.stage(x, u))
         x = problem.dynamics(x, u)
         if keep_states:

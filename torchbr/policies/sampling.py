@@ -86,8 +86,15 @@ class ImportanceSampling(SequenceSampler):
     Infinite costs get zero weight; when all K are infinite the weights fall back to uniform (a
     proposal sample). ``proposal`` (a ``MultivariateNormal`` of the prior's shape) draws the
     sequences from q instead of p, with weights corrected by log p(U) − log q(U): the same target,
-    for problems where prior draws rarely have finite cost. ``last_ess`` holds the effective
-    sample size of the last call.
+    for problems where prior draws rarely have finite cost.
+
+    ``warm_start=True`` makes the last call's weighted-mean ``plan`` (one per trial and β) the
+    proposal mean of the next: shifted by one step, the new last step at the prior's mean when the
+    call is at the same t (a receding horizon, ``simulate(..., steps=N)``), samples drawn around it
+    with the prior's covariances and weighted by p/q. With a N(0, σ²I) prior, ``mode="mean"`` and
+    β = 1/λ this is MPPI's update. After each call ``plan`` (…, T−t, m), ``log_weights`` (…, K) and
+    ``ess`` (…) hold the weighted-mean sequence, the normalised log-weights and the effective
+    sample size; :meth:`reset` forgets the plan.
     """
 
     def __init__(
@@ -98,26 +105,56 @@ class ImportanceSampling(SequenceSampler):
         num_samples: int,
         mode: str = "sample",
         proposal: MultivariateNormal | None = None,
+        warm_start: bool = False,
     ):
         super().__init__(problem, prior, beta)
         self.num_samples = _check_positive_int(num_samples, "num_samples")
         if mode not in ("sample", "mean"):
             raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
-        self.mode = mode
+        if warm_start and proposal is not None:
+            raise ValueError("proposal: a warm start makes its own proposal; give proposal or warm_start=True")
+        self.mode, self.warm_start = mode, bool(warm_start)
         self.proposal = None if proposal is None else SequencePrior(proposal, problem.horizon, problem.input_dim)
-        self.last_ess = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last call's plan, weights and effective sample size."""
+        self.plan = self.log_weights = self.ess = None
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        source = self.prior if self.proposal is None else self.proposal
-        U = source.sample(lead + (self.num_samples,), t, generator, x_hat)  # (*lead, K, r, m)
+        U, ratio = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
         costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
-        ratio = None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
-        self.last_ess = effective_sample_size(log_w).detach()
+        w = log_w.exp()
+        self.plan = (w[..., None, None] * U).sum(-3).detach()
+        self.log_weights, self.ess = log_w.detach(), effective_sample_size(log_w).detach()
         if self.mode == "mean":
-            return (log_w.exp()[..., None] * U[..., 0, :]).sum(-2)
+            return self.plan[..., 0, :]
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
+
+    def _draw(self, t, lead, full, generator, like):
+        """K sequences and their log p/q: from the proposal (or the prior), or around the shifted plan."""
+        mean = self._shifted_plan(t, full)
+        if mean is None:
+            source = self.prior if self.proposal is None else self.proposal
+            U = source.sample(lead + (self.num_samples,), t, generator, like)
+            return U, None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
+        noise = self.prior.sample(lead + (self.num_samples,), t, generator, like) - self.prior.mean[t:].to(like)
+        U = mean[..., None, :, :] + noise
+        # q = N(plan, S): its density at U is the prior's at U − plan + μ.
+        return U, self.prior.log_prob(U, t) - self.prior.log_prob(noise + self.prior.mean[t:].to(like), t)
+
+    def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
+        """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""
+        plan, r = self.plan, self.horizon - t
+        if not self.warm_start or plan is None or plan.shape[:-2] != full or plan.shape[-2] not in (r, r + 1):
+            return None
+        shifted = plan[..., 1:, :]
+        if shifted.shape[-2] < r:  # the same t again: the new last step from the prior's mean
+            last = self.prior.mean[-1].to(plan).expand(full + (1, plan.shape[-1]))
+            shifted = torch.cat((shifted, last), -2)
+        return shifted
 
 
 class SVMPC(SequenceSampler):

@@ -98,6 +98,14 @@ def sigma2_grid(cfg, dtype) -> torch.Tensor:
     return torch.tensor(values, dtype=dtype)
 
 
+def steps(cfg) -> int | None:
+    """``sweep.steps``, checked: None (the shrinking horizon) or a positive number of receding steps."""
+    n = cfg.sweep.steps
+    if n is not None and n < 1:
+        raise ConfigError(f"sweep.steps: expected null or a positive number of receding-horizon steps, got {n}")
+    return n
+
+
 def trials(cfg) -> int:
     """``sweep.trials``, checked."""
     n = cfg.sweep.trials
@@ -183,7 +191,7 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
     if c.name == "lqbr":
         return LQBR(problem, prior, b)
     if c.name == "importance_sampling":
-        return ImportanceSampling(problem, prior, b, c.num_samples, c.mode)
+        return ImportanceSampling(problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start)
     try:
         bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
     except ValueError:

@@ -85,7 +85,9 @@ class LogSpace:
 class SweepConfig:
     """The β grid (``beta`` values plus an optional ``beta_logspace``; 0 and inf allowed), the σ²
     list, trials and seed. ``chunks``/``chunk`` split the β grid across jobs of a multirun;
-    ``memory_budget`` (bytes or "512MiB", "4GiB") bounds a job's working memory by slicing β."""
+    ``memory_budget`` (bytes or "512MiB", "4GiB") bounds a job's working memory by slicing β.
+    ``steps`` runs N receding-horizon steps (each replanning over the full horizon) instead of the
+    shrinking horizon; the closed forms and the bound, which are for the latter, are then left out."""
 
     beta: list[float] = field(default_factory=list)
     beta_logspace: Optional[LogSpace] = None
@@ -97,6 +99,7 @@ class SweepConfig:
     chunks: int = 1
     chunk: int = 0
     memory_budget: str = "4GiB"
+    steps: Optional[int] = None  # null: the paper's shrinking horizon; N: N receding-horizon steps
 
 
 @dataclass

@@ -191,6 +191,8 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
 def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device):
     """Add the closed forms (LQ policies, in float64 whatever the job's dtype) or the estimated
     bound (sampling controllers) to ``metrics``; return β* (exact for LQBR, else over the grid)."""
+    if cfg.sweep.steps is not None:  # a receding horizon: no closed form, no theorem
+        return grid_beta_star(beta, metrics["cost_online"])
     exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
     if exact:
         st64 = build.setup(cfg, torch.float64, device)
@@ -208,7 +210,7 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
     paired, and exactly 0 at σ² = 0."""
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
-    N, T = build.trials(cfg), st.problem.horizon
+    N, T = build.trials(cfg), build.steps(cfg) or st.problem.horizon
     x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     no_error = build.error_model(cfg, st, torch.zeros_like(sigma2[:1]))
     runs = []
@@ -216,7 +218,7 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
         tracked = _Progress(policy, bar)
         for model in (error, no_error):
             gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
-            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget))
+            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=cfg.sweep.steps))
     return runs
 
 

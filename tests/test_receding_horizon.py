@@ -1,0 +1,146 @@
+"""Receding-horizon simulation and warm-started importance sampling, which is MPPI: against a
+hand-written loop and an MPPI update written here from its formula."""
+
+import math
+
+import pytest
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal
+
+import torchbr as br
+
+F64 = torch.float64
+
+
+class Pendulum(nn.Module):
+    """pytorch_mppi's pendulum: θ'' = 3g/(2l) sin θ + 3/(ml²) u, dt 0.05 (θ = 0 upright)."""
+
+    state_dim, input_dim = 2, 1
+
+    def forward(self, x, u):
+        shape = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        th, w = x.expand(shape + (2,)).unbind(-1)
+        u = u.expand(shape + (1,))[..., 0]
+        w = w + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u) * 0.05
+        return torch.stack((th + w * 0.05, w), -1)
+
+
+def _swing_up(T=15, sigma2=1.0):
+    cost = br.QuadraticCost(torch.diag(torch.tensor([1.0, 0.1], dtype=F64)), 0.001 * torch.eye(1, dtype=F64),
+                            1e-9 * torch.eye(2, dtype=F64))  # fmt: skip
+    problem = br.Problem(Pendulum(), cost, T)
+    prior = MultivariateNormal(torch.zeros(T, 1, dtype=F64), sigma2 * torch.eye(1, dtype=F64).expand(T, 1, 1))
+    return problem, prior
+
+
+def _mppi_commands(problem, x, steps, K, lam, sigma2, generator):
+    """MPPI from its update: cost_k = C(x, U + ε_k) + λ Σ_t U_tᵀΣ⁻¹ε_{k,t}, w = softmax(−cost/λ),
+    U ← U + Σ_k w_k ε_k, apply U_0, then shift U left with a zero last step."""
+    T = problem.horizon
+    U = torch.zeros(T, 1, dtype=F64)
+    applied = []
+    for _ in range(steps):
+        eps = math.sqrt(sigma2) * torch.randn((K, T, 1), dtype=F64, generator=generator)
+        cost = problem.sequence_cost(x, U + eps) + lam * (U * eps / sigma2).sum((-1, -2))
+        w = torch.softmax(-cost / lam, 0)
+        U = U + (w[:, None, None] * eps).sum(0)
+        applied.append(U[0].clone())
+        x = problem.dynamics(x, U[0])
+        U = torch.cat((U[1:], torch.zeros(1, 1, dtype=F64)))
+    return torch.stack(applied)
+
+
+def test_warm_started_importance_sampling_is_mppi():
+    problem, prior = _swing_up()
+    lam, K, steps = 1.0, 200, 8
+    x0 = torch.tensor([[math.pi, 0.0]], dtype=F64)
+    want = _mppi_commands(problem, x0[0], steps, K, lam, 1.0, torch.Generator().manual_seed(0))
+    policy = br.ImportanceSampling(problem, prior, 1.0 / lam, K, mode="mean", warm_start=True)
+    sim = br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(0), steps=steps)
+    torch.testing.assert_close(sim.inputs[0], want, rtol=1e-10, atol=1e-12)
+    assert policy.plan.shape == (1, 15, 1) and policy.log_weights.shape == (1, K) and policy.ess.shape == (1,)
+    cold = br.ImportanceSampling(problem, prior, 1.0 / lam, K, mode="mean")
+    cold_sim = br.simulate(problem, cold, x0, None, torch.Generator().manual_seed(0), steps=steps)
+    assert not torch.allclose(cold_sim.inputs, sim.inputs)  # the warm start changes the commands
+    policy.reset()
+    assert policy.plan is None
+
+
+def test_receding_horizon_simulate_equals_a_hand_written_loop():
+    problem, prior = _swing_up(T=6)
+    policy = br.LQR(br.Problem(br.linearize(problem.dynamics, torch.zeros(2, dtype=F64), torch.zeros(1, dtype=F64)),
+                               problem.cost, 6))  # fmt: skip
+    x0 = torch.tensor([[0.3, 0.0], [-0.2, 0.1]], dtype=F64)
+    error = br.GaussianError(torch.tensor(0.01, dtype=F64), torch.ones(2, dtype=F64))
+    sim = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(1), steps=20)
+    assert sim.states.shape == (2, 21, 2) and sim.costs.shape == (2, 21)
+    xi = torch.randn((20, 2, 2), dtype=F64, generator=torch.Generator().manual_seed(1))  # the error's draws
+    x, total = x0, torch.zeros(2, dtype=F64)
+    for t in range(20):
+        u = policy(x + 0.1 * xi[t], 0)
+        total = total + problem.cost.stage(x, u)
+        x = problem.dynamics(x, u)
+    torch.testing.assert_close(sim.states[:, -1], x)
+    torch.testing.assert_close(sim.total_cost, total + problem.cost.terminal(x))
+    with pytest.raises(ValueError, match="steps: expected"):
+        br.simulate(problem, policy, x0, steps=0)
+
+
+def test_a_batched_warm_start_equals_one_warm_start_per_trial_and_beta():
+    """Trials and β in one batch keep one plan each: the first trial of a batch of three, over
+    three receding calls, equals that trial run alone (its draws are the first block of the batch's)."""
+    problem, prior = _swing_up(T=10)
+    beta = torch.tensor([0.5, 2.0], dtype=F64)[:, None]
+    x0 = torch.tensor([[math.pi, 0.0], [2.0, 0.5], [-1.0, 0.0]], dtype=F64)
+    kw = dict(num_samples=64, mode="mean", warm_start=True)
+    for first in (x0, x0.flip(0)):
+        batched, alone = (br.ImportanceSampling(problem, prior, beta, **kw) for _ in range(2))
+        for k in range(3):
+            u_b = batched(first[:, None, None, :], 0, torch.Generator().manual_seed(10 + k))
+            u_a = alone(first[:1, None, None, :], 0, torch.Generator().manual_seed(10 + k))
+            torch.testing.assert_close(u_b[:1], u_a, rtol=1e-12, atol=1e-12)
+            torch.testing.assert_close(batched.plan[:1], alone.plan, rtol=1e-12, atol=1e-12)
+        assert batched.plan.shape == (3, 2, 1, 10, 1) and batched.ess.shape == (3, 2, 1)
+        assert not torch.allclose(batched.plan[:, 0], batched.plan[:, 1])  # one plan per β
+
+
+def test_warm_start_and_a_proposal_are_exclusive():
+    problem, prior = _swing_up(T=4)
+    with pytest.raises(ValueError, match="proposal"):
+        br.ImportanceSampling(problem, prior, 1.0, 8, proposal=prior, warm_start=True)
+
+
+def test_the_runner_runs_a_receding_horizon_with_a_warm_start(tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from torchbr.runner.app import check, config_dir
+    from torchbr.runner.config import register
+    from torchbr.runner.job import run_job
+
+    register()
+    overrides = [
+        "controller=importance_sampling",
+        "system=quadrotor",
+        "controller.num_samples=32",
+        "controller.warm_start=true",
+        "sweep.beta=[1000.0]",
+        "sweep.beta_logspace=null",
+        "sweep.sigma2=[0.0,1.0]",
+        "sweep.trials=4",
+        "sweep.steps=20",
+        "tensorboard=false",
+        "figures=false",
+        "progress=false",
+    ]
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+        bad = compose(config_name="config", overrides=[*overrides, "sweep.steps=0"])
+    check(cfg)
+    out = run_job(cfg, tmp_path / "job")
+    results = torch.load(tmp_path / "job" / "results.pt")
+    assert results["total_cost_online"].shape == (2, 2, 4) and results["states_sample"].shape[-2] == 21
+    assert "log10_bound" not in out["rows"][0]
+    assert "cost_online_exact" not in out["rows"][0] and "delta_j_ucb95" in out["rows"][0]
+    with pytest.raises(ValueError, match="sweep.steps: expected null or a positive"):
+        run_job(bad, tmp_path / "bad")
