@@ -144,3 +144,68 @@ def test_the_runner_runs_a_receding_horizon_with_a_warm_start(tmp_path):
     assert "cost_online_exact" not in out["rows"][0] and "delta_j_ucb95" in out["rows"][0]
     with pytest.raises(ValueError, match="sweep.steps: expected null or a positive"):
         run_job(bad, tmp_path / "bad")
+
+
+def _pendulum_functions():
+    def dynamics(x, u):
+        th, w = x[..., 0], x[..., 1]
+        w = w + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * u[..., 0]) * 0.05
+        return torch.stack(torch.broadcast_tensors(th + w * 0.05, w), -1)
+
+    def running_cost(x, u):
+        return 0.5 * (x[..., 0] ** 2 + 0.1 * x[..., 1] ** 2 + 0.001 * u[..., 0] ** 2)  # ½xᵀQx + ½uᵀRu
+
+    return dynamics, running_cost
+
+
+def test_a_problem_from_plain_functions_equals_the_module_form():
+    module, prior = _swing_up(T=8)
+    dynamics, running_cost = _pendulum_functions()
+    plain = br.Problem.from_functions(
+        dynamics, running_cost, lambda x: 1e-9 * 0.5 * (x * x).sum(-1), state_dim=2, input_dim=1, horizon=8
+    )
+    x0 = torch.tensor([[math.pi, 0.0], [1.0, -0.5]], dtype=F64)
+    U = torch.randn(2, 5, 8, 1, dtype=F64, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(plain.sequence_cost(x0[:, None, :], U), module.sequence_cost(x0[:, None, :], U))
+    runs = []
+    for problem in (module, plain):
+        policy = br.ImportanceSampling(problem, prior, 1.0, 64, mode="mean", warm_start=True)
+        runs.append(br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(1), steps=5).total_cost)
+    torch.testing.assert_close(runs[1], runs[0])
+    no_terminal = br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=8)
+    assert float(no_terminal.cost.terminal(x0).abs().sum()) == 0.0
+
+
+def test_input_bounds_hold_for_every_controller_and_the_closed_forms_refuse_them():
+    dynamics, running_cost = _pendulum_functions()
+    problem = br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=15)
+    bounded = br.Problem(problem.dynamics, problem.cost, 15, u_min=-2.0, u_max=2.0)
+    prior = MultivariateNormal(torch.zeros(15, 1, dtype=F64), 4.0 * torch.eye(1, dtype=F64).expand(15, 1, 1))
+    x0 = torch.tensor([[math.pi, 0.0], [2.5, 1.0]], dtype=F64)
+    free = br.ImportanceSampling(problem, prior, 1.0, 200, mode="mean", warm_start=True)
+    free_sim = br.simulate(problem, free, x0, None, torch.Generator().manual_seed(0), steps=30)
+    assert float(free_sim.inputs.abs().max()) > 2.0  # unbounded, the weighted mean leaves [−2, 2]
+    for policy in (
+        br.ImportanceSampling(bounded, prior, 1.0, 200, mode="mean", warm_start=True),
+        br.ImportanceSampling(bounded, prior, 1.0, 200),
+        br.SVMPC(bounded, prior, 1.0, 4, 10, 0.5),
+        br.GradientMPC(bounded, 10, 0.5),
+    ):
+        sim = br.simulate(bounded, policy, x0, None, torch.Generator().manual_seed(0), steps=30)
+        assert float(sim.inputs.abs().max()) <= 2.0, type(policy).__name__
+        u = policy(x0, 0, torch.Generator().manual_seed(1))
+        assert float(u.abs().max()) <= 2.0  # the controller's own output, not only the plant's
+    assert float(policy_plan_max(bounded, prior, x0)) <= 2.0
+    lq = br.Problem(br.LinearSystem(torch.eye(2, dtype=F64), torch.ones(2, 1, dtype=F64)),
+                    br.QuadraticCost(torch.eye(2, dtype=F64), torch.eye(1, dtype=F64), torch.eye(2, dtype=F64)),
+                    3, u_min=-1.0, u_max=1.0)  # fmt: skip
+    with pytest.raises(ValueError, match="u_min/u_max make its closed form inexact"):
+        br.LQR(lq)
+    with pytest.raises(ValueError, match="u_min, u_max: expected u_min < u_max"):
+        br.Problem(problem.dynamics, problem.cost, 15, u_min=1.0, u_max=-1.0)
+
+
+def policy_plan_max(problem, prior, x0):
+    policy = br.ImportanceSampling(problem, prior, 1.0, 200, mode="mean")
+    policy(x0, 0, torch.Generator().manual_seed(2))
+    return policy.plan.abs().max()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from torchbr.checks import check_shape
+from torchbr.checks import as_tensor, check_shape
 from torchbr.protocols import check_system, is_linear, is_quadratic
 
 
@@ -19,7 +19,7 @@ class Problem(nn.Module):
     fails now, saying what is missing, not later inside a controller.
     """
 
-    def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int):
+    def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int, u_min=None, u_max=None):
         super().__init__()
         if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon: expected a positive integer, got {horizon!r}")
@@ -27,6 +27,29 @@ class Problem(nn.Module):
         self.dynamics = dynamics
         self.cost = cost
         self.horizon = horizon
+        for name, bound in (("u_min", u_min), ("u_max", u_max)):
+            value = None if bound is None else as_tensor(bound, name).expand(dynamics.input_dim).clone()
+            self.register_buffer(name, value)
+        if self.bounded and not bool((self.u_min < self.u_max).all()):
+            raise ValueError(
+                f"u_min, u_max: expected u_min < u_max, got {self.u_min.tolist()} and {self.u_max.tolist()}"
+            )
+
+    @classmethod
+    def from_functions(
+        cls,
+        dynamics,
+        stage_cost,
+        terminal_cost=None,
+        *,
+        state_dim: int,
+        input_dim: int,
+        horizon: int,
+    ) -> "Problem":
+        """A problem from plain callables, as MPPI code writes them: ``dynamics(x, u)`` → x',
+        ``stage_cost(x, u)`` → (...) and optionally ``terminal_cost(x)`` → (...) (default 0), each
+        broadcasting x (..., n) against u (..., m) like torch ops."""
+        return cls(FunctionDynamics(dynamics, state_dim, input_dim), FunctionCost(stage_cost, terminal_cost), horizon)
 
     @property
     def state_dim(self) -> int:
@@ -46,14 +69,32 @@ class Problem(nn.Module):
     @property
     def gradient_method(self) -> str:
         """How :meth:`cost_and_grad` differentiates: "adjoint" (the dynamics' ``vjp`` and the cost's
-        gradients, a hand-fused sweep) or "autograd"."""
+        gradients, a hand-fused sweep; unbounded inputs only) or "autograd"."""
         fused = all(
             callable(getattr(obj, name, None))
             for obj, name in ((self.dynamics, "vjp"), (self.cost, "stage_grad"), (self.cost, "terminal_grad"))
         )
-        return "adjoint" if fused else "autograd"
+        return "adjoint" if fused and not self.bounded else "autograd"
+
+    @property
+    def bounded(self) -> bool:
+        """Whether the inputs have bounds (``u_min`` or ``u_max``)."""
+        return self.u_min is not None or self.u_max is not None
+
+    def saturate(self, u: torch.Tensor) -> torch.Tensor:
+        """u clamped to [u_min, u_max] coordinatewise (unchanged without bounds), any shape (..., m)."""
+        if not self.bounded:
+            return u
+        lo = None if self.u_min is None else self.u_min.to(u)
+        hi = None if self.u_max is None else self.u_max.to(u)
+        return torch.clamp(u, lo, hi)
 
     def require_linear_quadratic(self, who: str) -> None:
+        if self.bounded:
+            raise ValueError(
+                f"problem: {who} is exact only without input bounds; u_min/u_max make its closed form "
+                f"inexact (it would ignore them), so use a sampling controller on a bounded problem"
+            )
         if not self.is_linear_quadratic:
             raise TypeError(
                 f"problem: {who} needs linear dynamics (tensors A, B) with a quadratic cost (Q, R, Qf, x_ref, u_ref), "
@@ -65,21 +106,27 @@ class Problem(nn.Module):
         check_shape(x0, "x0", (self.state_dim,), batch=True)
         check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
         states = [x0]
-        for s in range(inputs.shape[-2]):
-            states.append(self.dynamics(states[-1], inputs[..., s, :]))
+        for u in self.saturate(inputs).unbind(-2):
+            states.append(self.dynamics(states[-1], u))
         shape = torch.broadcast_shapes(*(x.shape for x in states))
         return torch.stack([x.expand(shape) for x in states], dim=-2)
 
     def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).
 
-        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost. A
-        cost with a ``sequence_cost(x, U)`` method evaluates whole sequences itself.
+        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost,
+        accumulated during the roll-out. A cost with a ``sequence_cost(x, U)`` method evaluates
+        whole sequences itself.
         """
         if callable(getattr(self.cost, "sequence_cost", None)):
-            return self.cost.sequence_cost(x0, inputs)
-        states = self.rollout(x0, inputs)
-        return self.cost.stage(states[..., :-1, :], inputs).sum(-1) + self.cost.terminal(states[..., -1, :])
+            return self.cost.sequence_cost(x0, self.saturate(inputs))
+        check_shape(x0, "x0", (self.state_dim,), batch=True)
+        check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
+        x, total = x0, 0.0
+        for u in self.saturate(inputs).unbind(-2):  # accumulated during the roll-out: no state is kept
+            total = total + self.cost.stage(x, u)
+            x = self.dynamics(x, u)
+        return total + self.cost.terminal(x)
 
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """C_t(x, U) (...) and ∇_U C (..., S, m), without building an autograd graph.
@@ -108,3 +155,33 @@ class Problem(nn.Module):
             grads[s] = grad_u[..., s, :] + back_u
             adjoint = grad_x[..., s, :] + back_x
         return total, torch.stack(grads, dim=-2)
+
+
+class FunctionDynamics(nn.Module):
+    """A dynamics module around a callable ``f(x, u)`` with the given dimensions."""
+
+    def __init__(self, fn, state_dim: int, input_dim: int):
+        super().__init__()
+        if not callable(fn):
+            raise TypeError(f"dynamics: expected a callable f(x, u), got {type(fn).__name__}")
+        self.fn, self.state_dim, self.input_dim = fn, int(state_dim), int(input_dim)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.fn(x, u)
+
+
+class FunctionCost(nn.Module):
+    """A cost module around callables ``stage(x, u)`` and ``terminal(x)`` (None: a zero terminal cost)."""
+
+    def __init__(self, stage, terminal=None):
+        super().__init__()
+        for name, fn in (("stage_cost", stage), ("terminal_cost", terminal)):
+            if fn is not None and not callable(fn):
+                raise TypeError(f"{name}: expected a callable, got {type(fn).__name__}")
+        self.stage_fn, self.terminal_fn = stage, terminal
+
+    def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.stage_fn(x, u)
+
+    def terminal(self, x: torch.Tensor) -> torch.Tensor:
+        return x.new_zeros(x.shape[:-1]) if self.terminal_fn is None else self.terminal_fn(x)

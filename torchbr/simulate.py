@@ -110,7 +110,7 @@ def _simulate(problem: Problem, policy, x0, error, generator, keep_states: bool,
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
         x_hat = x if error is None else error.perturb(x, xi[t])
-        u = policy(x_hat, 0 if steps else t, generator=generator)
+        u = problem.saturate(policy(x_hat, 0 if steps else t, generator=generator))  # the plant's bounds
         costs.append(problem.cost.stage(x, u))
         x = problem.dynamics(x, u)
         if keep_states:

@@ -124,6 +124,7 @@ class ImportanceSampling(SequenceSampler):
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
         U, ratio = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
+        U = self.problem.saturate(U)  # costed, averaged and applied within the input bounds
         costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         w = log_w.exp()
@@ -266,7 +267,7 @@ class SVMPC(SequenceSampler):
             (draw_uniform(lead + (1,), generator, like) * self.num_particles).long().clamp(max=self.num_particles - 1)
         )
         idx = torch.where(torch.isinf(beta)[..., None], costs.argmin(-1, keepdim=True), pick.expand(full + (1,)))
-        return _first_input(U, idx, full)
+        return self.problem.saturate(_first_input(U, idx, full))
 
 
 def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
@@ -334,4 +335,4 @@ class GradientMPC(nn.Module):
         x = x_hat.detach()
         U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
         U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)
-        return U[..., 0, :]
+        return self.problem.saturate(U[..., 0, :])

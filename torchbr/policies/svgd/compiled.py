@@ -16,7 +16,7 @@ def masked_cost(problem, x: torch.Tensor, U: torch.Tensor, on: torch.Tensor) -> 
     held through the other steps, so C is the cost of the active inputs alone. x (…, n), U (…, L, m)."""
     dynamics, cost = problem.dynamics, problem.cost
     total = 0.0
-    for s, u in enumerate(U.unbind(-2)):
+    for s, u in enumerate(problem.saturate(U).unbind(-2)):
         stage = cost.stage(x, u)
         total = total + torch.where(on[s], stage, torch.zeros_like(stage))
         x = torch.where(on[s], dynamics(x, u), x)

@@ -72,6 +72,8 @@ class NativeEngine(Engine):
     def unsupported(cls, problem, optimizer, device, variant) -> str | None:
         if not (isinstance(problem.dynamics, PlanarQuadrotor) and isinstance(problem.cost, QuadraticCost)):
             return f"this problem is {type(problem.dynamics).__name__} with {type(problem.cost).__name__}"
+        if problem.bounded:
+            return "the problem has input bounds"
         if not is_adam(optimizer):
             return f"the optimizer is {optimizer!r}"
         if device.type != "cpu":
