@@ -209,3 +209,40 @@ def policy_plan_max(problem, prior, x0):
     policy = br.ImportanceSampling(problem, prior, 1.0, 200, mode="mean")
     policy(x0, 0, torch.Generator().manual_seed(2))
     return policy.plan.abs().max()
+
+
+@pytest.mark.slow
+def test_the_mppi_comparison_runs_and_reports_both_where_pytorch_mppi_is_installed(tmp_path):
+    import importlib.util
+    import json
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "compare_mppi.py"
+    spec = importlib.util.spec_from_file_location("compare_mppi", script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["compare_mppi"] = module
+    spec.loader.exec_module(module)
+    data = module.main(["--quick", "--json", str(tmp_path / "mppi.json")])
+    assert json.loads((tmp_path / "mppi.json").read_text())["swing_up"]["torchbr"]["ms_per_command"] > 0
+    if importlib.util.find_spec("pytorch_mppi") is not None:
+        both = data["swing_up"]
+        assert (
+            abs(both["torchbr"]["cost_mean"] - both["pytorch_mppi"]["cost_mean"])
+            < 0.2 * both["pytorch_mppi"]["cost_mean"]
+        )
+        assert data["batched"]["speedup"] > 0
+
+
+def test_a_batch_of_proposal_means_is_the_warm_start_with_those_plans():
+    problem, prior = _swing_up(T=6)
+    x = torch.tensor([[math.pi, 0.0], [1.0, 0.5]], dtype=F64)
+    warm = br.ImportanceSampling(problem, prior, 1.0, 32, mode="mean", warm_start=True)
+    warm(x, 0, torch.Generator().manual_seed(0))
+    means = torch.cat((warm.plan[..., 1:, :], torch.zeros(2, 1, 1, dtype=F64)), -2)  # the shifted plans
+    batch = br.ImportanceSampling(problem, prior, 1.0, 32, mode="mean", proposal=means)
+    torch.testing.assert_close(
+        batch(x, 0, torch.Generator().manual_seed(1)), warm(x, 0, torch.Generator().manual_seed(1)), rtol=1e-12, atol=0
+    )
+    with pytest.raises(ValueError, match="proposal: expected shape"):
+        br.ImportanceSampling(problem, prior, 1.0, 8, proposal=torch.zeros(5, 1, dtype=F64))

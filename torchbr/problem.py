@@ -45,11 +45,14 @@ class Problem(nn.Module):
         state_dim: int,
         input_dim: int,
         horizon: int,
+        u_min=None,
+        u_max=None,
     ) -> "Problem":
         """A problem from plain callables, as MPPI code writes them: ``dynamics(x, u)`` → x',
         ``stage_cost(x, u)`` → (...) and optionally ``terminal_cost(x)`` → (...) (default 0), each
-        broadcasting x (..., n) against u (..., m) like torch ops."""
-        return cls(FunctionDynamics(dynamics, state_dim, input_dim), FunctionCost(stage_cost, terminal_cost), horizon)
+        broadcasting x (..., n) against u (..., m) like torch ops; input bounds as for ``Problem``."""
+        dynamics = FunctionDynamics(dynamics, state_dim, input_dim)
+        return cls(dynamics, FunctionCost(stage_cost, terminal_cost), horizon, u_min, u_max)
 
     @property
     def state_dim(self) -> int:

@@ -86,7 +86,8 @@ class ImportanceSampling(SequenceSampler):
     Infinite costs get zero weight; when all K are infinite the weights fall back to uniform (a
     proposal sample). ``proposal`` (a ``MultivariateNormal`` of the prior's shape) draws the
     sequences from q instead of p, with weights corrected by log p(U) − log q(U): the same target,
-    for problems where prior draws rarely have finite cost.
+    for problems where prior draws rarely have finite cost; a tensor of means (…, T, m) instead
+    (one per trial or β, broadcasting like x̂) draws around each with the prior's covariances.
 
     ``warm_start=True`` makes the last call's weighted-mean ``plan`` (one per trial and β) the
     proposal mean of the next: shifted by one step, the new last step at the prior's mean when the
@@ -114,7 +115,12 @@ class ImportanceSampling(SequenceSampler):
         if warm_start and proposal is not None:
             raise ValueError("proposal: a warm start makes its own proposal; give proposal or warm_start=True")
         self.mode, self.warm_start = mode, bool(warm_start)
-        self.proposal = None if proposal is None else SequencePrior(proposal, problem.horizon, problem.input_dim)
+        self.proposal = self.proposal_means = None
+        if isinstance(proposal, torch.Tensor):
+            check_shape(proposal, "proposal", (problem.horizon, problem.input_dim), batch=True)
+            self.proposal_means = proposal
+        elif proposal is not None:
+            self.proposal = SequencePrior(proposal, problem.horizon, problem.input_dim)
         self.reset()
 
     def reset(self) -> None:
@@ -137,6 +143,8 @@ class ImportanceSampling(SequenceSampler):
     def _draw(self, t, lead, full, generator, like):
         """K sequences and their log p/q: from the proposal (or the prior), or around the shifted plan."""
         mean = self._shifted_plan(t, full)
+        if mean is None and self.proposal_means is not None:
+            mean = self.proposal_means[..., t:, :].to(like)
         if mean is None:
             source = self.prior if self.proposal is None else self.proposal
             U = source.sample(lead + (self.num_samples,), t, generator, like)

@@ -1,0 +1,148 @@
+"""torchbr's warm-started importance sampling beside pytorch_mppi on the pendulum swing-up.
+
+    python scripts/compare_mppi.py [--seeds 20] [--steps 200] [--samples 500] [--json FILE] [--quick]
+
+The swing-up of pytorch_mppi's own example: g 10, m 1, l 1, dt 0.05, torque ±2, horizon 15,
+K samples of N(0, σ² = 1) perturbations, λ = 1/β = 1, from hanging down (θ = π, at rest, plus a
+small seed-dependent offset). The same plant and running cost (angle² + 0.1·rate² + 0.001·u²) serve
+both; torchbr runs all seeds as one batch of trials through ``simulate(..., steps=N)``, pytorch_mppi
+one ``MPPI.command`` per seed and step. Printed and written: the closed-loop cost (mean ± s.e. over
+seeds), the share of seeds upright at the end (|θ| < 0.3 for the last 20 steps), and ms per command
+(torchbr: one seed alone, so both time one command). The batched case times one torchbr call for
+100 pendulums × 3 β against pytorch_mppi's 300 commands (one controller per pendulum and λ).
+pytorch_mppi is an optional extra (``pip install pytorch-mppi``); without it only torchbr runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import torch
+
+import torchbr as br
+from torchbr.experiments.benchmarking import machine, report
+
+G, M, L, DT, U_MAX, T = 10.0, 1.0, 1.0, 0.05, 2.0, 15
+
+
+def angle_normalize(th):
+    return (th + math.pi) % (2 * math.pi) - math.pi
+
+
+def dynamics(x, u):
+    """The pendulum of pytorch_mppi's example (θ = 0 upright), broadcasting x (…, 2) and u (…, 1)."""
+    th, w = x[..., 0], x[..., 1]
+    u = u[..., 0].clamp(-U_MAX, U_MAX)
+    w = (w + (3 * G / (2 * L) * torch.sin(th) + 3.0 / (M * L**2) * u) * DT).clamp(-8.0, 8.0)
+    return torch.stack(torch.broadcast_tensors(th + w * DT, w), -1)
+
+
+def running_cost(x, u):
+    return angle_normalize(x[..., 0]) ** 2 + 0.1 * x[..., 1] ** 2 + 0.001 * u[..., 0] ** 2
+
+
+def start_states(seeds: int) -> torch.Tensor:
+    offset = 0.1 * torch.randn(seeds, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    return torch.tensor([math.pi, 0.0], dtype=torch.float64) + offset
+
+
+def torchbr_run(x0, steps, samples, beta=1.0):
+    """Closed loops of every start state in one batch; returns (states, inputs) and the policy."""
+    problem = br.Problem.from_functions(
+        dynamics, running_cost, state_dim=2, input_dim=1, horizon=T, u_min=-U_MAX, u_max=U_MAX
+    )
+    prior = torch.distributions.MultivariateNormal(
+        torch.zeros(T, 1, dtype=torch.float64), torch.eye(1, dtype=torch.float64).expand(T, 1, 1)
+    )
+    policy = br.ImportanceSampling(problem, prior, beta, samples, mode="mean", warm_start=True)
+    sim = br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(1), steps=steps)
+    return sim.states, sim.inputs
+
+
+def mppi_run(x0, steps, samples, lam=1.0):
+    """One pytorch_mppi controller per start state, one command per step."""
+    from pytorch_mppi import MPPI
+
+    states, inputs = [], []
+    for i, x in enumerate(x0):
+        torch.manual_seed(100 + i)
+        ctrl = MPPI(
+            dynamics, lambda s, a: running_cost(s, a), 2, torch.eye(1, dtype=torch.float64), num_samples=samples,
+            horizon=T, lambda_=lam, u_min=torch.tensor([-U_MAX], dtype=torch.float64),
+            u_max=torch.tensor([U_MAX], dtype=torch.float64),
+        )  # fmt: skip
+        xs, us = [x], []
+        for _ in range(steps):
+            u = ctrl.command(xs[-1]).reshape(1)
+            us.append(u)
+            xs.append(dynamics(xs[-1], u))
+        states.append(torch.stack(xs))
+        inputs.append(torch.stack(us))
+    return torch.stack(states), torch.stack(inputs)
+
+
+def summarise(states, inputs) -> dict:
+    cost = running_cost(states[:, :-1], inputs).sum(-1)
+    upright = (angle_normalize(states[:, -20:, 0]).abs() < 0.3).all(-1)
+    return {"cost_mean": float(cost.mean()), "cost_se": float(cost.std() / math.sqrt(len(cost))),
+            "success_rate": float(upright.double().mean())}  # fmt: skip
+
+
+def ms_per_command(run, x0, steps, samples) -> float:
+    start = time.perf_counter()
+    run(x0[:1], steps, samples)
+    return 1e3 * (time.perf_counter() - start) / steps
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--samples", type=int, default=500)
+    parser.add_argument("--quick", action="store_true", help="3 seeds, 20 steps, 100 samples")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.seeds, args.steps, args.samples = 3, 20, 100
+    torch.set_num_threads(1)
+    x0 = start_states(args.seeds)
+    runs = {"torchbr": torchbr_run}
+    try:
+        import pytorch_mppi  # noqa: F401
+
+        runs["pytorch_mppi"] = mppi_run
+    except ImportError:
+        print("pytorch_mppi is not installed (pip install pytorch-mppi): torchbr alone")
+    results = {"machine": machine("cpu"), "settings": vars(args), "swing_up": {}}
+    for name, run in runs.items():
+        row = summarise(*run(x0, args.steps, args.samples))
+        row["ms_per_command"] = ms_per_command(run, x0, min(args.steps, 50), args.samples)
+        results["swing_up"][name] = row
+        print(f"{name:13s} cost {row['cost_mean']:9.1f} ± {row['cost_se']:6.1f}  upright {row['success_rate']:5.0%}  "
+              f"{row['ms_per_command']:7.2f} ms/command")  # fmt: skip
+    results["batched"] = batched(runs, args.samples, 3 if args.quick else 100, 3 if args.quick else 20)
+    report(results, args.json)
+    return results
+
+
+def batched(runs, samples, pendulums, steps) -> dict:
+    """ms per control step for ``pendulums`` × 3 β: one torchbr call against one MPPI per pendulum and λ."""
+    x0 = start_states(pendulums)
+    betas = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    out = {}
+    start = time.perf_counter()
+    torchbr_run(x0, steps, samples, betas[:, None])
+    out["torchbr_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
+    if "pytorch_mppi" in runs:
+        start = time.perf_counter()
+        for beta in betas.tolist():
+            mppi_run(x0, steps, samples, 1.0 / beta)
+        out["pytorch_mppi_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
+        out["speedup"] = out["pytorch_mppi_ms_per_step"] / out["torchbr_ms_per_step"]
+    return out
+
+
+if __name__ == "__main__":
+    main()
