@@ -217,7 +217,7 @@ def test_sampling_controller_preset_runs(tmp_path):
     proc = run_cli(
         "experiment=paper_quadrotor_quick",
         f"hydra.run.dir={out}",
-        "sweep.trials=6",
+        "sweep.trials=20",
         "controller.iterations=3",
         "controller.backend=native",
         "progress=false",
@@ -230,7 +230,8 @@ def test_sampling_controller_preset_runs(tmp_path):
         assert float(r["cost_online_ucb95"]) >= float(r["cost_online"]) and r["bound_method"] == "estimated"
         assert float(r["delta_j_ucb95"]) >= float(r["delta_j"])
         if 0 < float(r["beta"]) < math.inf:
-            assert all(math.isfinite(float(r[k])) for k in ("log10_bound", "gamma", "kl", "kl_se", "kl_ess")), r
+            assert all(math.isfinite(float(r[k])) for k in ("log10_bound", "gamma", "kl", "kl_ess")), r
+            assert r["vacuous"] in ("0.0", "1.0") and float(r["kl_se"]) >= 0  # ∞ where the KL estimate saturates
     ea = EventAccumulator(str(out))
     ea.Reload()
     for tag in ("kl/sigma2=4", "log10_bound/sigma2=4", "delta_j_ucb95/sigma2=4", "cost_online_ucb95/sigma2=0"):

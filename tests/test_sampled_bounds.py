@@ -84,8 +84,11 @@ def test_the_certificate_covers_the_exact_gap_and_cost_in_95_percent_of_seeds():
         assert float(gap_cover) >= 0.95 - margin and float(cost_cover) >= 0.95 - margin, (gap_cover, cost_cover)
 
 
-def test_the_certificate_is_the_mean_for_constant_samples_and_names_too_few_trials():
+def test_the_certificate_is_the_mean_for_constant_samples_nan_for_few_trials_and_equal_for_equal_samples():
     samples = torch.stack((torch.zeros(50, dtype=F64), torch.full((50,), 3.0, dtype=F64)))
     torch.testing.assert_close(bounds.mean_upper_bound(samples), torch.tensor([0.0, 3.0], dtype=F64))
-    with pytest.raises(ValueError, match="at least 2 trials"):
-        bounds.mean_upper_bound(torch.ones(3, 1))
+    assert bool(torch.isnan(bounds.mean_upper_bound(torch.ones(3, bounds.MIN_CERTIFICATE_TRIALS - 1))).all())
+    skewed = torch.randn(200, dtype=F64, generator=torch.Generator().manual_seed(0)).exp()
+    ucb = bounds.mean_upper_bound(torch.stack((skewed, skewed, 2 * skewed)), generator=torch.Generator().manual_seed(1))
+    assert float(ucb[0]) == float(ucb[1]) and math.isclose(float(ucb[2]), 2 * float(ucb[0]), rel_tol=1e-12)
+    assert float(ucb[0]) > float(skewed.mean())

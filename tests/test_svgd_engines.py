@@ -104,12 +104,8 @@ def test_the_compiled_engine_runs_branching_modules_and_names_what_it_cannot_run
     eager = br.SVMPC(problem, prior, 1.0, 3, 2, 0.05)(x, 0, torch.Generator().manual_seed(0))
     compiled = br.SVMPC(problem, prior, 1.0, 3, 2, 0.05, backend="compiled")(x, 0, torch.Generator().manual_seed(0))
     torch.testing.assert_close(compiled, eager, rtol=1e-9, atol=1e-10)
-    problem, prior = _pendulum(InPlacePendulum())
-    with pytest.raises(RuntimeError, match="inplace"):
-        br.SVMPC(problem, prior, 1.0, 3, 2, 0.05)(x, 0)
-    policy = br.SVMPC(problem, prior, 1.0, 3, 2, 0.05, backend="compiled")
-    with pytest.raises(ValueError, match=r"backend='compiled': InPlacePendulum .* in place .* backend='eager'"):
-        policy(x, 0)
+    with pytest.raises(ValueError, match=r"dynamics: InPlacePendulum\(x, u\) updated its input x in place"):
+        _pendulum(InPlacePendulum())  # the probe catches it before any engine runs
 
 
 @needs_compiler
@@ -117,11 +113,11 @@ def test_auto_picks_the_fastest_engine_that_serves_the_problem():
     quad, linear = paper_quadrotor(), paper_linear()
     pend, pend_prior = _pendulum()
     slit = double_slit()
-    pick = lambda problem, prior, **kw: br.SVMPC(problem, prior, 1.0, 4, 5, 0.1, backend="auto", **kw).backend  # noqa: E731
+    pick = lambda problem, prior, n=200, **kw: br.SVMPC(problem, prior, 1.0, 4, n, 0.1, backend="auto", **kw).backend  # noqa: E731
     assert pick(quad.problem, quad.prior) == "native"
     assert pick(quad.problem, quad.prior, optimizer="sgd") == "compiled"
     assert pick(linear.problem, linear.prior) == "compiled"
-    assert pick(pend, pend_prior) == "compiled"
+    assert pick(pend, pend_prior) == "compiled" and pick(pend, pend_prior, n=199) == "eager"  # compiling pays off
     assert pick(slit.problem, slit.prior) == "eager"  # its cost evaluates whole sequences
 
 
@@ -134,7 +130,7 @@ def test_an_engine_that_cannot_serve_says_what_it_serves_and_what_would_work():
     with pytest.raises(
         ValueError,
         match="backend: 'native' serves the planar quadrotor .* but this problem is LinearSystem with "
-        "QuadraticCost; backend='eager' serves any system",
+        "QuadraticCost; backend='compiled' serves any system .*, and backend='eager' any system",
     ):
         br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend="native")
     with pytest.raises(ValueError, match="backend: 'compiled' serves .* but the cost PathLengthCost evaluates whole"):

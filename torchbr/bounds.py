@@ -178,8 +178,9 @@ def sampled_trajectory_kl(
     p(U)e^{−βC(x₀,U)} (importance sampling, SV-MPC; deterministic dynamics make it the trajectory
     law), by importance sampling: KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over ``num_samples``
     prior sequences, averaged over ``num_states`` draws of x₀, with its standard error over x₀ (the
-    estimator's own bias, O(1/ESS), is not included). At β = ∞ the estimate is log K, a lower bound
-    of the infinite KL."""
+    estimator's own bias, O(1/ESS), is not included; where the mean ESS is below 2 the weights have
+    collapsed, the estimate is only a lower bound, and its s.e. is reported as ∞). At β = ∞ the
+    estimate is log K, a lower bound of the infinite KL."""
     beta = getattr(policy, "beta", None)
     if beta is None:
         raise TypeError(
@@ -199,6 +200,7 @@ def sampled_trajectory_kl(
     value = kl_x.mean(0)
     se = kl_x.std(0) / math.sqrt(num_states)
     ess = (1.0 / (w * w).sum(-1)).mean(0)
+    se = torch.where(ess < 2.0, math.inf, se)  # collapsed weights: a lower bound of unknown error
     method = f"self-normalised importance sampling, {num_samples} prior sequences x {num_states} initial states"
     return Estimate(value, se, method, ess)
 
@@ -385,6 +387,10 @@ def _per_state_kl(policy: LinearGaussianPolicy, prior: MultivariateNormal, x: to
     return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)
 
 
+#: Fewer trials than this give no certificate (NaN): the bootstrap-t is unstable on a handful.
+MIN_CERTIFICATE_TRIALS = 20
+
+
 def mean_upper_bound(
     samples: torch.Tensor,
     level: float = 0.95,
@@ -396,18 +402,19 @@ def mean_upper_bound(
     by the studentised (bootstrap-t) bootstrap: mean − q·s/√N with q the (1 − level) quantile of
     t* = (mean* − mean)/(s*/√N) over ``resamples`` resamples. Its assumption: the trials are i.i.d.
     and N is large enough for the bootstrap's second-order accuracy (skewed closed-loop costs: a
-    few hundred trials; tested for coverage on LQ problems). Zero-variance samples give their
-    mean. The resamples are drawn in chunks of at most ``max_elements`` numbers."""
+    few hundred trials; tested for coverage on LQ problems); below ``MIN_CERTIFICATE_TRIALS`` it
+    is NaN. Every row uses the same resamples of the trial indices (common random numbers), so
+    equal samples get equal bounds; zero-variance samples give their mean, and a resample without
+    spread counts as t* = ±10⁶ (conservative). Rows go in chunks of at most ``max_elements``."""
     N = samples.shape[-1]
-    if N < 2:
-        raise ValueError(f"samples: an upper confidence bound needs at least 2 trials, got {N}")
     flat = samples.reshape(-1, N)
+    if N < MIN_CERTIFICATE_TRIALS:
+        return torch.full(samples.shape[:-1], math.nan, dtype=samples.dtype, device=samples.device)
     mean, se = flat.mean(-1), flat.std(-1) / math.sqrt(N)
-    chunk = max(1, max_elements // (resamples * N))
+    idx = torch.randint(N, (resamples, N), generator=generator, device=samples.device)
     q = []
-    for part in flat.split(chunk):
-        idx = torch.randint(N, (part.shape[0], resamples, N), generator=generator, device=part.device)
-        boot = part[:, None, :].expand(-1, resamples, -1).gather(-1, idx)
+    for part in flat.split(max(1, max_elements // (resamples * N))):
+        boot = part[:, idx]  # (rows, resamples, N)
         t = (boot.mean(-1) - part.mean(-1, keepdim=True)) / (boot.std(-1) / math.sqrt(N))
-        q.append(torch.quantile(torch.nan_to_num(t, nan=0.0, posinf=0.0, neginf=0.0), 1.0 - level, dim=-1))
+        q.append(torch.quantile(torch.nan_to_num(t, nan=0.0, posinf=1e6, neginf=-1e6), 1.0 - level, dim=-1))
     return (mean - torch.cat(q) * se).reshape(samples.shape[:-1])

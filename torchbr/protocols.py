@@ -153,6 +153,11 @@ def check_system(dynamics, cost) -> tuple[int, int]:
             raise ValueError(
                 f"{name}: {call} failed on a probe batch x (2, 1, {n}), u (1, 3, {m}): {type(exc).__name__}: {exc}"
             ) from exc
+        if x._version or u._version:  # the version counters count in-place updates
+            raise ValueError(
+                f"{name}: {call} updated its input {'x' if x._version else 'u'} in place; return new tensors "
+                f"instead (a caller's states and samples would change under it)"
+            )
         if not isinstance(got, torch.Tensor) or tuple(got.shape) != want:
             shape = tuple(got.shape) if isinstance(got, torch.Tensor) else type(got).__name__
             raise ValueError(

@@ -129,8 +129,11 @@ class ImportanceSampling(SequenceSampler):
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        U, ratio = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
-        U = self.problem.saturate(U)  # costed, averaged and applied within the input bounds
+        U, log_q = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
+        # Costed, weighted and averaged within the input bounds: with them, log p/q is taken at the
+        # saturated samples (MPPI's convention: the clipped perturbation enters its action cost).
+        U = self.problem.saturate(U)
+        ratio = None if log_q is None else self.prior.log_prob(U, t) - log_q(U)
         costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         w = log_w.exp()
@@ -141,18 +144,19 @@ class ImportanceSampling(SequenceSampler):
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
     def _draw(self, t, lead, full, generator, like):
-        """K sequences and their log p/q: from the proposal (or the prior), or around the shifted plan."""
+        """K sequences and the proposal's log-density (None for the prior itself): from the proposal
+        or the prior, or around the shifted plan or the given means with the prior's covariances."""
         mean = self._shifted_plan(t, full)
         if mean is None and self.proposal_means is not None:
             mean = self.proposal_means[..., t:, :].to(like)
         if mean is None:
             source = self.prior if self.proposal is None else self.proposal
             U = source.sample(lead + (self.num_samples,), t, generator, like)
-            return U, None if self.proposal is None else self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
-        noise = self.prior.sample(lead + (self.num_samples,), t, generator, like) - self.prior.mean[t:].to(like)
-        U = mean[..., None, :, :] + noise
-        # q = N(plan, S): its density at U is the prior's at U − plan + μ.
-        return U, self.prior.log_prob(U, t) - self.prior.log_prob(noise + self.prior.mean[t:].to(like), t)
+            return U, None if self.proposal is None else (lambda V: self.proposal.log_prob(V, t))
+        prior_mean = self.prior.mean[t:].to(like)
+        noise = self.prior.sample(lead + (self.num_samples,), t, generator, like) - prior_mean
+        # q = N(mean, S): its density at V is the prior's at V − mean + μ.
+        return mean[..., None, :, :] + noise, lambda V: self.prior.log_prob(V - mean[..., None, :, :] + prior_mean, t)
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
         """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""
@@ -191,9 +195,9 @@ class SVMPC(SequenceSampler):
     cost is used. Gradients do not flow back through the sampler. ``particles`` holds the final
     particles of the last call, (..., P, T−t, m).
 
-    ``variant="paper"`` runs exactly what the paper's code runs, on the eager path or the C++
-    kernel: at every step t the particles hold the whole horizon's T·m inputs, the entries past
-    the remaining T − t steps being padding with prior N(0, 1e-12) (never in the cost, whose
+    ``variant="paper"`` runs exactly what the paper's code runs, on every engine: at every step t
+    the particles hold the whole horizon's T·m inputs, the entries past the remaining T − t steps
+    being padding with prior N(0, 1e-12) (never in the cost, whose
     terminal term is charged after the remaining steps; their prior gradient is huge); every
     step's prior variance gets +1e-12; the ∞-norm clip rescales each particle's whole direction
     (g ← c·g/‖g‖∞ when ‖g‖∞ ≥ c); the median bandwidth is numpy's median over all P² distances,
@@ -226,7 +230,7 @@ class SVMPC(SequenceSampler):
         self.lr, self.optimizer, self.bandwidth, self.lr_decay = float(lr), optimizer, bandwidth, float(lr_decay)
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
-        self.backend = choose_backend(backend, problem, optimizer, self.prior.mean.device, variant)
+        self.backend = choose_backend(backend, problem, optimizer, self.prior.mean.device, variant, self.iterations)
         paper = variant == "paper"
         step = SteinStep(
             "median_all" if paper and bandwidth == "median" else bandwidth,

@@ -50,6 +50,8 @@ def check(cfg) -> None:
         )
     if cfg.task != "control":
         _check_task(cfg)
+    elif cfg.params is not None:
+        raise ConfigError("params: only experiment tasks take params.* (for instance experiment=double_slit)")
     missing = sorted(OmegaConf.missing_keys(cfg))
     if missing:
         hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""
@@ -65,6 +67,11 @@ def _check_task(cfg) -> None:
         raise ConfigError(f"task: expected control or one of {', '.join(found)}, got {cfg.task!r}")
     if cfg.params is None or OmegaConf.get_type(cfg.params) is not found[cfg.task].RunnerSettings:
         raise ConfigError(f"params: task={cfg.task} needs its settings (run experiment={cfg.task})")
+    extra = unknown_keys(cfg.params, found[cfg.task].RunnerSettings, "params.")
+    if extra:
+        raise ConfigError(
+            f"{', '.join(extra)}: unknown key of task {cfg.task} (the schema is closed; check the spelling)"
+        )
 
 
 def _message(exc: BaseException) -> str:

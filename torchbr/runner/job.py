@@ -320,8 +320,8 @@ SAMPLERS = ("importance_sampling", "svmpc")
 def _bound_columns(rec, B: int, S: int) -> dict:
     """The bound's columns of a (B, S) grid: log10 bound, γ, the KL, its standard error and its
     importance sampler's effective sample size (∞ in closed form), and how they were computed."""
-    columns = ("log10_bound", "gamma", "kl", "kl_se", "kl_ess")
-    return {k: getattr(rec, k).expand(B, S) for k in columns} | {"bound_method": rec.method}
+    columns = ("log10_bound", "gamma", "vacuous", "kl", "kl_se", "kl_ess")
+    return {k: getattr(rec, k).expand(B, S).to(rec.gamma.dtype) for k in columns} | {"bound_method": rec.method}
 
 
 def _estimated_bound(cfg, st, policy, error, offline, device) -> dict:
@@ -336,5 +336,6 @@ def _estimated_bound(cfg, st, policy, error, offline, device) -> dict:
         error,
         generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
         offline=(offline.states, offline.inputs),
+        l_quantile=1.0,  # sampled l_t vary: a lower quantile q would force γ ≥ (1 − q)·T
     )
     return _bound_columns(rec, B, S)

@@ -10,7 +10,9 @@ from omegaconf import OmegaConf
 
 from torchbr.plots import runner_figures
 
-HPARAM_METRICS = ("cost_online", "delta_j", "cost_online_ucb95", "delta_j_ucb95", "log10_bound", "gamma", "kl")
+HPARAM_METRICS = (
+    "cost_online", "delta_j", "cost_online_ucb95", "delta_j_ucb95", "log10_bound", "gamma", "kl", "kl_se", "kl_ess",
+)  # fmt: skip
 #: The per-point columns logged as scalars against β, per σ², where a job has them.
 SCALARS = (
     "cost_online", "cost_offline", "delta_j", "cost_online_ucb95", "delta_j_ucb95", "cost_online_exact",

@@ -7,8 +7,8 @@
   quadratic cost, on the CPU, where a C++ compiler and ninja exist.
 
 ``backend="auto"`` picks the fastest that serves the problem and device: ``native``, else
-``compiled``, else ``eager`` (the compiled engine's first call compiles, which pays on long runs;
-``docs/performance.md`` has the figures). A request an engine cannot serve is a ``ValueError``
+``compiled`` for runs of ``AUTO_COMPILED_ITERATIONS`` iterations or more (its first call
+compiles, which pays on long runs), else ``eager``. A request an engine cannot serve is a ``ValueError``
 naming ``backend``, what the engine serves and what would work.
 """
 
@@ -26,23 +26,31 @@ ENGINES: dict[str, type[Engine]] = {e.name: e for e in (EagerEngine, CompiledEng
 BACKENDS = ("auto", *ENGINES)
 
 
-def choose_backend(backend: str, problem, optimizer, device, variant: str = "standard") -> str:
-    """The engine for ``backend`` (resolving ``"auto"``), or a ``ValueError`` saying what would work."""
+#: ``backend="auto"`` picks the compiled engine from this many iterations per call on (its first call compiles).
+AUTO_COMPILED_ITERATIONS = 200
+
+
+def choose_backend(backend: str, problem, optimizer, device, variant: str = "standard", iterations=None) -> str:
+    """The engine for ``backend`` (resolving ``"auto"``: native, else compiled from
+    ``AUTO_COMPILED_ITERATIONS`` iterations on, else eager), or a ``ValueError`` saying what would work."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     device = torch.device(device)
+    serving = [
+        n
+        for n in ("native", "compiled", "eager")
+        if ENGINES[n].unsupported(problem, optimizer, device, variant) is None
+    ]
     if backend == "auto":
-        serving = (
-            name
-            for name in ("native", "compiled", "eager")
-            if ENGINES[name].unsupported(problem, optimizer, device, variant) is None
-        )
-        return next(serving)
+        if iterations is not None and iterations < AUTO_COMPILED_ITERATIONS and "compiled" in serving:
+            serving.remove("compiled")
+        return serving[0]
     reason = ENGINES[backend].unsupported(problem, optimizer, device, variant)
     if reason is not None:
+        best = serving[0]
         raise ValueError(
-            f"backend: {backend!r} serves {ENGINES[backend].serves}, but {reason}; backend='eager' serves "
-            f"{EagerEngine.serves}"
+            f"backend: {backend!r} serves {ENGINES[backend].serves}, but {reason}; backend={best!r} serves "
+            f"{ENGINES[best].serves}" + ("" if best == "eager" else ", and backend='eager' any system")
         )
     return backend
 

@@ -76,14 +76,19 @@ class CompiledEngine(Engine):
             raise
         except (RuntimeError, TypeError, NotImplementedError, torch._dynamo.exc.TorchDynamoException) as exc:
             modules = f"{type(self.problem.dynamics).__name__} with {type(self.problem.cost).__name__}"
-            root = exc.__cause__ or exc
-            first = str(root).strip().splitlines()[0] if str(root).strip() else ""
+            root = exc
+            while root.__cause__ is not None:  # the deepest cause says what went wrong
+                root = root.__cause__
+            lines = [line for line in str(root).splitlines() if line.strip()]
+            hint = (
+                "dynamics and costs must compute new tensors, not update their inputs in place; "
+                if any(w in str(root) for w in ("in-place", "inplace", "mutate"))
+                else ""
+            )
             raise ValueError(
                 f"backend='compiled': {modules} failed under torch.compile and torch.func.grad "
-                f"({type(root).__name__}: {first}). The compiled engine differentiates the roll-out with "
-                f"torch.func.grad, where dynamics and costs that update their inputs in place cannot run "
-                f"(Python branches, .item() and numpy only cost speed); backend='eager' runs the module "
-                f"under plain autograd"
+                f"({type(root).__name__}: {lines[0] if lines else ''}); {hint}backend='eager' runs the "
+                f"module under plain autograd"
             ) from exc
 
     def _iterate(self, V, args):
