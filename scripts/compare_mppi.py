@@ -5,7 +5,9 @@
 The swing-up of pytorch_mppi's own example: g 10, m 1, l 1, dt 0.05, torque ±2, horizon 15,
 K samples of N(0, σ² = 1) perturbations, λ = 1/β = 1, from hanging down (θ = π, at rest, plus a
 small seed-dependent offset). The same plant and running cost (angle² + 0.1·rate² + 0.001·u²) serve
-both; torchbr runs all seeds as one batch of trials through ``simulate(..., steps=N)``, pytorch_mppi
+both (pytorch_mppi charges it at the state after each input, so torchbr adds the state part as
+a terminal cost: the same sequence cost up to a constant); torchbr runs all seeds as one batch
+of trials through ``simulate(..., steps=N)``, pytorch_mppi
 one ``MPPI.command`` per seed and step. Printed and written: the closed-loop cost (mean ± s.e. over
 seeds), the share of seeds upright at the end (|θ| < 0.3 for the last 20 steps), and ms per command
 (torchbr: one seed alone, so both time one command). The batched case times one torchbr call for
@@ -39,8 +41,12 @@ def dynamics(x, u):
     return torch.stack(torch.broadcast_tensors(th + w * DT, w), -1)
 
 
+def state_cost(x):
+    return angle_normalize(x[..., 0]) ** 2 + 0.1 * x[..., 1] ** 2
+
+
 def running_cost(x, u):
-    return angle_normalize(x[..., 0]) ** 2 + 0.1 * x[..., 1] ** 2 + 0.001 * u[..., 0] ** 2
+    return state_cost(x) + 0.001 * u[..., 0] ** 2
 
 
 def start_states(seeds: int) -> torch.Tensor:
@@ -50,8 +56,10 @@ def start_states(seeds: int) -> torch.Tensor:
 
 def torchbr_run(x0, steps, samples, beta=1.0):
     """Closed loops of every start state in one batch; returns (states, inputs) and the policy."""
+    # pytorch_mppi costs each state after its input, c(x_{t+1}, u_t): the same sequence cost as
+    # c(x_t, u_t) summed with the state part as a terminal cost, up to the constant c(x_0).
     problem = br.Problem.from_functions(
-        dynamics, running_cost, state_dim=2, input_dim=1, horizon=T, u_min=-U_MAX, u_max=U_MAX
+        dynamics, running_cost, state_cost, state_dim=2, input_dim=1, horizon=T, u_min=-U_MAX, u_max=U_MAX
     )
     prior = torch.distributions.MultivariateNormal(
         torch.zeros(T, 1, dtype=torch.float64), torch.eye(1, dtype=torch.float64).expand(T, 1, 1)
