@@ -1,4 +1,5 @@
-"""The paper's theorem terms: the DP metric ρ, Lipschitz constants, γ, KL, the bound, and β*.
+"""The paper's theorem terms: the DP metric ρ, Lipschitz constants, γ, KL and the bound, and a
+confidence bound on mean costs (β* is in :mod:`torchbr.beta_star`).
 
 Theorem 2 (multi-step; Theorem 1 is its single-step case): with probability ≥ 1 − γ,
 

@@ -69,7 +69,9 @@ class CompiledEngine(Engine):
         window = slice(t - pad, t + H)
         mean, precision = self.prior.mean[window].to(U), self.prior.precision[window].to(U)
         V = torch.cat((U.new_zeros(U.shape[:-2] + (pad, U.shape[-1])), U), -2) if pad else U.clone()
-        args = (x.detach()[..., None, :].to(U), *beta_masks(beta.to(U)), mean, precision, cost_on, prior_on)
+        # x at the particles' full batch shape, materialised: one graph serves every step of a loop
+        xs = x.detach()[..., None, :].to(U).expand(U.shape[:-3] + (1, x.shape[-1])).contiguous()
+        args = (xs, *beta_masks(beta.to(U)), mean, precision, cost_on, prior_on)
         try:
             return self._iterate(V, args)[..., pad:, :]
         except torch.OutOfMemoryError:
