@@ -246,3 +246,24 @@ def test_a_batch_of_proposal_means_is_the_warm_start_with_those_plans():
     )
     with pytest.raises(ValueError, match="proposal: expected shape"):
         br.ImportanceSampling(problem, prior, 1.0, 8, proposal=torch.zeros(5, 1, dtype=F64))
+
+
+def test_simulate_resets_a_warm_start_so_runs_do_not_depend_on_each_other():
+    problem, prior = _swing_up(T=8)
+    policy = br.ImportanceSampling(problem, prior, 1.0, 64, mode="mean", warm_start=True)
+    x0 = torch.tensor([[math.pi, 0.0], [1.0, 0.0]], dtype=F64)
+    first, again = (
+        br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(7), steps=10).total_cost for _ in range(2)
+    )
+    assert torch.equal(first, again)
+    with pytest.raises(TypeError, match="error: expected None or an error model .* generator="):
+        br.simulate(problem, policy, x0, torch.Generator(), steps=3)
+
+
+def test_one_sided_bounds_and_bad_bound_shapes():
+    dynamics, running_cost = _pendulum_functions()
+    upper = br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=4, u_max=2.0)
+    u = torch.tensor([[-5.0], [5.0]], dtype=F64)
+    assert upper.saturate(u).tolist() == [[-5.0], [2.0]]
+    with pytest.raises(ValueError, match=r"u_min: expected a number or shape \(1,\), got \(3,\)"):
+        br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=4, u_min=torch.zeros(3))

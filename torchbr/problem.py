@@ -15,8 +15,10 @@ class Problem(nn.Module):
     ``dynamics`` maps (x (..., n), u (..., m)) to (..., n), broadcasting, with integer
     ``state_dim`` and ``input_dim`` (:class:`torchbr.protocols.Dynamics`); ``cost`` has
     ``stage(x, u)`` and ``terminal(x)`` (:class:`torchbr.protocols.Cost`); ``horizon`` T is the
-    number of inputs. Both are probed once here on a small batch, so a module that does not fit
-    fails now, saying what is missing, not later inside a controller.
+    number of inputs. ``u_min``/``u_max`` (numbers or (m,) tensors; either may be None) bound the
+    inputs: the plant saturates there, and every roll-out, controller and ``simulate`` applies it.
+    Both modules are probed once here on a small batch, so a module that does not fit fails now,
+    saying what is missing, not later inside a controller.
     """
 
     def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int, u_min=None, u_max=None):
@@ -28,9 +30,13 @@ class Problem(nn.Module):
         self.cost = cost
         self.horizon = horizon
         for name, bound in (("u_min", u_min), ("u_max", u_max)):
-            value = None if bound is None else as_tensor(bound, name).expand(dynamics.input_dim).clone()
-            self.register_buffer(name, value)
-        if self.bounded and not bool((self.u_min < self.u_max).all()):
+            value = None if bound is None else as_tensor(bound, name)
+            if value is not None and value.shape not in ((), (dynamics.input_dim,)):
+                raise ValueError(
+                    f"{name}: expected a number or shape ({dynamics.input_dim},), got {tuple(value.shape)}"
+                )
+            self.register_buffer(name, None if value is None else value.expand(dynamics.input_dim).clone())
+        if self.u_min is not None and self.u_max is not None and not bool((self.u_min < self.u_max).all()):
             raise ValueError(
                 f"u_min, u_max: expected u_min < u_max, got {self.u_min.tolist()} and {self.u_max.tolist()}"
             )

@@ -55,7 +55,9 @@ def simulate(
     ``draw``/``perturb``/``batch_shape``). Its draws are made up front, for a Gaussian one
     standard-normal ξ of shape (T, N, n): independent per trial and per step and shared across β,
     σ² and controllers (common random numbers), so two policies simulated with the same seed meet
-    the same errors. The policy draws its own randomness from ``generator``.
+    the same errors. The policy draws its own randomness from ``generator``; a policy with a
+    ``reset()`` (a warm start's plan or particles) is reset first, so no simulation depends on an
+    earlier one.
     One logged sequence for every trial (the paper code's shared noise) is
     ``ReplayError(errors)`` with errors (T, n).
     ``keep_states=False`` keeps only the costs. ``memory_budget`` (bytes, or a string such as
@@ -65,8 +67,9 @@ def simulate(
     Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
-        raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
+    _check_arguments(error, generator, steps)
+    if callable(getattr(policy, "reset", None)):
+        policy.reset()  # a warm-started policy starts every simulation from scratch
     budget = parse_budget(memory_budget)
     policy_batch = getattr(policy, "batch_shape", torch.Size())
     batch = broadcast_batch(policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()))
@@ -78,6 +81,18 @@ def simulate(
     if len(slices) == 1:
         return _simulate(problem, policy, x0, error, generator, keep_states, steps)
     return _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices)
+
+
+def _check_arguments(error, generator, steps) -> None:
+    if error is not None and not (callable(getattr(error, "draw", None)) and callable(getattr(error, "perturb", None))):
+        hint = " (the generator goes in generator=)" if isinstance(error, torch.Generator) else ""
+        raise TypeError(
+            f"error: expected None or an error model with draw and perturb, got {type(error).__name__}{hint}"
+        )
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
 
 
 def _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices) -> Trajectories:

@@ -93,9 +93,11 @@ class ImportanceSampling(SequenceSampler):
     proposal mean of the next: shifted by one step, the new last step at the prior's mean when the
     call is at the same t (a receding horizon, ``simulate(..., steps=N)``), samples drawn around it
     with the prior's covariances and weighted by p/q. With a N(0, σ²I) prior, ``mode="mean"`` and
-    β = 1/λ this is MPPI's update. After each call ``plan`` (…, T−t, m), ``log_weights`` (…, K) and
+    β = 1/λ this is MPPI's update (whose first plan is a random draw; here the first call samples
+    around the prior's mean). After each call ``plan`` (…, T−t, m), ``log_weights`` (…, K) and
     ``ess`` (…) hold the weighted-mean sequence, the normalised log-weights and the effective
-    sample size; :meth:`reset` forgets the plan.
+    sample size, with the call's batch (…) = x̂'s leading dims broadcast with β's (inside
+    ``simulate``: trials first); :meth:`reset` forgets the plan, and ``simulate`` calls it first.
     """
 
     def __init__(
@@ -244,6 +246,10 @@ class SVMPC(SequenceSampler):
         self.engine = ENGINES[self.backend](
             problem, engine_prior, step, self.iterations, optimizer, self.lr, self.lr_decay
         )
+
+    def reset(self) -> None:
+        """Forget the last call's particles (the warm start's)."""
+        self.particles = None
 
     def _initial(self, lead, full, t, generator, like):
         P = self.num_particles

@@ -42,6 +42,10 @@ class _Progress(nn.Module):
         self.policy, self.bar, self.share = policy, bar, 1.0
         self.batch_shape = getattr(policy, "batch_shape", torch.Size())
 
+    def reset(self) -> None:
+        if callable(getattr(self.policy, "reset", None)):
+            self.policy.reset()
+
     def forward(self, x_hat, t, generator=None):
         out = self.policy(x_hat, t, generator=generator)
         self.bar.update(self.share)
