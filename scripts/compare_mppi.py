@@ -109,7 +109,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--samples", type=int, default=500)
-    parser.add_argument("--quick", action="store_true", help="3 seeds, 20 steps, 100 samples")
+    parser.add_argument(
+        "--quick", action="store_true", help="3 seeds, 20 steps, 100 samples: a smoke test, too short to swing up"
+    )
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if args.quick:
