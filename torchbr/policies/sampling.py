@@ -131,11 +131,11 @@ class ImportanceSampling(SequenceSampler):
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        U, log_q = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
+        U, log_ratio = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
         # Costed, weighted and averaged within the input bounds: with them, log p/q is taken at the
         # saturated samples (MPPI's convention: the clipped perturbation enters its action cost).
         U = self.problem.saturate(U)
-        ratio = None if log_q is None else self.prior.log_prob(U, t) - log_q(U)
+        ratio = None if log_ratio is None else log_ratio(U)
         costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         w = log_w.exp()
@@ -146,7 +146,7 @@ class ImportanceSampling(SequenceSampler):
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
     def _draw(self, t, lead, full, generator, like):
-        """K sequences and the proposal's log-density (None for the prior itself): from the proposal
+        """K sequences and log p/q as a function (None for the prior itself): from the proposal
         or the prior, or around the shifted plan or the given means with the prior's covariances."""
         mean = self._shifted_plan(t, full)
         if mean is None and self.proposal_means is not None:
@@ -154,11 +154,14 @@ class ImportanceSampling(SequenceSampler):
         if mean is None:
             source = self.prior if self.proposal is None else self.proposal
             U = source.sample(lead + (self.num_samples,), t, generator, like)
-            return U, None if self.proposal is None else (lambda V: self.proposal.log_prob(V, t))
+            return U, None if self.proposal is None else (
+                lambda V: self.prior.log_prob(V, t) - self.proposal.log_prob(V, t)
+            )
         prior_mean = self.prior.mean[t:].to(like)
-        noise = self.prior.sample(lead + (self.num_samples,), t, generator, like) - prior_mean
-        # q = N(mean, S): its density at V is the prior's at V − mean + μ.
-        return mean[..., None, :, :] + noise, lambda V: self.prior.log_prob(V - mean[..., None, :, :] + prior_mean, t)
+        noise = self.prior.noise(lead + (self.num_samples,), t, generator, like)
+        # q = N(mean, S): log p(V) − log q(V) = −Σ_s (V − μ)ᵀS⁻¹(mean − μ) + a constant per problem.
+        drift = torch.einsum("...si,sij->...sj", mean - prior_mean, self.prior.precision[t:].to(like))[..., None, :, :]
+        return mean[..., None, :, :] + noise, lambda V: -((V - prior_mean) * drift).sum((-1, -2))
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
         """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""

@@ -42,9 +42,13 @@ class SequencePrior(nn.Module):
         """Draws of the remaining sequence u_t … u_{T−1}, shape (*shape, T−t, m), in like's dtype
         (of u_t … u_{t+steps−1} with ``steps``)."""
         window = slice(t, None if steps is None else t + steps)
-        mean = self.mean[window].to(like)
-        xi = torch.randn(tuple(shape) + tuple(mean.shape), dtype=like.dtype, device=like.device, generator=generator)
-        return mean + (self.scale_tril[window].to(like) @ xi[..., None])[..., 0]
+        return self.mean[window].to(like) + self.noise(shape, t, generator, like, steps)
+
+    def noise(self, shape, t: int, generator, like: torch.Tensor, steps: int | None = None) -> torch.Tensor:
+        """Zero-mean draws with the prior's covariances: :meth:`sample` minus the prior's mean."""
+        tril = self.scale_tril[t : None if steps is None else t + steps].to(like)
+        xi = torch.randn(tuple(shape) + tril.shape[:-1], dtype=like.dtype, device=like.device, generator=generator)
+        return (tril @ xi[..., None])[..., 0]
 
     def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
         """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., S, m) holding u_t … u_{t+S−1}
