@@ -205,7 +205,10 @@ def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device
         if cfg.controller.name == "lqbr":
             return exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
     elif cfg.bounds and cfg.controller.name in SAMPLERS and isinstance(error, GaussianError):
-        metrics.update(_estimated_bound(cfg, st, policy, error, offline, device))
+        # Along the job's own offline closed loops; sampled l_t vary, so the largest is taken (a
+        # lower quantile q would force γ ≥ (1 − q)·T).
+        along = (offline.states, offline.inputs)
+        metrics.update(_bound_columns(cfg, st, policy, error, device, offline=along, l_quantile=1.0))
     return grid_beta_star(beta, metrics["cost_online"])
 
 
@@ -214,7 +217,8 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
     paired, and exactly 0 at σ² = 0."""
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
-    N, T = build.trials(cfg), build.steps(cfg) or st.problem.horizon
+    N, steps = build.trials(cfg), build.steps(cfg)
+    T = steps or st.problem.horizon
     x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     no_error = build.error_model(cfg, st, torch.zeros_like(sigma2[:1]))
     runs = []
@@ -222,7 +226,7 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
         tracked = _Progress(policy, bar)
         for model in (error, no_error):
             gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
-            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=cfg.sweep.steps))
+            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=steps))
     return runs
 
 
@@ -304,16 +308,7 @@ def _exact(cfg, st, error, beta, device) -> dict:
     }
     out["delta_j_exact"] = out["cost_online_exact"] - out["cost_offline_exact"]
     if cfg.bounds and cfg.controller.name == "lqbr":
-        rec = theorem_bound(
-            st.problem,
-            policy,
-            st.prior,
-            st.x0,
-            error,
-            num_trials=cfg.bound_trials,
-            generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
-        )
-        out.update(_bound_columns(rec, B, S))
+        out.update(_bound_columns(cfg, st, policy, error, device, num_trials=cfg.bound_trials))
     return out
 
 
@@ -321,25 +316,12 @@ def _exact(cfg, st, error, beta, device) -> dict:
 SAMPLERS = ("importance_sampling", "svmpc")
 
 
-def _bound_columns(rec, B: int, S: int) -> dict:
-    """The bound's columns of a (B, S) grid: log10 bound, γ, the KL, its standard error and its
-    importance sampler's effective sample size (∞ in closed form), and how they were computed."""
+def _bound_columns(cfg, st, policy, error, device, **how) -> dict:
+    """The theorem's columns of the (B, S) grid (:func:`torchbr.bounds.theorem_bound`, ``how`` its
+    options): log10 bound, γ, vacuous, the KL, its standard error and its importance sampler's
+    effective sample size (∞ in closed form), and how they were computed."""
+    gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2)
+    rec = theorem_bound(st.problem, policy, st.prior, st.x0, error, generator=gen, **how)
+    B, S = policy.batch_shape[0], error.batch_shape.numel()
     columns = ("log10_bound", "gamma", "vacuous", "kl", "kl_se", "kl_ess")
     return {k: getattr(rec, k).expand(B, S).to(rec.gamma.dtype) for k in columns} | {"bound_method": rec.method}
-
-
-def _estimated_bound(cfg, st, policy, error, offline, device) -> dict:
-    """The theorem's terms for a sampling controller, estimated along the job's own offline closed
-    loops (:func:`torchbr.bounds.theorem_bound` with ``offline``); the KL and l_t from prior samples."""
-    B, S = policy.beta.shape[0], error.batch_shape.numel()
-    rec = theorem_bound(
-        st.problem,
-        policy,
-        st.prior,
-        st.x0,
-        error,
-        generator=torch.Generator(device=device).manual_seed(cfg.sweep.seed + 2),
-        offline=(offline.states, offline.inputs),
-        l_quantile=1.0,  # sampled l_t vary: a lower quantile q would force γ ≥ (1 − q)·T
-    )
-    return _bound_columns(rec, B, S)
