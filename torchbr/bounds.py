@@ -110,16 +110,15 @@ def free_energy_lipschitz(
 
     H_t(x, u) = c(x, u) + V_{t+1}(f(x, u)) with V_{t+1} the free energy of the remaining sequence,
     V_{t+1}(y) = −(1/β) log E_p[exp(−βC_{t+1}(y, U))] (V_T = c_T). V̂ replaces the expectation by
-    the mean over ``num_samples`` prior sequences, so autograd gives ∇V̂ = Σ_k w_k ∇C_{t+1}(y, U_k),
-    the self-normalised importance-sampling estimate of E_Gibbs[∇C], consistent as K grows (β = 0:
-    the plain mean; β = ∞: the best sample). ``states`` (…, T+1, n) and ``inputs`` (…, T, m) of
-    offline closed loops; β broadcasts against their leading dims. This is a *local* constant: it
-    bounds |H_t(x̂, u) − H_t(x, u)| ≤ l·ρ(x, x̂) to first order near x, since ρ ≥ ‖x − x̂‖₂.
+    the mean over ``num_samples`` prior sequences, whose gradient ∇V̂ = Σ_k w_k ∇C_{t+1}(y, U_k)
+    (the weights of :func:`torchbr.inference.log_weights`) is the self-normalised importance-sampling
+    estimate of E_Gibbs[∇C], consistent as K grows (β = 0: the plain mean; β = ∞: the best sample).
+    ``states`` (…, T+1, n) and ``inputs`` (…, T, m) of offline closed loops; β broadcasts against
+    their leading dims. This is a *local* constant: it bounds |H_t(x̂, u) − H_t(x, u)| ≤ l·ρ(x, x̂)
+    to first order near x, since ρ ≥ ‖x − x̂‖₂.
     """
     seq = SequencePrior(prior, problem.horizon, problem.input_dim)
     T = problem.horizon
-    b = beta.to(states)[..., None]
-    finite = (b > 0) & torch.isfinite(b)
     out = []
     for t in range(T):
         with torch.enable_grad():
@@ -131,9 +130,8 @@ def free_energy_lipschitz(
             else:
                 U = seq.sample((num_samples,), t + 1, generator, states)  # (K, T−t−1, m)
                 costs = problem.sequence_cost(y[..., None, :], U)  # (…, K)
-                soft = -(torch.logsumexp(-torch.where(finite, b, 1.0) * costs, -1) - math.log(num_samples))
-                soft = soft / torch.where(finite, b, 1.0)[..., 0]
-                value = torch.where(finite[..., 0], soft, torch.where(b[..., 0] == 0, costs.mean(-1), costs.amin(-1)))
+                # Σ_k w_k C_k with the weights held fixed has the gradient Σ_k w_k ∇C_k = ∇V̂.
+                value = (log_weights(costs, beta.to(states), dim=-1).exp().detach() * costs).sum(-1)
             h = problem.cost.stage(x, u) + value
             (grad,) = torch.autograd.grad(h.sum(), x)
         out.append(grad.norm(dim=-1))
