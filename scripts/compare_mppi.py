@@ -1,6 +1,6 @@
 """torchbr's warm-started importance sampling beside pytorch_mppi on the pendulum swing-up.
 
-    python scripts/compare_mppi.py [--seeds 20] [--steps 200] [--samples 500] [--json FILE] [--quick]
+    python scripts/compare_mppi.py [--seeds 100] [--steps 200] [--samples 500] [--json FILE] [--quick]
 
 The swing-up of pytorch_mppi's own example: g 10, m 1, l 1, dt 0.05, torque ±2, horizon 15,
 K samples of N(0, σ² = 1) perturbations, λ = 1/β = 1, from hanging down (θ = π, at rest, plus a
@@ -9,8 +9,9 @@ both (pytorch_mppi charges it at the state after each input, so torchbr adds the
 a terminal cost: the same sequence cost up to a constant); torchbr runs all seeds as one batch
 of trials through ``simulate(..., steps=N)``, pytorch_mppi
 one ``MPPI.command`` per seed and step. Printed and written: the closed-loop cost (mean ± s.e. over
-seeds), the share of seeds upright at the end (|θ| < 0.3 for the last 20 steps), and ms per command
-(torchbr: one seed alone, so both time one command). The batched case times one torchbr call for
+seeds, and paired by start state), the share of seeds upright at the end (|θ| < 0.3 for the last
+20 steps), and ms per command (one seed alone on both, the median of three 50-step runs after a
+warm-up). The batched case times one torchbr call for
 100 pendulums × 3 β against pytorch_mppi's 300 commands (one controller per pendulum and λ).
 pytorch_mppi is an optional extra (``pip install pytorch-mppi``); without it only torchbr runs.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import time
 
 import torch
@@ -91,22 +93,32 @@ def mppi_run(x0, steps, samples, lam=1.0):
     return torch.stack(states), torch.stack(inputs)
 
 
+def closed_loop_cost(states, inputs) -> torch.Tensor:
+    """Each seed's running cost over the closed loop, (seeds,)."""
+    return running_cost(states[:, :-1], inputs).sum(-1)
+
+
 def summarise(states, inputs) -> dict:
-    cost = running_cost(states[:, :-1], inputs).sum(-1)
+    cost = closed_loop_cost(states, inputs)
     upright = (angle_normalize(states[:, -20:, 0]).abs() < 0.3).all(-1)
     return {"cost_mean": float(cost.mean()), "cost_se": float(cost.std() / math.sqrt(len(cost))),
             "success_rate": float(upright.double().mean())}  # fmt: skip
 
 
-def ms_per_command(run, x0, steps, samples) -> float:
-    start = time.perf_counter()
-    run(x0[:1], steps, samples)
-    return 1e3 * (time.perf_counter() - start) / steps
+def ms_per_command(run, x0, steps, samples, repeats: int = 3) -> float:
+    """Median over ``repeats`` timed runs of one seed, after one untimed warm-up run."""
+    run(x0[:1], 5, samples)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run(x0[:1], steps, samples)
+        times.append(1e3 * (time.perf_counter() - start) / steps)
+    return statistics.median(times)
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument(
@@ -126,12 +138,18 @@ def main(argv: list[str] | None = None) -> dict:
     except ImportError:
         print("pytorch_mppi is not installed (pip install pytorch-mppi): torchbr alone")
     results = {"machine": machine("cpu"), "settings": vars(args), "swing_up": {}}
+    costs = {}
     for name, run in runs.items():
-        row = summarise(*run(x0, args.steps, args.samples))
+        states, inputs = run(x0, args.steps, args.samples)
+        row, costs[name] = summarise(states, inputs), closed_loop_cost(states, inputs)
         row["ms_per_command"] = ms_per_command(run, x0, min(args.steps, 50), args.samples)
         results["swing_up"][name] = row
         print(f"{name:13s} cost {row['cost_mean']:9.1f} ± {row['cost_se']:6.1f}  upright {row['success_rate']:5.0%}  "
               f"{row['ms_per_command']:7.2f} ms/command")  # fmt: skip
+    if len(costs) == 2:  # paired by start state
+        diff = costs["torchbr"] - costs["pytorch_mppi"]
+        results["paired_difference"] = {"mean": float(diff.mean()), "se": float(diff.std() / math.sqrt(len(diff)))}
+        print(f"paired difference (torchbr − pytorch_mppi) {diff.mean():.1f} ± {diff.std() / math.sqrt(len(diff)):.1f}")
     results["batched"] = batched(runs, args.samples, 3 if args.quick else 100, 3 if args.quick else 20)
     report(results, args.json)
     return results

@@ -158,6 +158,26 @@ def _pendulum_functions():
     return dynamics, running_cost
 
 
+@pytest.mark.parametrize("limit", [0, 10**9])
+def test_sequence_cost_stacked_and_accumulated_equal_a_hand_loop(monkeypatch, limit):
+    """Both roll-outs of Problem.sequence_cost (all steps costed in one call up to
+    STACKED_COST_MAX sequences, accumulated above) equal Σ c(x_s, u_s) + c_T(x_T) at the bounds."""
+    import torchbr.problem as problem_module
+
+    monkeypatch.setattr(problem_module, "STACKED_COST_MAX", limit)
+    dynamics, running_cost = _pendulum_functions()
+    problem = br.Problem.from_functions(
+        dynamics, running_cost, lambda x: (x * x).sum(-1), state_dim=2, input_dim=1, horizon=6, u_min=-1.0, u_max=1.0
+    )
+    x0 = torch.tensor([[math.pi, 0.0], [1.0, -0.5]], dtype=F64)[:, None, :]
+    U = 2 * torch.randn(2, 7, 6, 1, dtype=F64, generator=torch.Generator().manual_seed(4))
+    x, want = x0, 0.0
+    for s in range(6):
+        u = U[..., s, :].clamp(-1.0, 1.0)
+        want, x = want + running_cost(x, u), dynamics(x, u)
+    torch.testing.assert_close(problem.sequence_cost(x0, U), want + (x * x).sum(-1), rtol=1e-14, atol=0)
+
+
 def test_a_problem_from_plain_functions_equals_the_module_form():
     module, prior = _swing_up(T=8)
     dynamics, running_cost = _pendulum_functions()

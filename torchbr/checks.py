@@ -109,12 +109,21 @@ def check_time(t: int, horizon: int, name: str = "t") -> int:
 
 
 def broadcast_batch(**shapes) -> torch.Size:
-    """The broadcast of named batch shapes, or a ``ValueError`` naming each and its shape."""
-    try:
-        return torch.broadcast_shapes(*shapes.values())
-    except RuntimeError:
-        listed = ", ".join(f"{name} {tuple(shape)}" for name, shape in shapes.items())
-        raise ValueError(f"batch shapes do not broadcast (right-aligned, like torch tensors): {listed}") from None
+    """The broadcast of named batch shapes, or a ``ValueError`` naming each and its shape.
+
+    Plain Python over the sizes (``torch.broadcast_shapes`` costs tens of µs a call, and this runs
+    at every control step)."""
+    out: list[int] = []
+    for shape in shapes.values():
+        shape = tuple(shape)
+        out = [1] * (len(shape) - len(out)) + out
+        for i, size in enumerate(shape, start=len(out) - len(shape)):
+            if size != out[i] and out[i] != 1 and size != 1:
+                listed = ", ".join(f"{name} {tuple(s)}" for name, s in shapes.items())
+                raise ValueError(f"batch shapes do not broadcast (right-aligned, like torch tensors): {listed}")
+            if out[i] == 1:
+                out[i] = size
+    return torch.Size(out)
 
 
 def input_dtype(x: torch.Tensor, name: str, like: torch.Tensor) -> torch.dtype:

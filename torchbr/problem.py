@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
-from torchbr.checks import as_tensor, check_shape
+from torchbr.checks import as_tensor, broadcast_batch, check_shape
 from torchbr.protocols import check_system, is_linear, is_quadratic
+
+#: Sequences per step (the batch of x0 broadcast with the inputs') up to which
+#: :meth:`Problem.sequence_cost` stacks the states and costs all steps in one call.
+STACKED_COST_MAX = 2048
 
 
 class Problem(nn.Module):
@@ -114,25 +120,34 @@ class Problem(nn.Module):
         """States (..., S+1, n) from x0 (..., n) under inputs (..., S, m) applied from step t0."""
         check_shape(x0, "x0", (self.state_dim,), batch=True)
         check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
+        return self._stacked_states(x0, self.saturate(inputs))
+
+    def _stacked_states(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         states = [x0]
-        for u in self.saturate(inputs).unbind(-2):
+        for u in inputs.unbind(-2):
             states.append(self.dynamics(states[-1], u))
-        shape = torch.broadcast_shapes(*(x.shape for x in states))
+        shape = broadcast_batch(x0=x0.shape[:-1], inputs=inputs.shape[:-2]) + x0.shape[-1:]
         return torch.stack([x.expand(shape) for x in states], dim=-2)
 
     def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).
 
-        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost,
-        accumulated during the roll-out. A cost with a ``sequence_cost(x, U)`` method evaluates
-        whole sequences itself.
+        Σ_s c_s(x_s, u_s) + c_T(x_T): stage costs of the given inputs, then the terminal cost.
+        Above :data:`STACKED_COST_MAX` sequences the cost accumulates during the roll-out (no state
+        is kept: memory traffic dominates there); up to it the states are stacked and each cost
+        term is one call over all steps (per-call overhead dominates there). A cost with a
+        ``sequence_cost(x, U)`` method evaluates whole sequences itself.
         """
         if callable(getattr(self.cost, "sequence_cost", None)):
             return self.cost.sequence_cost(x0, self.saturate(inputs))
         check_shape(x0, "x0", (self.state_dim,), batch=True)
         check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
+        inputs = self.saturate(inputs)
+        if math.prod(broadcast_batch(x0=x0.shape[:-1], inputs=inputs.shape[:-2])) <= STACKED_COST_MAX:
+            states = self._stacked_states(x0, inputs)
+            return self.cost.stage(states[..., :-1, :], inputs).sum(-1) + self.cost.terminal(states[..., -1, :])
         x, total = x0, 0.0
-        for u in self.saturate(inputs).unbind(-2):  # accumulated during the roll-out: no state is kept
+        for u in inputs.unbind(-2):
             total = total + self.cost.stage(x, u)
             x = self.dynamics(x, u)
         return total + self.cost.terminal(x)
@@ -176,6 +191,9 @@ class FunctionDynamics(nn.Module):
         self.fn, self.state_dim, self.input_dim = fn, int(state_dim), int(input_dim)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.fn(x, u)
+
+    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:  # the function itself: no hooks to run
         return self.fn(x, u)
 
 

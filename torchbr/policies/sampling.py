@@ -127,7 +127,12 @@ class ImportanceSampling(SequenceSampler):
 
     def reset(self) -> None:
         """Forget the last call's plan, weights and effective sample size."""
-        self.plan = self.log_weights = self.ess = None
+        self.plan = self.log_weights = None
+
+    @property
+    def ess(self) -> torch.Tensor | None:
+        """Effective sample size 1/Σw² of the last call's weights (…), None before a call."""
+        return None if self.log_weights is None else effective_sample_size(self.log_weights)
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
@@ -140,7 +145,7 @@ class ImportanceSampling(SequenceSampler):
         log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
         w = log_w.exp()
         self.plan = (w[..., None, None] * U).sum(-3).detach()
-        self.log_weights, self.ess = log_w.detach(), effective_sample_size(log_w).detach()
+        self.log_weights = log_w.detach()
         if self.mode == "mean":
             return self.plan[..., 0, :]
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
@@ -160,7 +165,7 @@ class ImportanceSampling(SequenceSampler):
         prior_mean = self.prior.mean[t:].to(like)
         noise = self.prior.noise(lead + (self.num_samples,), t, generator, like)
         # q = N(mean, S): log p(V) − log q(V) = −Σ_s (V − μ)ᵀS⁻¹(mean − μ) + a constant per problem.
-        drift = torch.einsum("...si,sij->...sj", mean - prior_mean, self.prior.precision[t:].to(like))[..., None, :, :]
+        drift = ((mean - prior_mean)[..., None] * self.prior.precision[t:].to(like)).sum(-2)[..., None, :, :]
         return mean[..., None, :, :] + noise, lambda V: -((V - prior_mean) * drift).sum((-1, -2))
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:

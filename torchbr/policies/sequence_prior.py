@@ -48,7 +48,7 @@ class SequencePrior(nn.Module):
         """Zero-mean draws with the prior's covariances: :meth:`sample` minus the prior's mean."""
         tril = self.scale_tril[t : None if steps is None else t + steps].to(like)
         xi = torch.randn(tuple(shape) + tril.shape[:-1], dtype=like.dtype, device=like.device, generator=generator)
-        return (tril @ xi[..., None])[..., 0]
+        return (tril * xi[..., None, :]).sum(-1)  # L_s ξ_s elementwise: no batch of tiny matmuls
 
     def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
         """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., S, m) holding u_t … u_{t+S−1}
