@@ -100,34 +100,9 @@ def median_bandwidth(sq_dists: torch.Tensor, all_pairs: bool = False) -> torch.T
         n = P * P
         med = (dist[..., (n - 1) // 2] + dist[..., n // 2]) / 2
         return (med * med / math.log(P)).clamp_min(torch.finfo(sq_dists.dtype).tiny)
-    if torch.compiler.is_compiling():
-        med = lower_median_of_pairs(sq_dists)
-    else:
-        i, j = torch.triu_indices(P, P, 1, device=sq_dists.device)
-        med = sq_dists[..., i, j].median(-1).values
+    i, j = torch.triu_indices(P, P, 1, device=sq_dists.device)
+    med = sq_dists[..., i, j].median(-1).values
     return (med / math.log(P)).clamp_min(torch.finfo(sq_dists.dtype).tiny)
-
-
-def lower_median_of_pairs(sq_dists: torch.Tensor) -> torch.Tensor:
-    """The lower median of the pairs i < j of non-negative (..., P, P), as ``torch.median`` gives it,
-    by bisection on the values' bit patterns (which order like the values when non-negative).
-
-    The smallest pattern v with #{i < j: d_ij ≤ v} ≥ ⌊(n−1)/2⌋ + 1 (n = P(P−1)/2) is an element
-    and the median; each of the 31 (float32) or 63 (float64) halvings is one masked count, which
-    inductor fuses into plain vector loops (``median`` is a sort-based library call there).
-    """
-    P = sq_dists.shape[-1]
-    ints = {torch.float32: torch.int32, torch.float64: torch.int64}[sq_dists.dtype]
-    bits = sq_dists.contiguous().view(ints)
-    upper = torch.ones(P, P, dtype=torch.bool, device=sq_dists.device).triu(1)
-    need = (P * (P - 1) // 2 - 1) // 2 + 1
-    lo = torch.zeros(sq_dists.shape[:-2], dtype=ints, device=sq_dists.device)
-    hi = torch.full_like(lo, torch.iinfo(ints).max)
-    for _ in range(torch.iinfo(ints).bits - 1):
-        mid = lo + (hi - lo) // 2
-        enough = ((bits <= mid[..., None, None]) & upper).sum((-1, -2)) >= need
-        hi, lo = torch.where(enough, mid, hi), torch.where(enough, lo, mid + 1)
-    return lo.view(sq_dists.dtype)
 
 
 #: Values of ``bandwidth`` that name a rule: the lower median of the pairs, the paper code's median.
