@@ -276,7 +276,7 @@ def test_simulate_resets_a_warm_start_so_runs_do_not_depend_on_each_other():
         br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(7), steps=10).total_cost for _ in range(2)
     )
     assert torch.equal(first, again)
-    with pytest.raises(TypeError, match="error: expected None or an error model .* generator="):
+    with pytest.raises(TypeError, match="error: expected None, an error model .* generator="):
         br.simulate(problem, policy, x0, torch.Generator(), steps=3)
 
 

@@ -8,6 +8,7 @@ linear-Gaussian analytics.
 from torchbr.analytic import closed_loop_moments, expected_cost, expected_kl
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError, ReplayError
+from torchbr.filters import ExtendedKalmanFilter, KalmanFilter
 from torchbr.policies import (
     LQBR,
     LQR,
@@ -34,6 +35,8 @@ __all__ = [
     "lqr_input_prior",
     "GaussianError",
     "ReplayError",
+    "KalmanFilter",
+    "ExtendedKalmanFilter",
     "gibbs_sequence",
     "ImportanceSampling",
     "SVMPC",

@@ -5,9 +5,10 @@ from __future__ import annotations
 import torch
 from torch.distributions import MultivariateNormal
 
-from torchbr.checks import broadcast_batch
-from torchbr.distributions import gaussian_kl
+from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
+from torchbr.distributions import gaussian_kl, symmetrize
 from torchbr.estimation import GaussianError
+from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
 from torchbr.problem import Problem
 
@@ -27,27 +28,102 @@ def _check(problem: Problem, policy, x0, who: str) -> None:
 def _gaussian(error) -> GaussianError:
     if not isinstance(error, GaussianError):
         raise TypeError(
-            f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)), got "
+            f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)) or a KalmanFilter, got "
             f"{type(error).__name__}; simulate() takes any error model"
         )
     return error
 
 
+def _process_cov(process_noise, n: int, dtype) -> torch.Tensor | None:
+    if process_noise is None:
+        return None
+    W = as_tensor(process_noise, "process_noise", dtype=dtype)
+    check_shape(W, "process_noise", (n, n), batch=True)
+    check_spd(W, "process_noise", semi=True)
+    return W
+
+
 def closed_loop_moments(
-    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, error: GaussianError | None = None
+    problem: Problem,
+    policy: LinearGaussianPolicy,
+    x0: MultivariateNormal,
+    error: GaussianError | KalmanFilter | None = None,
+    process_noise=None,
 ) -> Moments:
-    """State and input moments of the closed loop in which the policy sees x̂ = x + e.
+    """State and input moments of the closed loop in which the policy sees x̂ = x + e, or the
+    mean of a Kalman filter (:func:`filtered_moments`), with process noise W (n, n) or None.
 
     Batch dims broadcast the policy's, the error's and x₀'s batch shapes (right-aligned): β of
     shape (B, 1) and σ² of shape (S,) give (B, S).
     """
+    if isinstance(error, KalmanFilter):
+        return filtered_moments(problem, policy, x0, error, process_noise)
     _check(problem, policy, x0, "closed_loop_moments")
     dtype = policy.K.dtype
     A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
     if error is not None:
         broadcast_batch(policy=policy.batch_shape, error=_gaussian(error).batch_shape)
     error_cov = None if error is None else error.cov.to(dtype)
-    return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov)
+    W = _process_cov(process_noise, problem.state_dim, dtype)
+    return policy.moments(A, B, x0.mean.to(dtype), x0.covariance_matrix.to(dtype), error_cov, W)
+
+
+def filtered_moments(
+    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, kf: KalmanFilter, process_noise=None
+) -> Moments:
+    """Exact moments when the policy acts on a Kalman filter's estimate x̂_t = E[x_t | y_0 … y_t].
+
+    The loop is linear-Gaussian in z = (x, x̂): with gains L_t (:meth:`KalmanFilter.gains`),
+    x_{t+1} = Ax + BKx̂ + Bη + w and x̂_{t+1} = LCAx + (A + BK − LCA)x̂ + Bη + LCw + Lv, and
+    x̂_0 = (I − L_0C)m_0 + L_0C x_0 + L_0v_0, so z's mean and covariance propagate exactly. The
+    plant's process noise is ``process_noise`` W (the filter's own W is only its model), x₀ the
+    true initial distribution (the filter's prior may differ). ``estimate_cov`` holds Cov[x̂_t].
+    Differentiable in β (through the policy) and in the filter's V and W.
+    """
+    _check(problem, policy, x0, "filtered_moments")
+    dtype, n, T = policy.K.dtype, problem.state_dim, problem.horizon
+    A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
+    C, V = kf.C.to(dtype), kf.V.to(dtype)
+    L = kf.gains(T + 1, dtype)[0]
+    W = _process_cov(process_noise, n, dtype)
+    W = torch.zeros(n, n, dtype=dtype, device=A.device) if W is None else W
+    eye = torch.eye(n, dtype=dtype, device=A.device)
+    mu, S0, m0 = x0.mean.to(dtype), x0.covariance_matrix.to(dtype), kf.m0.to(dtype)
+    LC = L[0] @ C
+    mean = torch.cat(torch.broadcast_tensors(mu, m0 + (LC @ (mu - m0)[..., None])[..., 0]), -1)
+    cov = _blocks(S0, S0 @ LC.mT, LC @ S0, LC @ S0 @ LC.mT + L[0] @ V @ L[0].mT)
+    means, covs, u_means, u_covs, e_covs = [mean], [cov], [], [], []
+    for t in range(T):
+        K, eta, S_eta = policy.K[..., t, :, :], policy.eta_mean[..., t, :], policy.eta_cov[..., t, :, :]
+        h_mean, h_cov = mean[..., n:], cov[..., n:, n:]
+        u_means.append((K @ h_mean[..., None])[..., 0] + eta)
+        u_covs.append(symmetrize(K @ h_cov @ K.mT + S_eta))
+        e_covs.append(h_cov)
+        LCA = L[t + 1] @ C @ A
+        BK = B @ K
+        F = _blocks(A, BK, LCA, A + BK - LCA)
+        G_eta, G_w = torch.cat((B, B), -2), _stack_rows(eye, L[t + 1] @ C)
+        G_v = _stack_rows(torch.zeros_like(L[t + 1]), L[t + 1])
+        mean = (F @ mean[..., None])[..., 0] + (G_eta @ eta[..., None])[..., 0]
+        cov = symmetrize(F @ cov @ F.mT + G_eta @ S_eta @ G_eta.mT + G_w @ W @ G_w.mT + G_v @ V @ G_v.mT)
+        means.append(mean)
+        covs.append(cov)
+    state_means = [m[..., :n] for m in means]
+    state_covs = [c[..., :n, :n] for c in covs]
+    return Moments.from_steps(state_means, state_covs, u_means, u_covs, e_covs)
+
+
+def _stack_rows(top: torch.Tensor, bottom: torch.Tensor) -> torch.Tensor:
+    """[top; bottom] along the rows, broadcasting the blocks' batch dims."""
+    batch = torch.broadcast_shapes(top.shape[:-2], bottom.shape[:-2])
+    return torch.cat((top.expand(batch + top.shape[-2:]), bottom.expand(batch + bottom.shape[-2:])), -2)
+
+
+def _blocks(a, b, c, d) -> torch.Tensor:
+    """The block matrix [[a, b], [c, d]], broadcasting the blocks' batch dims."""
+    batch = torch.broadcast_shapes(*(m.shape[:-2] for m in (a, b, c, d)))
+    a, b, c, d = (m.expand(batch + m.shape[-2:]) for m in (a, b, c, d))
+    return torch.cat((torch.cat((a, b), -1), torch.cat((c, d), -1)), -2)
 
 
 def moments_cost(problem: Problem, moments: Moments) -> torch.Tensor:
@@ -91,15 +167,24 @@ def error_cost_weight(problem: Problem, policy: LinearGaussianPolicy) -> torch.T
 
 
 def expected_cost(
-    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, error: GaussianError | None = None
+    problem: Problem,
+    policy: LinearGaussianPolicy,
+    x0: MultivariateNormal,
+    error: GaussianError | KalmanFilter | None = None,
+    process_noise=None,
 ) -> torch.Tensor:
-    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e.
+    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e, or on a Kalman
+    filter's estimate, with optional process noise W (n, n) in the plant.
 
-    Without ``error`` this is the offline cost J_off, from the closed loop's moments; with it the
-    online cost J_on = J_off + tr(G Σ_e) (:func:`error_cost_weight`), so a σ² grid costs one
-    trace per point. Shape: the broadcast of the policy's, the error's and x₀'s batch shapes.
+    Without ``error`` this is the offline cost J_off, from the closed loop's moments; with a
+    ``GaussianError`` the online cost J_on = J_off + tr(G Σ_e) (:func:`error_cost_weight`), so a
+    σ² grid costs one trace per point; with a ``KalmanFilter`` the moments of the loop in (x, x̂)
+    (:func:`filtered_moments`). Shape: the broadcast of the policy's, the error's and x₀'s batch
+    shapes.
     """
-    offline = moments_cost(problem, closed_loop_moments(problem, policy, x0))
+    if isinstance(error, KalmanFilter):
+        return moments_cost(problem, filtered_moments(problem, policy, x0, error, process_noise))
+    offline = moments_cost(problem, closed_loop_moments(problem, policy, x0, process_noise=process_noise))
     if error is None:
         return offline
     G = error_cost_weight(problem, policy)

@@ -38,6 +38,12 @@ def gaussian_kl(
     return torch.where(singular.expand(kl.shape), torch.full_like(kl, float("inf")), kl)
 
 
+def broadcast_stack(tensors: list[torch.Tensor], dim: int) -> torch.Tensor:
+    """``torch.stack`` along ``dim`` after broadcasting the tensors to one shape."""
+    shape = torch.broadcast_shapes(*(t.shape for t in tensors))
+    return torch.stack([t.expand(shape) for t in tensors], dim=dim)
+
+
 def symmetrize(S: torch.Tensor) -> torch.Tensor:
     """(S + Sᵀ)/2 for (..., k, k)."""
     return 0.5 * (S + S.mT)

@@ -3,7 +3,8 @@
 Both models follow one protocol, which :func:`torchbr.simulate` uses: ``draw(steps, trials,
 batch_dims, like, generator)`` gives the whole run's error draws up front, shape
 (steps, trials or 1, *1s, n), and ``perturb(x, draw[t])`` turns a state (..., n) into x̂_t
-(:class:`torchbr.protocols.ErrorModel`).
+(:class:`torchbr.protocols.ErrorModel`). They are the memoryless estimators
+(:class:`torchbr.protocols.Estimator`); the Kalman filters of :mod:`torchbr.filters` remember.
 ``batch_shape`` is the model's own grid (σ² or gains), broadcast against the policy's.
 """
 
@@ -15,7 +16,18 @@ from torch import nn
 from torchbr.checks import as_tensor, check_finite, check_shape
 
 
-class GaussianError(nn.Module):
+class MemorylessError(nn.Module):
+    """An error model as an estimator (:class:`torchbr.protocols.Estimator`) without memory:
+    x̂_t = perturb(x_t, draw_t) at every step, whatever came before."""
+
+    def start(self, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return self.perturb(x, draws), None
+
+    def step(self, belief, u: torch.Tensor, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return self.perturb(x, draws), None
+
+
+class GaussianError(MemorylessError):
     """x̂ = x + e, e ~ N(0, σ²·diag(v)).
 
     ``sigma2`` σ² is a non-negative float or a tensor whose shape is the batch shape (a σ² grid);
@@ -71,7 +83,7 @@ class GaussianError(nn.Module):
         return self.perturb(x, noise)
 
 
-class ReplayError(nn.Module):
+class ReplayError(MemorylessError):
     """x̂_t = x_t + g·e_t for given errors e: logged sensor errors, or one sequence for every trial.
 
     ``errors`` (T, n) is one sequence that every trial meets; (N, T, n) gives trial i the

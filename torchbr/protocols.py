@@ -87,6 +87,26 @@ class ErrorModel(Protocol):
     def perturb(self, x: torch.Tensor, draws: torch.Tensor) -> torch.Tensor: ...
 
 
+@runtime_checkable
+class Estimator(Protocol):
+    """A stateful state estimate: ``draw`` makes every step's measurement noise up front (shape
+    (steps, trials or 1, *(1,)·batch_dims, p)); ``start(x_0, draw_0)`` → (x̂_0, belief) and
+    ``step(belief, u_t, x_{t+1}, draw_{t+1})`` → (x̂_{t+1}, belief). The Kalman filters of
+    :mod:`torchbr.filters` are estimators; an :class:`ErrorModel` is the memoryless case
+    x̂_t = perturb(x_t, draw_t) (``GaussianError`` and ``ReplayError`` have both interfaces)."""
+
+    batch_shape: torch.Size
+    state_dim: int
+
+    def draw(
+        self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor: ...
+
+    def start(self, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, object]: ...
+
+    def step(self, belief, u: torch.Tensor, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, object]: ...
+
+
 def _tensor(obj, name: str, shape: tuple[int, ...]) -> bool:
     value = getattr(obj, name, None)
     return isinstance(value, torch.Tensor) and tuple(value.shape) == shape

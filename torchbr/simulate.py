@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import torch
 
-from torchbr.checks import broadcast_batch, check_shape
+from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
 from torchbr.chunking import chunk_slices, parse_budget
+from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
 
 
@@ -42,6 +43,7 @@ def simulate(
     keep_states: bool = True,
     memory_budget=None,
     steps: int | None = None,
+    process_noise=None,
 ) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
 
@@ -50,12 +52,16 @@ def simulate(
     ``policy(x̂, 0)``, so the policy replans over the full horizon T every time (for a time-invariant
     problem); the costs are the S stage costs and the terminal cost at x_S.
 
-    ``x0`` (N, n) initial states shared by every batch element. ``error`` is an error model
-    (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
-    ``draw``/``perturb``/``batch_shape``). Its draws are made up front, for a Gaussian one
-    standard-normal ξ of shape (T, N, n): independent per trial and per step and shared across β,
-    σ² and controllers (common random numbers), so two policies simulated with the same seed meet
-    the same errors. The policy draws its own randomness from ``generator``; a policy with a
+    ``x0`` (N, n) initial states shared by every batch element. ``error`` is a memoryless error
+    model (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
+    ``draw``/``perturb``/``batch_shape``) or a stateful estimator (:class:`~torchbr.KalmanFilter`,
+    :class:`~torchbr.ExtendedKalmanFilter`, or anything with ``draw``/``start``/``step``: it
+    measures each new state and hands the controller its estimate). Its draws are made up front,
+    for a Gaussian one standard-normal ξ of shape (T, N, n): independent per trial and per step
+    and shared across β, σ² and controllers (common random numbers), so two policies simulated
+    with the same seed meet the same errors. ``process_noise`` W (n, n), positive semi-definite,
+    or a batch (*b, n, n) of them adds w_t ~ N(0, W) to every transition, x_{t+1} = f(x_t, u_t) + w_t,
+    its standard-normal draws (T, N, n) made up front after the error's and shared likewise. The policy draws its own randomness from ``generator``; a policy with a
     ``reset()`` (a warm start's plan or particles) is reset first, so no simulation depends on an
     earlier one.
     One logged sequence for every trial (the paper code's shared noise) is
@@ -68,26 +74,34 @@ def simulate(
     """
     check_shape(x0, "x0", (None, problem.state_dim))
     _check_arguments(error, generator, steps)
+    noise = ProcessNoise(process_noise, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch
     budget = parse_budget(memory_budget)
     policy_batch = getattr(policy, "batch_shape", torch.Size())
-    batch = broadcast_batch(policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()))
+    batch = broadcast_batch(
+        policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()), process_noise=noise.batch_shape
+    )
     T, n, m = steps or problem.horizon, problem.state_dim, problem.input_dim
     per_loop = x0.element_size() * ((T + 1) * (2 * n + m + 1) if keep_states else T + 1 + 8 * n)
     total = per_loop * x0.shape[0] * math.prod(batch)
     sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
+    run = _Run(keep_states, steps, noise)
     if len(slices) == 1:
-        return _simulate(problem, policy, x0, error, generator, keep_states, steps)
-    return _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices)
+        return _simulate(problem, policy, x0, error, generator, run)
+    return _in_slices(problem, policy, x0, error, generator, run, slices)
 
 
 def _check_arguments(error, generator, steps) -> None:
-    if error is not None and not (callable(getattr(error, "draw", None)) and callable(getattr(error, "perturb", None))):
+    usable = callable(getattr(error, "draw", None)) and (
+        callable(getattr(error, "perturb", None)) or callable(getattr(error, "step", None))
+    )
+    if error is not None and not usable:
         hint = " (the generator goes in generator=)" if isinstance(error, torch.Generator) else ""
         raise TypeError(
-            f"error: expected None or an error model with draw and perturb, got {type(error).__name__}{hint}"
+            f"error: expected None, an error model with draw and perturb, or an estimator with draw, start "
+            f"and step, got {type(error).__name__}{hint}"
         )
     if generator is not None and not isinstance(generator, torch.Generator):
         raise TypeError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
@@ -95,7 +109,7 @@ def _check_arguments(error, generator, steps) -> None:
         raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
 
 
-def _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices) -> Trajectories:
+def _in_slices(problem, policy, x0, error, generator, run, slices) -> Trajectories:
     """:func:`_simulate` on each slice of the policy's leading batch dim from the same generator
     state, concatenated."""
     if generator is None:
@@ -105,7 +119,7 @@ def _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices
     parts = []
     for piece in slices:
         generator.set_state(state)
-        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, keep_states, steps))
+        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, run))
     return Trajectories(
         *(
             None if field[0] is None else torch.cat(field)
@@ -114,24 +128,67 @@ def _in_slices(problem, policy, x0, error, generator, keep_states, steps, slices
     )
 
 
-def _simulate(problem: Problem, policy, x0, error, generator, keep_states: bool, steps) -> Trajectories:
+@dataclass(frozen=True)
+class _Run:
+    """How :func:`_simulate` runs: whether states are kept, the receding horizon's steps (None:
+    the shrinking horizon) and the plant's process noise."""
+
+    keep_states: bool
+    steps: int | None
+    noise: "ProcessNoise"
+
+
+class ProcessNoise:
+    """w ~ N(0, W) on every transition: W (n, n) or (*b, n, n) positive semi-definite, or None."""
+
+    def __init__(self, W, state_dim: int):
+        self.factor = None
+        if W is not None:
+            W = as_tensor(W, "process_noise")
+            check_shape(W, "process_noise", (state_dim, state_dim), batch=True)
+            check_spd(W, "process_noise", semi=True)
+            self.factor = psd_sqrt(W, "process_noise")
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return torch.Size() if self.factor is None else self.factor.shape[:-2]
+
+    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator) -> torch.Tensor | None:
+        """w_t (steps, trials, *batch, n) from standard-normal draws shared across the batch, or None."""
+        if self.factor is None:
+            return None
+        shape = (steps, trials) + (1,) * batch_dims + like.shape[-1:]
+        xi = torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+        return (self.factor.to(like) @ xi[..., None])[..., 0]
+
+
+def _simulate(problem: Problem, policy, x0, error, generator, run: _Run) -> Trajectories:
     """One batch of :func:`simulate`."""
-    T, N = steps or problem.horizon, x0.shape[0]
+    T, N, keep_states = run.steps or problem.horizon, x0.shape[0], run.keep_states
     batch = broadcast_batch(
-        policy=getattr(policy, "batch_shape", torch.Size()), error=getattr(error, "batch_shape", torch.Size())
+        policy=getattr(policy, "batch_shape", torch.Size()),
+        error=getattr(error, "batch_shape", torch.Size()),
+        process_noise=run.noise.batch_shape,
     )
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi = None if error is None else error.draw(T, N, len(batch), x0, generator)
+    w = run.noise.draw(T, N, len(batch), x0, generator)
+    stateful = error is not None and callable(getattr(error, "step", None))
+    if stateful:
+        x_hat, belief = error.start(x, xi[0])
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
-        x_hat = x if error is None else error.perturb(x, xi[t])
-        u = problem.saturate(policy(x_hat, 0 if steps else t, generator=generator))  # the plant's bounds
+        if not stateful:
+            x_hat = x if error is None else error.perturb(x, xi[t])
+        u = problem.saturate(policy(x_hat, 0 if run.steps else t, generator=generator))  # the plant's bounds
         costs.append(problem.cost.stage(x, u))
-        x = problem.dynamics(x, u)
+        x = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
         if keep_states:
             states.append(x)
             estimates.append(x_hat)
             inputs.append(u)
+        if stateful and t + 1 < T:
+            x_hat, belief = error.step(belief, u, x, xi[t + 1])
     costs.append(problem.cost.terminal(x))
     full = (N,) + tuple(torch.broadcast_shapes(batch, *(c.shape[1:] for c in costs)))
     cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import broadcast_batch, check_shape, check_time, input_dtype
-from torchbr.distributions import symmetrize
+from torchbr.distributions import broadcast_stack, symmetrize
 
 
 @dataclass
@@ -25,6 +25,12 @@ class Moments:
     input_mean: torch.Tensor
     input_cov: torch.Tensor
     estimate_cov: torch.Tensor
+
+    @classmethod
+    def from_steps(cls, state_means, state_covs, input_means, input_covs, estimate_covs) -> "Moments":
+        """The moments from per-step lists (each entry broadcast to a common shape, then stacked)."""
+        lists = ((state_means, 1), (state_covs, 2), (input_means, 1), (input_covs, 2), (estimate_covs, 2))
+        return cls(*(broadcast_stack(v, -d - 1) for v, d in lists))
 
 
 def noise_shape(x_hat: torch.Tensor, batch_shape: torch.Size, event: int) -> tuple[int, ...]:
@@ -106,11 +112,13 @@ class LinearGaussianPolicy(nn.Module):
         x0_mean: torch.Tensor,
         x0_cov: torch.Tensor,
         error_cov: torch.Tensor | None = None,
+        process_cov: torch.Tensor | None = None,
     ) -> Moments:
-        """Exact moments of x_{t+1} = A x_t + B u_t, u_t = K_t(x_t + e_t) + η_t from x₀ ~ N(m₀, C₀).
+        """Exact moments of x_{t+1} = A x_t + B u_t + w_t, u_t = K_t(x_t + e_t) + η_t from x₀ ~ N(m₀, C₀).
 
         ū = K m + η̄, C_u = K(C + Σ_e)Kᵀ + Σ_η, m' = (A+BK)m + Bη̄,
-        C' = (A+BK)C(A+BK)ᵀ + BKΣ_eKᵀBᵀ + BΣ_ηBᵀ. ``error_cov`` Σ_e (..., n, n) or None.
+        C' = (A+BK)C(A+BK)ᵀ + BKΣ_eKᵀBᵀ + BΣ_ηBᵀ + W. ``error_cov`` Σ_e (..., n, n) or None;
+        ``process_cov`` W (..., n, n) of w_t ~ N(0, W) or None.
         """
         means, covs, u_means, u_covs, e_covs = [x0_mean], [x0_cov], [], [], []
         for t in range(self.horizon):
@@ -120,16 +128,12 @@ class LinearGaussianPolicy(nn.Module):
             u_cov = symmetrize(K @ Ce @ K.mT + self.eta_cov[..., t, :, :])
             cross = C @ K.mT
             means.append((A @ m[..., None])[..., 0] + (B @ u_mean[..., None])[..., 0])
-            covs.append(symmetrize(A @ C @ A.mT + A @ cross @ B.mT + B @ cross.mT @ A.mT + B @ u_cov @ B.mT))
+            cov = A @ C @ A.mT + A @ cross @ B.mT + B @ cross.mT @ A.mT + B @ u_cov @ B.mT
+            covs.append(symmetrize(cov if process_cov is None else cov + process_cov))
             u_means.append(u_mean)
             u_covs.append(u_cov)
             e_covs.append(Ce)
-        return Moments(*(_stack(v, d) for v, d in ((means, 1), (covs, 2), (u_means, 1), (u_covs, 2), (e_covs, 2))))
-
-
-def _stack(tensors: list[torch.Tensor], event_ndim: int) -> torch.Tensor:
-    shape = torch.broadcast_shapes(*(t.shape for t in tensors))
-    return torch.stack([t.expand(shape) for t in tensors], dim=-event_ndim - 1)
+        return Moments.from_steps(means, covs, u_means, u_covs, e_covs)
 
 
 def psd_sqrt(cov: torch.Tensor, name: str) -> torch.Tensor:

@@ -1,0 +1,163 @@
+"""Kalman and extended Kalman filters in the loop: against a textbook recursion, each other, Monte
+Carlo, the LQG cost (separation principle) and the noise-free limit."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import MultivariateNormal
+
+import torchbr as br
+
+F64 = torch.float64
+
+
+def _setup(T=6, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    n, m = 3, 1
+    A = torch.eye(n, dtype=F64) + 0.1 * torch.randn(n, n, generator=gen, dtype=F64)
+    B = torch.randn(n, m, generator=gen, dtype=F64)
+    system = br.LinearSystem(A, B)
+    cost = br.QuadraticCost(torch.eye(n, dtype=F64), 0.1 * torch.eye(m, dtype=F64), 2 * torch.eye(n, dtype=F64))
+    problem = br.Problem(system, cost, T)
+    x0 = MultivariateNormal(torch.tensor([1.0, -0.5, 0.3], dtype=F64), 0.2 * torch.eye(n, dtype=F64))
+    C = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 1.0]], dtype=F64)
+    W = 1e-2 * torch.eye(n, dtype=F64)
+    return problem, x0, C, W
+
+
+def _textbook_kf(A, B, C, V, W, m0, P0, ys, us):
+    """x̂_{t|t} by the covariance form P = (I − KC)P⁻ in numpy, one trial."""
+    m, P, out = m0, P0, []
+    for t, y in enumerate(ys):
+        if t:
+            m, P = A @ m + B @ us[t - 1], A @ P @ A.T + W
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + V)
+        m, P = m + K @ (y - C @ m), (np.eye(len(m)) - K @ C) @ P
+        out.append(m)
+    return np.stack(out)
+
+
+def test_the_kalman_filter_equals_a_textbook_recursion():
+    problem, x0, C, W = _setup()
+    V = torch.diag(torch.tensor([0.05, 0.2], dtype=F64))
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    policy = br.LQR(problem)
+    xs = x0.sample((4,))
+    sim = br.simulate(problem, policy, xs, kf, torch.Generator().manual_seed(1), process_noise=W)
+    noise = kf.draw(problem.horizon, 4, 0, xs, torch.Generator().manual_seed(1))  # simulate's first draw
+    ys = sim.states[:, :-1] @ C.T + noise.transpose(0, 1) @ torch.linalg.cholesky(V).T
+    np_ = lambda t: t.numpy()  # noqa: E731
+    for i in range(4):
+        want = _textbook_kf(*map(np_, (problem.dynamics.A, problem.dynamics.B, C, V, W, x0.mean)),
+                            np_(x0.covariance_matrix), np_(ys[i]), np_(sim.inputs[i]))  # fmt: skip
+        np.testing.assert_allclose(np_(sim.estimates[i]), want, rtol=1e-10, atol=1e-12)
+
+
+def test_the_extended_kalman_filter_of_a_linear_model_is_the_kalman_filter():
+    problem, x0, C, W = _setup()
+    V = torch.tensor([0.01, 0.1], dtype=F64)[:, None, None] * torch.eye(2, dtype=F64)  # a grid of two
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    ekf = br.ExtendedKalmanFilter(problem.dynamics, lambda x: x @ C.T, V, W, x0=x0)
+    policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([[1.0], [30.0]], dtype=F64))
+    xs = x0.sample((16,))
+    runs = [br.simulate(problem, policy, xs, f, torch.Generator().manual_seed(2), process_noise=W) for f in (kf, ekf)]
+    assert runs[0].estimates.shape == (2, 2, 16, problem.horizon, 3)
+    torch.testing.assert_close(runs[1].estimates, runs[0].estimates, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(runs[1].total_cost, runs[0].total_cost, rtol=1e-10, atol=1e-12)
+
+
+def test_the_filters_error_covariance_matches_monte_carlo():
+    """P_{t|t} against the spread of x_t − x̂_t over 40,000 closed loops, within 4 s.e. per entry."""
+    problem, x0, C, W = _setup()
+    V = torch.diag(torch.tensor([0.05, 0.2], dtype=F64))
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    N = 40_000
+    xs = x0.sample((N,))
+    sim = br.simulate(problem, br.LQR(problem), xs, kf, torch.Generator().manual_seed(3), process_noise=W)
+    err = sim.states[:, :-1] - sim.estimates  # (N, T, n)
+    P = kf.gains(problem.horizon)[1]
+    emp = torch.einsum("nti,ntj->tij", err, err) / N
+    var = P.diagonal(dim1=-2, dim2=-1)
+    se = torch.sqrt((var[..., :, None] * var[..., None, :] + P**2) / N)  # s.e. of a Gaussian second moment
+    assert bool(((emp - P).abs() <= 4 * se).all()), ((emp - P) / se).abs().max()
+    assert float(err.mean((0, 1)).abs().max()) < 4 * float(var.max().sqrt()) / math.sqrt(N)
+
+
+def test_exact_cost_on_a_kalman_estimate_matches_monte_carlo_over_beta_and_noise():
+    problem, x0, C, W = _setup()
+    V = torch.tensor([1e-3, 0.1, 1.0], dtype=F64)[:, None, None] * torch.eye(2, dtype=F64)
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    beta = torch.tensor([[0.5], [5.0], [math.inf]], dtype=F64)
+    policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), beta)
+    exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
+    assert exact.shape == (3, 3)
+    N = 100_000
+    sim = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(4), keep_states=False,
+                      process_noise=W)  # fmt: skip
+    cost = sim.total_cost
+    z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
+    assert bool((z.abs() < 4).all()), z
+
+
+def _lqg_cost(A, B, Q, R, Qf, W, mu, S0, P_filtered):
+    """½E[x₀ᵀS₀x₀] + ½Σ tr(S_{t+1}W) + ½Σ tr(K_tᵀ(R + BᵀS_{t+1}B)K_t P_{t|t}), by a numpy Riccati pass."""
+    S, total = Qf, 0.0
+    for t in reversed(range(len(P_filtered))):
+        M = R + B.T @ S @ B
+        K = -np.linalg.solve(M, B.T @ S @ A)
+        total += 0.5 * np.trace(S @ W) + 0.5 * np.trace(K.T @ M @ K @ P_filtered[t])
+        S = Q + A.T @ S @ A + A.T @ S @ B @ K
+    return total + 0.5 * (mu @ S @ mu + np.trace(S @ S0))
+
+
+def test_lqr_on_a_kalman_estimate_has_the_lqg_cost():
+    problem, x0, C, W = _setup(T=8)
+    V = torch.diag(torch.tensor([0.05, 0.2], dtype=F64))
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    got = br.expected_cost(problem, br.LQR(problem), x0, kf, process_noise=W)
+    c, d = problem.cost, problem.dynamics
+    want = _lqg_cost(*(t.numpy() for t in (d.A, d.B, c.Q, c.R, c.Qf, W, x0.mean, x0.covariance_matrix)),
+                     kf.gains(problem.horizon)[1].numpy())  # fmt: skip
+    assert float(got) == pytest.approx(want, rel=1e-10)
+
+
+def test_a_noise_free_full_state_measurement_gives_the_offline_cost():
+    problem, x0, _, _ = _setup()
+    policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([2.0], dtype=F64))
+    offline = br.expected_cost(problem, policy, x0)
+    eye = torch.eye(3, dtype=F64)
+    gaps = []
+    for v in (1e-2, 1e-4, 1e-6, 1e-8):
+        kf = br.KalmanFilter(problem.dynamics, eye, v * eye, x0=x0)
+        gaps.append(float(br.expected_cost(problem, policy, x0, kf) - offline))
+    assert all(g > 0 for g in gaps) and gaps == sorted(gaps, reverse=True)
+    assert gaps[-1] < 1e-6 * float(offline)
+
+
+def test_the_exact_cost_is_differentiable_in_beta_and_the_measurement_noise():
+    problem, x0, C, W = _setup()
+    beta = torch.tensor([3.0], dtype=F64, requires_grad=True)
+    v = torch.tensor(0.1, dtype=F64, requires_grad=True)
+
+    def J(beta, v):
+        kf = br.KalmanFilter(problem.dynamics, C, v * torch.eye(2, dtype=F64), W, x0=x0)
+        policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), beta)
+        return br.expected_cost(problem, policy, x0, kf, process_noise=W).sum()
+
+    assert torch.autograd.gradcheck(J, (beta, v))
+
+
+def test_filters_name_their_bad_arguments():
+    problem, x0, C, W = _setup()
+    with pytest.raises(ValueError, match="V: expected a symmetric positive definite"):
+        br.KalmanFilter(problem.dynamics, C, -torch.eye(2, dtype=F64), W, x0=x0)
+    with pytest.raises(ValueError, match=r"C: expected shape \(2, 3\)"):
+        br.KalmanFilter(problem.dynamics, C[:, :2], torch.eye(2, dtype=F64), W, x0=x0)
+    with pytest.raises(ValueError, match="measurement: h"):
+        br.ExtendedKalmanFilter(problem.dynamics, lambda x: x, torch.eye(2, dtype=F64), W, x0=x0)
+    with pytest.raises(TypeError, match="x0: expected the filter's prior"):
+        br.KalmanFilter(problem.dynamics, C, torch.eye(2, dtype=F64), W, x0=torch.zeros(3))
+    with pytest.raises(ValueError, match="process_noise"):
+        br.simulate(problem, br.LQR(problem), x0.sample((2,)), None, process_noise=-torch.eye(3, dtype=F64))

@@ -1,0 +1,202 @@
+"""State estimators in the loop: the Kalman filter and the extended Kalman filter.
+
+A filter follows :class:`torchbr.protocols.Estimator`, which :func:`torchbr.simulate` uses:
+``draw`` makes every step's measurement noise up front (standard normal ξ, shape (steps, trials,
+*(1,)·batch_dims, p): common random numbers across β and noise grids), ``start(x_0, ξ_0)``
+measures the initial state and returns (x̂_0, belief), and ``step(belief, u_t, x_{t+1}, ξ_{t+1})``
+predicts with the applied input, measures the new state and returns (x̂_{t+1}, belief). The
+estimate handed to the controller is the filtered mean x̂_t = E[x_t | y_0, …, y_t].
+
+Model: x_{t+1} = f(x_t, u_t) + w_t, w_t ~ N(0, W); y_t = h(x_t) + v_t, v_t ~ N(0, V); the
+filter's prior x_0 ~ N(m_0, P_0). Batched over every leading dim; ``batch_shape`` is the filter's
+own grid (the broadcast of V's, W's and the prior's batch shapes, e.g. a measurement-noise grid).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+from torch.distributions import MultivariateNormal
+
+from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
+from torchbr.distributions import broadcast_stack
+from torchbr.protocols import is_linear
+
+
+class Belief(NamedTuple):
+    """A Gaussian belief N(mean, cov): ``mean`` (..., n), ``cov`` (..., n, n)."""
+
+    mean: torch.Tensor
+    cov: torch.Tensor
+
+
+def batch_jacobian(fn, x: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(fn(x), ∂fn/∂x) for a function that maps x (..., n) to (..., k) row by row, broadcasting.
+
+    One reverse pass on k copies of each row: copy i's gradient of output i is row i of the
+    Jacobian (..., k, n). ``fn`` must not broadcast x's batch any wider (the gradient would sum
+    over the new dims): expand x first. Gradients do not flow back into x.
+    """
+    with torch.enable_grad():
+        copies = x.detach()[..., None, :].expand(x.shape[:-1] + (k, x.shape[-1])).clone().requires_grad_(True)
+        out = fn(copies)
+        eye = torch.eye(k, dtype=out.dtype, device=out.device)
+        (jac,) = torch.autograd.grad((out * eye).sum(), copies)
+    return out.detach()[..., 0, :], jac
+
+
+def joseph_update(
+    prior: Belief, innovation: torch.Tensor, H: torch.Tensor, V: torch.Tensor
+) -> tuple[Belief, torch.Tensor]:
+    """The measurement update of N(m⁻, P⁻) by an innovation y − h(m⁻) with Jacobian H (..., p, n).
+
+    S = HP⁻Hᵀ + V (Cholesky), gain L = P⁻HᵀS⁻¹, m = m⁻ + L(y − h(m⁻)), and the Joseph form
+    P = (I − LH)P⁻(I − LH)ᵀ + LVLᵀ, which stays symmetric positive semi-definite. Returns the
+    posterior and the gain L (..., n, p).
+    """
+    P = prior.cov
+    PHt = P @ H.mT
+    S = H @ PHt + V
+    S = 0.5 * (S + S.mT)
+    factor = torch.linalg.cholesky(S)
+    gain = torch.cholesky_solve(PHt.mT, factor).mT  # P⁻Hᵀ S⁻¹ (S symmetric)
+    mean = prior.mean + (gain @ innovation[..., None])[..., 0]
+    eye = torch.eye(P.shape[-1], dtype=P.dtype, device=P.device)
+    I_LH = eye - gain @ H
+    cov = I_LH @ P @ I_LH.mT + gain @ V @ gain.mT
+    return Belief(mean, 0.5 * (cov + cov.mT)), gain
+
+
+class GaussianFilter(nn.Module):
+    """What the Kalman filters share: noise covariances, the prior, the noise draws and the loop
+    ``start``/``step`` over a subclass's ``_predict(belief, u)`` and ``_update(prior, x, ξ)``."""
+
+    def __init__(self, state_dim: int, V, W, x0: MultivariateNormal):
+        super().__init__()
+        if not isinstance(x0, MultivariateNormal):
+            raise TypeError(f"x0: expected the filter's prior as a MultivariateNormal, got {type(x0).__name__}")
+        n = int(state_dim)
+        if tuple(x0.event_shape) != (n,):
+            raise ValueError(f"x0: expected event shape ({n},) (the state's), got {tuple(x0.event_shape)}")
+        V = as_tensor(V, "V", dtype=x0.mean.dtype)
+        check_spd(V, "V")
+        W = torch.zeros(n, n, dtype=V.dtype) if W is None else as_tensor(W, "W", dtype=V.dtype)
+        check_shape(W, "W", (n, n), batch=True)
+        check_spd(W, "W", semi=True)
+        for name, value in (("V", V), ("W", W), ("V_tril", torch.linalg.cholesky(V)), ("m0", x0.mean)):
+            self.register_buffer(name, value)
+        self.register_buffer("P0", x0.covariance_matrix)
+        self.batch_shape = broadcast_batch(V=V.shape[:-2], W=W.shape[:-2], x0=x0.batch_shape)
+
+    @property
+    def state_dim(self) -> int:
+        return self.m0.shape[-1]
+
+    @property
+    def measurement_dim(self) -> int:
+        return self.V.shape[-1]
+
+    def measurement_noise(self, noise: torch.Tensor) -> torch.Tensor:
+        """v = chol(V)ξ for standard-normal ξ (..., p)."""
+        return (self.V_tril.to(noise) @ noise[..., None])[..., 0]
+
+    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator=None) -> torch.Tensor:
+        """Standard-normal measurement noise ξ (steps, trials, *(1,)·batch_dims, p)."""
+        shape = (steps, trials) + (1,) * batch_dims + (self.measurement_dim,)
+        return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+
+    def start(self, x: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, Belief]:
+        """Measure x_0 (..., n) and update the prior: (x̂_0, belief)."""
+        check_shape(x, "x", (self.state_dim,), batch=True)
+        belief = self._update(Belief(self.m0.to(x), self.P0.to(x)), x, noise)
+        return belief.mean, belief
+
+    def step(self, belief: Belief, u: torch.Tensor, x: torch.Tensor, noise: torch.Tensor):
+        """Predict with the applied input u_t, measure x_{t+1} and update: (x̂_{t+1}, belief)."""
+        belief = self._update(self._predict(belief, u), x, noise)
+        return belief.mean, belief
+
+
+class ExtendedKalmanFilter(GaussianFilter):
+    """The extended Kalman filter for x' = f(x, u) + w, y = h(x) + v.
+
+    ``dynamics`` f: a module (…, n) × (…, m) → (…, n) with ``state_dim`` and ``input_dim`` (the
+    problem's); ``measurement`` h: a callable (…, n) → (…, p) that broadcasts; ``V`` (*batch, p, p)
+    positive definite; ``W`` (*batch, n, n) positive semi-definite, or None for no process noise
+    in the filter's model; ``x0`` the filter's prior N(m_0, P_0) on the initial state (event (n,)).
+    Prediction m⁻ = f(m, u), P⁻ = FPFᵀ + W with F = ∂f/∂x at (m, u); update as in
+    :func:`joseph_update` with H = ∂h/∂x at m⁻. Jacobians come from autograd (:func:`batch_jacobian`).
+    """
+
+    def __init__(self, dynamics, measurement, V, W=None, *, x0: MultivariateNormal):
+        super().__init__(dynamics.state_dim, V, W, x0)
+        if not callable(measurement):
+            raise TypeError(f"measurement: expected a callable h(x) -> y, got {type(measurement).__name__}")
+        self.dynamics, self.measurement = dynamics, measurement
+        probe = measurement(self.m0.detach())
+        if not isinstance(probe, torch.Tensor) or probe.shape[-1:] != (self.measurement_dim,):
+            got = tuple(probe.shape) if isinstance(probe, torch.Tensor) else type(probe).__name__
+            raise ValueError(
+                f"measurement: h(x) must return (..., {self.measurement_dim}) (V's size), got {got} for x of "
+                f"shape {tuple(self.m0.shape)}"
+            )
+
+    def _predict(self, belief: Belief, u: torch.Tensor) -> Belief:
+        # At the batch of mean and input together: a Jacobian must not sum over a dim u adds.
+        batch = torch.broadcast_shapes(belief.mean.shape[:-1], u.shape[:-1])
+        at = belief.mean.expand(batch + belief.mean.shape[-1:])
+        mean, F = batch_jacobian(lambda x: self.dynamics(x, u[..., None, :]), at, self.state_dim)
+        return Belief(mean, F @ belief.cov @ F.mT + self.W.to(belief.cov))
+
+    def _update(self, prior: Belief, x: torch.Tensor, noise: torch.Tensor) -> Belief:
+        y = self.measurement(x) + self.measurement_noise(noise.to(x))
+        h, H = batch_jacobian(self.measurement, prior.mean, self.measurement_dim)
+        return joseph_update(prior, y - h, H, self.V.to(x))[0]
+
+
+class KalmanFilter(GaussianFilter):
+    """The Kalman filter for x' = Ax + Bu + w, y = Cx + v (exact for a linear-Gaussian model).
+
+    ``system`` declares A (n, n) and B (n, m) (a :class:`~torchbr.LinearSystem`, or a problem's
+    linear dynamics); ``C`` (p, n); ``V``, ``W`` and ``x0`` as in :class:`ExtendedKalmanFilter`.
+    Its covariances and gains do not depend on the data: :meth:`gains` gives them for a horizon,
+    which the exact analytics use.
+    """
+
+    def __init__(self, system, C, V, W=None, *, x0: MultivariateNormal):
+        n, m = int(system.state_dim), int(system.input_dim)
+        if not is_linear(system, n, m):
+            raise TypeError(f"system: expected linear dynamics with tensors A ({n}, {n}) and B ({n}, {m})")
+        super().__init__(n, V, W, x0)
+        C = as_tensor(C, "C", dtype=self.V.dtype)
+        check_shape(C, "C", (self.measurement_dim, n))
+        self.register_buffer("C", C)
+        self.register_buffer("A", system.A.to(C))
+        self.register_buffer("B", system.B.to(C))
+
+    def _predict(self, belief: Belief, u: torch.Tensor) -> Belief:
+        A, B = self.A.to(belief.mean), self.B.to(belief.mean)
+        return Belief(belief.mean @ A.mT + u @ B.mT, A @ belief.cov @ A.mT + self.W.to(belief.cov))
+
+    def _update(self, prior: Belief, x: torch.Tensor, noise: torch.Tensor) -> Belief:
+        C = self.C.to(x)
+        y = x @ C.mT + self.measurement_noise(noise.to(x))
+        return joseph_update(prior, y - prior.mean @ C.mT, C, self.V.to(x))[0]
+
+    def gains(self, steps: int, dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Kalman gains L_t (steps, *batch, n, p) and filtered covariances P_{t|t} (steps, *batch, n, n)
+        for t = 0 … steps − 1 (the first from the prior's update at y_0)."""
+        dtype = dtype or self.C.dtype
+        C, V, W, A = (b.to(dtype) for b in (self.C, self.V, self.W, self.A))
+        belief = Belief(self.m0.to(dtype), self.P0.to(dtype))
+        zero = torch.zeros(self.measurement_dim, dtype=dtype, device=C.device)
+        gains, covs = [], []
+        for t in range(steps):
+            if t:
+                belief = Belief(belief.mean, A @ belief.cov @ A.mT + W)
+            belief, gain = joseph_update(belief, zero, C, V)
+            gains.append(gain)
+            covs.append(belief.cov)
+        return broadcast_stack(gains, 0), broadcast_stack(covs, 0)
