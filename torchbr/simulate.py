@@ -45,32 +45,25 @@ def simulate(
     steps: int | None = None,
     process_noise=None,
 ) -> Trajectories:
-    """Run N closed loops x_{t+1} = f(x_t, u_t), u_t = policy(x̂_t, t), x̂_t = error(x_t).
+    """Run N closed loops x_{t+1} = f(x_t, u_t) + w_t, u_t = policy(x̂_t, t), x̂_t from ``error``.
 
     By default the horizon shrinks, as in the paper: T steps t = 0 … T−1, each planning to the end
-    of the problem's horizon. ``steps=S`` runs a receding horizon instead: S steps, each calling
-    ``policy(x̂, 0)``, so the policy replans over the full horizon T every time (for a time-invariant
-    problem); the costs are the S stage costs and the terminal cost at x_S.
+    of the problem's horizon. ``steps=S`` runs a receding horizon: S steps of ``policy(x̂, 0)``,
+    replanning over the full horizon (time-invariant problems); costs: S stages and c_T(x_S).
 
-    ``x0`` (N, n) initial states shared by every batch element. ``error`` is a memoryless error
-    model (:class:`~torchbr.GaussianError`, :class:`~torchbr.ReplayError`, or anything with their
-    ``draw``/``perturb``/``batch_shape``) or a stateful estimator (:class:`~torchbr.KalmanFilter`,
-    :class:`~torchbr.ExtendedKalmanFilter`, or anything with ``draw``/``start``/``step``: it
-    measures each new state and hands the controller its estimate). Its draws are made up front,
-    for a Gaussian one standard-normal ξ of shape (T, N, n): independent per trial and per step
-    and shared across β, σ² and controllers (common random numbers), so two policies simulated
-    with the same seed meet the same errors. ``process_noise`` W (n, n), positive semi-definite,
-    or a batch (*b, n, n) of them adds w_t ~ N(0, W) to every transition, x_{t+1} = f(x_t, u_t) + w_t,
-    its standard-normal draws (T, N, n) made up front after the error's and shared likewise. The policy draws its own randomness from ``generator``; a policy with a
-    ``reset()`` (a warm start's plan or particles) is reset first, so no simulation depends on an
-    earlier one.
-    One logged sequence for every trial (the paper code's shared noise) is
-    ``ReplayError(errors)`` with errors (T, n).
-    ``keep_states=False`` keeps only the costs. ``memory_budget`` (bytes, or a string such as
-    ``"512MiB"``; default 4 GiB) bounds the working memory: a larger sweep runs in slices of the
-    policy's leading batch dim (β), each from the same generator state. Since every random draw
-    is shared across that dim, the slices give exactly the unsliced result.
-    Internally trials lead (N, *batch, n), so policies broadcast their batch as torch does.
+    ``x0`` (N, n) initial states. ``error``: a memoryless error model (``GaussianError``,
+    ``ReplayError``; ``draw``/``perturb``), or an estimator that measures each new state and
+    remembers (``KalmanFilter``, ``ExtendedKalmanFilter``; ``draw``/``start``/``step``). Its draws
+    are made up front (a Gaussian one: standard-normal ξ (T, N, n)), independent per trial and
+    step and shared across β, σ² and controllers (common random numbers). ``process_noise`` W
+    (n, n) or (*b, n, n), positive semi-definite, adds w_t ~ N(0, W), drawn next and shared
+    likewise (None: w = 0). The policy draws its own randomness from ``generator``; a policy with
+    ``reset()`` (a warm start) is reset first. The paper code's shared noise is
+    ``ReplayError(errors)`` with errors (T, n). ``keep_states=False`` keeps only the costs.
+    ``memory_budget`` (bytes or e.g. ``"512MiB"``; default 4 GiB) bounds the working memory: a
+    larger sweep runs in slices of the policy's leading batch dim (β), each from the same
+    generator state, which gives exactly the unsliced result. Trials lead internally
+    (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
     _check_arguments(error, generator, steps)
