@@ -11,8 +11,9 @@ of trials through ``simulate(..., steps=N)``, pytorch_mppi
 one ``MPPI.command`` per seed and step. Printed and written: the closed-loop cost (mean ± s.e. over
 seeds, and paired by start state), the share of seeds upright at the end (|θ| < 0.3 for the last
 20 steps), and ms per command (one seed alone on both, the median of three 50-step runs after a
-warm-up). The batched case times one torchbr call for
-100 pendulums × 3 β against pytorch_mppi's 300 commands (one controller per pendulum and λ).
+warm-up). The batched case times one torchbr call for 100 pendulums × 3 β (eager, and
+``backend="compiled"`` with its build reported apart) against pytorch_mppi's ``MPPI_Batched`` once
+per λ (which shares its noise across the pendulums) and against 300 ``MPPI`` controllers.
 pytorch_mppi is an optional extra (``pip install pytorch-mppi``); without it only torchbr runs.
 """
 
@@ -56,7 +57,7 @@ def start_states(seeds: int) -> torch.Tensor:
     return torch.tensor([math.pi, 0.0], dtype=torch.float64) + offset
 
 
-def torchbr_run(x0, steps, samples, beta=1.0):
+def torchbr_run(x0, steps, samples, beta=1.0, backend="eager"):
     """Closed loops of every start state in one batch; returns (states, inputs) and the policy."""
     # pytorch_mppi costs each state after its input, c(x_{t+1}, u_t): the same sequence cost as
     # c(x_t, u_t) summed with the state part as a terminal cost, up to the constant c(x_0).
@@ -66,7 +67,7 @@ def torchbr_run(x0, steps, samples, beta=1.0):
     prior = torch.distributions.MultivariateNormal(
         torch.zeros(T, 1, dtype=torch.float64), torch.eye(1, dtype=torch.float64).expand(T, 1, 1)
     )
-    policy = br.ImportanceSampling(problem, prior, beta, samples, mode="mean", warm_start=True)
+    policy = br.ImportanceSampling(problem, prior, beta, samples, mode="mean", warm_start=True, backend=backend)
     sim = br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(1), steps=steps)
     return sim.states, sim.inputs
 
@@ -156,20 +157,49 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 def batched(runs, samples, pendulums, steps) -> dict:
-    """ms per control step for ``pendulums`` × 3 β: one torchbr call against one MPPI per pendulum and λ."""
+    """ms per control step for ``pendulums`` × 3 β: one torchbr call (eager, and compiled with its
+    build apart) against pytorch_mppi's ``MPPI_Batched`` once per λ and against one ``MPPI`` per
+    pendulum and λ."""
     x0 = start_states(pendulums)
     betas = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
     out = {}
-    start = time.perf_counter()
-    torchbr_run(x0, steps, samples, betas[:, None])
-    out["torchbr_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
+    for backend in ("eager", "compiled"):
+        start = time.perf_counter()
+        torchbr_run(x0, 2, samples, betas[:, None], backend)  # the compiled graph's build
+        out[f"torchbr_{backend}_first_s"] = time.perf_counter() - start
+        start = time.perf_counter()
+        torchbr_run(x0, steps, samples, betas[:, None], backend)
+        out[f"torchbr_{backend}_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
     if "pytorch_mppi" in runs:
         start = time.perf_counter()
         for beta in betas.tolist():
+            mppi_batched_run(x0, steps, samples, 1.0 / beta)
+        out["mppi_batched_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
+        start = time.perf_counter()
+        for beta in betas.tolist():
             mppi_run(x0, steps, samples, 1.0 / beta)
-        out["pytorch_mppi_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
-        out["speedup"] = out["pytorch_mppi_ms_per_step"] / out["torchbr_ms_per_step"]
+        out["mppi_controllers_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
+        for backend in ("eager", "compiled"):
+            out[f"speedup_{backend}_over_mppi_batched"] = (
+                out["mppi_batched_ms_per_step"] / out[f"torchbr_{backend}_ms_per_step"]
+            )
     return out
+
+
+def mppi_batched_run(x0, steps, samples, lam=1.0):
+    """pytorch_mppi's ``MPPI_Batched``: every start state in one controller (its noise is shared
+    across them), one command per step."""
+    from pytorch_mppi import MPPI_Batched
+
+    torch.manual_seed(100)
+    ctrl = MPPI_Batched(
+        dynamics, running_cost, 2, torch.eye(1, dtype=torch.float64), len(x0), num_samples=samples, horizon=T,
+        lambda_=lam, u_min=torch.tensor([-U_MAX], dtype=torch.float64), u_max=torch.tensor([U_MAX], dtype=torch.float64),
+    )  # fmt: skip
+    x = x0
+    for _ in range(steps):
+        x = dynamics(x, ctrl.command(x).reshape(len(x0), 1))
+    return x
 
 
 if __name__ == "__main__":

@@ -251,7 +251,38 @@ def test_the_mppi_comparison_runs_and_reports_both_where_pytorch_mppi_is_install
             abs(both["torchbr"]["cost_mean"] - both["pytorch_mppi"]["cost_mean"])
             < 0.2 * both["pytorch_mppi"]["cost_mean"]
         )
-        assert data["batched"]["speedup"] > 0
+        assert data["batched"]["speedup_compiled_over_mppi_batched"] > 0
+    assert data["batched"]["torchbr_compiled_ms_per_step"] > 0
+
+
+@pytest.mark.slow
+def test_compiled_importance_sampling_gives_the_eager_numbers():
+    """backend="compiled" (one torch.compile graph after the draws) against eager, to rounding: a
+    warm-started receding horizon (samples around a plan, weighted by p/q) with bounds, and prior
+    samples in mode="sample"."""
+    dynamics, running_cost = _pendulum_functions()
+    problem = br.Problem.from_functions(
+        dynamics, running_cost, state_dim=2, input_dim=1, horizon=8, u_min=-1.5, u_max=1.5
+    )
+    prior = MultivariateNormal(torch.zeros(8, 1, dtype=F64), torch.eye(1, dtype=F64).expand(8, 1, 1))
+    x0 = torch.tensor([[math.pi, 0.0], [1.0, -0.5], [0.2, 0.1]], dtype=F64)
+    beta = torch.tensor([[0.5], [4.0]], dtype=F64)
+    for kw, steps in ((dict(mode="mean", warm_start=True), 4), (dict(mode="sample"), None)):
+        runs = [
+            br.simulate(
+                problem,
+                br.ImportanceSampling(problem, prior, beta, 64, backend=b, **kw),
+                x0,
+                None,
+                torch.Generator().manual_seed(5),
+                steps=steps,
+            )  # fmt: skip
+            for b in ("eager", "compiled")
+        ]
+        torch.testing.assert_close(runs[1].states, runs[0].states, rtol=1e-10, atol=1e-12)
+        assert float(runs[1].inputs.abs().max()) <= 1.5
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        br.ImportanceSampling(problem, prior, beta, 64, backend="fast")
 
 
 def test_a_batch_of_proposal_means_is_the_warm_start_with_those_plans():

@@ -29,7 +29,7 @@ def log_weights(
     beta = beta.reshape(beta.shape + (1,) * (costs.dim() - dim))
     # Every cost and β finite (their sums' product is; an overflow only takes the general path):
     # the common case, in a few kernels.
-    if bool(torch.isfinite(costs.sum() * beta.sum())):
+    if not torch.compiler.is_compiling() and bool(torch.isfinite(costs.sum() * beta.sum())):
         logits = -beta * (costs - costs.amin(dim, keepdim=True))
         logits = logits if log_ratio is None else logits + log_ratio.to(logits)
         return logits - torch.logsumexp(logits, dim, keepdim=True)

@@ -23,7 +23,13 @@ from torchbr.policies.descent import check_optimizer, descend
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd import ENGINES, SteinStep, choose_backend
+from torchbr.policies.svgd.engine import has_compiler
+from torchbr.policies.svgd.scalarize import SplitStackedStates
 from torchbr.problem import Problem
+
+#: Values of ``ImportanceSampling(backend=...)``: plain torch, or the sampling step as one
+#: ``torch.compile`` graph per batch shape and t.
+IS_BACKENDS = ("eager", "compiled")
 
 #: Values of ``SVMPC(variant=...)``: this package's SV-MPC, and exactly what the paper's code runs.
 VARIANTS = ("standard", "paper")
@@ -98,6 +104,11 @@ class ImportanceSampling(SequenceSampler):
     ``ess`` (…) hold the weighted-mean sequence, the normalised log-weights and the effective
     sample size, with the call's batch (…) = x̂'s leading dims broadcast with β's (inside
     ``simulate``: trials first); :meth:`reset` forgets the plan, and ``simulate`` calls it first.
+
+    ``backend="compiled"`` runs the step after the draws (saturation, p/q, the roll-out, the
+    weights and the plan) as one ``torch.compile`` graph per batch shape and t, fused over the
+    samples: the same numbers to rounding, several times faster on large batches once built
+    (seconds, on the first call); ``"eager"`` (the default) is plain torch.
     """
 
     def __init__(
@@ -109,9 +120,19 @@ class ImportanceSampling(SequenceSampler):
         mode: str = "sample",
         proposal: MultivariateNormal | None = None,
         warm_start: bool = False,
+        backend: str = "eager",
     ):
         super().__init__(problem, prior, beta)
         self.num_samples = _check_positive_int(num_samples, "num_samples")
+        if backend not in IS_BACKENDS:
+            raise ValueError(f"backend: expected one of {IS_BACKENDS}, got {backend!r}")
+        if backend == "compiled" and not has_compiler(ninja=False):
+            raise ValueError("backend='compiled': torch.compile needs a C++ compiler on the CPU and none was found")
+        self.backend = backend
+        self._score = self._score_impl
+        if backend == "compiled":  # one graph per batch shape and t: saturation, p/q, roll-out, weights, plan
+            options = {"post_grad_custom_pre_pass": SplitStackedStates()}
+            self._score = torch.compile(self._score_impl, dynamic=False, options=options)
         if mode not in ("sample", "mean"):
             raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
         if warm_start and proposal is not None:
@@ -136,37 +157,51 @@ class ImportanceSampling(SequenceSampler):
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        U, log_ratio = self._draw(t, lead, full, generator, x_hat)  # (*lead or *full, K, r, m)
-        # Costed, weighted and averaged within the input bounds: with them, log p/q is taken at the
-        # saturated samples (MPPI's convention: the clipped perturbation enters its action cost).
-        U = self.problem.saturate(U)
-        ratio = None if log_ratio is None else log_ratio(U)
-        costs = self.problem.sequence_cost(x_hat[..., None, :], U).expand(full + (self.num_samples,))
-        log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
-        w = log_w.exp()
-        self.plan = (w[..., None, None] * U).sum(-3).detach()
-        self.log_weights = log_w.detach()
+        center, xi, drift = self._draw(t, lead, full, generator, x_hat)
+        U, log_w, plan = self._score(x_hat, center, xi, t, beta, drift)  # U (*lead or *full, K, r, m)
+        self.plan, self.log_weights = plan.detach(), log_w.detach()
         if self.mode == "mean":
             return self.plan[..., 0, :]
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
+    def _score_impl(self, x_hat, center, xi, t: int, beta, drift):
+        """(U within the bounds, normalised log-weights (…, K), weighted-mean plan (…, T−t, m)) for
+        the samples U = center + L ξ (L the prior's or the proposal's Cholesky factors).
+
+        Costed, weighted and averaged within the input bounds: log p/q is taken at the saturated
+        samples (MPPI's convention: the clipped perturbation enters its action cost). With
+        ``drift`` (q = N(mean, S) around a shifted plan or given means) log p(V) − log q(V) =
+        −Σ_s (V − μ)ᵀS⁻¹(mean − μ) + a constant per problem; with a proposal distribution, the
+        difference of the log-densities.
+        """
+        source = self.proposal if self.proposal is not None and drift is None else self.prior
+        U = self.problem.saturate(center[..., None, :, :] + source.scale(xi, t))
+        if drift is not None:
+            ratio = -((U - self.prior.mean[t:].to(U)) * drift).sum((-1, -2))
+        elif self.proposal is not None:
+            ratio = self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
+        else:
+            ratio = None
+        costs = self.problem.sequence_cost(x_hat[..., None, :], U)
+        full = torch.broadcast_shapes(x_hat.shape[:-1], beta.shape, costs.shape[:-1])
+        log_w = log_weights(costs.expand(full + costs.shape[-1:]), beta, dim=-1, log_ratio=ratio)
+        return U, log_w, (log_w.exp()[..., None, None] * U).sum(-3)
+
     def _draw(self, t, lead, full, generator, like):
-        """K sequences and log p/q as a function (None for the prior itself): from the proposal
-        or the prior, or around the shifted plan or the given means with the prior's covariances."""
+        """The K sequences' centre (…, T−t, m), standard-normal ξ (*lead, K, T−t, m), and
+        S⁻¹(centre − μ) per step when they are drawn around a mean (the shifted plan or the given
+        means) with the prior's covariances, else None (drawn from the prior or the proposal)."""
         mean = self._shifted_plan(t, full)
         if mean is None and self.proposal_means is not None:
             mean = self.proposal_means[..., t:, :].to(like)
+        source = self.prior if mean is not None or self.proposal is None else self.proposal
+        shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
+        xi = torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
         if mean is None:
-            source = self.prior if self.proposal is None else self.proposal
-            U = source.sample(lead + (self.num_samples,), t, generator, like)
-            return U, None if self.proposal is None else (
-                lambda V: self.prior.log_prob(V, t) - self.proposal.log_prob(V, t)
-            )
+            return source.mean[t:].to(like), xi, None
         prior_mean = self.prior.mean[t:].to(like)
-        noise = self.prior.noise(lead + (self.num_samples,), t, generator, like)
-        # q = N(mean, S): log p(V) − log q(V) = −Σ_s (V − μ)ᵀS⁻¹(mean − μ) + a constant per problem.
         drift = ((mean - prior_mean)[..., None] * self.prior.precision[t:].to(like)).sum(-2)[..., None, :, :]
-        return mean[..., None, :, :] + noise, lambda V: -((V - prior_mean) * drift).sum((-1, -2))
+        return mean, xi, drift
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
         """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""

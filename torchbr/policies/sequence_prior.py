@@ -46,9 +46,15 @@ class SequencePrior(nn.Module):
 
     def noise(self, shape, t: int, generator, like: torch.Tensor, steps: int | None = None) -> torch.Tensor:
         """Zero-mean draws with the prior's covariances: :meth:`sample` minus the prior's mean."""
-        tril = self.scale_tril[t : None if steps is None else t + steps].to(like)
-        xi = torch.randn(tuple(shape) + tril.shape[:-1], dtype=like.dtype, device=like.device, generator=generator)
-        return (tril * xi[..., None, :]).sum(-1)  # L_s ξ_s elementwise: no batch of tiny matmuls
+        stop = self.mean.shape[0] if steps is None else t + steps
+        xi = torch.randn(tuple(shape) + (stop - t, self.mean.shape[-1]), dtype=like.dtype, device=like.device,
+                         generator=generator)  # fmt: skip
+        return self.scale(xi, t)
+
+    def scale(self, xi: torch.Tensor, t: int) -> torch.Tensor:
+        """L_s ξ_s for standard-normal ξ (..., S, m) holding steps t … t+S−1 (elementwise: no batch
+        of tiny matmuls)."""
+        return (self.scale_tril[t : t + xi.shape[-2]].to(xi) * xi[..., None, :]).sum(-1)
 
     def grad_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
         """∇_U log p_t(U) = −S⁻¹(U − μ) per step, for U (..., S, m) holding u_t … u_{t+S−1}
