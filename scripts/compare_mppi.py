@@ -192,9 +192,10 @@ def mppi_batched_run(x0, steps, samples, lam=1.0):
     from pytorch_mppi import MPPI_Batched
 
     torch.manual_seed(100)
+    bound = torch.tensor([U_MAX], dtype=torch.float64)
     ctrl = MPPI_Batched(
         dynamics, running_cost, 2, torch.eye(1, dtype=torch.float64), len(x0), num_samples=samples, horizon=T,
-        lambda_=lam, u_min=torch.tensor([-U_MAX], dtype=torch.float64), u_max=torch.tensor([U_MAX], dtype=torch.float64),
+        lambda_=lam, u_min=-bound, u_max=bound,
     )  # fmt: skip
     x = x0
     for _ in range(steps):
