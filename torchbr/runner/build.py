@@ -165,8 +165,7 @@ def load_errors(path: str) -> torch.Tensor:
     raise ConfigError(f"error.file: expected a .npy array or a .pt file holding one tensor, got {path!r}")
 
 
-def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
-    """The controller with β as a (B, 1) batch, so that it broadcasts against the σ² grid."""
+def _check_controller(cfg, setup_: QuadrotorSetup) -> None:
     c = cfg.controller
     if c.name not in CONTROLLERS:
         raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
@@ -184,6 +183,12 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
             f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
             f"(use system.dynamics=linearized or a sampling controller)"
         )
+
+
+def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
+    """The controller with β as a (B, 1) batch, so that it broadcasts against the σ² grid."""
+    _check_controller(cfg, setup_)
+    c = cfg.controller
     b = beta[:, None].to(setup_.x0.mean.device)
     problem, prior = setup_.problem, setup_.prior
     if c.name == "lqr":
@@ -191,7 +196,13 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
     if c.name == "lqbr":
         return LQBR(problem, prior, b)
     if c.name == "importance_sampling":
-        return ImportanceSampling(problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start)
+        backend = "eager" if c.backend == "auto" else c.backend  # eager | compiled for the sampler
+        try:
+            return ImportanceSampling(
+                problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start, backend=backend
+            )
+        except ValueError as exc:
+            raise ConfigError(f"controller.{exc}") from exc
     try:
         bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
     except ValueError:

@@ -50,7 +50,7 @@ class ControllerConfig:
     bandwidth: str = "median"
     optimizer: str = "adam"
     warm_start: bool = False
-    backend: str = "eager"  # SV-MPC's engine: eager | compiled | native | auto (torchbr.policies.svgd)
+    backend: str = "eager"  # SV-MPC's engine: eager | compiled | native | auto; importance sampling: eager | compiled
     variant: str = "standard"  # SV-MPC: standard | paper (exactly what the paper's code runs)
 
 
