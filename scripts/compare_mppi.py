@@ -20,6 +20,7 @@ pytorch_mppi is an optional extra (``pip install pytorch-mppi``); without it onl
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import statistics
 import time
@@ -57,8 +58,9 @@ def start_states(seeds: int) -> torch.Tensor:
     return torch.tensor([math.pi, 0.0], dtype=torch.float64) + offset
 
 
-def torchbr_run(x0, steps, samples, beta=1.0, backend="eager"):
-    """Closed loops of every start state in one batch; returns (states, inputs) and the policy."""
+@functools.cache
+def swing_up():
+    """The problem and the N(0, I) prior of torchbr's side, built once."""
     # pytorch_mppi costs each state after its input, c(x_{t+1}, u_t): the same sequence cost as
     # c(x_t, u_t) summed with the state part as a terminal cost, up to the constant c(x_0).
     problem = br.Problem.from_functions(
@@ -67,8 +69,23 @@ def torchbr_run(x0, steps, samples, beta=1.0, backend="eager"):
     prior = torch.distributions.MultivariateNormal(
         torch.zeros(T, 1, dtype=torch.float64), torch.eye(1, dtype=torch.float64).expand(T, 1, 1)
     )
-    policy = br.ImportanceSampling(problem, prior, beta, samples, mode="mean", warm_start=True, backend=backend)
-    sim = br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(1), steps=steps)
+    return problem, prior
+
+
+@functools.cache
+def policy_for(samples: int, beta: tuple, backend: str):
+    """One warm-started importance sampler per setting, reused (``simulate`` resets its warm start),
+    so a compiled one builds its graph once."""
+    problem, prior = swing_up()
+    b = torch.tensor(beta, dtype=torch.float64)[:, None] if len(beta) > 1 else beta[0]
+    return br.ImportanceSampling(problem, prior, b, samples, mode="mean", warm_start=True, backend=backend)
+
+
+def torchbr_run(x0, steps, samples, beta=(1.0,), backend="eager"):
+    """Closed loops of every start state in one batch (and every β of ``beta``): (states, inputs)."""
+    problem = swing_up()[0]
+    sim = br.simulate(problem, policy_for(samples, tuple(beta), backend), x0, None,
+                      torch.Generator().manual_seed(1), steps=steps)  # fmt: skip
     return sim.states, sim.inputs
 
 
@@ -161,22 +178,22 @@ def batched(runs, samples, pendulums, steps) -> dict:
     build apart) against pytorch_mppi's ``MPPI_Batched`` once per λ and against one ``MPPI`` per
     pendulum and λ."""
     x0 = start_states(pendulums)
-    betas = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    betas = (0.5, 1.0, 2.0)
     out = {}
     for backend in ("eager", "compiled"):
         start = time.perf_counter()
-        torchbr_run(x0, 2, samples, betas[:, None], backend)  # the compiled graph's build
+        torchbr_run(x0, 2, samples, betas, backend)  # the compiled graph's build
         out[f"torchbr_{backend}_first_s"] = time.perf_counter() - start
         start = time.perf_counter()
-        torchbr_run(x0, steps, samples, betas[:, None], backend)
+        torchbr_run(x0, steps, samples, betas, backend)
         out[f"torchbr_{backend}_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
     if "pytorch_mppi" in runs:
         start = time.perf_counter()
-        for beta in betas.tolist():
+        for beta in betas:
             mppi_batched_run(x0, steps, samples, 1.0 / beta)
         out["mppi_batched_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
         start = time.perf_counter()
-        for beta in betas.tolist():
+        for beta in betas:
             mppi_run(x0, steps, samples, 1.0 / beta)
         out["mppi_controllers_ms_per_step"] = 1e3 * (time.perf_counter() - start) / steps
         for backend in ("eager", "compiled"):

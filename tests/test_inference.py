@@ -99,3 +99,19 @@ def test_clip_projects_onto_the_ball():
     assert clip(v, None) is v
     with pytest.raises(ValueError, match="norm"):
         clip(v, 1.0, "1")
+
+
+def test_box_muller_normals_have_the_standard_normal_moments_and_tails():
+    """standard_normal (Box–Muller from uniforms) over 400,000 draws: mean, variance, the fourth
+    moment and the tail beyond 3 within 4 s.e. of N(0, 1)'s; an odd count keeps its shape."""
+    from torchbr.distributions import standard_normal
+
+    like = torch.zeros((), dtype=torch.float64)
+    z = standard_normal((400_001,), torch.Generator().manual_seed(0), like)
+    assert z.shape == (400_001,) and bool(torch.isfinite(z).all())
+    n = z.numel()
+    for stat, want, var in ((z, 0.0, 1.0), (z**2, 1.0, 2.0), (z**4, 3.0, 96.0)):
+        assert abs(float(stat.mean()) - want) < 4 * math.sqrt(var / n)
+    tail = float((z.abs() > 3).double().mean())
+    p = 0.0026997960632601866
+    assert abs(tail - p) < 4 * math.sqrt(p * (1 - p) / n)

@@ -8,6 +8,7 @@ import torch
 from conftest import needs_compiler
 
 import torchbr as br
+from torchbr.distributions import standard_normal
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
 from torchbr.inference import clip, median_bandwidth, pairwise_sq_dists
 
@@ -151,7 +152,7 @@ def test_paper_variant_direction_has_each_of_the_paper_codes_details(beta):
     )
     svmpc(x, t, generator=torch.Generator().manual_seed(4))
     # The start: the step-t window of the padded prior, drawn like the controller draws it.
-    xi = torch.randn(P, T, 2, dtype=F64, generator=torch.Generator().manual_seed(4))
+    xi = standard_normal((P, T, 2), torch.Generator().manual_seed(4), torch.zeros((), dtype=F64))
     scale = torch.cat(
         (
             torch.linalg.cholesky(prior.covariance_matrix[t:] + 1e-12 * torch.eye(2, dtype=F64)),

@@ -9,6 +9,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
+from torchbr.distributions import standard_normal
 
 F64 = torch.float64
 
@@ -41,7 +42,7 @@ def _mppi_commands(problem, x, steps, K, lam, sigma2, generator):
     U = torch.zeros(T, 1, dtype=F64)
     applied = []
     for _ in range(steps):
-        eps = math.sqrt(sigma2) * torch.randn((K, T, 1), dtype=F64, generator=generator)
+        eps = math.sqrt(sigma2) * standard_normal((1, K, T, 1), generator, U)[0]  # the normals torchbr draws
         cost = problem.sequence_cost(x, U + eps) + lam * (U * eps / sigma2).sum((-1, -2))
         w = torch.softmax(-cost / lam, 0)
         U = U + (w[:, None, None] * eps).sum(0)

@@ -8,6 +8,7 @@ from lq_random import random_lq
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
+from torchbr.distributions import standard_normal
 
 F64 = torch.float64
 
@@ -120,9 +121,7 @@ def test_beta_zero_returns_prior_samples_exactly():
     sv(x.expand(6, 2), 1, generator=gen)
     start = (
         lq.prior.mean[1:]
-        + (lq.prior.scale_tril[1:] @ torch.randn(6, 4, 2, 2, 1, dtype=F64, generator=torch.Generator().manual_seed(3)))[
-            ..., 0
-        ]
+        + (lq.prior.scale_tril[1:] @ standard_normal((6, 4, 2, 2, 1), torch.Generator().manual_seed(3), x))[..., 0]
     )
     torch.testing.assert_close(sv.particles, start, rtol=0, atol=0)
 

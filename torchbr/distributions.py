@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -36,6 +37,30 @@ def gaussian_kl(
     logdet = 2 * (tq.diagonal(dim1=-2, dim2=-1).log().sum(-1) - tril_p.diagonal(dim1=-2, dim2=-1).log().sum(-1))
     kl = 0.5 * (trace + diff.square().sum((-1, -2)) - k + logdet)
     return torch.where(singular.expand(kl.shape), torch.full_like(kl, float("inf")), kl)
+
+
+def uniform_pairs(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """The uniforms [0, 1) behind :func:`box_muller`'s normals of ``shape``: (B, 2, ⌈c/2⌉) for B =
+    shape[0] blocks (one per leading index) of c = the rest's size each, in like's dtype and device."""
+    shape = tuple(shape)
+    blocks, count = (shape[0], math.prod(shape[1:])) if len(shape) > 1 else (1, math.prod(shape))
+    return torch.rand((blocks, 2, (count + 1) // 2), dtype=like.dtype, device=like.device, generator=generator)
+
+
+def box_muller(uniforms: torch.Tensor, shape) -> torch.Tensor:
+    """Standard normals of ``shape`` from :func:`uniform_pairs`: per block, r cos 2πu₂ then r sin 2πu₂
+    with r = √(−2 log(1 − u₁)) (exact). Each leading index has its own block of uniforms, so a
+    batch's first rows equal a draw of those rows alone. A few vector kernels (fusable by
+    torch.compile), where ``torch.randn`` on a CPU draws float64 normals one at a time, slower."""
+    radius = (-2.0 * torch.log1p(-uniforms[:, 0])).sqrt()
+    angle = (2.0 * math.pi) * uniforms[:, 1]
+    z = torch.cat((radius * torch.cos(angle), radius * torch.sin(angle)), -1)
+    return z[:, : math.prod(shape) // uniforms.shape[0]].reshape(shape)
+
+
+def standard_normal(shape, generator: torch.Generator | None, like: torch.Tensor) -> torch.Tensor:
+    """Standard normals of ``shape`` by :func:`box_muller`, in like's dtype and device."""
+    return box_muller(uniform_pairs(shape, generator, like), tuple(shape))
 
 
 def broadcast_stack(tensors: list[torch.Tensor], dim: int) -> torch.Tensor:

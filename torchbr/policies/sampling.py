@@ -18,6 +18,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, as_tensor, broadcast_batch, check_shape, check_time
+from torchbr.distributions import box_muller, uniform_pairs
 from torchbr.inference import draw_uniform, effective_sample_size, log_weights, resample
 from torchbr.policies.descent import check_optimizer, descend
 from torchbr.policies.linear_gaussian import noise_shape
@@ -105,9 +106,9 @@ class ImportanceSampling(SequenceSampler):
     sample size, with the call's batch (…) = x̂'s leading dims broadcast with β's (inside
     ``simulate``: trials first); :meth:`reset` forgets the plan, and ``simulate`` calls it first.
 
-    ``backend="compiled"`` runs the step after the draws (saturation, p/q, the roll-out, the
-    weights and the plan) as one ``torch.compile`` graph per batch shape and t, fused over the
-    samples: the same numbers to rounding, several times faster on large batches once built
+    ``backend="compiled"`` runs the step after the draws as two ``torch.compile`` graphs per batch
+    shape and t (the samples, p/q and the roll-out fused over the samples; then the weights and the
+    plan): the same numbers to rounding, several times faster on large batches once built
     (seconds, on the first call); ``"eager"`` (the default) is plain torch.
     """
 
@@ -129,10 +130,11 @@ class ImportanceSampling(SequenceSampler):
         if backend == "compiled" and not has_compiler(ninja=False):
             raise ValueError("backend='compiled': torch.compile needs a C++ compiler on the CPU and none was found")
         self.backend = backend
-        self._score = self._score_impl
-        if backend == "compiled":  # one graph per batch shape and t: saturation, p/q, roll-out, weights, plan
+        self._costs, self._weigh = self._costs_impl, self._weigh_impl
+        if backend == "compiled":  # per batch shape and t: samples, p/q and roll-out; then weights and plan
             options = {"post_grad_custom_pre_pass": SplitStackedStates()}
-            self._score = torch.compile(self._score_impl, dynamic=False, options=options)
+            self._costs = torch.compile(self._costs_impl, dynamic=False, options=options)
+            self._weigh = torch.compile(self._weigh_impl, dynamic=False)
         if mode not in ("sample", "mean"):
             raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
         if warm_start and proposal is not None:
@@ -157,16 +159,24 @@ class ImportanceSampling(SequenceSampler):
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
         t, lead, full, beta = self._start(x_hat, t)
-        center, xi, drift = self._draw(t, lead, full, generator, x_hat)
-        U, log_w, plan = self._score(x_hat, center, xi, t, beta, drift)  # U (*lead or *full, K, r, m)
+        center, uniforms, drift = self._draw(t, lead, full, generator, x_hat)
+        shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
+        U, log_w, plan = self._score_impl(x_hat, center, uniforms, shape, t, beta, drift, full)  # U (*shape)
         self.plan, self.log_weights = plan.detach(), log_w.detach()
         if self.mode == "mean":
             return self.plan[..., 0, :]
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
-    def _score_impl(self, x_hat, center, xi, t: int, beta, drift):
+    def _score_impl(self, x_hat, center, uniforms, shape, t: int, beta, drift, full):
         """(U within the bounds, normalised log-weights (…, K), weighted-mean plan (…, T−t, m)) for
-        the samples U = center + L ξ (L the prior's or the proposal's Cholesky factors).
+        the samples U = center + L ξ (L the prior's or the proposal's Cholesky factors), ξ of
+        ``shape`` standard normal from the ``uniforms`` (:func:`torchbr.distributions.box_muller`)."""
+        U, costs, ratio = self._costs(x_hat, center, uniforms, shape, t, drift)
+        log_w, plan = self._weigh(U, costs.expand(full + (self.num_samples,)), ratio, beta)
+        return U, log_w, plan
+
+    def _costs_impl(self, x_hat, center, uniforms, shape, t: int, drift):
+        """The samples within the input bounds, their costs and log p/q (None for prior samples).
 
         Costed, weighted and averaged within the input bounds: log p/q is taken at the saturated
         samples (MPPI's convention: the clipped perturbation enters its action cost). With
@@ -175,33 +185,35 @@ class ImportanceSampling(SequenceSampler):
         difference of the log-densities.
         """
         source = self.proposal if self.proposal is not None and drift is None else self.prior
-        U = self.problem.saturate(center[..., None, :, :] + source.scale(xi, t))
+        U = self.problem.saturate(center[..., None, :, :] + source.scale(box_muller(uniforms, shape), t))
         if drift is not None:
             ratio = -((U - self.prior.mean[t:].to(U)) * drift).sum((-1, -2))
         elif self.proposal is not None:
             ratio = self.prior.log_prob(U, t) - self.proposal.log_prob(U, t)
         else:
             ratio = None
-        costs = self.problem.sequence_cost(x_hat[..., None, :], U)
-        full = torch.broadcast_shapes(x_hat.shape[:-1], beta.shape, costs.shape[:-1])
-        log_w = log_weights(costs.expand(full + costs.shape[-1:]), beta, dim=-1, log_ratio=ratio)
-        return U, log_w, (log_w.exp()[..., None, None] * U).sum(-3)
+        return U, self.problem.sequence_cost(x_hat[..., None, :], U), ratio
+
+    @staticmethod
+    def _weigh_impl(U, costs, ratio, beta):
+        """Normalised log-weights (…, K) and the weighted-mean plan Σ_k w_k U_k (…, T−t, m)."""
+        log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
+        return log_w, (log_w.exp()[..., None, None] * U).sum(-3)
 
     def _draw(self, t, lead, full, generator, like):
-        """The K sequences' centre (…, T−t, m), standard-normal ξ (*lead, K, T−t, m), and
-        S⁻¹(centre − μ) per step when they are drawn around a mean (the shifted plan or the given
-        means) with the prior's covariances, else None (drawn from the prior or the proposal)."""
+        """The K sequences' centre (…, T−t, m), the uniforms of their standard-normal ξ (*lead, K,
+        T−t, m), and S⁻¹(centre − μ) per step when they are drawn around a mean (the shifted plan or
+        the given means) with the prior's covariances, else None (from the prior or the proposal)."""
         mean = self._shifted_plan(t, full)
         if mean is None and self.proposal_means is not None:
             mean = self.proposal_means[..., t:, :].to(like)
         source = self.prior if mean is not None or self.proposal is None else self.proposal
-        shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
-        xi = torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+        uniforms = uniform_pairs(lead + (self.num_samples, self.horizon - t, self.problem.input_dim), generator, like)
         if mean is None:
-            return source.mean[t:].to(like), xi, None
+            return source.mean[t:].to(like), uniforms, None
         prior_mean = self.prior.mean[t:].to(like)
         drift = ((mean - prior_mean)[..., None] * self.prior.precision[t:].to(like)).sum(-2)[..., None, :, :]
-        return mean, xi, drift
+        return mean, uniforms, drift
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
         """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""

@@ -9,6 +9,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import check_spd
+from torchbr.distributions import standard_normal
 
 
 class SequencePrior(nn.Module):
@@ -45,11 +46,11 @@ class SequencePrior(nn.Module):
         return self.mean[window].to(like) + self.noise(shape, t, generator, like, steps)
 
     def noise(self, shape, t: int, generator, like: torch.Tensor, steps: int | None = None) -> torch.Tensor:
-        """Zero-mean draws with the prior's covariances: :meth:`sample` minus the prior's mean."""
+        """Zero-mean draws with the prior's covariances: :meth:`sample` minus the prior's mean (the
+        standard normals by :func:`torchbr.distributions.standard_normal`, as importance sampling
+        draws them)."""
         stop = self.mean.shape[0] if steps is None else t + steps
-        xi = torch.randn(tuple(shape) + (stop - t, self.mean.shape[-1]), dtype=like.dtype, device=like.device,
-                         generator=generator)  # fmt: skip
-        return self.scale(xi, t)
+        return self.scale(standard_normal(tuple(shape) + (stop - t, self.mean.shape[-1]), generator, like), t)
 
     def scale(self, xi: torch.Tensor, t: int) -> torch.Tensor:
         """L_s ξ_s for standard-normal ξ (..., S, m) holding steps t … t+S−1 (elementwise: no batch
