@@ -161,3 +161,19 @@ def test_filters_name_their_bad_arguments():
         br.KalmanFilter(problem.dynamics, C, torch.eye(2, dtype=F64), W, x0=torch.zeros(3))
     with pytest.raises(ValueError, match="process_noise"):
         br.simulate(problem, br.LQR(problem), x0.sample((2,)), None, process_noise=-torch.eye(3, dtype=F64))
+
+
+def test_no_beta_beats_lqr_on_a_kalman_estimate():
+    """LQG is optimal among all policies of the measurements (separation), so LQBR on the filter's
+    estimate costs at least LQR's at every β, while on memoryless additive noise of the filter's
+    error variance some finite β beats LQR (what the Kalman study finds on the quadrotor)."""
+    problem, x0, C, W = _setup(T=8)
+    V = torch.diag(torch.tensor([0.5, 1.0], dtype=F64))
+    kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
+    beta = torch.cat((10.0 ** torch.linspace(-1, 4, 26, dtype=F64), torch.tensor([math.inf], dtype=F64)))
+    policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), beta)
+    filtered = br.expected_cost(problem, policy, x0, kf, process_noise=W)
+    assert bool((filtered[:-1] >= filtered[-1] * (1 - 1e-12)).all()), filtered - filtered[-1]
+    variance = kf.gains(problem.horizon)[1].diagonal(dim1=-2, dim2=-1).mean(0)
+    additive = br.expected_cost(problem, policy, x0, br.GaussianError(1.0, variance), process_noise=W)
+    assert float(additive[:-1].min()) < float(additive[-1])
