@@ -177,3 +177,33 @@ def test_no_beta_beats_lqr_on_a_kalman_estimate():
     variance = kf.gains(problem.horizon)[1].diagonal(dim1=-2, dim2=-1).mean(0)
     additive = br.expected_cost(problem, policy, x0, br.GaussianError(1.0, variance), process_noise=W)
     assert float(additive[:-1].min()) < float(additive[-1])
+
+
+def test_the_theorem_terms_along_a_filtered_loop():
+    """theorem_bound with a Kalman filter: ρ along the filter's estimates of the offline loops
+    (checked against running the filter by hand), ΔJ exact, and the record says the theorem's
+    independence assumption fails."""
+    from torchbr.bounds import filtered_estimates, rho, theorem_bound
+
+    problem, x0, C, W = _setup()
+    V = torch.tensor([0.05, 0.5], dtype=F64)[:, None, None] * torch.eye(2, dtype=F64)
+    kf = br.KalmanFilter(problem.dynamics, C, V, x0=x0)
+    prior = br.lqr_input_prior(problem, x0, floor=1e-2)
+    policy = br.LQBR(problem, prior, torch.tensor([[2.0], [20.0]], dtype=F64))
+    sim = br.simulate(problem, policy, x0.sample((64,)), None, torch.Generator().manual_seed(6))
+    offline = (sim.states, sim.inputs)
+    record = theorem_bound(problem, policy, prior, x0, kf, offline=offline, generator=torch.Generator().manual_seed(7))
+    assert record.independent_error is False and record.log10_bound.shape == (2, 2)
+    want_gap = br.expected_cost(problem, policy, x0, kf) - br.expected_cost(problem, policy, x0)
+    torch.testing.assert_close(record.delta_j, want_gap)
+    estimates = filtered_estimates(sim.states, sim.inputs, kf, torch.Generator().manual_seed(7))
+    assert estimates.shape == (2, 2, 64, problem.horizon, 3)
+    xi = kf.draw(problem.horizon, 64, 2, sim.states, torch.Generator().manual_seed(7))
+    states, inputs = sim.states[1, 0], sim.inputs[1, 0]  # β = 20, by hand: (64, T+1, 3), (64, T, 1)
+    x_hat, belief = kf.start(states[:, None, 0], xi[0, :, 0])
+    torch.testing.assert_close(x_hat[:, 1], estimates[1, 1, :, 0])
+    x_hat, _ = kf.step(belief, inputs[:, None, 0], states[:, None, 1], xi[1, :, 0])
+    torch.testing.assert_close(x_hat[:, 1], estimates[1, 1, :, 1])
+    gauss = theorem_bound(problem, policy, prior, x0, br.GaussianError(1.0, torch.ones(3, dtype=F64)), offline=offline)
+    assert gauss.independent_error is True
+    assert float(rho(sim.states[..., :-1, :], sim.states[..., :-1, :]).abs().max()) == 0.0

@@ -22,8 +22,9 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.analytic import expected_cost, expected_kl
 from torchbr.checks import check_shape
-from torchbr.distributions import gaussian_kl, sample_mvn
+from torchbr.distributions import broadcast_stack, gaussian_kl, sample_mvn
 from torchbr.estimation import GaussianError
+from torchbr.filters import KalmanFilter
 from torchbr.inference import log_weights
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.policies.sequence_prior import SequencePrior
@@ -222,10 +223,24 @@ def offline_error_samples(
     return (sim.states, sim.inputs, *estimation_samples(sim.states, error, generator))
 
 
-def estimation_samples(states: torch.Tensor, error: GaussianError | None, generator: torch.Generator | None):
-    """Estimates X̂_t = X_t + e_t of offline states (…, N, T+1, n) at steps t < T, with e_t drawn
-    independently (one standard-normal draw shared across β and σ²), and ρ(X_t, X̂_t) (…, N, T);
-    the error's batch goes right-aligned over the states' leading dims."""
+def estimation_samples(
+    states: torch.Tensor, error, generator: torch.Generator | None, inputs: torch.Tensor | None = None
+):
+    """Estimates X̂_t of offline states (…, N, T+1, n) at steps t < T and ρ(X_t, X̂_t) (…, N, T);
+    the error's batch goes right-aligned over the states' leading dims.
+
+    A ``GaussianError``: X̂_t = X_t + e_t with e_t drawn independently (one standard-normal draw
+    shared across β and σ²). A filter (an estimator with ``start``/``step``, e.g.
+    ``KalmanFilter``): its estimates along the loops, measuring X_t and told the applied
+    ``inputs`` (…, N, T, m) (:func:`filtered_estimates`); that error depends on the past.
+    """
+    if error is not None and not isinstance(error, GaussianError):
+        if inputs is None:
+            raise ValueError("inputs: a filter's estimates along the offline loops need their inputs (…, N, T, m)")
+        estimates = filtered_estimates(states, inputs, error, generator)
+        lead = torch.broadcast_shapes(states.shape[:-3], estimates.shape[:-3])
+        states_b = states[..., :-1, :].expand(lead + states.shape[-3:-2] + (states.shape[-2] - 1, states.shape[-1]))
+        return estimates.expand(states_b.shape), rho(states_b, estimates)
     states = states[..., :-1, :]
     if error is None:
         return states, torch.zeros(states.shape[:-1], dtype=states.dtype, device=states.device)
@@ -237,6 +252,22 @@ def estimation_samples(states: torch.Tensor, error: GaussianError | None, genera
     states_b = states.expand(lead + states.shape[-3:])
     estimates = states_b + std * xi
     return estimates, rho(states_b, estimates)
+
+
+def filtered_estimates(states: torch.Tensor, inputs: torch.Tensor, estimator, generator) -> torch.Tensor:
+    """A filter's estimates x̂_t (…, N, T, n) along closed loops, states (…, N, T+1, n) and inputs
+    (…, N, T, m): it measures x_t (its noise drawn up front, shared across β) and is told u_t.
+    Trials lead while it runs, as in :func:`torchbr.simulate`, so its grid broadcasts right-aligned
+    over the states' leading dims."""
+    xs, us = states.movedim(-3, 0), inputs.movedim(-3, 0)  # (N, …, T+1, n), (N, …, T, m)
+    T, N = us.shape[-2], xs.shape[0]
+    xi = estimator.draw(T, N, xs.dim() - 3, xs, generator)
+    x_hat, belief = estimator.start(xs[..., 0, :], xi[0])
+    out = [x_hat]
+    for t in range(T - 1):
+        x_hat, belief = estimator.step(belief, us[..., t, :], xs[..., t + 1, :], xi[t + 1])
+        out.append(x_hat)
+    return broadcast_stack(out, -2).movedim(0, -3)
 
 
 def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: torch.Tensor) -> torch.Tensor:
@@ -262,7 +293,9 @@ class BoundRecord:
     E[Σ_t 2βl_tρ_t]; ``l`` the l_t used (…, T); ``delta_j`` the true gap J_on − J_off (exact for LQ
     policies, NaN where no closed form exists) and ``log10_delta_j``; ``log10_slack`` =
     log10_bound − log10 ΔJ, how loose the bound is where ΔJ > 0; ``method`` "closed form" (exact
-    KL and l_t) or "estimated" (sampled KL and free-energy l_t).
+    KL and l_t) or "estimated" (sampled KL and free-energy l_t); ``independent_error`` whether the
+    theorem's assumption holds that X̂_t's error is drawn afresh at every step (False for a filter,
+    whose error depends on the past: the terms are computed, but the statement does not cover it).
     """
 
     log10_bound: torch.Tensor
@@ -279,6 +312,7 @@ class BoundRecord:
     log10_slack: torch.Tensor
     statement: str
     method: str
+    independent_error: bool = True
 
 
 def theorem_bound(
@@ -298,18 +332,19 @@ def theorem_bound(
     """Theorem 2 (``statement="multi"``) or Theorem 1 (``"single"``, horizon 1), in log space.
 
     LQR/LQBR on an LQ problem: closed forms (:func:`lipschitz`, :func:`trajectory_kl`, exact ΔJ).
-    ``ImportanceSampling``/``SVMPC`` on any problem, Theorem 2: estimates (:func:`free_energy_lipschitz`,
-    :func:`sampled_trajectory_kl`, ``num_samples`` prior sequences each). ``offline`` = (states
-    (…, N, T+1, n), inputs (…, N, T, m)) reuses the policy's offline closed loops, else
-    ``num_trials`` are simulated. l_t is ``l`` (broadcasting to (…, T)) or the next float above
-    the ``l_quantile`` quantile of l_t(U_t) (U_t(l) asks l_t(U_t) < l strictly). Theorem 1 keeps
-    the per-state KL inside the expectation. Finite for β up to 1e12 and large ρ.
+    ``ImportanceSampling``/``SVMPC``, Theorem 2: estimates (:func:`free_energy_lipschitz`,
+    :func:`sampled_trajectory_kl`, ``num_samples`` prior sequences each). ``error``: a
+    ``GaussianError``, or a filter (ρ along its estimates, ΔJ exact for a ``KalmanFilter``, the
+    theorem's independence assumption fails: ``independent_error``). ``offline`` = (states, inputs)
+    reuses the offline closed loops, else ``num_trials`` are simulated. l_t is ``l`` (…, T) or the
+    next float above the ``l_quantile`` quantile of l_t(U_t) (U_t(l) asks l_t(U_t) < l strictly).
+    Theorem 1 keeps the per-state KL inside the expectation. Finite for β up to 1e12 and large ρ.
     """
     closed = isinstance(policy, LinearGaussianPolicy)
     _check_statement(problem, policy, error, statement, l_quantile, closed)
     beta = policy.beta if hasattr(policy, "beta") else torch.tensor(math.inf, dtype=policy.K.dtype)
     states, inputs = offline or offline_error_samples(problem, policy, x0, None, num_trials, generator)[:2]
-    rho_t = estimation_samples(states, error, generator)[1]
+    rho_t = estimation_samples(states, error, generator, inputs)[1]
     l_u, kl = _lipschitz_and_kl(problem, policy, prior, x0, states, inputs, num_samples, generator)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], beta.shape, error.batch_shape)
     l_t = _levels(l_u, l, l_quantile).expand(batch + l_u.shape[-1:])
@@ -318,18 +353,17 @@ def theorem_bound(
     finite, b_safe = (b > 0) & torch.isfinite(b), torch.where((b > 0) & torch.isfinite(b), b, 1.0)
     exponent = (2.0 * b_safe[..., None, None] * l_t[..., None, :] * rho_t).sum(-1)  # (…, N)
     kl_value, kl_se, kl_ess = (v.to(rho_t).expand(batch) for v in (kl.value, kl.se, kl.ess))
-    if statement == "multi":
-        log_bound = torch.logsumexp(exponent, -1) - math.log(exponent.shape[-1]) + kl_value - torch.log(b_safe)
-    else:
-        kl_x = _per_state_kl(policy, prior, states[..., 0, :]).expand(batch + exponent.shape[-1:])
-        log_bound = torch.logsumexp(exponent + kl_x, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
+    # Theorem 2: log E[exp(Σ 2βl_tρ_t)] + KL − log β; Theorem 1 keeps the per-state KL inside.
+    inside = exponent if statement == "multi" else exponent + _per_state_kl(policy, prior, states[..., 0, :])
+    log_bound = torch.logsumexp(inside, -1) - math.log(exponent.shape[-1]) - torch.log(b_safe)
+    log_bound = log_bound + kl_value if statement == "multi" else log_bound
     log10_bound = torch.where(finite, log_bound, torch.full_like(log_bound, math.inf)) / LN10
     gamma_t = gamma_terms(l_u, l_t, b, rho_t)
-    gamma, nan = gamma_t.sum(-1), torch.full(batch, math.nan, dtype=rho_t.dtype, device=rho_t.device)
-    delta, log10_delta = _exact_gap(problem, policy, x0, error, batch) if closed else (nan, nan)
+    delta, log10_delta = _exact_gap(problem, policy, x0, error, batch, closed)
     return BoundRecord(
-        log10_bound, gamma, gamma_t, gamma >= 1, kl_value, kl_se, kl_ess, exponent.mean(-1), l_t, delta, log10_delta,
-        log10_bound - log10_delta, statement, "closed form" if closed else "estimated",
+        log10_bound, gamma_t.sum(-1), gamma_t, gamma_t.sum(-1) >= 1, kl_value, kl_se, kl_ess, exponent.mean(-1), l_t,
+        delta, log10_delta, log10_bound - log10_delta, statement, "closed form" if closed else "estimated",
+        isinstance(error, GaussianError),
     )  # fmt: skip
 
 
@@ -344,8 +378,12 @@ def _lipschitz_and_kl(problem, policy, prior, x0, states, inputs, num_samples, g
     return l_u, sampled_trajectory_kl(problem, policy, prior, x0, states.shape[-3], num_samples, generator)
 
 
-def _exact_gap(problem, policy, x0, error, batch) -> tuple[torch.Tensor, torch.Tensor]:
-    """ΔJ = J(π; error) − J(π), exact, expanded to ``batch``, and its log10 (−∞ where ΔJ ≤ 0)."""
+def _exact_gap(problem, policy, x0, error, batch, closed: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """ΔJ = J(π; error) − J(π), exact, expanded to ``batch``, and its log10 (−∞ where ΔJ ≤ 0); NaN
+    where no closed form exists (a sampling controller, or a filter other than the Kalman filter)."""
+    if not (closed and isinstance(error, (GaussianError, KalmanFilter))):
+        nan = torch.full(batch, math.nan, dtype=x0.mean.dtype, device=x0.mean.device)
+        return nan, nan
     delta = (expected_cost(problem, policy, x0, error) - expected_cost(problem, policy, x0)).expand(batch)
     tiny = torch.finfo(delta.dtype).tiny
     return delta, torch.where(delta > 0, delta.clamp_min(tiny).log10(), torch.full_like(delta, -math.inf))
@@ -362,8 +400,8 @@ def _check_statement(problem: Problem, policy, error, statement: str, l_quantile
         )
     if not (0 < l_quantile <= 1):
         raise ValueError(f"l_quantile: expected a number in (0, 1], got {l_quantile!r}")
-    if not isinstance(error, GaussianError):
-        raise TypeError(f"error: expected a GaussianError, got {type(error).__name__}")
+    if not (isinstance(error, GaussianError) or callable(getattr(error, "step", None))):
+        raise TypeError(f"error: expected a GaussianError or a filter (start/step), got {type(error).__name__}")
     if closed:
         problem.require_linear_quadratic("theorem_bound")
     elif statement == "single":
