@@ -238,6 +238,28 @@ def test_sampling_controller_preset_runs(tmp_path):
         assert len(ea.Scalars(tag)) == 3, tag  # β = 0, 1e3 and 1e6
 
 
+def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
+    """error=kalman on the linear system: Monte Carlo agrees with the exact cost on the filter's
+    estimate within 4 s.e., β* = ∞ (LQG); error=ekf filters the nonlinear quadrotor for a sampler."""
+    out = tmp_path / "kalman"
+    proc = run_cli("experiment=kalman_linear", f"hydra.run.dir={out}", "sweep.trials=400",
+                   "sweep.beta_logspace.num=3", "sweep.sigma2=[0.01,4.0]", "progress=false")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 8 and all(r["bound_method"] == "closed form" for r in rows)
+    for r in rows:
+        z = (float(r["cost_online"]) - float(r["cost_online_exact"])) / float(r["cost_online_se"])
+        assert abs(z) < 4, r
+    assert json.loads((out / "summary.json").read_text())["beta_star"] == {"0.01": "inf", "4": "inf"}
+    out = tmp_path / "ekf"
+    proc = run_cli("experiment=paper_quadrotor_quick", "error=ekf", "controller=importance_sampling",
+                   "controller.num_samples=64", "sweep.trials=8", "sweep.sigma2=[1.0]", f"hydra.run.dir={out}",
+                   "progress=false")  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rows = read_csv(out / "metrics.csv")
+    assert rows and all(math.isfinite(float(r["cost_online"])) for r in rows)
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
@@ -252,6 +274,8 @@ def test_sampling_controller_preset_runs(tmp_path):
         ("prior.floor=-1", "prior.floor: expected non-negative"),
         ("+sweep.tirals=20", "sweep.tirals: unknown config key"),
         ("controller=base_controller", "controller.name: missing value"),
+        ("error=kalman", "sweep.sigma2: error=kalman needs positive measurement noise"),
+        ("error=ekf error.measured=[0,9]", "error.measured: expected distinct state coordinates"),
     ],
 )
 def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, message):
@@ -261,7 +285,7 @@ def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, messag
 
     register()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[*TINY, "tensorboard=false", "figures=false", override])
+        cfg = compose(config_name="config", overrides=[*TINY, "tensorboard=false", "figures=false", *override.split()])
     with pytest.raises(ValueError, match=message):  # ConfigError is a ValueError; the CLI prints either
         check(cfg)
         run_job(cfg, tmp_path / "bad")

@@ -9,6 +9,7 @@ import torch
 from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
+from torchbr.filters import ExtendedKalmanFilter, KalmanFilter
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC, ImportanceSampling
 from torchbr.policies.svgd import BACKENDS, choose_backend
@@ -114,7 +115,8 @@ def trials(cfg) -> int:
     return n
 
 
-ERRORS = ("gaussian", "replay")
+ERRORS = ("gaussian", "replay", "kalman", "ekf")
+FILTERS = ("kalman", "ekf")
 
 
 def error_model(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
@@ -125,6 +127,8 @@ def error_model(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
     sigma2 = sigma2.to(setup_.error_scale.device)
     if e.name == "gaussian":
         return GaussianError(sigma2, setup_.error_scale)
+    if e.name in FILTERS:
+        return measurement_filter(cfg, setup_, sigma2)
     if e.file is None:
         raise ConfigError("error.file: error=replay needs a file of errors (.pt or .npy, shape (T, n) or (N, T, n))")
     errors = load_errors(e.file).to(setup_.error_scale)
@@ -143,6 +147,38 @@ def error_model(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
         return ReplayError(errors, sigma2.sqrt())
     except ValueError as exc:
         raise ConfigError(f"error.file: {exc} in {e.file}") from exc
+
+
+def process_noise(cfg, setup_: QuadrotorSetup) -> torch.Tensor | None:
+    """W = w·I of ``error.process_noise`` w (the plant's and a filter's), or None."""
+    w = cfg.error.process_noise if cfg.error.name in FILTERS else None
+    if w is None:
+        return None
+    if not w >= 0:
+        raise ConfigError(f"error.process_noise: expected a non-negative variance, got {w!r}")
+    return w * torch.eye(setup_.problem.state_dim, dtype=setup_.error_scale.dtype, device=setup_.error_scale.device)
+
+
+def measurement_filter(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
+    """The ``kalman`` or ``ekf`` filter measuring ``error.measured`` with noise σ² diag(scale) there."""
+    e, n = cfg.error, setup_.problem.state_dim
+    measured = list(range(n)) if e.measured is None else list(e.measured)
+    if not measured or any(not 0 <= i < n for i in measured) or len(set(measured)) != len(measured):
+        raise ConfigError(f"error.measured: expected distinct state coordinates in 0..{n - 1}, got {measured}")
+    if bool((sigma2 <= 0).any()):
+        raise ConfigError(
+            f"sweep.sigma2: error={e.name} needs positive measurement noise, got {sigma2.tolist()} (drop the 0)"
+        )
+    V = sigma2[:, None, None] * torch.diag(setup_.error_scale[measured])
+    W = process_noise(cfg, setup_)
+    C = torch.eye(n, dtype=V.dtype, device=V.device)[measured]
+    if e.name == "ekf":
+        return ExtendedKalmanFilter(setup_.problem.dynamics, lambda x: x[..., measured], V, W, x0=setup_.x0)
+    if not setup_.linear:
+        raise ConfigError(
+            "error=kalman needs a linear system (system.dynamics=linearized); error=ekf filters a nonlinear one"
+        )
+    return KalmanFilter(setup_.problem.dynamics, C, V, W, x0=setup_.x0)
 
 
 def load_errors(path: str) -> torch.Tensor:

@@ -58,12 +58,16 @@ class ControllerConfig:
 class ErrorConfig:
     """``gaussian``: x̂ = x + N(0, σ² diag(scale)); ``replay``: x̂_t = x_t + σ·e_t with the errors e
     of ``file`` (a .pt or .npy array (T, n), one sequence for every trial, or (N, T, n), one per
-    trial), so σ² = 1 replays them as they are. ``sigma2`` set here fixes one σ²."""
+    trial), so σ² = 1 replays them as they are; ``kalman`` / ``ekf``: a (extended) Kalman filter
+    measuring the coordinates ``measured`` with noise σ² diag(scale) on them, ``process_noise`` w
+    adding N(0, w·I) to the plant and the filter's model. ``sigma2`` set here fixes one σ²."""
 
     name: str = "gaussian"
     sigma2: Optional[float] = None
     scale: Optional[list[float]] = None
     file: Optional[str] = None
+    measured: Optional[list[int]] = None
+    process_noise: Optional[float] = None
 
 
 @dataclass

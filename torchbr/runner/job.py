@@ -26,6 +26,7 @@ from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, json_text, read_csv
+from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.runner.tensorboard_log import fresh_log_dir
@@ -197,12 +198,12 @@ def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device
     bound (sampling controllers) to ``metrics``; return β* (exact for LQBR, else over the grid)."""
     if cfg.sweep.steps is not None:  # a receding horizon: no closed form, no theorem
         return grid_beta_star(beta, metrics["cost_online"])
-    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, GaussianError)
+    exact = isinstance(policy, LinearGaussianPolicy) and isinstance(error, (GaussianError, KalmanFilter))
     if exact:
         st64 = build.setup(cfg, torch.float64, device)
         error64 = build.error_model(cfg, st64, sigma2.double())
         metrics.update(_exact(cfg, st64, error64, beta, device))
-        if cfg.controller.name == "lqbr":
+        if cfg.controller.name == "lqbr" and build.process_noise(cfg, st64) is None:
             return exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
     elif cfg.bounds and cfg.controller.name in SAMPLERS and isinstance(error, GaussianError):
         # Along the job's own offline closed loops; sampled l_t vary, so the largest is taken (a
@@ -220,13 +221,18 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     N, steps = build.trials(cfg), build.steps(cfg)
     T = steps or st.problem.horizon
     x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
-    no_error = build.error_model(cfg, st, torch.zeros_like(sigma2[:1]))
+    # A filter's offline run sees the state itself (its ΔJ is then unpaired: no draws to share).
+    filtered = cfg.error.name in build.FILTERS
+    no_error = None if filtered else build.error_model(cfg, st, torch.zeros_like(sigma2[:1]))
+    W = build.process_noise(cfg, st)
     runs = []
     with _bar(2 * T, cfg.progress, f"{cfg.name}: {cfg.controller.name}") as bar:
         tracked = _Progress(policy, bar)
         for model in (error, no_error):
             gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
-            runs.append(simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=steps))
+            runs.append(
+                simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=steps, process_noise=W)
+            )
     return runs
 
 
@@ -300,14 +306,14 @@ def _exact(cfg, st, error, beta, device) -> dict:
     """The closed-form columns of a linear-Gaussian policy under Gaussian errors, from the float64
     set-up ``st`` and error model (a float32 job's Monte Carlo stays float32; its closed forms and
     β* do not lose digits)."""
-    B, S = beta.numel(), error.batch_shape.numel()
+    B, S, W = beta.numel(), error.batch_shape.numel(), build.process_noise(cfg, st)
     policy = build.controller(cfg, st, beta.double())
     out = {
-        "cost_online_exact": expected_cost(st.problem, policy, st.x0, error).expand(B, S),
-        "cost_offline_exact": expected_cost(st.problem, policy, st.x0).reshape(-1, 1).expand(B, S),
+        "cost_online_exact": expected_cost(st.problem, policy, st.x0, error, process_noise=W).expand(B, S),
+        "cost_offline_exact": expected_cost(st.problem, policy, st.x0, process_noise=W).reshape(-1, 1).expand(B, S),
     }
     out["delta_j_exact"] = out["cost_online_exact"] - out["cost_offline_exact"]
-    if cfg.bounds and cfg.controller.name == "lqbr":
+    if cfg.bounds and cfg.controller.name == "lqbr" and W is None:  # the theorem has no process noise
         out.update(_bound_columns(cfg, st, policy, error, device, num_trials=cfg.bound_trials))
     return out
 
