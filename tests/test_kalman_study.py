@@ -22,3 +22,13 @@ def test_the_kalman_study_runs_and_finds_lqr_optimal_on_the_filter(tmp_path):
     # The filter's error variance grows with the measurement noise, and is below the additive one.
     assert bool((study.error_variance[1] > study.error_variance[0]).all())
     assert math.isfinite(float(study.filtered.sum()))
+
+
+def test_the_nonlinear_comparison_runs_every_controller_on_both_estimates():
+    result = kalman.nonlinear(trials=4, sigma2=(1.0,), betas=(1e3, math.inf), samples=32, particles=4, iterations=5)
+    assert result["settings"]["betas"] == [1e3, "inf"]
+    for models in result["results"].values():
+        assert set(models) == {"ekf", "additive"}
+        for stats in models.values():
+            assert len(stats["mean"]) == 2 and all(math.isfinite(v) for row in stats["mean"] for v in row)
+    assert "| svmpc | inf | 1 |" in kalman.format_nonlinear(result)

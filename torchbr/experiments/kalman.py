@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,10 +21,12 @@ import torch
 
 from torchbr.analytic import error_cost_weight, expected_cost
 from torchbr.beta_star import grid_beta_star
+from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
-from torchbr.experiments.paper_setups import QuadrotorSetup, paper_linear
-from torchbr.filters import KalmanFilter
-from torchbr.policies import LQBR
+from torchbr.experiments.paper_setups import QuadrotorSetup, paper_linear, paper_quadrotor
+from torchbr.filters import ExtendedKalmanFilter, KalmanFilter
+from torchbr.policies import LQBR, SVMPC, ImportanceSampling
+from torchbr.simulate import simulate
 
 #: The measured coordinates of the state (y, z, θ, y', z', θ'): positions and the angle.
 MEASURED = (0, 1, 2)
@@ -87,6 +90,63 @@ def run(setup: QuadrotorSetup | None = None, sigma2=(1e-2, 1.0, 4.0, 9.0), betas
     return KalmanStudy(beta, sigma2, costs["filtered"], costs["additive"], costs["matched"], stars, variance)
 
 
+#: The paper's nonlinear experiment's error scale v (noise std s·√v): the preset's error.scale.
+NONLINEAR_SCALE = (0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01)
+
+
+def nonlinear(
+    trials: int = 100,
+    sigma2=(1.0, 4.0),
+    betas=(1e3, 1e5, math.inf),
+    samples: int = 512,
+    particles: int = 16,
+    iterations: int = 200,
+    seed: int = 0,
+) -> dict:
+    """Monte Carlo on the nonlinear quadrotor: importance sampling and SV-MPC on an extended
+    Kalman filter's estimate of (y, z, θ) measured with noise σ² diag(v) there, against the same
+    controllers on the paper's additive noise N(0, σ² diag(v)) on all six coordinates. Returns
+    {controller: {model: {"mean", "se"}: (β, σ²) lists}} and the settings; the same x₀ draws and
+    generator seed for every run."""
+    setup = paper_quadrotor()
+    problem, dtype = setup.problem, setup.problem.cost.Q.dtype
+    scale = torch.tensor(NONLINEAR_SCALE, dtype=dtype)
+    s2 = torch.as_tensor(sigma2, dtype=dtype)
+    V = s2[:, None, None] * torch.diag(scale[list(MEASURED)])
+    models = {
+        "ekf": ExtendedKalmanFilter(problem.dynamics, lambda x: x[..., list(MEASURED)], V, x0=setup.x0),
+        "additive": GaussianError(s2, scale),
+    }
+    b = torch.tensor(betas, dtype=dtype)[:, None]
+    controllers = {
+        "importance_sampling": ImportanceSampling(problem, setup.prior, b, samples),
+        "svmpc": SVMPC(problem, setup.prior, b, particles, iterations, 0.1, clip=1.0, backend="auto"),
+    }
+    x0 = sample_mvn(setup.x0, trials, torch.Generator().manual_seed(seed))
+    out = {}
+    for cname, policy in controllers.items():
+        out[cname] = {}
+        for mname, model in models.items():
+            cost = simulate(problem, policy, x0, model, torch.Generator().manual_seed(seed + 1)).total_cost
+            out[cname][mname] = {"mean": cost.mean(-1).tolist(), "se": (cost.std(-1) / math.sqrt(trials)).tolist()}
+    named = [b if math.isfinite(b) else "inf" for b in betas]  # JSON has no infinity
+    settings = dict(trials=trials, sigma2=list(sigma2), betas=named, samples=samples, particles=particles,
+                    iterations=iterations, seed=seed)  # fmt: skip
+    return {"settings": settings, "results": out}
+
+
+def format_nonlinear(result: dict) -> str:
+    """A Markdown table of :func:`nonlinear`'s mean costs ± s.e."""
+    st = result["settings"]
+    rows = ["| controller | β | σ² | on the EKF | on additive noise |", "|---|---|---|---|---|"]
+    for cname, models in result["results"].items():
+        for i, beta in enumerate(st["betas"]):
+            for j, s2 in enumerate(st["sigma2"]):
+                cells = [f"{models[m]['mean'][i][j]:.4g} ± {models[m]['se'][i][j]:.2g}" for m in ("ekf", "additive")]
+                rows.append(f"| {cname} | {float(beta):g} | {s2:g} | {cells[0]} | {cells[1]} |")
+    return "\n".join(rows)
+
+
 def write(study: KalmanStudy, folder: Path) -> dict[str, Path]:
     """study.json, study.md (β* and the costs at β*, LQR and the best β per model) and the figure."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -139,10 +199,18 @@ def main(argv: list[str] | None = None) -> KalmanStudy:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/kalman", help="folder for study.json, study.md, study.png")
     parser.add_argument("--sigma2", type=float, nargs="+", default=[1e-2, 1.0, 4.0, 9.0])
+    parser.add_argument("--nonlinear-trials", type=int, default=100, help="0 skips the nonlinear Monte Carlo")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     study = run(sigma2=args.sigma2)
     paths = write(study, Path(args.out))
     print(format_table(study))
+    if args.nonlinear_trials:
+        start = time.perf_counter()
+        result = nonlinear(trials=args.nonlinear_trials)
+        result["seconds"] = time.perf_counter() - start
+        (Path(args.out) / "nonlinear.json").write_text(json.dumps(result, indent=1) + "\n")
+        (Path(args.out) / "nonlinear.md").write_text(format_nonlinear(result) + "\n")
+        print(format_nonlinear(result))
     print("wrote", ", ".join(str(p) for p in paths.values()))
     return study
