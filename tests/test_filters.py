@@ -207,3 +207,25 @@ def test_the_theorem_terms_along_a_filtered_loop():
     gauss = theorem_bound(problem, policy, prior, x0, br.GaussianError(1.0, torch.ones(3, dtype=F64)), offline=offline)
     assert gauss.independent_error is True
     assert float(rho(sim.states[..., :-1, :], sim.states[..., :-1, :]).abs().max()) == 0.0
+
+
+def test_a_filter_with_its_own_model_and_prior_matches_monte_carlo():
+    """The exact cost when the filter's A, B and prior differ from the plant's and x₀'s."""
+    problem, x0, C, W = _setup()
+    A, B = problem.dynamics.A.clone(), problem.dynamics.B.clone()
+    A[0, 1] *= 1.3
+    model = br.LinearSystem(A, 0.8 * B)
+    prior = MultivariateNormal(x0.mean + 0.2, 0.5 * x0.covariance_matrix)
+    kf = br.KalmanFilter(model, C, torch.diag(torch.tensor([0.05, 0.2], dtype=F64)), W, x0=prior)
+    policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([[3.0], [math.inf]], dtype=F64))
+    exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
+    N = 100_000
+    cost = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(8), keep_states=False,
+                       process_noise=W).total_cost  # fmt: skip
+    z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
+    assert bool((z.abs() < 4).all()), z
+    with pytest.raises(ValueError, match="batch shapes do not broadcast"):
+        bad = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([1.0, 2.0, 3.0], dtype=F64))
+        br.expected_cost(
+            problem, bad, x0, br.KalmanFilter(problem.dynamics, C, torch.eye(2, dtype=F64)[None].expand(2, 2, 2), x0=x0)
+        )

@@ -275,6 +275,7 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
         ("+sweep.tirals=20", "sweep.tirals: unknown config key"),
         ("controller=base_controller", "controller.name: missing value"),
         ("error=kalman", "sweep.sigma2: error=kalman needs positive measurement noise"),
+        ("error=kalman system=quadrotor controller=importance_sampling", "error=kalman needs a linear system"),
         ("error=ekf error.measured=[0,9]", "error.measured: expected distinct state coordinates"),
     ],
 )

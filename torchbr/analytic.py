@@ -73,17 +73,20 @@ def filtered_moments(
 ) -> Moments:
     """Exact moments when the policy acts on a Kalman filter's estimate x̂_t = E[x_t | y_0 … y_t].
 
-    The loop is linear-Gaussian in z = (x, x̂): with gains L_t (:meth:`KalmanFilter.gains`),
-    x_{t+1} = Ax + BKx̂ + Bη + w and x̂_{t+1} = LCAx + (A + BK − LCA)x̂ + Bη + LCw + Lv, and
-    x̂_0 = (I − L_0C)m_0 + L_0C x_0 + L_0v_0, so z's mean and covariance propagate exactly. The
-    plant's process noise is ``process_noise`` W (the filter's own W is only its model), x₀ the
-    true initial distribution (the filter's prior may differ). ``estimate_cov`` holds Cov[x̂_t].
+    The loop is linear-Gaussian in z = (x, x̂). The plant is x' = Ax + Bu + w (the problem's A, B;
+    w ~ N(0, ``process_noise``)); the filter predicts with its own model Â, B̂ and gains L_t
+    (:meth:`KalmanFilter.gains`, from its V and W): with u = Kx̂ + η,
+    x̂_{t+1} = LCAx + ((I − LC)(Â + B̂K) + LCBK)x̂ + ((I − LC)B̂ + LCB)η + LCw + Lv and
+    x̂_0 = (I − L_0C)m_0 + L_0C x_0 + L_0v_0, so z's mean and covariance propagate exactly (with
+    Â = A, B̂ = B: x̂' = LCAx + (A + BK − LCA)x̂ + Bη + LCw + Lv). x₀ is the true initial
+    distribution (the filter's prior may differ). ``estimate_cov`` holds Cov[x̂_t].
     Differentiable in β (through the policy) and in the filter's V and W.
     """
     _check(problem, policy, x0, "filtered_moments")
+    broadcast_batch(policy=policy.batch_shape, error=kf.batch_shape)
     dtype, n, T = policy.K.dtype, problem.state_dim, problem.horizon
     A, B = problem.dynamics.A.to(dtype), problem.dynamics.B.to(dtype)
-    C, V = kf.C.to(dtype), kf.V.to(dtype)
+    A_f, B_f, C, V = kf.A.to(dtype), kf.B.to(dtype), kf.C.to(dtype), kf.V.to(dtype)
     L = kf.gains(T + 1, dtype)[0]
     W = _process_cov(process_noise, n, dtype)
     W = torch.zeros(n, n, dtype=dtype, device=A.device) if W is None else W
@@ -99,10 +102,9 @@ def filtered_moments(
         u_means.append((K @ h_mean[..., None])[..., 0] + eta)
         u_covs.append(symmetrize(K @ h_cov @ K.mT + S_eta))
         e_covs.append(h_cov)
-        LCA = L[t + 1] @ C @ A
-        BK = B @ K
-        F = _blocks(A, BK, LCA, A + BK - LCA)
-        G_eta, G_w = torch.cat((B, B), -2), _stack_rows(eye, L[t + 1] @ C)
+        LC = L[t + 1] @ C
+        F = _blocks(A, B @ K, LC @ A, (eye - LC) @ (A_f + B_f @ K) + LC @ B @ K)
+        G_eta, G_w = _stack_rows(B, (eye - LC) @ B_f + LC @ B), _stack_rows(eye, LC)
         G_v = _stack_rows(torch.zeros_like(L[t + 1]), L[t + 1])
         mean = (F @ mean[..., None])[..., 0] + (G_eta @ eta[..., None])[..., 0]
         cov = symmetrize(F @ cov @ F.mT + G_eta @ S_eta @ G_eta.mT + G_w @ W @ G_w.mT + G_v @ V @ G_v.mT)
@@ -198,9 +200,10 @@ def expected_kl(
     policy: LinearGaussianPolicy,
     prior: MultivariateNormal,
     x0: MultivariateNormal,
-    error: GaussianError | None = None,
+    error: GaussianError | KalmanFilter | None = None,
 ) -> torch.Tensor:
-    """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory.
+    """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory
+    (``error`` a ``GaussianError``, a ``KalmanFilter`` or None).
 
     The expectation is over the closed loop's x̂_t (x_t itself without ``error``); per step it is
     the Gaussian KL at the mean plus ½tr(S_t⁻¹K_t Cov[x̂_t] K_tᵀ). Infinite where Σ_t is singular

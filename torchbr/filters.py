@@ -171,7 +171,11 @@ class KalmanFilter(GaussianFilter):
             raise TypeError(f"system: expected linear dynamics with tensors A ({n}, {n}) and B ({n}, {m})")
         super().__init__(n, V, W, x0)
         C = as_tensor(C, "C", dtype=self.V.dtype)
-        check_shape(C, "C", (self.measurement_dim, n))
+        if C.dim() != 2 or tuple(C.shape) != (self.measurement_dim, n):
+            raise ValueError(
+                f"C: expected shape ({self.measurement_dim}, {n}) (one row per measurement, as V is "
+                f"{self.measurement_dim} × {self.measurement_dim}, and one column per state), got {tuple(C.shape)}"
+            )
         self.register_buffer("C", C)
         self.register_buffer("A", system.A.to(C))
         self.register_buffer("B", system.B.to(C))

@@ -165,19 +165,24 @@ def measurement_filter(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
     measured = list(range(n)) if e.measured is None else list(e.measured)
     if not measured or any(not 0 <= i < n for i in measured) or len(set(measured)) != len(measured):
         raise ConfigError(f"error.measured: expected distinct state coordinates in 0..{n - 1}, got {measured}")
+    if e.name == "kalman" and not setup_.linear:
+        raise ConfigError(
+            "error=kalman needs a linear system (system.dynamics=linearized); error=ekf filters a nonlinear one"
+        )
     if bool((sigma2 <= 0).any()):
         raise ConfigError(
             f"sweep.sigma2: error={e.name} needs positive measurement noise, got {sigma2.tolist()} (drop the 0)"
         )
-    V = sigma2[:, None, None] * torch.diag(setup_.error_scale[measured])
+    scale = setup_.error_scale[measured]
+    if not bool((scale > 0).all()):
+        raise ConfigError(
+            f"error.scale: a filter needs positive variances on the measured {measured}, got {scale.tolist()}"
+        )
+    V = sigma2[:, None, None] * torch.diag(scale)
     W = process_noise(cfg, setup_)
-    C = torch.eye(n, dtype=V.dtype, device=V.device)[measured]
     if e.name == "ekf":
         return ExtendedKalmanFilter(setup_.problem.dynamics, lambda x: x[..., measured], V, W, x0=setup_.x0)
-    if not setup_.linear:
-        raise ConfigError(
-            "error=kalman needs a linear system (system.dynamics=linearized); error=ekf filters a nonlinear one"
-        )
+    C = torch.eye(n, dtype=V.dtype, device=V.device)[measured]
     return KalmanFilter(setup_.problem.dynamics, C, V, W, x0=setup_.x0)
 
 
