@@ -33,10 +33,10 @@ def fresh_log_dir(out_dir: Path) -> None:
 
 
 def point_hparams(flat: dict, controller: str, beta: float, sigma2: float) -> dict:
-    """The HParams of one (β, σ²) point: the relevant config keys, the controller, σ², β as a label,
-    as a number (∞ → 1e30) and as log10 β (0 → −999, ∞ → 999)."""
+    """The HParams of one (β, σ²) point: the relevant config keys (unset ones left out), the
+    controller, σ², β as a label, as a number (∞ → 1e30) and as log10 β (0 → −999, ∞ → 999)."""
     log10 = LOG10_BETA_INF if math.isinf(beta) else (-LOG10_BETA_INF if beta == 0 else math.log10(beta))
-    keys = {k: v for k, v in flat.items() if k.startswith(HPARAM_KEYS)}
+    keys = {k: v for k, v in flat.items() if k.startswith(HPARAM_KEYS) and v != "None"}
     return dict(
         keys,
         controller=controller,
