@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch.distributions import MultivariateNormal
 
-from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
+from torchbr.checks import as_covariance, broadcast_batch
 from torchbr.distributions import gaussian_kl, symmetrize
 from torchbr.estimation import GaussianError
 from torchbr.filters import KalmanFilter
@@ -35,12 +35,7 @@ def _gaussian(error) -> GaussianError:
 
 
 def _process_cov(process_noise, n: int, dtype) -> torch.Tensor | None:
-    if process_noise is None:
-        return None
-    W = as_tensor(process_noise, "process_noise", dtype=dtype)
-    check_shape(W, "process_noise", (n, n), batch=True)
-    check_spd(W, "process_noise", semi=True)
-    return W
+    return None if process_noise is None else as_covariance(process_noise, "process_noise", n, dtype)
 
 
 def closed_loop_moments(

@@ -126,6 +126,14 @@ def broadcast_batch(**shapes) -> torch.Size:
     return torch.Size(out)
 
 
+def as_covariance(value, name: str, size: int, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """``value`` as a positive semi-definite covariance (..., size, size), or a ``ValueError`` naming it."""
+    cov = as_tensor(value, name, dtype=dtype)
+    check_shape(cov, name, (size, size), batch=True)
+    check_spd(cov, name, semi=True)
+    return cov
+
+
 def input_dtype(x: torch.Tensor, name: str, like: torch.Tensor) -> torch.dtype:
     """The dtype a module computes in for input ``x``: x's own (modules cast their tensors to it);
     a ``ValueError`` if x and the module's tensor ``like`` sit on different devices."""

@@ -20,8 +20,8 @@ import torch
 from torch import nn
 from torch.distributions import MultivariateNormal
 
-from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
-from torchbr.distributions import broadcast_stack
+from torchbr.checks import as_covariance, as_tensor, broadcast_batch, check_shape, check_spd
+from torchbr.distributions import broadcast_stack, symmetrize
 from torchbr.protocols import is_linear
 
 
@@ -58,15 +58,13 @@ def joseph_update(
     """
     P = prior.cov
     PHt = P @ H.mT
-    S = H @ PHt + V
-    S = 0.5 * (S + S.mT)
-    factor = torch.linalg.cholesky(S)
+    factor = torch.linalg.cholesky(symmetrize(H @ PHt + V))
     gain = torch.cholesky_solve(PHt.mT, factor).mT  # P⁻Hᵀ S⁻¹ (S symmetric)
     mean = prior.mean + (gain @ innovation[..., None])[..., 0]
     eye = torch.eye(P.shape[-1], dtype=P.dtype, device=P.device)
     I_LH = eye - gain @ H
     cov = I_LH @ P @ I_LH.mT + gain @ V @ gain.mT
-    return Belief(mean, 0.5 * (cov + cov.mT)), gain
+    return Belief(mean, symmetrize(cov)), gain
 
 
 class GaussianFilter(nn.Module):
@@ -82,9 +80,7 @@ class GaussianFilter(nn.Module):
             raise ValueError(f"x0: expected event shape ({n},) (the state's), got {tuple(x0.event_shape)}")
         V = as_tensor(V, "V", dtype=x0.mean.dtype)
         check_spd(V, "V")
-        W = torch.zeros(n, n, dtype=V.dtype) if W is None else as_tensor(W, "W", dtype=V.dtype)
-        check_shape(W, "W", (n, n), batch=True)
-        check_spd(W, "W", semi=True)
+        W = torch.zeros(n, n, dtype=V.dtype) if W is None else as_covariance(W, "W", n, V.dtype)
         for name, value in (("V", V), ("W", W), ("V_tril", torch.linalg.cholesky(V)), ("m0", x0.mean)):
             self.register_buffer(name, value)
         self.register_buffer("P0", x0.covariance_matrix)
@@ -193,14 +189,15 @@ class KalmanFilter(GaussianFilter):
         """Kalman gains L_t (steps, *batch, n, p) and filtered covariances P_{t|t} (steps, *batch, n, n)
         for t = 0 … steps − 1 (the first from the prior's update at y_0)."""
         dtype = dtype or self.C.dtype
-        C, V, W, A = (b.to(dtype) for b in (self.C, self.V, self.W, self.A))
+        C, V = self.C.to(dtype), self.V.to(dtype)
         belief = Belief(self.m0.to(dtype), self.P0.to(dtype))
-        zero = torch.zeros(self.measurement_dim, dtype=dtype, device=C.device)
+        no_input = torch.zeros(self.B.shape[-1], dtype=dtype, device=C.device)  # the means are not needed
+        no_innovation = torch.zeros(self.measurement_dim, dtype=dtype, device=C.device)
         gains, covs = [], []
         for t in range(steps):
             if t:
-                belief = Belief(belief.mean, A @ belief.cov @ A.mT + W)
-            belief, gain = joseph_update(belief, zero, C, V)
+                belief = self._predict(belief, no_input)
+            belief, gain = joseph_update(belief, no_innovation, C, V)
             gains.append(gain)
             covs.append(belief.cov)
         return broadcast_stack(gains, 0), broadcast_stack(covs, 0)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchbr.checks import as_tensor, broadcast_batch, check_shape, check_spd
+from torchbr.checks import as_covariance, broadcast_batch, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
@@ -137,10 +137,7 @@ class ProcessNoise:
     def __init__(self, W, state_dim: int):
         self.factor = None
         if W is not None:
-            W = as_tensor(W, "process_noise")
-            check_shape(W, "process_noise", (state_dim, state_dim), batch=True)
-            check_spd(W, "process_noise", semi=True)
-            self.factor = psd_sqrt(W, "process_noise")
+            self.factor = psd_sqrt(as_covariance(W, "process_noise", state_dim), "process_noise")
 
     @property
     def batch_shape(self) -> torch.Size:
