@@ -109,6 +109,30 @@ def test_same_seed_same_trajectories_and_common_noise_across_controllers(paper):
     torch.testing.assert_close(lqr.estimates - lqr.states[..., :-1, :], inf.estimates - inf.states[..., :-1, :])
 
 
+def test_an_error_model_with_only_draw_and_perturb_runs_like_the_built_in_one(paper):
+    """A user's model following the ErrorModel rules alone (no start/step) gives the closed loops
+    of the GaussianError it delegates to."""
+
+    class Perturbing:
+        def __init__(self, inner):
+            self.inner, self.batch_shape = inner, inner.batch_shape
+
+        def draw(self, *args):
+            return self.inner.draw(*args)
+
+        def perturb(self, x, draws):
+            return self.inner.perturb(x, draws)
+
+    error = br.GaussianError(torch.tensor([1.0, 4.0], dtype=torch.float64), paper.error_scale)
+    policy = br.LQBR(paper.problem, paper.prior, torch.tensor([[50.0], [200.0]], dtype=torch.float64))
+    x0 = _x0(paper.x0, 16, 0)
+    runs = [
+        br.simulate(paper.problem, policy, x0, model, generator=torch.Generator().manual_seed(3))
+        for model in (error, Perturbing(error))
+    ]
+    assert torch.equal(runs[0].estimates, runs[1].estimates) and torch.equal(runs[0].costs, runs[1].costs)
+
+
 def test_estimation_noise_is_independent_across_trials_and_steps(paper):
     error = br.GaussianError(1.0, paper.error_scale)
     x0 = paper.x0.mean.expand(4000, 6).clone()

@@ -27,6 +27,24 @@ class MemorylessError(nn.Module):
         return self.perturb(x, draws), None
 
 
+class _Perturbing(MemorylessError):
+    """A model with only ``draw`` and ``perturb`` (the :class:`~torchbr.protocols.ErrorModel` rules)
+    as a memoryless estimator."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def perturb(self, x: torch.Tensor, draws: torch.Tensor) -> torch.Tensor:
+        return self.model.perturb(x, draws)
+
+
+def as_estimator(error):
+    """``error`` with ``start``/``step``: itself if it has them (an estimator, or one of the error
+    models here), else a perturb-only model wrapped as a memoryless estimator; None stays None."""
+    return error if error is None or callable(getattr(error, "step", None)) else _Perturbing(error)
+
+
 class GaussianError(MemorylessError):
     """x̂ = x + e, e ~ N(0, σ²·diag(v)).
 

@@ -9,6 +9,7 @@ import torch
 
 from torchbr.checks import as_covariance, broadcast_batch, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
+from torchbr.estimation import as_estimator
 from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
 
@@ -163,13 +164,10 @@ def _simulate(problem: Problem, policy, x0, error, generator, run: _Run) -> Traj
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi = None if error is None else error.draw(T, N, len(batch), x0, generator)
     w = run.noise.draw(T, N, len(batch), x0, generator)
-    stateful = error is not None and callable(getattr(error, "step", None))
-    if stateful:
-        x_hat, belief = error.start(x, xi[0])
+    estimator = as_estimator(error)
+    x_hat, belief = (x, None) if estimator is None else estimator.start(x, xi[0])
     states, estimates, inputs, costs = [x], [], [], []
     for t in range(T):
-        if not stateful:
-            x_hat = x if error is None else error.perturb(x, xi[t])
         u = problem.saturate(policy(x_hat, 0 if run.steps else t, generator=generator))  # the plant's bounds
         costs.append(problem.cost.stage(x, u))
         x = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
@@ -177,8 +175,8 @@ def _simulate(problem: Problem, policy, x0, error, generator, run: _Run) -> Traj
             states.append(x)
             estimates.append(x_hat)
             inputs.append(u)
-        if stateful and t + 1 < T:
-            x_hat, belief = error.step(belief, u, x, xi[t + 1])
+        if t + 1 < T:
+            x_hat, belief = (x, None) if estimator is None else estimator.step(belief, u, x, xi[t + 1])
     costs.append(problem.cost.terminal(x))
     full = (N,) + tuple(torch.broadcast_shapes(batch, *(c.shape[1:] for c in costs)))
     cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)
