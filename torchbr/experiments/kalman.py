@@ -32,12 +32,19 @@ from torchbr.simulate import simulate
 MEASURED = (0, 1, 2)
 
 
-def measurement_filter(setup: QuadrotorSetup, sigma2: torch.Tensor) -> KalmanFilter:
-    """The Kalman filter of (y, z, θ) measured with noise σ² diag(v) (a grid over σ², which must be > 0)."""
-    problem, dtype = setup.problem, setup.problem.dynamics.A.dtype
-    C = torch.eye(problem.state_dim, dtype=dtype)[list(MEASURED)]
-    V = sigma2[:, None, None] * torch.diag(setup.error_scale[list(MEASURED)])
-    return KalmanFilter(problem.dynamics, C, V, x0=setup.x0)
+def measurement_filter(
+    setup: QuadrotorSetup, sigma2: torch.Tensor, measured=MEASURED, W=None, extended: bool = False, scale=None
+) -> KalmanFilter | ExtendedKalmanFilter:
+    """The Kalman filter (``extended``: the EKF, for a nonlinear plant) of the coordinates
+    ``measured`` with noise σ² diag(v) on them, a grid over σ² (> 0); v is ``scale`` (n,),
+    default the set-up's error scale; W the process noise in the filter's model; prior x₀'s."""
+    problem, measured = setup.problem, list(measured)
+    scale = setup.error_scale if scale is None else scale
+    V = sigma2[:, None, None] * torch.diag(scale[measured])
+    if extended:
+        return ExtendedKalmanFilter(problem.dynamics, lambda x: x[..., measured], V, W, x0=setup.x0)
+    C = torch.eye(problem.state_dim, dtype=V.dtype, device=V.device)[measured]
+    return KalmanFilter(problem.dynamics, C, V, W, x0=setup.x0)
 
 
 @dataclass
@@ -112,9 +119,8 @@ def nonlinear(
     problem, dtype = setup.problem, setup.problem.cost.Q.dtype
     scale = torch.tensor(NONLINEAR_SCALE, dtype=dtype)
     s2 = torch.as_tensor(sigma2, dtype=dtype)
-    V = s2[:, None, None] * torch.diag(scale[list(MEASURED)])
     models = {
-        "ekf": ExtendedKalmanFilter(problem.dynamics, lambda x: x[..., list(MEASURED)], V, x0=setup.x0),
+        "ekf": measurement_filter(setup, s2, extended=True, scale=scale),
         "additive": GaussianError(s2, scale),
     }
     b = torch.tensor(betas, dtype=dtype)[:, None]

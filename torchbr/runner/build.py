@@ -8,8 +8,8 @@ import torch
 
 from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError, ReplayError
+from torchbr.experiments import kalman
 from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
-from torchbr.filters import ExtendedKalmanFilter, KalmanFilter
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC, ImportanceSampling
 from torchbr.policies.svgd import BACKENDS, choose_backend
@@ -178,12 +178,8 @@ def measurement_filter(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
         raise ConfigError(
             f"error.scale: a filter needs positive variances on the measured {measured}, got {scale.tolist()}"
         )
-    V = sigma2[:, None, None] * torch.diag(scale)
     W = process_noise(cfg, setup_)
-    if e.name == "ekf":
-        return ExtendedKalmanFilter(setup_.problem.dynamics, lambda x: x[..., measured], V, W, x0=setup_.x0)
-    C = torch.eye(n, dtype=V.dtype, device=V.device)[measured]
-    return KalmanFilter(setup_.problem.dynamics, C, V, W, x0=setup_.x0)
+    return kalman.measurement_filter(setup_, sigma2, measured, W, extended=e.name == "ekf")
 
 
 def load_errors(path: str) -> torch.Tensor:
