@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from torchbr.checks import broadcast_batch
+
 
 def gaussian_kl(
     mean_p: torch.Tensor,
@@ -64,8 +66,9 @@ def standard_normal(shape, generator: torch.Generator | None, like: torch.Tensor
 
 
 def broadcast_stack(tensors: list[torch.Tensor], dim: int) -> torch.Tensor:
-    """``torch.stack`` along ``dim`` after broadcasting the tensors to one shape."""
-    shape = torch.broadcast_shapes(*(t.shape for t in tensors))
+    """``torch.stack`` along ``dim`` after broadcasting the tensors to one shape (a ``ValueError``
+    naming the shapes if they do not broadcast)."""
+    shape = broadcast_batch(**{f"tensor {i}": t.shape for i, t in enumerate(tensors)})
     return torch.stack([t.expand(shape) for t in tensors], dim=dim)
 
 

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, broadcast_batch, check_shape
+from torchbr.distributions import broadcast_stack
 from torchbr.protocols import check_system, is_linear, is_quadratic
 
 #: Sequences per step (the batch of x0 broadcast with the inputs') up to which
@@ -126,8 +127,7 @@ class Problem(nn.Module):
         states = [x0]
         for u in inputs.unbind(-2):
             states.append(self.dynamics(states[-1], u))
-        shape = broadcast_batch(x0=x0.shape[:-1], inputs=inputs.shape[:-2]) + x0.shape[-1:]
-        return torch.stack([x.expand(shape) for x in states], dim=-2)
+        return broadcast_stack(states, -2)
 
     def sequence_cost(self, x0: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
         """Open-loop cost C_t(x, U) of the remaining inputs (..., T−t, m) from x (..., n), shape (...).

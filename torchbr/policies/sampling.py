@@ -161,13 +161,13 @@ class ImportanceSampling(SequenceSampler):
         t, lead, full, beta = self._start(x_hat, t)
         center, uniforms, drift = self._draw(t, lead, full, generator, x_hat)
         shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
-        U, log_w, plan = self._score_impl(x_hat, center, uniforms, shape, t, beta, drift, full)  # U (*shape)
+        U, log_w, plan = self._score(x_hat, center, uniforms, shape, t, beta, drift, full)  # U (*shape)
         self.plan, self.log_weights = plan.detach(), log_w.detach()
         if self.mode == "mean":
             return self.plan[..., 0, :]
         return _first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
 
-    def _score_impl(self, x_hat, center, uniforms, shape, t: int, beta, drift, full):
+    def _score(self, x_hat, center, uniforms, shape, t: int, beta, drift, full):
         """(U within the bounds, normalised log-weights (…, K), weighted-mean plan (…, T−t, m)) for
         the samples U = center + L ξ (L the prior's or the proposal's Cholesky factors), ξ of
         ``shape`` standard normal from the ``uniforms`` (:func:`torchbr.distributions.box_muller`)."""
@@ -207,9 +207,9 @@ class ImportanceSampling(SequenceSampler):
         mean = self._shifted_plan(t, full)
         if mean is None and self.proposal_means is not None:
             mean = self.proposal_means[..., t:, :].to(like)
-        source = self.prior if mean is not None or self.proposal is None else self.proposal
         uniforms = uniform_pairs(lead + (self.num_samples, self.horizon - t, self.problem.input_dim), generator, like)
         if mean is None:
+            source = self.prior if self.proposal is None else self.proposal
             return source.mean[t:].to(like), uniforms, None
         prior_mean = self.prior.mean[t:].to(like)
         drift = ((mean - prior_mean)[..., None] * self.prior.precision[t:].to(like)).sum(-2)[..., None, :, :]
