@@ -88,9 +88,10 @@ def run(setup: QuadrotorSetup | None = None, sigma2=(1e-2, 1.0, 4.0, 9.0), betas
     variance = kf.gains(problem.horizon)[1].diagonal(dim1=-2, dim2=-1).mean(0)  # (σ², n)
     offline = expected_cost(problem, policy, x0)
     G = error_cost_weight(problem, policy)  # J_on = J_off + tr(G Σ_e) for any additive Σ_e
+    additive = GaussianError(sigma2, setup.error_scale).cov
     costs = {
         "filtered": expected_cost(problem, policy, x0, kf),
-        "additive": expected_cost(problem, policy, x0, GaussianError(sigma2, setup.error_scale)),
+        "additive": offline + (G * additive).sum((-1, -2)),
         "matched": offline + (G * torch.diag_embed(variance)).sum((-1, -2)),
     }
     stars = {name: grid_beta_star(beta, c).beta for name, c in costs.items()}
