@@ -87,7 +87,7 @@ def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "1
 
     def run():
         return br.simulate(
-            problem, policy, x0, error, generator=gen, keep_states=False, memory_budget=memory_budget
+            problem, policy, x0, error, generator=gen, keep="costs", memory_budget=memory_budget
         ).total_cost
 
     closed_loops = trials * 50 * 4

@@ -94,7 +94,7 @@ def test_exact_cost_on_a_kalman_estimate_matches_monte_carlo_over_beta_and_noise
     exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
     assert exact.shape == (3, 3)
     N = 100_000
-    sim = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(4), keep_states=False,
+    sim = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(4), keep="costs",
                       process_noise=W)  # fmt: skip
     cost = sim.total_cost
     z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
@@ -220,7 +220,7 @@ def test_a_filter_with_its_own_model_and_prior_matches_monte_carlo():
     policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([[3.0], [math.inf]], dtype=F64))
     exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
     N = 100_000
-    cost = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(8), keep_states=False,
+    cost = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(8), keep="costs",
                        process_noise=W).total_cost  # fmt: skip
     z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
     assert bool((z.abs() < 4).all()), z

@@ -115,9 +115,7 @@ def test_native_warm_start_and_closed_loop_run_through_simulate():
             backend=backend,
         )
         costs.append(
-            br.simulate(
-                setup.problem, policy, x0, error, torch.Generator().manual_seed(5), keep_states=False
-            ).total_cost
+            br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(5), keep="costs").total_cost
         )
     torch.testing.assert_close(costs[1], costs[0], rtol=1e-7, atol=1e-7)
 

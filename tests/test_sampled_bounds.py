@@ -72,9 +72,9 @@ def test_the_certificate_covers_the_exact_gap_and_cost_in_95_percent_of_seeds():
         exact_gap = exact_on - br.expected_cost(st.problem, policy, st.x0)
         x0 = sample_mvn(st.x0, seeds * N, torch.Generator().manual_seed(1))
         on, off = (
-            br.simulate(
-                st.problem, policy, x0, e, torch.Generator().manual_seed(2), keep_states=False
-            ).total_cost.reshape(seeds, N)
+            br.simulate(st.problem, policy, x0, e, torch.Generator().manual_seed(2), keep="costs").total_cost.reshape(
+                seeds, N
+            )
             for e in (error, no_error)
         )
         gen = torch.Generator().manual_seed(3)

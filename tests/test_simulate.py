@@ -198,14 +198,48 @@ def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, co
     whole = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9))
     one_loop = whole.total_cost.element_size() * (problem.horizon + 1) * (2 * 6 + 2 + 1)
     budget = 2 * one_loop * trials * SIGMA2.numel()  # two β per slice: three slices
-    sliced = br.simulate(problem, policy, x0, error, generator=torch.Generator().manual_seed(9), memory_budget=budget)
+    sliced = br.simulate(
+        problem, policy, x0, error, torch.Generator().manual_seed(9), keep="states", memory_budget=budget
+    )
     for name in ("states", "estimates", "inputs", "costs"):
         torch.testing.assert_close(getattr(sliced, name), getattr(whole, name), rtol=0, atol=0)
     costs_only = br.simulate(
-        problem, policy, x0, error, generator=torch.Generator().manual_seed(9), keep_states=False, memory_budget="1KiB"
+        problem, policy, x0, error, generator=torch.Generator().manual_seed(9), keep="costs", memory_budget="1KiB"
     )
     assert costs_only.states is None and costs_only.inputs is None
     torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=0, atol=0)
+    for keep in ("totals", "summary"):  # summed during the run: equal to rounding
+        lean = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(9), keep, memory_budget="1KiB")
+        assert lean.states is None and lean.costs is None
+        if keep == "totals":
+            torch.testing.assert_close(lean.total_cost, whole.total_cost, rtol=1e-12, atol=0)
+        else:
+            _assert_summary_of(lean.summary, whole.total_cost)
+
+
+def _assert_summary_of(summary, totals):
+    assert summary.count == totals.shape[-1] and summary.quantiles.shape == totals.shape[:-1] + (3,)
+    torch.testing.assert_close(summary.mean, totals.mean(-1), rtol=1e-12, atol=0)
+    torch.testing.assert_close(summary.se, totals.std(-1) / math.sqrt(totals.shape[-1]), rtol=1e-10, atol=0)
+    levels = torch.tensor(summary.levels, dtype=totals.dtype)
+    torch.testing.assert_close(
+        summary.quantiles, torch.quantile(totals, levels, dim=-1).movedim(0, -1), rtol=1e-10, atol=0
+    )
+
+
+def test_the_default_keeps_the_states_when_they_fit_and_a_summary_when_not(paper):
+    policy = br.LQBR(paper.problem, paper.prior, torch.tensor([1.0, 1e3], dtype=torch.float64)[:, None])
+    x0, error = _x0(paper.x0, 32, 1), br.GaussianError(SIGMA2, paper.error_scale)
+    small = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3))
+    large = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), memory_budget="4KiB")
+    assert small.states is not None and large.states is None and large.costs is None
+    _assert_summary_of(large.summary, small.total_cost)
+    with pytest.raises(ValueError, match="keep='totals'"):
+        large.total_cost
+    with pytest.raises(ValueError, match="keep: expected one of"):
+        br.simulate(paper.problem, policy, x0, error, keep="everything")
+    with pytest.raises(ValueError, match="quantiles"):
+        br.simulate(paper.problem, policy, x0, error, keep="summary", quantiles=(0.5, 1.5))
 
 
 def test_memory_budget_errors_name_the_argument(paper):

@@ -61,8 +61,12 @@ def cost_against_beta(
 
 
 def runner_figures(title: str, results: dict) -> dict:
-    """``cost_vs_beta`` and ``trajectories`` of a runner job's results (unsaved figures)."""
-    return {"cost_vs_beta": cost_vs_beta_figure(title, results), "trajectories": trajectories_figure(results)}
+    """``cost_vs_beta`` and, where the job kept a sample of its states, ``trajectories`` of a
+    runner job's results (unsaved figures)."""
+    figures = {"cost_vs_beta": cost_vs_beta_figure(title, results)}
+    if "states_sample" in results:
+        figures["trajectories"] = trajectories_figure(results)
+    return figures
 
 
 def cost_vs_beta_figure(title: str, results: dict):

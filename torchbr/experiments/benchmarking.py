@@ -106,7 +106,7 @@ def svmpc_closed_loop(
     error = GaussianError(s**2, setup.error_scale**2)
     gen = torch.Generator(setup.x0.mean.device).manual_seed(seed)
     x0 = sample_mvn(setup.x0, trials, gen)
-    return simulate(setup.problem, policy, x0, error, generator=gen, keep_states=False).total_cost
+    return simulate(setup.problem, policy, x0, error, generator=gen, keep="costs").total_cost
 
 
 def svmpc_trial_flops(

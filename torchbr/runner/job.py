@@ -30,7 +30,7 @@ from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.runner.tensorboard_log import fresh_log_dir
-from torchbr.simulate import simulate
+from torchbr.simulate import simulate, states_bytes
 
 METRICS = "metrics.csv"
 
@@ -173,8 +173,9 @@ def control_job(cfg, out_dir: Path) -> list[dict]:
         **totals,
         "beta_star": star.beta,
         "beta_star_cost": star.cost,
-        "states_sample": online.states[..., :8, :, :],
     }
+    if online.states is not None:
+        results["states_sample"] = online.states[..., :8, :, :]
     summary = {
         "beta_star": {f"{s:g}": float(b) for s, b in zip(sigma2.tolist(), star.beta.tolist())},
         "beta_star_method": star.method,
@@ -205,6 +206,8 @@ def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device
         metrics.update(_exact(cfg, st64, error64, beta, device))
         if cfg.controller.name == "lqbr" and build.process_noise(cfg, st64) is None:
             return exact_beta_star(st64.problem, st64.prior, st64.x0, error64)
+    elif cfg.bounds and cfg.controller.name in SAMPLERS and isinstance(error, GaussianError) and offline.states is None:
+        print("torchbr: bounds skipped: the offline states exceed sweep.memory_budget, so only totals were kept")
     elif cfg.bounds and cfg.controller.name in SAMPLERS and isinstance(error, GaussianError):
         # Along the job's own offline closed loops; sampled l_t vary, so the largest is taken (a
         # lower quantile q would force γ ≥ (1 − q)·T).
@@ -216,10 +219,17 @@ def _theory(cfg, st, policy, error, beta, sigma2, offline, metrics: dict, device
 def _closed_loops(cfg, st, policy, error, sigma2, device):
     """The online and offline closed loops. The offline run meets the same draws with zero error,
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
-    paired, and exactly 0 at σ² = 0."""
+    paired, and exactly 0 at σ² = 0. Both keep their states when the online run's fit in the
+    memory budget, and only per-trial totals otherwise."""
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
     N, steps = build.trials(cfg), build.steps(cfg)
     T = steps or st.problem.horizon
+    cells = math.prod(
+        torch.broadcast_shapes(
+            getattr(policy, "batch_shape", torch.Size()), getattr(error, "batch_shape", torch.Size())
+        )
+    )
+    keep = "states" if states_bytes(st.problem, N * cells, st.x0.mean.element_size(), steps) <= budget else "totals"
     x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     # A filter's offline run sees the state itself (its ΔJ is then unpaired: no draws to share).
     filtered = cfg.error.name in build.FILTERS
@@ -231,7 +241,7 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
         for model in (error, no_error):
             gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
             runs.append(
-                simulate(st.problem, tracked, x0, model, gen, memory_budget=budget, steps=steps, process_noise=W)
+                simulate(st.problem, tracked, x0, model, gen, keep, memory_budget=budget, steps=steps, process_noise=W)
             )
     return runs
 

@@ -1,0 +1,46 @@
+"""The memory budget bounds the peak of a large Monte Carlo sweep: measured in a fresh process."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+MiB = 2**20
+# Paper's linear problem in float32: 20,000 trials × 50 β × 4 σ² = 4e6 closed loops of 12 steps.
+PROBE = """
+import json, resource, sys, torch
+import torchbr as br
+from torchbr.distributions import sample_mvn
+from torchbr.experiments.paper_linear import paper_beta_grid
+from torchbr.experiments.paper_setups import paper_linear
+torch.set_num_threads(1)
+setup = paper_linear(torch.float32, "cpu")
+policy = br.LQBR(setup.problem, setup.prior, paper_beta_grid(50)[:, None].float())
+error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0]), setup.error_scale.float())
+x0 = sample_mvn(setup.x0, 20_000, torch.Generator().manual_seed(0)).float()
+br.simulate(setup.problem, policy, x0[:10], error, keep=sys.argv[1])  # one-time buffers, outside the peak
+peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+before = peak()
+br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(1), sys.argv[1], memory_budget=sys.argv[2])
+print(json.dumps({"rise": peak() - before}))
+"""
+
+
+def _peak_rise(keep: str, budget: int) -> int:
+    out = subprocess.run([sys.executable, "-c", PROBE, keep, str(budget)], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.splitlines()[-1])["rise"]
+
+
+@pytest.mark.slow
+def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outputs():
+    budget = 96 * MiB
+    draws = 12 * 20_000 * (6 + 2) * 4  # the estimation error's and the policy's normals
+    outputs = 50 * 4 * 20_000 * 4  # per-trial totals (the summary is far smaller)
+    allowance = 32 * MiB  # the allocator's slack
+    assert _peak_rise("summary", budget) <= budget + draws + outputs + allowance
+    assert _peak_rise("totals", budget) <= budget + draws + outputs + allowance
+    # Per-step costs are 13 numbers per loop: 208 MB at this size, over the bound.
+    assert _peak_rise("costs", budget) > budget + draws + outputs + allowance
