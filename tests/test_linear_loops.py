@@ -1,6 +1,7 @@
 """The linear-Gaussian fast path of simulate (x = a + σb, totals for every σ at once) against the
 general step-by-step loop on the same draws, and where it must step aside."""
 
+import copy
 import math
 
 import pytest
@@ -62,7 +63,9 @@ def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case)
         error = br.GaussianError(torch.tensor(2.0, dtype=torch.float64), paper.error_scale)
     rtol = 1e-10
     if case == "float32":
-        problem = br.Problem(problem.dynamics.to(torch.float32), problem.cost.to(torch.float32), problem.horizon)
+        # Module.to works in place: copies, so the session's paper problem stays float64.
+        dyn, cost = (copy.deepcopy(m).to(torch.float32) for m in (problem.dynamics, problem.cost))
+        problem = br.Problem(dyn, cost, problem.horizon)
         policy, error, x0, rtol = policy.to(torch.float32), error.to(torch.float32), x0.float(), 2e-4
     assert linear_loops.serves(problem, policy, error, torch.Size())
     fast, slow = _both(problem, policy, x0, error, **kw)

@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 MiB = 2**20
 # Paper's linear problem in float32: 20,000 trials × 50 β × 4 σ² = 4e6 closed loops of 12 steps.
 PROBE = """
-import json, resource, sys, torch
+import json, sys, torch
 import torchbr as br
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_linear import paper_beta_grid
@@ -22,10 +23,14 @@ policy = br.LQBR(setup.problem, setup.prior, paper_beta_grid(50)[:, None].float(
 error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0]), setup.error_scale.float())
 x0 = sample_mvn(setup.x0, 20_000, torch.Generator().manual_seed(0)).float()
 br.simulate(setup.problem, policy, x0[:10], error, keep=sys.argv[1])  # one-time buffers, outside the peak
-peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-before = peak()
+def status(key):  # bytes, from /proc/self/status (VmHWM is this process's own peak, unlike ru_maxrss after a fork)
+    line = next(l for l in open("/proc/self/status") if l.startswith(key + ":"))
+    return int(line.split()[1]) * 1024
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")  # reset the peak to the current resident set
+before = status("VmRSS")
 br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(1), sys.argv[1], memory_budget=sys.argv[2])
-print(json.dumps({"rise": peak() - before}))
+print(json.dumps({"rise": status("VmHWM") - before}))
 """
 
 
@@ -35,6 +40,7 @@ def _peak_rise(keep: str, budget: int) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="measures the peak through Linux's /proc")
 def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outputs():
     budget = 96 * MiB
     draws = 12 * 20_000 * (6 + 2) * 4  # the estimation error's and the policy's normals

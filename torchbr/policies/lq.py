@@ -25,6 +25,21 @@ def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | Non
     return soft_riccati(*mats, problem.horizon, beta.to(dtype=dtype, device=device), mean, cov)
 
 
+def check_lqbr(problem: Problem, prior, who: str) -> None:
+    """An unbounded LQ problem and a ``MultivariateNormal`` prior of batch shape (..., T) and event
+    shape (m,) with positive-definite covariances, or an error naming what is wrong."""
+    problem.require_linear_quadratic(who)
+    if not isinstance(prior, MultivariateNormal):
+        raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
+    T, m = problem.horizon, problem.input_dim
+    if tuple(prior.event_shape) != (m,) or len(prior.batch_shape) < 1 or prior.batch_shape[-1] != T:
+        raise ValueError(
+            f"prior: expected batch shape (..., {T}) and event shape ({m},), got batch shape "
+            f"{tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}"
+        )
+    check_spd(prior.covariance_matrix, "prior covariance")
+
+
 class LQR(LinearGaussianPolicy):
     """Finite-horizon LQR u_t = K_t x̂ + k_t (the β = ∞ policy), K (T, m, n), k = ``eta_mean`` (T, m).
 
@@ -59,16 +74,7 @@ class LQBR(LinearGaussianPolicy):
     """
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta):
-        problem.require_linear_quadratic("LQBR")
-        if not isinstance(prior, MultivariateNormal):
-            raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
-        T, m = problem.horizon, problem.input_dim
-        if tuple(prior.event_shape) != (m,) or len(prior.batch_shape) < 1 or prior.batch_shape[-1] != T:
-            raise ValueError(
-                f"prior: expected batch shape (..., {T}) and event shape ({m},), got batch shape "
-                f"{tuple(prior.batch_shape)} and event shape {tuple(prior.event_shape)}"
-            )
-        check_spd(prior.covariance_matrix, "prior covariance")
+        check_lqbr(problem, prior, "LQBR")
         beta_t = as_beta(beta)
         sol = _solve(problem, beta_t, prior)
         super().__init__(sol.K, sol.eta_mean, sol.eta_cov, sol.eta_scale_tril)

@@ -19,12 +19,12 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, as_tensor, broadcast_batch, check_shape, check_time
 from torchbr.distributions import box_muller, uniform_pairs
+from torchbr.extensions import has_compiler
 from torchbr.inference import draw_uniform, effective_sample_size, log_weights, resample
 from torchbr.policies.descent import check_optimizer, descend
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd import ENGINES, SteinStep, choose_backend
-from torchbr.policies.svgd.engine import has_compiler
 from torchbr.policies.svgd.scalarize import SplitStackedStates
 from torchbr.problem import Problem
 

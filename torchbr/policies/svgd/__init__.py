@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import torch
 
+from torchbr.extensions import has_compiler
 from torchbr.policies.svgd.compiled import CompiledEngine
 from torchbr.policies.svgd.eager import EagerEngine
-from torchbr.policies.svgd.engine import Engine, has_compiler
+from torchbr.policies.svgd.engine import Engine
 from torchbr.policies.svgd.native import NativeEngine
 from torchbr.policies.svgd.step import SteinStep, beta_masks
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import torch
 
+from torchbr.extensions import has_compiler
 from torchbr.policies.descent import adam_schedule, adam_update, descend, is_adam
-from torchbr.policies.svgd.engine import Engine, has_compiler
+from torchbr.policies.svgd.engine import Engine
 from torchbr.policies.svgd.scalarize import SplitStackedStates
 from torchbr.policies.svgd.step import beta_masks
 

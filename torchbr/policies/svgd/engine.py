@@ -3,21 +3,11 @@ settings in; particles after the iterations out; and a statement of what it can 
 
 from __future__ import annotations
 
-import importlib.util
-import os
-import shutil
-
 import torch
 
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd.step import SteinStep
 from torchbr.problem import Problem
-
-
-def has_compiler(ninja: bool = True) -> bool:
-    """Whether C++ code can be built here: a C++ compiler (what inductor needs on a CPU) and, with
-    ``ninja``, ninja too (what the native kernel's build needs)."""
-    return bool(shutil.which(os.environ.get("CXX", "c++")) and (not ninja or importlib.util.find_spec("ninja")))
 
 
 class Engine:

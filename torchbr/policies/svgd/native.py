@@ -11,39 +11,23 @@ per machine and torch version: the analogue of torch.compile's first call.
 
 from __future__ import annotations
 
-import functools
-import platform
-import re
-from pathlib import Path
-
 import torch
 
 from torchbr.costs import QuadraticCost
+from torchbr.extensions import CSRC, has_compiler
+from torchbr.extensions import extension as build_extension
 from torchbr.policies.descent import ADAM_BETAS, ADAM_EPS, is_adam, lr_gamma
-from torchbr.policies.svgd.engine import Engine, has_compiler
+from torchbr.policies.svgd.engine import Engine
 from torchbr.systems.quadrotor import PlanarQuadrotor
 
-SOURCE = Path(__file__).resolve().parents[2] / "csrc" / "svgd_quadrotor.cpp"
+SOURCE = CSRC / "svgd_quadrotor.cpp"
 
 
-@functools.cache
 def extension():
     """The compiled extension module (built once per machine, then loaded from the cache)."""
-    from torch.utils.cpp_extension import load
-
-    flags = ["-O3", "-march=native", "-fno-math-errno"]
-    if platform.machine().lower() in ("x86_64", "amd64"):
-        # Some -march=native tunings (AMD Zen 1) split unaligned 256-bit loads and stores in two.
-        flags += ["-mno-avx256-split-unaligned-load", "-mno-avx256-split-unaligned-store"]
-    # One cache entry per torch version: an extension built against another torch's ABI must not load.
-    name = "torchbr_svgd_quadrotor_" + re.sub(r"\W", "_", torch.__version__)
-    try:
-        return load(name=name, sources=[str(SOURCE)], extra_cflags=flags, verbose=False)
-    except (OSError, RuntimeError) as exc:
-        raise RuntimeError(
-            f"backend='native': building the C++ kernel {SOURCE.name} failed (it needs a C++ "
-            f"compiler and ninja); backend='compiled' (torch.compile) or 'eager' run without it"
-        ) from exc
+    return build_extension(
+        "svgd_quadrotor", "backend='native'", "backend='compiled' (torch.compile) or 'eager' run without it"
+    )
 
 
 def quadrotor_constants(problem) -> tuple[list[float], list[list[float]]]:

@@ -1,0 +1,81 @@
+"""Exact cost tables of LQBR policies over a β grid × an error grid, in torch or one C++ call."""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr.analytic import expected_cost
+from torchbr.checks import as_beta, check_shape
+from torchbr.estimation import GaussianError
+from torchbr.extensions import extension, has_compiler
+from torchbr.policies.lq import LQBR, check_lqbr
+from torchbr.problem import Problem
+
+BACKENDS = ("auto", "torch", "native")
+
+
+def cost_table(
+    problem: Problem, prior: MultivariateNormal, beta, x0: MultivariateNormal, error=None, backend: str = "auto"
+) -> torch.Tensor:
+    """E[Σ_t c_t + c_T] of ``LQBR(problem, prior, β)`` for every β of ``beta`` (B,) and every cell
+    of a ``GaussianError``'s grid: shape (B, *error.batch_shape), or (B,) offline (no error).
+
+    J_on(β, Σ_e) = J_off(β) + tr(G(β)Σ_e) (:func:`torchbr.analytic.error_cost_weight`).
+    ``backend``: ``"torch"`` (:func:`~torchbr.analytic.expected_cost`; differentiable, any device
+    and dtype), ``"native"`` (one C++ call over the grid, float64 on the CPU, no gradients; built
+    on first use and then cached) or ``"auto"`` (native where it serves, else torch). Both give
+    the same numbers to rounding.
+    """
+    check_lqbr(problem, prior, "cost_table")
+    beta = as_beta(beta)
+    check_shape(beta, "beta", (None,))
+    if error is not None and not isinstance(error, GaussianError):
+        raise TypeError(f"error: a cost table takes a GaussianError or None, got {type(error).__name__}")
+    if not isinstance(x0, MultivariateNormal):
+        raise TypeError(f"x0: expected a torch.distributions.MultivariateNormal, got {type(x0).__name__}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
+    reason = native_unsupported(problem, prior, beta, x0, error)
+    if backend == "native" and reason:
+        raise ValueError(f"backend: 'native' cannot serve this table: {reason}; backend='torch' can")
+    if backend == "torch" or (backend == "auto" and reason):
+        shape = (-1,) + (1,) * (0 if error is None else len(error.batch_shape))
+        return expected_cost(problem, LQBR(problem, prior, beta.reshape(shape)), x0, error)
+    return _native_table(problem, prior, beta, x0, error)
+
+
+def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -> str | None:
+    """Why the C++ table cannot serve these inputs, or None."""
+    tensors = [problem.dynamics.A, problem.dynamics.B, prior.mean, prior.covariance_matrix, beta, x0.mean]
+    if any(t.device.type != "cpu" for t in tensors):
+        return "it runs on the CPU only"
+    if any(t.requires_grad for t in tensors + list(problem.cost.parameters()) + list(problem.cost.buffers())):
+        return "it computes no gradients"
+    if len(prior.batch_shape) != 1:
+        return f"it takes one prior of batch shape (T,), got {tuple(prior.batch_shape)}"
+    if error is not None and error.sigma2.requires_grad:
+        return "it computes no gradients"
+    if not has_compiler():
+        return "no C++ compiler and ninja were found"
+    return None
+
+
+def _native_table(problem: Problem, prior, beta: torch.Tensor, x0, error) -> torch.Tensor:
+    dyn, cost = problem.dynamics, problem.cost
+    f64 = [
+        t.detach().to(torch.float64).contiguous()
+        for t in (dyn.A, dyn.B, cost.Q, cost.R, cost.Qf, cost.x_ref, cost.u_ref, prior.mean)
+    ]
+    S = prior.covariance_matrix.detach().to(torch.float64).contiguous()
+    m0, C0 = (t.detach().to(torch.float64).contiguous() for t in (x0.mean, x0.covariance_matrix))
+    kernel = extension("lq_table", "backend='native'", "backend='torch' runs without it").lq_table
+    offline, G, ok = kernel(*f64, S, torch.linalg.cholesky(S).contiguous(), m0, C0, beta.to(torch.float64).contiguous())
+    if not bool(ok.all()):
+        bad = beta[~ok][:5].tolist()
+        raise ValueError(f"beta: the soft Riccati recursion met a matrix that is not positive definite at β = {bad}")
+    if error is None:
+        return offline
+    n = G.shape[-1]
+    Sigma = error.cov.detach().to(torch.float64).reshape(-1, n * n)
+    return (offline[:, None] + G.reshape(-1, n * n) @ Sigma.mT).reshape(beta.shape + error.batch_shape)
