@@ -3,16 +3,20 @@
     python scripts/bench.py [--only a b c d e] [--quick] [--device cpu|cuda] [--threads N]
                             [--repeats 5] [--json docs/bench/cpu.json]
 
-(a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64);
-(b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, costs only,
-    sliced over β to a 16 MiB working set: cache-sized slices run faster than one 4 GiB batch);
+(a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64), through ``cost_table``'s C++
+    kernel (its build time apart) and through torch;
+(b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, per-trial
+    totals through the linear-Gaussian fast path, sliced over β to a 16 MiB working set), and the
+    step-by-step loop with per-step costs for comparison;
 (c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
     particles × 2000 Adam steps × 12 steps), on the fastest path for the device (the C++ kernel
     on a CPU, torch.compile on a GPU), with its build or compile time and achieved FLOP/s (a model
     count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
 (d) 2.9e7 double-slit prior roll-outs of 100 steps;
 (e) warm-started SV-MPC: the fewest iterations whose mean cost is within one standard error of
-    cold start at 2000 iterations (same trials and noise), and the time it saves.
+    cold start at 2000 iterations (same trials and noise), and the time it saves;
+(f) memory: the streaming summary (``keep="summary"``, 1 GiB budget, float64) at 2e5 and 1e6
+    trials × 50 β × 4 σ², its time and peak resident memory against budget + draws + outputs.
 ``--quick`` shrinks every size (seconds; what the tests run). Each job runs with ``--threads``
 threads (default: all cores, the hardware's limit; the tests and sweeps use one).
 """
@@ -27,8 +31,10 @@ import time
 import torch
 
 import torchbr as br
+from torchbr.chunking import parse_budget
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.benchmarking import (
+    PeakMemory,
     cpu_info,
     machine,
     report,
@@ -39,11 +45,12 @@ from torchbr.experiments.benchmarking import (
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
 from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
+from torchbr.extensions import extension, has_compiler
 
 TARGETS_S = {
-    "a_exact_50x4": 0.1,
-    "a_exact_1e4x100": 5.0,
-    "b_monte_carlo": 25.0,
+    "a_exact_50x4": 0.002,
+    "a_exact_1e4x100": 0.5,
+    "b_monte_carlo": 4.0,
     "c_svmpc_sweep": 30.0,
     "d_double_slit": 60.0,
 }
@@ -52,7 +59,7 @@ TARGETS_S = {
 def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
     """The timing with its extras, the process's peak resident memory so far, and the goal where
     one applies (full sizes only)."""
-    out = dict(timing, **extra, peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    out = dict(timing, **extra, peak_rss_so_far_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     if name in TARGETS_S and not quick:
         out["target_s"] = TARGETS_S[name]
         out["meets_target"] = timing["median_s"] <= TARGETS_S[name]
@@ -61,15 +68,28 @@ def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
 
 def bench_exact(device, quick: bool, repeats: int) -> dict:
     setup = paper_linear(torch.float64, device)
-    out = {}
+    backend = "native" if torch.device(device).type == "cpu" and has_compiler() else "torch"
+    start = time.perf_counter()
+    if backend == "native":
+        extension("lq_table", "bench", "")  # the one-time build (or the load of a cached one)
+    build_s, out = time.perf_counter() - start, {}
     for name, (B, S) in (("a_exact_50x4", (50, 4)), ("a_exact_1e4x100", (200, 10) if quick else (10_000, 100))):
         beta = (paper_beta_grid(50) if B == 50 else torch.logspace(-2, 8, B, dtype=torch.float64)).to(device)
         error = br.GaussianError(torch.linspace(0.0, 9.0, S, dtype=torch.float64, device=device), setup.error_scale)
 
-        def table():
-            return br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta[:, None]), setup.x0, error)
+        def table(via=backend):
+            return br.cost_table(setup.problem, setup.prior, beta, setup.x0, error, backend=via)
 
-        out[name] = _result(name, timed_runs(table, repeats, 2, device), quick, size=f"{B} beta x {S} sigma2")
+        torch_path = timed_runs(lambda: table("torch"), max(1, repeats // 2), 1, device)
+        out[name] = _result(
+            name,
+            timed_runs(table, repeats, 1, device),
+            quick,
+            size=f"{B} beta x {S} sigma2",
+            backend=backend,
+            build_s=build_s,
+            torch_median_s=torch_path["median_s"],
+        )
     return out
 
 
@@ -85,24 +105,53 @@ def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "1
     gen = torch.Generator(device).manual_seed(0)
     x0 = sample_mvn(setup.x0, trials, gen).float()
 
-    def run():
-        return br.simulate(
-            problem, policy, x0, error, generator=gen, keep="costs", memory_budget=memory_budget
-        ).total_cost
+    def run(keep="totals"):
+        return br.simulate(problem, policy, x0, error, gen, keep, memory_budget=memory_budget).total_cost
 
     closed_loops = trials * 50 * 4
-    timing = timed_runs(run, repeats, 1, device)
-    return {
-        "b_monte_carlo": _result(
-            "b_monte_carlo",
+    out = {}
+    for name, keep, times in (("b_monte_carlo", "totals", repeats), ("b_monte_carlo_stepped", "costs", 1)):
+        with PeakMemory() as memory:
+            timing = timed_runs(lambda: run(keep), times, 1, device)
+        out[name] = _result(
+            name,
             timing,
             quick,
             size=f"{trials} trials x 50 beta x 4 sigma2",
+            keep=keep,
             closed_loops=closed_loops,
             closed_loops_per_s=closed_loops / timing["median_s"],
             memory_budget=memory_budget,
+            peak_rise_mib=None if memory.rise is None else memory.rise / 2**20,
         )
-    }
+    return out
+
+
+def bench_memory(device, quick: bool, repeats: int) -> dict:
+    """The streaming summary in float64 under a 1 GiB budget: one timed run per size."""
+    setup = paper_linear(torch.float64, device)
+    policy = br.LQBR(setup.problem, setup.prior, paper_beta_grid(50).to(device)[:, None])
+    error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0], dtype=torch.float64, device=device), setup.error_scale)
+    budget = "64MiB" if quick else "1GiB"
+    out = {}
+    for trials in (2_000, 10_000) if quick else (200_000, 1_000_000):
+        gen = torch.Generator(device).manual_seed(0)
+        x0 = sample_mvn(setup.x0, trials, gen)
+        with PeakMemory() as memory:
+            start = time.perf_counter()
+            summary = br.simulate(setup.problem, policy, x0, error, gen, "summary", memory_budget=budget).summary
+            seconds = time.perf_counter() - start
+        draws = 12 * trials * (6 + 2) * 8  # the error's and the policy's normals, made once
+        out[f"f_summary_{trials}"] = {
+            "size": f"{trials} trials x 50 beta x 4 sigma2, float64",
+            "memory_budget": budget,
+            "seconds": seconds,
+            "closed_loops_per_s": trials * 200 / seconds,
+            "peak_rise_mib": None if memory.rise is None else memory.rise / 2**20,
+            "budget_plus_draws_mib": parse_budget(budget) / 2**20 + draws / 2**20,
+            "mean_cost_sigma2_9_first_beta": float(summary.mean[0, -1]),
+        }
+    return out
 
 
 def bench_svmpc(device, quick: bool, repeats: int) -> dict:
@@ -201,7 +250,14 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     }
 
 
-BENCHES = {"a": bench_exact, "b": bench_monte_carlo, "c": bench_svmpc, "d": bench_double_slit, "e": bench_warm_start}
+BENCHES = {
+    "a": bench_exact,
+    "b": bench_monte_carlo,
+    "c": bench_svmpc,
+    "d": bench_double_slit,
+    "e": bench_warm_start,
+    "f": bench_memory,
+}
 
 
 def main(argv: list[str] | None = None) -> dict:

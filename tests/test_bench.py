@@ -17,7 +17,7 @@ def test_bench_quick_writes_medians_device_and_threads(tmp_path):
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "bench.json"
-    bench.main(["--quick", "--only", "a", "b", "d", "--repeats", "2", "--threads", "1", "--json", str(out)])
+    bench.main(["--quick", "--only", "a", "b", "d", "f", "--repeats", "2", "--threads", "1", "--json", str(out)])
     data = json.loads(out.read_text())
     assert data["machine"]["device"] == "cpu" and data["machine"]["threads"] == 1 and data["repeats"] == 2
     for name in ("a_exact_50x4", "a_exact_1e4x100", "b_monte_carlo", "d_double_slit"):
@@ -25,6 +25,9 @@ def test_bench_quick_writes_medians_device_and_threads(tmp_path):
         assert "meets_target" not in data[name]  # targets are for the full sizes
     assert data["b_monte_carlo"]["closed_loops"] == 200 * 50 * 4
     assert data["d_double_slit"]["rollouts"] == 2 * (1 << 17)
+    assert data["b_monte_carlo"]["keep"] == "totals" and data["b_monte_carlo_stepped"]["keep"] == "costs"
+    for trials in (2_000, 10_000):
+        assert data[f"f_summary_{trials}"]["closed_loops_per_s"] > 0
 
 
 def test_engine_bench_quick_times_eager_and_compiled_on_a_plain_module(tmp_path):

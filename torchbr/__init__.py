@@ -21,7 +21,9 @@ from torchbr.policies import (
 )
 from torchbr.problem import Problem
 from torchbr.simulate import Trajectories, simulate
+from torchbr.summary import CostSummary
 from torchbr.systems import LinearSystem, PlanarQuadrotor, linearize
+from torchbr.tables import cost_table
 
 __all__ = [
     "PlanarQuadrotor",
@@ -44,7 +46,9 @@ __all__ = [
     "expected_cost",
     "expected_kl",
     "closed_loop_moments",
+    "cost_table",
     "simulate",
     "Trajectories",
+    "CostSummary",
 ]
 __version__ = "0.1.0"

@@ -39,6 +39,39 @@ def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="
     return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
 
 
+class PeakMemory:
+    """The peak resident memory of this process while the ``with`` block runs, in bytes above the
+    resident set at its start (``rise``) and in all (``peak``): Linux's VmHWM, reset on entry
+    through ``/proc/self/clear_refs``. Both are None where /proc does not offer them."""
+
+    rise: int | None = None
+    peak: int | None = None
+
+    @staticmethod
+    def _status(key: str) -> int | None:
+        try:
+            with open("/proc/self/status") as f:
+                line = next((line for line in f if line.startswith(key + ":")), None)
+        except OSError:
+            return None
+        return None if line is None else int(line.split()[1]) * 1024
+
+    def __enter__(self) -> "PeakMemory":
+        try:
+            with open("/proc/self/clear_refs", "w") as f:
+                f.write("5")
+        except OSError:
+            self._start = None
+        else:
+            self._start = self._status("VmRSS")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._start is not None:
+            self.peak = self._status("VmHWM")
+            self.rise = None if self.peak is None else self.peak - self._start
+
+
 def cpu_info() -> dict:
     """The CPU's model name, clock (MHz), core count and widest float32 FMA vector (lanes), read
     from ``/proc/cpuinfo`` (empty where there is none), and the float32 peak they imply:
