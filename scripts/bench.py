@@ -12,7 +12,8 @@
     particles × 2000 Adam steps × 12 steps), on the fastest path for the device (the C++ kernel
     on a CPU, torch.compile on a GPU), with its build or compile time and achieved FLOP/s (a model
     count, ``svmpc_trial_flops``), and the eager path per iteration for comparison;
-(d) 2.9e7 double-slit prior roll-outs of 100 steps;
+(d) 2.9e7 double-slit prior roll-outs of 100 steps (counter-based inputs, fused into the step),
+    with the peak resident memory while they run;
 (e) warm-started SV-MPC: the fewest iterations whose mean cost is within one standard error of
     cold start at 2000 iterations (same trials and noise), and the time it saves;
 (f) memory: the streaming summary (``keep="summary"``, 1 GiB budget, float64) at 2e5 and 1e6
@@ -52,7 +53,7 @@ TARGETS_S = {
     "a_exact_1e4x100": 0.5,
     "b_monte_carlo": 4.0,
     "c_svmpc_sweep": 30.0,
-    "d_double_slit": 60.0,
+    "d_double_slit": 29_000_000 / 1.5e6,
 }
 
 
@@ -191,18 +192,26 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
 
 def bench_double_slit(device, quick: bool, repeats: int) -> dict:
     setup = double_slit(torch.float32, device)
-    chunk = 1 << 17 if quick else 1 << 20
+    chunk = 1 << 17 if quick else 1 << 18
     total = 2 * chunk if quick else 29_000_000
     gen = torch.Generator(device).manual_seed(0)
 
     def run():
         return prior_rollouts(setup, 10**12, gen, chunk=chunk, max_rollouts=total)
 
-    timing = timed_runs(run, repeats, 1, device)
+    with PeakMemory() as memory:
+        timing = timed_runs(run, repeats, 1, device)
     n = math.ceil(total / chunk) * chunk
     return {
         "d_double_slit": _result(
-            "d_double_slit", timing, quick, rollouts=n, rollouts_per_s=n / timing["median_s"], chunk=chunk
+            "d_double_slit",
+            timing,
+            quick,
+            rollouts=n,
+            rollouts_per_s=n / timing["median_s"],
+            chunk=chunk,
+            peak_mib=None if memory.peak is None else memory.peak / 2**20,
+            peak_rise_mib=None if memory.rise is None else memory.rise / 2**20,
         )
     }
 

@@ -37,7 +37,8 @@ def _cached(name: str, source: Path):
     from torch.utils.cpp_extension import _get_build_directory
 
     built = Path(_get_build_directory(name, verbose=False)) / f"{name}.so"
-    if not built.exists() or built.stat().st_mtime < source.stat().st_mtime:
+    newest = max(path.stat().st_mtime for path in [source, *CSRC.glob("*.h")])
+    if not built.exists() or built.stat().st_mtime < newest:
         return None
     spec = importlib.util.spec_from_file_location(name, built)
     module = importlib.util.module_from_spec(spec)

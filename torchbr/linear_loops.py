@@ -9,10 +9,13 @@ every closed loop splits as x_t = a_t + σ b_t and u_t = c_t + σ d_t, where
 do not depend on σ. A quadratic cost is then α₀ + σα₁ + σ²α₂ per trial, so one pair of roll-outs
 per β and trial gives the totals of every σ² on the grid, from the same draws (ξ, w, ζ) that
 :func:`torchbr.simulate` makes, in its order: equal to its totals up to rounding. States are
-stored feature-first, (*β, n, N), so each product is one matrix times a long row of trials.
+stored feature-first, (*β, n, N), so each product is one matrix times a long row of trials, in
+blocks of β and of trials that keep the working set under the memory budget.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -20,6 +23,10 @@ from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, noise_shape
 from torchbr.systems.linear import LinearSystem
+
+#: The most working memory of one block: blocks that stay in cache run several times faster than
+#: large ones, whatever the budget allows.
+BLOCK_BYTES = 32 * 2**20
 
 
 def _plain(obj, cls, *methods) -> bool:
@@ -50,18 +57,43 @@ def _quad(d: torch.Tensor, W: torch.Tensor, e: torch.Tensor | None = None) -> to
     return (d * (W @ e)).sum(-2)
 
 
-def linear_totals(problem, policy, x0, error, steps: int, receding: bool, xi, w, generator) -> torch.Tensor:
-    """Totals (*batch, N) of the ``steps`` closed-loop steps :func:`torchbr.simulate` would run
-    from x0 (N, n) (``receding``: every step plans at t = 0).
+def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w, generator, budget: int):
+    """Totals of the ``steps`` closed-loop steps :func:`torchbr.simulate` would run from x0 (N, n)
+    (``receding``: every step plans at t = 0), one block of the policy's leading batch dim (β)
+    at a time: yields (b, *batch[1:], N) tensors that join along dim 0 to (*batch, N).
 
     ``xi`` and ``w`` are the error's and the plant's standard draws, (T, N, 1…, n) each or None,
     made as :func:`torchbr.simulate` makes them; the policy's normals ζ_t follow, step by step.
+    Blocks of β and of trials keep the working set under ``budget`` bytes.
     """
-    T, N, n = steps, x0.shape[0], x0.shape[-1]
-    dtype = x0.dtype
+    N, n, m = x0.shape[0], x0.shape[-1], policy.K.shape[-2]
     batch = torch.broadcast_shapes(policy.batch_shape, torch.Size() if error is None else error.batch_shape)
     ones = (1,) * len(batch)
-    zeta = [_policy_noise(policy, x0, ones, generator) for _ in range(T)] if policy.stochastic else None
+    zeta = [_policy_noise(policy, x0, ones, generator) for _ in range(steps)] if policy.stochastic else None
+    # Feature-first views (T, n, N) of the draws; a block of trials is a slice of their last dim.
+    xi, w = (None if v is None else v.reshape(steps, N, n).transpose(1, 2) for v in (xi, w))
+    lead = batch[0] if batch and policy.batch_shape[0] == batch[0] else 1
+    cells = math.prod(batch) // lead  # totals per β and trial
+    per = x0.element_size() * (8 * n + 4 * m + 4 + 2 * cells)  # working numbers per β and trial
+    budget = min(budget, BLOCK_BYTES)
+    b_block = max(1, min(lead, budget // max(N * per, 1)))
+    n_block = N if b_block * N * per <= budget else max(1, budget // (per * b_block))
+    for i in range(0, lead, b_block):
+        part = policy.batch_slice(slice(i, i + b_block)) if lead > 1 else policy
+        pieces = []
+        for j in range(0, N, n_block):
+            idx = slice(j, j + n_block)
+            draws = [None if v is None else v[..., idx] for v in (xi, w)] + [
+                None if zeta is None else [z[:, idx] for z in zeta]
+            ]
+            pieces.append(_totals(problem, part, x0[idx], error, steps, receding, *draws))
+        yield torch.cat(pieces, -1)
+
+
+def _totals(problem, policy, x0, error, T: int, receding: bool, xi, w, zeta) -> torch.Tensor:
+    """Totals (*batch, N) of one block from its feature-first draws xi, w (T, n, N) and ζ_t (m, N)."""
+    N, dtype = x0.shape[0], x0.dtype
+    batch = torch.broadcast_shapes(policy.batch_shape, torch.Size() if error is None else error.batch_shape)
     cost, dyn = problem.cost, problem.dynamics
     A, B = dyn.A.to(dtype), dyn.B.to(dtype)
     Q, R, Qf = (w_.to(dtype) for w_ in (cost.Q, cost.R, cost.Qf))
@@ -77,11 +109,11 @@ def linear_totals(problem, policy, x0, error, steps: int, receding: bool, xi, w,
             c = c + policy.eta_scale_tril[..., k, :, :].to(dtype) @ zeta[t]
         d = None
         if D is not None:
-            e = D * xi[t].reshape(N, n).mT
+            e = D * xi[t]
             d = K @ (e if b is None else b + e)
         _add_terms(alpha, a - x_ref, b, Q)
         _add_terms(alpha, c - u_ref, d, R)
-        a = A @ a + B @ c if w is None else A @ a + B @ c + w[t].reshape(N, n).mT
+        a = A @ a + B @ c if w is None else A @ a + B @ c + w[t]
         b = None if d is None else (B @ d if b is None else A @ b + B @ d)
     _add_terms(alpha, a - x_ref, b, Qf)
     sigma = None if error is None else error.sigma2.to(dtype).sqrt()[..., None]

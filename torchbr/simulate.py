@@ -10,7 +10,7 @@ import torch
 from torchbr.checks import as_covariance, broadcast_batch, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.estimation import as_estimator
-from torchbr.linear_loops import linear_totals, serves
+from torchbr.linear_loops import linear_blocks, serves
 from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
 from torchbr.summary import DEFAULT_QUANTILES, CostSummary, check_levels
@@ -93,10 +93,20 @@ def simulate(
     noise = ProcessNoise(process_noise, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch
-    run, slices = _plan(problem, policy, x0, error, noise, keep, parse_budget(memory_budget), steps, quantiles)
+    budget = parse_budget(memory_budget)
+    run, slices = _plan(problem, policy, x0, error, noise, keep, budget, steps, quantiles)
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
     draws = _draw(error, run, steps or problem.horizon, x0, generator)
+    return _dispatch(problem, policy, x0, error, generator, run, slices, draws, budget)
+
+
+def _dispatch(problem, policy, x0, error, generator, run: "_Run", slices, draws, budget: int) -> Trajectories:
+    """The linear-Gaussian fast path where it serves the request, else the stepped loop, sliced."""
+    T = run.steps or problem.horizon
+    if run.keep in ("totals", "summary") and serves(problem, policy, error, run.noise.batch_shape):
+        blocks = linear_blocks(problem, policy, x0, error, T, run.steps is not None, *draws, generator, budget)
+        return _join([_lean(totals, run) for totals in blocks])
     if len(slices) == 1:
         return _simulate(problem, policy, x0, error, generator, run, draws)
     return _in_slices(problem, policy, x0, error, generator, run, slices, draws)
@@ -173,6 +183,13 @@ def _in_slices(problem, policy, x0, error, generator, run, slices, draws) -> Tra
     for piece in slices:
         generator.set_state(state)
         parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, run, draws))
+    return _join(parts)
+
+
+def _join(parts: list[Trajectories]) -> Trajectories:
+    """Trajectories of consecutive slices of the leading batch dim, joined along it."""
+    if len(parts) == 1:
+        return parts[0]
     fields = ("states", "estimates", "inputs", "costs", "totals")
     joined = ([getattr(p, f) for p in parts] for f in fields)
     summary = None if parts[0].summary is None else CostSummary.cat([p.summary for p in parts])
@@ -230,9 +247,6 @@ def _simulate(problem: Problem, policy, x0, error, generator, run: _Run, draws) 
     )
     x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
     xi, w = draws
-    if run.keep in ("totals", "summary") and serves(problem, policy, error, run.noise.batch_shape):
-        totals = linear_totals(problem, policy, x0, error, T, run.steps is not None, xi, w, generator)
-        return _lean(totals, run)
     estimator = as_estimator(error)
     x_hat, belief = (x, None) if estimator is None else estimator.start(x, xi[0])
     states, estimates, inputs, costs = [x], [], [], []

@@ -1,5 +1,5 @@
-// Short SIMD vectors (GCC/Clang vector extensions, 32 bytes: AVX2 where the compiler targets it)
-// and the sin, cos and exp the SV-MPC kernel needs on them. The C library's are scalar calls.
+// Short SIMD vectors (GCC/Clang vector extensions: 64 bytes where the compiler targets AVX-512,
+// else 32 bytes, AVX2 where it targets that) and the sin, cos and exp the SV-MPC kernel needs on them. The C library's are scalar calls.
 // Accurate to a few units in the last place of float or double on the ranges stated;
 // tests/test_native_svgd.py checks them against torch.
 #pragma once
@@ -9,15 +9,21 @@
 
 namespace torchbr {
 
+#ifdef __AVX512F__
+constexpr int kVectorBytes = 64;
+#else
+constexpr int kVectorBytes = 32;
+#endif
+
 template <typename T>
 struct Simd;
 
 template <>
 struct Simd<float> {
-  typedef float V __attribute__((vector_size(32)));
-  typedef std::int32_t I __attribute__((vector_size(32)));
+  typedef float V __attribute__((vector_size(kVectorBytes)));
+  typedef std::int32_t I __attribute__((vector_size(kVectorBytes)));
   using Bits = std::uint32_t;
-  static constexpr int lanes = 8;
+  static constexpr int lanes = kVectorBytes / 4;
   static constexpr float round_magic = 12582912.0f;  // 1.5 * 2^23: (y + m) - m rounds y, |y| < 2^22
   // pi/2 in three parts with few bits each, so n * part is exact for |n| < 2^12 (Cody-Waite).
   static constexpr float pio2_1 = 1.5703125f, pio2_2 = 4.837512969970703125e-4f, pio2_3 = 7.54978995489188216e-8f;
@@ -29,10 +35,10 @@ struct Simd<float> {
 
 template <>
 struct Simd<double> {
-  typedef double V __attribute__((vector_size(32)));
-  typedef std::int64_t I __attribute__((vector_size(32)));
+  typedef double V __attribute__((vector_size(kVectorBytes)));
+  typedef std::int64_t I __attribute__((vector_size(kVectorBytes)));
   using Bits = std::uint64_t;
-  static constexpr int lanes = 4;
+  static constexpr int lanes = kVectorBytes / 8;
   static constexpr double round_magic = 6755399441055744.0;  // 1.5 * 2^52
   static constexpr double pio2_1 = 1.57079625129699707031, pio2_2 = 7.54978941586159635336e-8,
                           pio2_3 = 5.39030285815811905290e-15;

@@ -23,6 +23,7 @@ from torchbr.inference import effective_sample_size, log_weights
 from torchbr.plots import pyplot, save_figure
 from torchbr.problem import Problem
 from torchbr.systems.workspace import GOAL, GOAL_RULES, MOVING, BoxWorkspace, PathLengthCost
+from torchbr.threefry import key_from, normal_pair
 
 #: The paper's double slit: a wall at x ∈ [0.475, 0.525] with pieces y ∈ [0, 0.1], [0.13, 0.53],
 #: [0.9, 1]; the narrow slit is y ∈ [0.10, 0.13], the wide slit y ∈ [0.53, 0.90].
@@ -32,6 +33,10 @@ DOUBLE_SLIT_START = (0.15, 0.4)
 WIDE_SLIT = (0.53, 0.90)
 NARROW_SLIT = (0.10, 0.13)
 WALL_X = 0.5
+#: Prior roll-outs drop their absorbed (crashed or arrived) members every this many steps: the
+#: compaction costs more than stepping a few absorbed roll-outs, whose inputs come from their
+#: counters, so the interval changes no result.
+COMPACT_EVERY = 4
 
 
 @dataclass
@@ -107,51 +112,71 @@ def crossing_height(paths: torch.Tensor, x: float = WALL_X) -> torch.Tensor:
     return torch.where(first >= 0, y, torch.full_like(y, math.nan))
 
 
-def _advance(workspace: BoxWorkspace, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """One step of roll-outs stored as rows (p_x, p_y, status, id) of ``state`` (4, n); u (2, n)."""
-    px, py, status, _ = workspace.step_components(state[0], state[1], state[2], u[0], u[1])
+def _advance(workspace: BoxWorkspace, state: torch.Tensor, key: tuple, counter: torch.Tensor, std: torch.Tensor):
+    """One step of roll-outs stored as rows (p_x, p_y, status, id) of ``state`` (4, n): each
+    draws its input u = std · (z_x, z_y) from the counter (id, ``counter``) under ``key``."""
+    zx, zy = normal_pair(key, state[3].long(), counter, state.dtype)
+    px, py, status, _ = workspace.step_components(state[0], state[1], state[2], zx * std[0], zy * std[1])
     return torch.stack((px, py, status, state[3]))
+
+
+def _inputs_of(key: tuple, ids: torch.Tensor, first: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """The (len(ids), T, 2) inputs that roll-outs ``ids`` of a batch drew, made again from their
+    counters (id, first + t), exactly as :func:`_advance` made them."""
+    counters = first + torch.arange(std.shape[0], dtype=torch.int64, device=ids.device)
+    zx, zy = normal_pair(key, ids[:, None], counters[None, :], std.dtype)
+    return torch.stack((zx * std[:, 0], zy * std[:, 1]), -1)
+
+
+def _successes(advance, workspace, start, chunk: int, key: tuple, first: torch.Tensor, std) -> torch.Tensor:
+    """The sorted ids of one batch's roll-outs that reach the goal; counters from ``first``."""
+    ids = torch.arange(chunk, dtype=std.dtype, device=std.device)
+    state = torch.cat((start[:, None].expand(3, chunk), ids[None]))
+    arrived, T = [], std.shape[0]
+    for t in range(T):
+        state = advance(workspace, state, key, first + t, std[t])
+        if (t + 1) % COMPACT_EVERY == 0 or t + 1 == T:  # absorbed roll-outs stay put until then
+            arrived.append(state[3][state[2] == GOAL])
+            state = state.index_select(1, torch.nonzero(state[2] == MOVING)[:, 0])
+            if state.shape[1] == 0:
+                break
+    return torch.cat(arrived).sort().values
 
 
 def prior_rollouts(
     setup: DoubleSlit,
     num_success: int,
     generator: torch.Generator | None = None,
-    chunk: int = 1 << 17,
+    chunk: int = 1 << 18,
     max_rollouts: int = 10**9,
     compile: bool = True,
 ) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
 
     A batch is one (4, chunk) tensor of rows p_x, p_y, status and roll-out id, advanced by one
-    vectorised elementwise step, and only the roll-outs still moving are kept: a crashed or
-    arrived roll-out is absorbed, so it draws no more inputs (about half are gone by step 50).
-    Each step's inputs are kept beside the ids that drew them; the successes' sequences are
-    gathered from them and replayed through the problem (``rollout`` for the paths, ``sequence_cost``
-    for the lengths, finite only at the goal: a check that they arrive).
+    vectorised elementwise step, and every ``COMPACT_EVERY`` steps only the roll-outs still
+    moving are kept: a crashed or arrived roll-out is absorbed (about half are gone by step 50).
+    The inputs are counter-based (:mod:`torchbr.threefry`, under a key drawn from ``generator``):
+    roll-out i of batch j draws its step-t input from the counter (i, jT + t) inside the step,
+    so no input is stored; the successes' sequences are made again from their counters and
+    replayed through the problem
+    (``rollout`` for the paths, ``sequence_cost`` for the lengths, finite only at the goal: a
+    check that they arrive). Memory is a few rows of ``chunk`` numbers, whatever the count.
     ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
     which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs.
     """
     workspace, T = setup.problem.dynamics, setup.problem.horizon
-    advance = torch.compile(_advance, dynamic=True) if compile else _advance
+    if not 0 < chunk <= 2**24 or (max_rollouts // chunk + 1) * T >= 2**32:
+        raise ValueError(f"chunk: expected 1 … 2**24 roll-outs per batch and fewer than 2**32 counters, got {chunk}")
+    advance, inputs_of = (torch.compile(f, dynamic=True) if compile else f for f in (_advance, _inputs_of))
     std, start = setup.prior.stddev, setup.start
+    key = key_from(generator, std.device)
     kept, n, found, start_time = [], 0, 0, time.perf_counter()
     while found < num_success and n < max_rollouts:
-        ids = torch.arange(chunk, dtype=std.dtype, device=std.device)
-        state = torch.cat((start[:, None].expand(3, chunk), ids[None]))
-        drawn, arrived = [], []
-        for t in range(T):
-            u = torch.randn((2, state.shape[1]), dtype=std.dtype, device=std.device, generator=generator)
-            u = u * std[t, :, None]
-            drawn.append((state[3], u))
-            state = advance(workspace, state, u)
-            arrived.append(state[3][state[2] == GOAL])
-            state = state.index_select(1, torch.nonzero(state[2] == MOVING)[:, 0])
-            if state.shape[1] == 0:
-                break
-        succeeded = torch.cat(arrived).sort().values
+        first = torch.tensor((n // chunk) * T, dtype=torch.int64, device=std.device)
+        succeeded = _successes(advance, workspace, start, chunk, key, first, std)
         if succeeded.numel():
-            kept.append(_inputs_of(succeeded, drawn, T))
+            kept.append(inputs_of(key, succeeded.long(), first, std))
             found += succeeded.numel()
         n += chunk
     inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
@@ -397,18 +422,6 @@ def runner_task(c, out_dir: Path) -> dict:
             series[f"closed_loop/wide/sigma2={s:g}"] = loop.wide[:, j].tolist()
         text.insert(0, format_closed_loop(loop))
     return {"rows": rows, "summary": summary, "series": series, "figure": figure, "text": "\n".join(text)}
-
-
-def _inputs_of(ids: torch.Tensor, drawn: list[tuple[torch.Tensor, torch.Tensor]], T: int) -> torch.Tensor:
-    """The (len(ids), T, 2) input sequences of the roll-outs ``ids`` (sorted), gathered from each
-    step's (ids still moving, (2, M) inputs drawn); ids stay sorted since compaction keeps order."""
-    u0 = drawn[0][1]
-    inputs = torch.zeros(ids.numel(), T, 2, dtype=u0.dtype, device=u0.device)
-    for t, (who, u) in enumerate(drawn):
-        pos = torch.searchsorted(who, ids).clamp_max(who.numel() - 1)
-        there = who[pos] == ids
-        inputs[there, t] = u[:, pos[there]].mT
-    return inputs
 
 
 def _parser() -> argparse.ArgumentParser:
