@@ -238,8 +238,12 @@ def test_the_default_keeps_the_states_when_they_fit_and_a_summary_when_not(paper
         large.total_cost
     with pytest.raises(ValueError, match="keep: expected one of"):
         br.simulate(paper.problem, policy, x0, error, keep="everything")
-    with pytest.raises(ValueError, match="quantiles"):
-        br.simulate(paper.problem, policy, x0, error, keep="summary", quantiles=(0.5, 1.5))
+    for bad in ((0.5, 1.5), (), "median"):
+        with pytest.raises(ValueError, match="quantiles"):
+            br.simulate(paper.problem, policy, x0, error, keep="summary", quantiles=bad)
+    one = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), "summary", quantiles=0.5)
+    half = torch.quantile(small.total_cost, 0.5, dim=-1)
+    torch.testing.assert_close(one.summary.quantiles[..., 0], half, rtol=1e-12, atol=0)
 
 
 def test_memory_budget_errors_name_the_argument(paper):

@@ -1,5 +1,6 @@
 """Exact cost tables: the C++ kernel against the torch closed forms, shapes, and the choice of backend."""
 
+import copy
 import math
 
 import pytest
@@ -7,6 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from lq_random import random_lq
+from torch.distributions import MultivariateNormal
 
 import torchbr as br
 from torchbr.extensions import has_compiler
@@ -49,7 +51,20 @@ def test_auto_takes_torch_where_gradients_are_needed_and_native_refuses_them(pap
         cost_table(paper.problem, paper.prior, beta, paper.x0, backend="native")
     with pytest.raises(ValueError, match="backend: expected one of"):
         cost_table(paper.problem, paper.prior, beta.detach(), paper.x0, backend="jax")
-    with pytest.raises(ValueError, match="beta"):
+    with pytest.raises(ValueError, match=r"beta: expected a 1-D grid \(B,\)"):
         cost_table(paper.problem, paper.prior, torch.ones(2, 2, dtype=torch.float64), paper.x0)
     with pytest.raises(TypeError, match="error: a cost table takes a GaussianError"):
         cost_table(paper.problem, paper.prior, beta.detach(), paper.x0, br.ReplayError(torch.zeros(12, 6)))
+
+
+@native
+def test_both_backends_answer_in_the_problems_dtype(paper):
+    lq = random_lq(5, 3, 2, 4)
+    dyn, cost = (copy.deepcopy(m).to(torch.float32) for m in (lq.problem.dynamics, lq.problem.cost))
+    problem = br.Problem(dyn, cost, lq.problem.horizon)
+    prior = MultivariateNormal(lq.prior.mean.float(), lq.prior.covariance_matrix.float())
+    x0 = MultivariateNormal(lq.x0.mean.float(), lq.x0.covariance_matrix.float())
+    native_cost = cost_table(problem, prior, BETA.float(), x0, backend="native")
+    torch_cost = cost_table(problem, prior, BETA.float(), x0, backend="torch")
+    assert native_cost.dtype == torch_cost.dtype == torch.float32
+    torch.testing.assert_close(native_cost, torch_cost, rtol=1e-4, atol=0)

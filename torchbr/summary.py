@@ -44,8 +44,14 @@ class CostSummary:
 
 
 def check_levels(levels) -> tuple[float, ...]:
-    """Quantile levels as a tuple of floats in [0, 1] (a ``ValueError`` naming ``quantiles`` else)."""
-    out = tuple(float(q) for q in levels)
+    """Quantile levels (a number or a sequence) as a tuple of floats in [0, 1], or a ``ValueError``
+    naming ``quantiles``."""
+    if isinstance(levels, (int, float)):
+        levels = (levels,)
+    try:
+        out = tuple(float(q) for q in levels)
+    except (TypeError, ValueError):
+        out = ()
     if not out or not all(0.0 <= q <= 1.0 for q in out):
         raise ValueError(f"quantiles: expected a non-empty sequence of levels in [0, 1], got {levels!r}")
     return out

@@ -6,7 +6,7 @@ import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.analytic import expected_cost
-from torchbr.checks import as_beta, check_shape
+from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError
 from torchbr.extensions import extension, has_compiler
 from torchbr.policies.lq import LQBR, check_lqbr
@@ -24,12 +24,13 @@ def cost_table(
     J_on(β, Σ_e) = J_off(β) + tr(G(β)Σ_e) (:func:`torchbr.analytic.error_cost_weight`).
     ``backend``: ``"torch"`` (:func:`~torchbr.analytic.expected_cost`; differentiable, any device
     and dtype), ``"native"`` (one C++ call over the grid, float64 on the CPU, no gradients; built
-    on first use and then cached) or ``"auto"`` (native where it serves, else torch). Both give
-    the same numbers to rounding.
+    on first use, about 25 s, and then cached) or ``"auto"`` (native where it serves, else torch).
+    Both give the same numbers to rounding, in the problem's dtype.
     """
     check_lqbr(problem, prior, "cost_table")
     beta = as_beta(beta)
-    check_shape(beta, "beta", (None,))
+    if beta.dim() != 1:
+        raise ValueError(f"beta: expected a 1-D grid (B,) of inverse temperatures, got shape {tuple(beta.shape)}")
     if error is not None and not isinstance(error, GaussianError):
         raise TypeError(f"error: a cost table takes a GaussianError or None, got {type(error).__name__}")
     if not isinstance(x0, MultivariateNormal):
@@ -42,7 +43,8 @@ def cost_table(
     if backend == "torch" or (backend == "auto" and reason):
         shape = (-1,) + (1,) * (0 if error is None else len(error.batch_shape))
         return expected_cost(problem, LQBR(problem, prior, beta.reshape(shape)), x0, error)
-    return _native_table(problem, prior, beta, x0, error)
+    dtype = torch.promote_types(problem.dynamics.A.dtype, problem.cost.Q.dtype)  # as the torch path's
+    return _native_table(problem, prior, beta, x0, error).to(dtype)
 
 
 def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -> str | None:

@@ -163,7 +163,8 @@ def prior_rollouts(
     (``rollout`` for the paths, ``sequence_cost`` for the lengths, finite only at the goal: a
     check that they arrive). Memory is a few rows of ``chunk`` numbers, whatever the count.
     ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
-    which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs.
+    which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs up to
+    float rounding.
     """
     workspace, T = setup.problem.dynamics, setup.problem.horizon
     if not 0 < chunk <= 2**24 or (max_rollouts // chunk + 1) * T >= 2**32:
