@@ -117,3 +117,11 @@ def test_the_split_holds_on_random_problems_with_offsets(seed, n, m, horizon):
     x0 = sample_mvn(lq.x0, 40, gen)
     fast, slow = _both(lq.problem, policy, x0, error, process_noise=0.1 * torch.eye(n, dtype=torch.float64))
     torch.testing.assert_close(fast.totals, slow.totals, rtol=1e-9, atol=1e-9 * float(slow.totals.abs().mean()))
+
+
+def test_no_trials_give_empty_totals_on_both_paths(paper):
+    policy = br.LQBR(paper.problem, paper.prior, torch.tensor([[1.0], [10.0]], dtype=torch.float64))
+    error = br.GaussianError(SIGMA2, paper.error_scale)
+    none = torch.zeros(0, 6, dtype=torch.float64)
+    fast, slow = _both(paper.problem, policy, none, error)
+    assert fast.totals.shape == slow.totals.shape == (2, 3, 0)

@@ -77,11 +77,11 @@ def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w,
     per = x0.element_size() * (8 * n + 4 * m + 4 + 2 * cells)  # working numbers per β and trial
     budget = min(budget, BLOCK_BYTES)
     b_block = max(1, min(lead, budget // max(N * per, 1)))
-    n_block = N if b_block * N * per <= budget else max(1, budget // (per * b_block))
+    n_block = max(N, 1) if b_block * N * per <= budget else max(1, budget // (per * b_block))
     for i in range(0, lead, b_block):
         part = policy.batch_slice(slice(i, i + b_block)) if lead > 1 else policy
         pieces = []
-        for j in range(0, N, n_block):
+        for j in range(0, max(N, 1), n_block):  # an empty batch of trials still gives its (…, 0) totals
             idx = slice(j, j + n_block)
             draws = [None if v is None else v[..., idx] for v in (xi, w)] + [
                 None if zeta is None else [z[:, idx] for z in zeta]
