@@ -46,7 +46,7 @@ from torchbr.experiments.benchmarking import (
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
 from torchbr.experiments.paper_linear import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
-from torchbr.extensions import extension, has_compiler
+from torchbr.tables import kernel, native_unsupported
 
 TARGETS_S = {
     "a_exact_50x4": 0.002,
@@ -69,14 +69,15 @@ def _result(name: str, timing: dict, quick: bool, **extra) -> dict:
 
 def bench_exact(device, quick: bool, repeats: int) -> dict:
     setup = paper_linear(torch.float64, device)
-    backend = "native" if torch.device(device).type == "cpu" and has_compiler() else "torch"
-    start = time.perf_counter()
-    if backend == "native":
-        extension("lq_table", "bench", "")  # the one-time build (or the load of a cached one)
-    build_s, out = time.perf_counter() - start, {}
+    build_s, out = None, {}  # the kernel's build time; None on the torch path
     for name, (B, S) in (("a_exact_50x4", (50, 4)), ("a_exact_1e4x100", (200, 10) if quick else (10_000, 100))):
         beta = (paper_beta_grid(50) if B == 50 else torch.logspace(-2, 8, B, dtype=torch.float64)).to(device)
         error = br.GaussianError(torch.linspace(0.0, 9.0, S, dtype=torch.float64, device=device), setup.error_scale)
+        backend = "torch" if native_unsupported(setup.problem, setup.prior, beta, setup.x0, error) else "native"
+        if backend == "native" and build_s is None:
+            start = time.perf_counter()
+            kernel()  # the one-time build (or the load of a cached one), timed apart
+            build_s = time.perf_counter() - start
 
         def table(via=backend):
             return br.cost_table(setup.problem, setup.prior, beta, setup.x0, error, backend=via)
@@ -123,7 +124,7 @@ def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "1
             closed_loops=closed_loops,
             closed_loops_per_s=closed_loops / timing["median_s"],
             memory_budget=memory_budget,
-            peak_rise_mib=None if memory.rise is None else memory.rise / 2**20,
+            peak_rise_mib=memory.mib("rise"),
         )
     return out
 
@@ -148,7 +149,7 @@ def bench_memory(device, quick: bool, repeats: int) -> dict:
             "memory_budget": budget,
             "seconds": seconds,
             "closed_loops_per_s": trials * 200 / seconds,
-            "peak_rise_mib": None if memory.rise is None else memory.rise / 2**20,
+            "peak_rise_mib": memory.mib("rise"),
             "budget_plus_draws_mib": parse_budget(budget) / 2**20 + draws / 2**20,
             "mean_cost_sigma2_9_first_beta": float(summary.mean[0, -1]),
         }
@@ -210,8 +211,8 @@ def bench_double_slit(device, quick: bool, repeats: int) -> dict:
             rollouts=n,
             rollouts_per_s=n / timing["median_s"],
             chunk=chunk,
-            peak_mib=None if memory.peak is None else memory.peak / 2**20,
-            peak_rise_mib=None if memory.rise is None else memory.rise / 2**20,
+            peak_mib=memory.mib("peak"),
+            peak_rise_mib=memory.mib("rise"),
         )
     }
 

@@ -47,19 +47,22 @@ def _cached(name: str, source: Path):
 
 
 @functools.cache
-def extension(stem: str, who: str, instead: str):
-    """The module built from ``torchbr/csrc/<stem>.cpp``; the error raised when the build fails
-    names ``who`` (the option that needs it) and what runs ``instead``."""
+def _module(stem: str):
+    """The module built from ``torchbr/csrc/<stem>.cpp``, loaded once per process."""
     from torch.utils.cpp_extension import load
 
     source = CSRC / f"{stem}.cpp"
     name = f"torchbr_{stem}_" + re.sub(r"\W", "_", torch.__version__)
     module = _cached(name, source)
-    if module is not None:
-        return module
+    return module if module is not None else load(name=name, sources=[str(source)], extra_cflags=_flags())
+
+
+def extension(stem: str, who: str, instead: str):
+    """The module built from ``torchbr/csrc/<stem>.cpp``; the error raised when the build fails
+    names ``who`` (the option that needs it) and what runs ``instead``."""
     try:
-        return load(name=name, sources=[str(source)], extra_cflags=_flags(), verbose=False)
+        return _module(stem)
     except (OSError, RuntimeError) as exc:
         raise RuntimeError(
-            f"{who}: building the C++ kernel {source.name} failed (it needs a C++ compiler and ninja); {instead}"
+            f"{who}: building the C++ kernel {stem}.cpp failed (it needs a C++ compiler and ninja); {instead}"
         ) from exc

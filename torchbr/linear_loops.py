@@ -35,7 +35,7 @@ def _plain(obj, cls, *methods) -> bool:
 
 
 def serves(problem, policy, error, noise_batch: torch.Size) -> bool:
-    """Whether :func:`linear_totals` computes this simulation: a plain ``LinearSystem``,
+    """Whether :func:`linear_blocks` computes this simulation: a plain ``LinearSystem``,
     ``QuadraticCost`` and ``LinearGaussianPolicy`` without input bounds, a ``GaussianError`` or
     none, and a policy batch that spans the whole batch (its noise is then shared across σ²)."""
     if problem.bounded or len(noise_batch) > 0:
@@ -49,12 +49,6 @@ def serves(problem, policy, error, noise_batch: torch.Size) -> bool:
         return False
     error_batch = torch.Size() if error is None else error.batch_shape
     return len(policy.batch_shape) >= len(error_batch)
-
-
-def _quad(d: torch.Tensor, W: torch.Tensor, e: torch.Tensor | None = None) -> torch.Tensor:
-    """dᵀWe (e = d by default) over the feature dim −2: (..., k, N) → (..., N)."""
-    e = d if e is None else e
-    return (d * (W @ e)).sum(-2)
 
 
 def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w, generator, budget: int):
@@ -122,11 +116,13 @@ def _totals(problem, policy, x0, error, T: int, receding: bool, xi, w, zeta) -> 
 
 
 def _add_terms(alpha: list, dev: torch.Tensor, resp: torch.Tensor | None, W: torch.Tensor) -> None:
-    """Add ½(dev + σ resp)ᵀW(dev + σ resp)'s coefficients of 1, σ and σ² to ``alpha``."""
-    alpha[0] = alpha[0] + 0.5 * _quad(dev, W)
+    """Add ½(dev + σ resp)ᵀW(dev + σ resp)'s coefficients of 1, σ and σ² to ``alpha``; dev and
+    resp (..., k, N), sums over the feature dim −2."""
+    alpha[0] = alpha[0] + 0.5 * (dev * (W @ dev)).sum(-2)
     if resp is not None:
-        alpha[1] = alpha[1] + _quad(dev, W, resp)
-        alpha[2] = alpha[2] + 0.5 * _quad(resp, W)
+        W_resp = W @ resp  # serves both the σ and the σ² term
+        alpha[1] = alpha[1] + (dev * W_resp).sum(-2)
+        alpha[2] = alpha[2] + 0.5 * (resp * W_resp).sum(-2)
 
 
 def _policy_noise(policy, x0: torch.Tensor, ones: tuple, generator) -> torch.Tensor:

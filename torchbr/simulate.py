@@ -128,32 +128,37 @@ def _plan(problem, policy, x0, error, noise, keep, budget: int, steps, quantiles
         policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()), process_noise=noise.batch_shape
     )
     loops = x0.shape[0] * math.prod(batch)
-    keep = _resolve_keep(keep, states_bytes(problem, loops, x0.element_size(), steps), budget)
+    keep = _resolve_keep(keep, states_fit(problem, loops, x0.element_size(), budget, steps))
     total = x0.element_size() * _per_loop(problem, keep, steps) * loops
     sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
     return _Run(keep, steps, noise, check_levels(quantiles), len(batch)), slices
 
 
-def states_bytes(problem: Problem, loops: int, element_size: int, steps: int | None = None) -> int:
-    """Bytes of the states, estimates, inputs and costs that ``keep="states"`` returns for
-    ``loops`` closed loops (trials × cells)."""
+def _states_numbers(problem: Problem, steps: int | None) -> int:
+    """Numbers per closed loop in the states, estimates, inputs and costs of ``keep="states"``."""
     T, n, m = steps or problem.horizon, problem.state_dim, problem.input_dim
-    return element_size * (T + 1) * (2 * n + m + 1) * loops
+    return (T + 1) * (2 * n + m + 1)
+
+
+def states_fit(problem: Problem, loops: int, element_size: int, budget: int, steps: int | None = None) -> bool:
+    """Whether what ``keep="states"`` returns for ``loops`` closed loops (trials × cells) of
+    ``element_size``-byte numbers fits in ``budget`` bytes: the rule of ``keep=None``."""
+    return element_size * _states_numbers(problem, steps) * loops <= budget
 
 
 def _per_loop(problem: Problem, keep: str, steps: int | None) -> int:
     """Working numbers per closed loop while simulating with ``keep``: the kept outputs, and about
     8n live temporaries per step (x, x̂, u, the cost and their intermediates) beside them."""
     T, n = steps or problem.horizon, problem.state_dim
-    kept = {"states": states_bytes(problem, 1, 1, steps), "costs": T + 1, "totals": 2, "summary": 4}[keep]
+    kept = {"states": _states_numbers(problem, steps), "costs": T + 1, "totals": 2, "summary": 4}[keep]
     return kept if keep == "states" else kept + 8 * n
 
 
-def _resolve_keep(keep, states_bytes: int, budget: int) -> str:
-    """``keep`` checked; None is "states" when they fit in the budget, else "summary"."""
+def _resolve_keep(keep, fit: bool) -> str:
+    """``keep`` checked; None is "states" when they ``fit`` in the budget, else "summary"."""
     if keep is None:
-        return "states" if states_bytes <= budget else "summary"
+        return "states" if fit else "summary"
     if keep not in KEEP:
         raise ValueError(f"keep: expected one of {', '.join(map(repr, KEEP))} or None, got {keep!r}")
     return keep

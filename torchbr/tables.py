@@ -50,29 +50,30 @@ def cost_table(
 def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -> str | None:
     """Why the C++ table cannot serve these inputs, or None."""
     tensors = [problem.dynamics.A, problem.dynamics.B, prior.mean, prior.covariance_matrix, beta, x0.mean]
+    tensors += list(problem.cost.parameters()) + list(problem.cost.buffers())
+    tensors += [] if error is None else [error.sigma2, error.scale]
     if any(t.device.type != "cpu" for t in tensors):
         return "it runs on the CPU only"
-    if any(t.requires_grad for t in tensors + list(problem.cost.parameters()) + list(problem.cost.buffers())):
+    if any(t.requires_grad for t in tensors):
         return "it computes no gradients"
     if len(prior.batch_shape) != 1:
         return f"it takes one prior of batch shape (T,), got {tuple(prior.batch_shape)}"
-    if error is not None and error.sigma2.requires_grad:
-        return "it computes no gradients"
     if not has_compiler():
         return "no C++ compiler and ninja were found"
     return None
 
 
+def kernel():
+    """The C++ table kernel ``lq_table`` (built on first use, then cached)."""
+    return extension("lq_table", "backend='native'", "backend='torch' runs without it").lq_table
+
+
 def _native_table(problem: Problem, prior, beta: torch.Tensor, x0, error) -> torch.Tensor:
     dyn, cost = problem.dynamics, problem.cost
-    f64 = [
-        t.detach().to(torch.float64).contiguous()
-        for t in (dyn.A, dyn.B, cost.Q, cost.R, cost.Qf, cost.x_ref, cost.u_ref, prior.mean)
-    ]
-    S = prior.covariance_matrix.detach().to(torch.float64).contiguous()
-    m0, C0 = (t.detach().to(torch.float64).contiguous() for t in (x0.mean, x0.covariance_matrix))
-    kernel = extension("lq_table", "backend='native'", "backend='torch' runs without it").lq_table
-    offline, G, ok = kernel(*f64, S, torch.linalg.cholesky(S).contiguous(), m0, C0, beta.to(torch.float64).contiguous())
+    mats = (dyn.A, dyn.B, cost.Q, cost.R, cost.Qf, cost.x_ref, cost.u_ref, prior.mean, prior.covariance_matrix)
+    *f64, S = (t.detach().to(torch.float64).contiguous() for t in mats)
+    m0, C0, beta64 = (t.detach().to(torch.float64).contiguous() for t in (x0.mean, x0.covariance_matrix, beta))
+    offline, G, ok = kernel()(*f64, S, torch.linalg.cholesky(S).contiguous(), m0, C0, beta64)
     if not bool(ok.all()):
         bad = beta[~ok][:5].tolist()
         raise ValueError(f"beta: the soft Riccati recursion met a matrix that is not positive definite at β = {bad}")

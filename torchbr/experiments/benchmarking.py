@@ -71,6 +71,11 @@ class PeakMemory:
             self.peak = self._status("VmHWM")
             self.rise = None if self.peak is None else self.peak - self._start
 
+    def mib(self, which: str) -> float | None:
+        """``rise`` or ``peak`` in MiB (None where unknown)."""
+        value = getattr(self, which)
+        return None if value is None else value / 2**20
+
 
 def cpu_info() -> dict:
     """The CPU's model name, clock (MHz), core count and widest float32 FMA vector (lanes), read

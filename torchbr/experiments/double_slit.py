@@ -112,20 +112,26 @@ def crossing_height(paths: torch.Tensor, x: float = WALL_X) -> torch.Tensor:
     return torch.where(first >= 0, y, torch.full_like(y, math.nan))
 
 
+def _prior_input(key: tuple, ids: torch.Tensor, counters: torch.Tensor, std: torch.Tensor):
+    """The prior input (u_x, u_y) = std · (z_x, z_y) that roll-out ``ids`` draws at ``counters``
+    under ``key``; ids, counters and std (..., 2) broadcast."""
+    zx, zy = normal_pair(key, ids, counters, std.dtype)
+    return zx * std[..., 0], zy * std[..., 1]
+
+
 def _advance(workspace: BoxWorkspace, state: torch.Tensor, key: tuple, counter: torch.Tensor, std: torch.Tensor):
-    """One step of roll-outs stored as rows (p_x, p_y, status, id) of ``state`` (4, n): each
-    draws its input u = std · (z_x, z_y) from the counter (id, ``counter``) under ``key``."""
-    zx, zy = normal_pair(key, state[3].long(), counter, state.dtype)
-    px, py, status, _ = workspace.step_components(state[0], state[1], state[2], zx * std[0], zy * std[1])
+    """One step of roll-outs stored as rows (p_x, p_y, status, id) of ``state`` (4, n), each with
+    its input from the counter (id, ``counter``); std (2,) this step's."""
+    ux, uy = _prior_input(key, state[3].long(), counter, std)
+    px, py, status, _ = workspace.step_components(state[0], state[1], state[2], ux, uy)
     return torch.stack((px, py, status, state[3]))
 
 
 def _inputs_of(key: tuple, ids: torch.Tensor, first: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """The (len(ids), T, 2) inputs that roll-outs ``ids`` of a batch drew, made again from their
-    counters (id, first + t), exactly as :func:`_advance` made them."""
+    counters (id, first + t) by the rule :func:`_advance` uses; std (T, 2)."""
     counters = first + torch.arange(std.shape[0], dtype=torch.int64, device=ids.device)
-    zx, zy = normal_pair(key, ids[:, None], counters[None, :], std.dtype)
-    return torch.stack((zx * std[:, 0], zy * std[:, 1]), -1)
+    return torch.stack(_prior_input(key, ids[:, None], counters[None, :], std), -1)
 
 
 def _successes(advance, workspace, start, chunk: int, key: tuple, first: torch.Tensor, std) -> torch.Tensor:
@@ -159,9 +165,8 @@ def prior_rollouts(
     The inputs are counter-based (:mod:`torchbr.threefry`, under a key drawn from ``generator``):
     roll-out i of batch j draws its step-t input from the counter (i, jT + t) inside the step,
     so no input is stored; the successes' sequences are made again from their counters and
-    replayed through the problem
-    (``rollout`` for the paths, ``sequence_cost`` for the lengths, finite only at the goal: a
-    check that they arrive). Memory is a few rows of ``chunk`` numbers, whatever the count.
+    replayed through the problem (``rollout`` for the paths, ``sequence_cost`` for the lengths,
+    finite only at the goal: a check that they arrive). Memory is a few rows of ``chunk`` numbers, whatever the count.
     ``compile=True`` runs the step through ``torch.compile`` (several times faster once compiled,
     which takes seconds; ``seconds`` includes it); the eager step gives the same roll-outs up to
     float rounding.

@@ -30,7 +30,7 @@ from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
 from torchbr.runner.tensorboard_log import fresh_log_dir
-from torchbr.simulate import simulate, states_bytes
+from torchbr.simulate import simulate, states_fit
 
 METRICS = "metrics.csv"
 
@@ -224,12 +224,9 @@ def _closed_loops(cfg, st, policy, error, sigma2, device):
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
     N, steps = build.trials(cfg), build.steps(cfg)
     T = steps or st.problem.horizon
-    cells = math.prod(
-        torch.broadcast_shapes(
-            getattr(policy, "batch_shape", torch.Size()), getattr(error, "batch_shape", torch.Size())
-        )
-    )
-    keep = "states" if states_bytes(st.problem, N * cells, st.x0.mean.element_size(), steps) <= budget else "totals"
+    batch = (getattr(m, "batch_shape", torch.Size()) for m in (policy, error))
+    cells = math.prod(torch.broadcast_shapes(*batch))
+    keep = "states" if states_fit(st.problem, N * cells, st.x0.mean.element_size(), budget, steps) else "totals"
     x0 = sample_mvn(st.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     # A filter's offline run sees the state itself (its ΔJ is then unpaired: no draws to share).
     filtered = cfg.error.name in build.FILTERS
