@@ -135,3 +135,31 @@ def test_the_kernels_dynamics_and_adjoint_equal_the_python_quadrotor_by_autograd
         (want,) = torch.autograd.grad(problem.sequence_cost(x, V).sum(), V)
         torch.testing.assert_close(got[:, :active], want, rtol=1e-10, atol=1e-10)
         assert bool((got[:, active:] == 0).all())  # padding is not in the cost
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(1, 20),
+    st.integers(1, 9),
+    st.integers(1, 4),
+    st.sampled_from(["median", "median_all", 0.7]),
+    st.sampled_from([torch.float32, torch.float64]),
+    st.booleans(),
+    st.integers(0, 2**31 - 1),
+)
+def test_the_stein_operator_equals_torchs_stein_direction(particles, coords, batch, bandwidth, dtype, first, seed):
+    from torchbr.inference import stein_direction
+    from torchbr.policies.svgd.stein_op import native_stein_direction
+
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(coords, batch, particles, generator=gen, dtype=dtype)
+    grad = torch.randn(coords, batch, particles, generator=gen, dtype=dtype)
+    if first:  # stored coordinate-first, as the compiled engine keeps them: strided views
+        x, grad = x.permute(1, 2, 0), grad.permute(1, 2, 0)
+    else:
+        x, grad = x.permute(1, 2, 0).contiguous(), grad.permute(1, 2, 0).contiguous()
+    got = native_stein_direction(x[None], grad[None], bandwidth)[0]
+    want = stein_direction(x, grad, bandwidth)
+    eps = torch.finfo(dtype).eps
+    assert got.shape == want.shape
+    torch.testing.assert_close(got, want, rtol=200 * eps, atol=200 * eps)

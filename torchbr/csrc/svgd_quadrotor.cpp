@@ -4,7 +4,7 @@
 // clipped SVGD direction of log p_t(U) - beta C_t(x, U) for each of N independent problems, each
 // problem's P particles in a few kilobytes of per-thread scratch with the particle index
 // innermost, so the loops over particles vectorise. It computes what torchbr.SVMPC's eager path
-// computes (see torchbr/native_svgd.py), to rounding:
+// computes (torchbr/policies/svgd/native.py), to rounding:
 //   C_t    stage costs 0.5 d'Qd + 0.5 e'Re along the Euler roll-out, terminal 0.5 d'Qf d;
 //   grad C by the adjoint sweep (lambda_H = Qf d_H, lambda_s = Q d_s + (df/dx)' lambda_{s+1});
 //   grad log p = -S^-1 (u_s - mu_s) per step;
@@ -24,6 +24,7 @@
 #include <thread>
 #include <vector>
 
+#include "stein.h"
 #include "vector_math.h"
 
 namespace {
@@ -55,13 +56,13 @@ constexpr int64_t lanes = torchbr::Simd<T>::lanes;
 template <typename T>
 struct Scratch {
   int64_t H, P, Pp;
-  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re, d2, K, rowsum;
-  std::vector<typename torchbr::Simd<T>::Bits> pairs;  // bit patterns of the pair distances
+  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re;
+  torchbr::SteinScratch<T> stein;
   Scratch(int64_t H_, int64_t P_)
       : H(H_), P(P_), Pp((P_ + lanes<T> - 1) / lanes<T> * lanes<T>),
         u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
         hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
-        e(2 * Pp), re(2 * Pp), d2(P * Pp), K(P * Pp), rowsum(Pp), pairs(P * (P - 1) / 2) {}
+        e(2 * Pp), re(2 * Pp), stein(P_) {}
 };
 
 // out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
@@ -140,106 +141,6 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
   std::fill(w.gc.begin() + 2 * H * Pp, w.gc.end(), T(0));
 }
 
-// The k-th smallest (from 0) of n values >= 0 by a radix select on their bit patterns, which
-// order non-negative floats like the values: a byte per pass from the highest bit on which the
-// values differ, keeping only those whose bytes so far match the answer's. `bits` (n) holds the
-// values' bit patterns and is overwritten.
-template <typename T>
-T smallest(typename torchbr::Simd<T>::Bits* bits, int64_t n, int64_t k) {
-  using B = typename torchbr::Simd<T>::Bits;
-  B lo = bits[0], hi = bits[0];
-  for (int64_t i = 1; i < n; ++i) {
-    lo = std::min(lo, bits[i]);
-    hi = std::max(hi, bits[i]);
-  }
-  int top = 8 * sizeof(T) - 1;  // the highest bit where lo and hi differ
-  while (top > 0 && !(((lo ^ hi) >> top) & 1)) --top;
-  for (int shift = std::max(top - 7, 0); n > 1; shift -= 8) {
-    int32_t count[256] = {0};
-    for (int64_t i = 0; i < n; ++i) ++count[(bits[i] >> shift) & 255];
-    B digit = 0;
-    while (k >= count[digit]) k -= count[digit++];
-    int64_t kept = 0;
-    for (int64_t i = 0; i < n; ++i)
-      if (((bits[i] >> shift) & 255) == digit) bits[kept++] = bits[i];
-    n = kept;
-    if (shift == 0) break;
-    shift = std::max(shift, 8);  // the last pass takes bits 0-7
-  }
-  T out;
-  std::memcpy(&out, bits, sizeof(T));
-  return out;
-}
-
-// Stein direction into w.step from particles w.u and the log-target gradient w.grad.
-template <typename T>
-void stein(const Settings& st, Scratch<T>& w) {
-  const int64_t D = 2 * w.H, P = w.P, Pp = w.Pp, l = lanes<T>;
-  const T* x = w.u.data();
-  T* d2 = w.d2.data();
-  std::fill(w.d2.begin(), w.d2.end(), T(0));
-  for (int64_t c = 0; c < D; ++c)  // |x_i - x_j|^2 summed over coordinates c, vectorised over j
-    for (int64_t i = 0; i < P; ++i)
-      for (int64_t j = 0; j < Pp; j += l) {
-        const Vec<T> diff = x[c * Pp + i] - load(x + c * Pp + j);
-        store(d2 + i * Pp + j, load(d2 + i * Pp + j) + diff * diff);
-      }
-  T h;
-  if (st.bandwidth > 0) {
-    h = static_cast<T>(st.bandwidth);
-  } else if (P < 2) {
-    h = T(1);
-  } else {
-    const int64_t n = P * (P - 1) / 2;
-    auto pair_rank = [&](int64_t k) {  // the k-th smallest pair distance (squared)
-      int64_t c = 0;
-      for (int64_t i = 0; i < P; ++i)
-        for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[c++], d2 + i * Pp + j, sizeof(T));
-      return smallest<T>(w.pairs.data(), n, k);
-    };
-    T med;
-    if (st.paper) {
-      // numpy's median of all P^2 distances: P zeros, then every pair twice; the mean of the two
-      // middle values (one for odd P), squared.
-      auto rank = [&](int64_t k) { return k < P ? int64_t(-1) : (k - P) / 2; };  // -1: a zero
-      auto dist = [&](int64_t r) { return r < 0 ? T(0) : std::sqrt(pair_rank(r)); };
-      const int64_t lo = rank((P * P - 1) / 2), hi = rank(P * P / 2);
-      const T a = dist(lo), b = hi == lo ? a : dist(hi);
-      const T mid = (a + b) / T(2);
-      med = mid * mid;
-    } else {
-      med = pair_rank((n - 1) / 2);  // torch.median: the lower of the two middle values
-    }
-    h = std::max(static_cast<T>(med / static_cast<T>(std::log(static_cast<double>(P)))),
-                 std::numeric_limits<T>::min());
-  }
-  T* K = w.K.data();
-  for (int64_t i = 0; i < P * Pp; i += l) store(K + i, torchbr::exp_nonpositive<T>(-(load(d2 + i) / h)));
-  T* rowsum = w.rowsum.data();
-  for (int64_t i = 0; i < Pp; i += l) {
-    Vec<T> acc = broadcast<T>(0);
-    for (int64_t j = 0; j < P; ++j) acc += load(K + j * Pp + i);  // K is symmetric: sum of column i
-    store(rowsum + i, acc);
-  }
-  const T two_over_h = T(2) / h, inv_p = T(1) / static_cast<T>(P);
-  for (int64_t c = 0; c < D; c += 2) {  // D = 2H is even: two coordinates per pass over K
-    const T *x0 = x + c * Pp, *x1 = x0 + Pp, *g0 = w.grad.data() + c * Pp, *g1 = g0 + Pp;
-    for (int64_t i = 0; i < Pp; i += l) {
-      Vec<T> dr0 = broadcast<T>(0), dr1 = dr0, pu0 = dr0, pu1 = dr0;
-      for (int64_t j = 0; j < P; ++j) {
-        const Vec<T> kj = load(K + j * Pp + i);  // k_ji = k_ij
-        dr0 += kj * g0[j];
-        dr1 += kj * g1[j];
-        pu0 += kj * x0[j];
-        pu1 += kj * x1[j];
-      }
-      const Vec<T> rs = load(rowsum + i);
-      store(w.step.data() + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
-      store(w.step.data() + (c + 1) * Pp + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
-    }
-  }
-}
-
 template <typename T>
 void clip(const Settings& st, Scratch<T>& w) {
   if (st.max_norm <= 0) return;
@@ -250,7 +151,7 @@ void clip(const Settings& st, Scratch<T>& w) {
     for (int64_t i = 0; i < D * Pp; ++i) step[i] = std::min(std::max(step[i], -c), c);
     return;
   }
-  T* length = w.rowsum.data();  // free after the Stein direction
+  T* length = w.stein.rowsum.data();  // free after the Stein direction
   std::fill(length, length + Pp, T(0));
   if (st.clip_rule == 1) {
     for (int64_t d = 0; d < D; ++d)
@@ -298,7 +199,7 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
             store(grad + i1, -(d0 * S[1] + d1 * S[3]) - b * load(gc + i1));
           }
         }
-        stein(st, w);
+        torchbr::stein<T>(u, grad, step, D, st.bandwidth, st.paper, w.stein);
       }
       clip(st, w);
       const T step_size = static_cast<T>(st.lr * std::pow(st.lr_gamma, static_cast<double>(it - 1)) /
@@ -430,7 +331,7 @@ torch::Tensor lower_median(torch::Tensor x) {
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "lower_median", [&] {
     std::vector<typename torchbr::Simd<scalar_t>::Bits> bits(x.numel());
     std::memcpy(bits.data(), x.data_ptr<scalar_t>(), x.numel() * sizeof(scalar_t));
-    out = torch::tensor(smallest<scalar_t>(bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
+    out = torch::tensor(torchbr::smallest<scalar_t>(bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
   });
   return out;
 }

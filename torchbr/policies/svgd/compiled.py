@@ -6,7 +6,9 @@ from __future__ import annotations
 import torch
 
 from torchbr.extensions import has_compiler
+from torchbr.inference import stein_direction
 from torchbr.policies.descent import adam_schedule, adam_update, descend, is_adam
+from torchbr.policies.svgd import stein_op
 from torchbr.policies.svgd.engine import Engine
 from torchbr.policies.svgd.scalarize import SplitStackedStates
 from torchbr.policies.svgd.step import beta_masks
@@ -52,10 +54,17 @@ class CompiledEngine(Engine):
             return "torch.compile needs a C++ compiler on the CPU and none was found"
         return None
 
-    def _direction_impl(self, U, x, b, zero, infinite, mean, precision, cost_on, prior_on):
-        grad_c = torch.func.grad(lambda V: masked_cost(self.problem, x, V, cost_on).sum())(U)
+    def _direction_impl(self, F, x, b, zero, infinite, mean, precision, cost_on, prior_on):
+        # F holds the particles coordinate-first, (L, m, N, P): each step's inputs and states are
+        # then contiguous over the trials and particles, so the roll-out's loops vectorise. The
+        # recipe sees them as (N, P, L, m) views.
+        to_particles = lambda A: A.permute(2, 3, 0, 1)  # noqa: E731
+        U = to_particles(F)
+        grad_c = to_particles(
+            torch.func.grad(lambda G: masked_cost(self.problem, x, to_particles(G), cost_on).sum())(F)
+        )
         score = -((U - mean)[..., :, :, None] * precision).sum(-2) * prior_on[:, None].to(U)
-        return self.step(U, grad_c, score, b, zero, infinite)
+        return self.step(U, grad_c, score, b, zero, infinite, self._stein).permute(2, 3, 0, 1)
 
     def _adam_impl(self, U, m, v, schedule_k, *args):
         return adam_update(U, m, v, -self._direction_impl(U, *args), schedule_k)
@@ -68,13 +77,19 @@ class CompiledEngine(Engine):
         steps = torch.arange(L, device=U.device)
         cost_on, prior_on = (steps >= pad) & (steps < pad + remaining), steps >= pad
         window = slice(t - pad, t + H)
+        native = stein_op.serves(U.device, self.step.bandwidth)
+        self._stein = stein_op.native_stein_direction if native else stein_direction
         mean, precision = self.prior.mean[window].to(U), self.prior.precision[window].to(U)
-        V = torch.cat((U.new_zeros(U.shape[:-2] + (pad, U.shape[-1])), U), -2) if pad else U.clone()
-        # x at the particles' full batch shape, materialised: one graph serves every step of a loop
-        xs = x.detach()[..., None, :].to(U).expand(U.shape[:-3] + (1, x.shape[-1])).contiguous()
-        args = (xs, *beta_masks(beta.to(U)), mean, precision, cost_on, prior_on)
+        V = torch.cat((U.new_zeros(U.shape[:-2] + (pad, U.shape[-1])), U), -2) if pad else U
+        full, P, m = U.shape[:-3], U.shape[-3], U.shape[-1]
+        F = V.reshape((-1, P, L, m)).permute(2, 3, 0, 1).contiguous()  # (L, m, N, P), a copy
+        # x and β at the particles' full batch shape, flattened: one graph serves every step of a loop
+        xs = x.detach()[..., None, :].to(U).expand(full + (1, x.shape[-1])).reshape(-1, 1, x.shape[-1])
+        masks = [a.expand(full + (1, 1, 1)).reshape(-1, 1, 1, 1) for a in beta_masks(beta.to(U))]
+        args = (xs, *masks, mean, precision, cost_on, prior_on)
         try:
-            return self._iterate(V, args)[..., pad:, :]
+            F = self._iterate(F, args)
+            return F.permute(2, 3, 0, 1).reshape(full + (P, L, m))[..., pad:, :]
         except torch.OutOfMemoryError:
             raise
         except (RuntimeError, TypeError, NotImplementedError, torch._dynamo.exc.TorchDynamoException) as exc:

@@ -26,11 +26,13 @@ class SteinStep:
     norm: str = "inf"
     paper: bool = False
 
-    def __call__(self, U, grad_c, grad_log_prior, beta, zero, infinite) -> torch.Tensor:
+    def __call__(self, U, grad_c, grad_log_prior, beta, zero, infinite, stein=stein_direction) -> torch.Tensor:
         """U, ∇C and ∇log p (..., P, H, m); β (…, 1, 1, 1) with 0 where ``infinite``, and the masks
-        ``zero`` and ``infinite`` of β = 0 and β = ∞. Returns the ascent direction, U's shape."""
+        ``zero`` and ``infinite`` of β = 0 and β = ∞. Returns the ascent direction, U's shape.
+        ``stein``: the function that computes the Stein direction, with
+        :func:`~torchbr.inference.stein_direction`'s signature."""
         grad = grad_log_prior - beta * grad_c
-        phi = stein_direction(U.flatten(-2), grad.flatten(-2), self.bandwidth).view_as(U)
+        phi = stein(U.flatten(-2), grad.flatten(-2), self.bandwidth).view_as(U)
         if self.paper:
             step = torch.where(infinite, -grad_c / U.shape[-3], phi)
         else:

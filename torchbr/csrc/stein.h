@@ -1,0 +1,148 @@
+// The SVGD direction of one problem's P particles, laid out [coordinate][particle] with rows
+// padded to Pp (a whole number of SIMD vectors), so the loops over particles vectorise:
+//   phi_i = (1/P) sum_j k_ij [grad_j + (2/h)(x_i - x_j)],  k_ij = exp(-|x_i - x_j|^2 / h),
+// h the lower median of the P(P-1)/2 pair distances over log P (torch.median's rule), the paper
+// code's rule (numpy median of all P^2 distances, squared, over log P), or a fixed number.
+// Used by the quadrotor kernel (svgd_quadrotor.cpp) and by the Stein operator of the compiled
+// engine (stein_op.cpp).
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include "vector_math.h"
+
+namespace torchbr {
+
+// The k-th smallest (from 0) of n values >= 0 by a radix select on their bit patterns, which
+// order non-negative floats like the values: a byte per pass from the highest bit on which the
+// values differ, keeping only those whose bytes so far match the answer's. `bits` (n) holds the
+// values' bit patterns and is overwritten.
+template <typename T>
+T smallest(typename Simd<T>::Bits* bits, int64_t n, int64_t k) {
+  using B = typename Simd<T>::Bits;
+  B lo = bits[0], hi = bits[0];
+  for (int64_t i = 1; i < n; ++i) {
+    lo = std::min(lo, bits[i]);
+    hi = std::max(hi, bits[i]);
+  }
+  int top = 8 * sizeof(T) - 1;  // the highest bit where lo and hi differ
+  while (top > 0 && !(((lo ^ hi) >> top) & 1)) --top;
+  for (int shift = std::max(top - 7, 0); n > 1; shift -= 8) {
+    int32_t count[256] = {0};
+    for (int64_t i = 0; i < n; ++i) ++count[(bits[i] >> shift) & 255];
+    B digit = 0;
+    while (k >= count[digit]) k -= count[digit++];
+    int64_t kept = 0;
+    for (int64_t i = 0; i < n; ++i)
+      if (((bits[i] >> shift) & 255) == digit) bits[kept++] = bits[i];
+    n = kept;
+    if (shift == 0) break;
+    shift = std::max(shift, 8);  // the last pass takes bits 0-7
+  }
+  T out;
+  std::memcpy(&out, bits, sizeof(T));
+  return out;
+}
+
+// Per-thread scratch of the Stein direction for P particles.
+template <typename T>
+struct SteinScratch {
+  int64_t P, Pp;
+  std::vector<T> d2, K, rowsum;
+  std::vector<typename Simd<T>::Bits> pairs;  // bit patterns of the pair distances
+  explicit SteinScratch(int64_t P_)
+      : P(P_), Pp((P_ + Simd<T>::lanes - 1) / Simd<T>::lanes * Simd<T>::lanes), d2(P * Pp), K(P * Pp), rowsum(Pp),
+        pairs(P * (P - 1) / 2) {}
+};
+
+// The bandwidth h from the squared distances w.d2 (P rows of Pp): `bandwidth` > 0 is used as it
+// is; otherwise the median rule (`paper`: the paper code's).
+template <typename T>
+T stein_bandwidth(double bandwidth, bool paper, SteinScratch<T>& w) {
+  const int64_t P = w.P, Pp = w.Pp;
+  if (bandwidth > 0) return static_cast<T>(bandwidth);
+  if (P < 2) return T(1);
+  const T* d2 = w.d2.data();
+  const int64_t n = P * (P - 1) / 2;
+  auto pair_rank = [&](int64_t k) {  // the k-th smallest pair distance (squared)
+    int64_t c = 0;
+    for (int64_t i = 0; i < P; ++i)
+      for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[c++], d2 + i * Pp + j, sizeof(T));
+    return smallest<T>(w.pairs.data(), n, k);
+  };
+  T med;
+  if (paper) {
+    // numpy's median of all P^2 distances: P zeros, then every pair twice; the mean of the two
+    // middle values (one for odd P), squared.
+    auto rank = [&](int64_t k) { return k < P ? int64_t(-1) : (k - P) / 2; };  // -1: a zero
+    auto dist = [&](int64_t r) { return r < 0 ? T(0) : std::sqrt(pair_rank(r)); };
+    const int64_t lo = rank((P * P - 1) / 2), hi = rank(P * P / 2);
+    const T a = dist(lo), b = hi == lo ? a : dist(hi);
+    const T mid = (a + b) / T(2);
+    med = mid * mid;
+  } else {
+    med = pair_rank((n - 1) / 2);  // torch.median: the lower of the two middle values
+  }
+  return std::max(static_cast<T>(med / static_cast<T>(std::log(static_cast<double>(P)))),
+                  std::numeric_limits<T>::min());
+}
+
+// The Stein direction `step` (D rows of Pp) of particles x and log-target gradients grad (D rows
+// of Pp each; padding lanes hold any finite values and their results are never read).
+template <typename T>
+void stein(const T* x, const T* grad, T* step, int64_t D, double bandwidth, bool paper, SteinScratch<T>& w) {
+  const int64_t P = w.P, Pp = w.Pp, l = Simd<T>::lanes;
+  T* d2 = w.d2.data();
+  std::fill(w.d2.begin(), w.d2.end(), T(0));
+  for (int64_t c = 0; c < D; ++c)  // |x_i - x_j|^2 summed over coordinates c, vectorised over j
+    for (int64_t i = 0; i < P; ++i)
+      for (int64_t j = 0; j < Pp; j += l) {
+        const Vec<T> diff = x[c * Pp + i] - load(x + c * Pp + j);
+        store(d2 + i * Pp + j, load(d2 + i * Pp + j) + diff * diff);
+      }
+  const T h = stein_bandwidth<T>(bandwidth, paper, w);
+  T* K = w.K.data();
+  for (int64_t i = 0; i < P * Pp; i += l) store(K + i, exp_nonpositive<T>(-(load(d2 + i) / h)));
+  T* rowsum = w.rowsum.data();
+  for (int64_t i = 0; i < Pp; i += l) {
+    Vec<T> acc = broadcast<T>(0);
+    for (int64_t j = 0; j < P; ++j) acc += load(K + j * Pp + i);  // K is symmetric: sum of column i
+    store(rowsum + i, acc);
+  }
+  const T two_over_h = T(2) / h, inv_p = T(1) / static_cast<T>(P);
+  int64_t c = 0;
+  for (; c + 1 < D; c += 2) {  // two coordinates per pass over K
+    const T *x0 = x + c * Pp, *x1 = x0 + Pp, *g0 = grad + c * Pp, *g1 = g0 + Pp;
+    for (int64_t i = 0; i < Pp; i += l) {
+      Vec<T> dr0 = broadcast<T>(0), dr1 = dr0, pu0 = dr0, pu1 = dr0;
+      for (int64_t j = 0; j < P; ++j) {
+        const Vec<T> kj = load(K + j * Pp + i);  // k_ji = k_ij
+        dr0 += kj * g0[j];
+        dr1 += kj * g1[j];
+        pu0 += kj * x0[j];
+        pu1 += kj * x1[j];
+      }
+      const Vec<T> rs = load(rowsum + i);
+      store(step + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
+      store(step + (c + 1) * Pp + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
+    }
+  }
+  for (; c < D; ++c) {  // an odd D's last coordinate
+    const T *x0 = x + c * Pp, *g0 = grad + c * Pp;
+    for (int64_t i = 0; i < Pp; i += l) {
+      Vec<T> dr0 = broadcast<T>(0), pu0 = dr0;
+      for (int64_t j = 0; j < P; ++j) {
+        const Vec<T> kj = load(K + j * Pp + i);
+        dr0 += kj * g0[j];
+        pu0 += kj * x0[j];
+      }
+      store(step + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * load(rowsum + i) - pu0)) * inv_p);
+    }
+  }
+}
+
+}  // namespace torchbr
