@@ -1,7 +1,7 @@
 """SV-MPC's engines on systems a user writes: iterations per second, compile time apart, to JSON.
 
     python scripts/bench_engines.py [--trials 320] [--particles 16] [--iterations 100]
-                                    [--repeats 5] [--json docs/bench/engines.json] [--quick]
+                                    [--repeats 9] [--json docs/bench/engines.json] [--quick]
                                     [--only quadrotor pendulum cart-pole]
 
 Each system is a plain ``nn.Module`` written the way a user of the package would write one (the
@@ -9,20 +9,24 @@ state split with ``unbind``, the next state built with ``stack``; no hand-writte
 linear form): the pendulum and the cart-pole of notebook 06's kind and the planar quadrotor
 rewritten so. Each engine runs one SV-MPC step (t = 0, β = 1e4 for every trial, Adam at lr 0.1,
 ∞-clip 1) on ``--trials`` × ``--particles`` particles in float32 on one thread; the first call
-(compilation, or the C++ kernel's build or load) is reported apart as ``first_call_s``, then
-the median of ``--repeats`` timed calls gives ``ms_per_iteration``. The C++ kernel serves the
-package's own quadrotor (same dynamics, hand adjoint), the yardstick for the compiled engine.
+(compilation, or the C++ kernel's build or load) is reported apart as ``first_call_s``. Then
+the engines of a system are timed in ``--repeats`` interleaved rounds (each round calls every
+engine once), so that drift in the machine's speed hits them alike: ``ms_per_iteration`` is an
+engine's median, and the ratios between engines are medians of the per-round ratios. The C++
+kernel runs the package's own quadrotor (same dynamics, hand adjoint), the yardstick for the
+compiled engine.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 
 import torch
 from torch import nn
 
 import torchbr as br
-from torchbr.experiments.benchmarking import machine, report, timed_runs
+from torchbr.experiments.benchmarking import interleaved_runs, machine, report
 from torchbr.experiments.paper_setups import paper_quadrotor
 
 
@@ -93,35 +97,45 @@ class PlainQuadrotor(nn.Module):
 
 
 def systems(dtype) -> dict:
-    """name → (problem, prior, x0 mean): the three plain modules and the package's quadrotor, each
-    with a quadratic cost and a per-step Gaussian prior."""
+    """name → (prior, x0 mean, engines): the three plain modules, each with a quadratic cost and a
+    per-step Gaussian prior; ``engines`` maps each engine to the problem it runs (for the
+    quadrotor the C++ kernel runs the package's own module, the same dynamics with a hand adjoint)."""
     eye = lambda k: torch.eye(k, dtype=dtype)  # noqa: E731
     quad = paper_quadrotor(dtype)
     q = quad.problem.dynamics
-    out = {
-        "quadrotor (package, hand adjoint)": (quad.problem, quad.prior, quad.x0.mean),
-        "quadrotor (plain module)": (
-            br.Problem(PlainQuadrotor(q.dt, q.mass, q.gravity, q.inertia), quad.problem.cost, quad.problem.horizon),
-            quad.prior,
-            quad.x0.mean,
-        ),
-    }
+    plain = br.Problem(PlainQuadrotor(q.dt, q.mass, q.gravity, q.inertia), quad.problem.cost, quad.problem.horizon)
+    out = {"quadrotor": (quad.prior, quad.x0.mean, {"eager": plain, "compiled": plain, "native": quad.problem})}
     for name, module, n, T in (("pendulum", Pendulum(), 2, 20), ("cart-pole", CartPole(), 4, 20)):
         cost = br.QuadraticCost(eye(n), 0.1 * eye(1), 10 * eye(n))
         prior = torch.distributions.MultivariateNormal(torch.zeros(T, 1, dtype=dtype), 0.5 * eye(1).expand(T, 1, 1))
         x0 = torch.zeros(n, dtype=dtype)
         x0[min(1, n - 1) if name == "cart-pole" else 0] = 0.5
-        out[name] = (br.Problem(module, cost, T), prior, x0)
+        problem = br.Problem(module, cost, T)
+        out[name] = (prior, x0, {"eager": problem, "compiled": problem})
     return out
 
 
-def measure(problem, prior, x0, backend, trials, particles, iterations, repeats) -> dict:
-    """One SV-MPC step on (trials,) estimates through ``backend``: first call and median timings."""
-    policy = br.SVMPC(problem, prior, torch.tensor(1e4), particles, iterations, 0.1, clip=1.0, backend=backend)
-    x = x0.expand(trials, x0.shape[-1]).contiguous()
-    timing = timed_runs(lambda: policy(x, 0, torch.Generator().manual_seed(0)), repeats, 1)
-    ms = 1e3 * timing["median_s"] / iterations
-    return dict(timing, ms_per_iteration=ms, iterations_per_s=1e3 / ms)
+def measure(prior, x0, engines, trials, particles, iterations, repeats) -> dict:
+    """One SV-MPC step on (trials,) estimates through each engine of ``engines`` (name → problem;
+    eager runs a tenth of the iterations), timed in interleaved rounds: first call and median
+    timings per engine, and per-round ratios of time per iteration (medians over the rounds)."""
+    counts = {e: max(1, iterations // 10) if e == "eager" else iterations for e in engines}
+    calls = {}
+    for engine, problem in engines.items():
+        policy = br.SVMPC(problem, prior, torch.tensor(1e4), particles, counts[engine], 0.1, clip=1.0, backend=engine)
+        x = x0.expand(trials, x0.shape[-1]).contiguous()
+        calls[engine] = lambda policy=policy, x=x: policy(x, 0, torch.Generator().manual_seed(0))
+    timing = interleaved_runs(calls, repeats, 1)
+    per_iteration = {e: [t / counts[e] for t in timing[e]["times_s"]] for e in engines}
+    runs = {}
+    for engine in engines:
+        ms = 1e3 * timing[engine]["median_s"] / counts[engine]
+        runs[engine] = dict(timing[engine], iterations=counts[engine], ms_per_iteration=ms, iterations_per_s=1e3 / ms)
+    ratio = lambda a, b: statistics.median(x / y for x, y in zip(per_iteration[a], per_iteration[b]))  # noqa: E731
+    runs["compiled_speedup_over_eager"] = ratio("eager", "compiled")
+    if "native" in engines:
+        runs["compiled_time_over_native"] = ratio("compiled", "native")
+    return runs
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -129,7 +143,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--trials", type=int, default=320)
     parser.add_argument("--particles", type=int, default=16)
     parser.add_argument("--iterations", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--quick", action="store_true", help="8 trials, 4 particles, 3 iterations, 1 repeat")
     parser.add_argument("--only", nargs="+", default=None, help="systems to run (default all)")
     parser.add_argument("--json", default=None)
@@ -139,29 +153,21 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     results = {
         "machine": machine("cpu"),
-        "settings": f"{args.trials} trials x {args.particles} particles, float32, one SV-MPC step at t = 0",
+        "settings": f"{args.trials} trials x {args.particles} particles, float32, one SV-MPC step at t = 0; "
+        "engines timed in interleaved rounds",
         "runs": {},
     }
-    for name, (problem, prior, x0) in systems(torch.float32).items():
-        if args.only and name.split(" ")[0] not in args.only:
+    for name, (prior, x0, engines) in systems(torch.float32).items():
+        if args.only and name not in args.only:
             continue
-        engines = ("native",) if name.startswith("quadrotor (package") else ("eager", "compiled")
-        if engines == ("native",) and br.policies.svgd.NativeEngine.unsupported(problem, "adam", x0.device, "standard"):
-            continue
-        runs = {}
+        native = engines.get("native")
+        if native is not None and br.policies.svgd.NativeEngine.unsupported(native, "adam", x0.device, "standard"):
+            del engines["native"]
+        runs = measure(prior, x0, engines, args.trials, args.particles, args.iterations, args.repeats)
         for engine in engines:
-            iterations = max(1, args.iterations // 10) if engine == "eager" else args.iterations
-            runs[engine] = measure(problem, prior, x0, engine, args.trials, args.particles, iterations, args.repeats)
-            print(f"{name:34s} {engine:8s} {runs[engine]['ms_per_iteration']:9.3f} ms/iteration", flush=True)
-        if "compiled" in runs:
-            runs["compiled_speedup_over_eager"] = (
-                runs["eager"]["ms_per_iteration"] / runs["compiled"]["ms_per_iteration"]
-            )
+            print(f"{name:10s} {engine:8s} {runs[engine]['ms_per_iteration']:9.3f} ms/iteration", flush=True)
+        print(f"{name:10s} compiled over eager {runs['compiled_speedup_over_eager']:.2f}x", flush=True)
         results["runs"][name] = runs
-    native = results["runs"].get("quadrotor (package, hand adjoint)", {}).get("native")
-    if native and "quadrotor (plain module)" in results["runs"]:
-        plain = results["runs"]["quadrotor (plain module)"]["compiled"]
-        results["compiled_plain_quadrotor_over_native"] = plain["ms_per_iteration"] / native["ms_per_iteration"]
     report(results, args.json)
     return results
 

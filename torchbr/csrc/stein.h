@@ -91,19 +91,24 @@ T stein_bandwidth(double bandwidth, bool paper, SteinScratch<T>& w) {
                   std::numeric_limits<T>::min());
 }
 
-// The Stein direction `step` (D rows of Pp) of particles x and log-target gradients grad (D rows
-// of Pp each; padding lanes hold any finite values and their results are never read).
+// The Stein direction `step` of particles x and log-target gradients grad, each D rows (one
+// per coordinate) of w.Pp particles, consecutive rows `ld` apart: ld = Pp for scratch, or the
+// coordinate stride of particles stored coordinate-first. Padding lanes hold any finite values
+// and their results are never read.
 template <typename T>
-void stein(const T* x, const T* grad, T* step, int64_t D, double bandwidth, bool paper, SteinScratch<T>& w) {
+void stein(const T* x, const T* grad, T* step, int64_t D, int64_t ld, double bandwidth, bool paper,
+           SteinScratch<T>& w) {
   const int64_t P = w.P, Pp = w.Pp, l = Simd<T>::lanes;
   T* d2 = w.d2.data();
-  std::fill(w.d2.begin(), w.d2.end(), T(0));
-  for (int64_t c = 0; c < D; ++c)  // |x_i - x_j|^2 summed over coordinates c, vectorised over j
-    for (int64_t i = 0; i < P; ++i)
-      for (int64_t j = 0; j < Pp; j += l) {
-        const Vec<T> diff = x[c * Pp + i] - load(x + c * Pp + j);
-        store(d2 + i * Pp + j, load(d2 + i * Pp + j) + diff * diff);
+  for (int64_t i = 0; i < P; ++i)  // |x_i - x_j|^2 summed over coordinates c in order, vectorised over j
+    for (int64_t j = 0; j < Pp; j += l) {
+      Vec<T> acc = broadcast<T>(0);
+      for (int64_t c = 0; c < D; ++c) {
+        const Vec<T> diff = x[c * ld + i] - load(x + c * ld + j);
+        acc += diff * diff;
       }
+      store(d2 + i * Pp + j, acc);
+    }
   const T h = stein_bandwidth<T>(bandwidth, paper, w);
   T* K = w.K.data();
   for (int64_t i = 0; i < P * Pp; i += l) store(K + i, exp_nonpositive<T>(-(load(d2 + i) / h)));
@@ -116,7 +121,7 @@ void stein(const T* x, const T* grad, T* step, int64_t D, double bandwidth, bool
   const T two_over_h = T(2) / h, inv_p = T(1) / static_cast<T>(P);
   int64_t c = 0;
   for (; c + 1 < D; c += 2) {  // two coordinates per pass over K
-    const T *x0 = x + c * Pp, *x1 = x0 + Pp, *g0 = grad + c * Pp, *g1 = g0 + Pp;
+    const T *x0 = x + c * ld, *x1 = x0 + ld, *g0 = grad + c * ld, *g1 = g0 + ld;
     for (int64_t i = 0; i < Pp; i += l) {
       Vec<T> dr0 = broadcast<T>(0), dr1 = dr0, pu0 = dr0, pu1 = dr0;
       for (int64_t j = 0; j < P; ++j) {
@@ -127,12 +132,12 @@ void stein(const T* x, const T* grad, T* step, int64_t D, double bandwidth, bool
         pu1 += kj * x1[j];
       }
       const Vec<T> rs = load(rowsum + i);
-      store(step + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
-      store(step + (c + 1) * Pp + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
+      store(step + c * ld + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
+      store(step + (c + 1) * ld + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
     }
   }
   for (; c < D; ++c) {  // an odd D's last coordinate
-    const T *x0 = x + c * Pp, *g0 = grad + c * Pp;
+    const T *x0 = x + c * ld, *g0 = grad + c * ld;
     for (int64_t i = 0; i < Pp; i += l) {
       Vec<T> dr0 = broadcast<T>(0), pu0 = dr0;
       for (int64_t j = 0; j < P; ++j) {
@@ -140,7 +145,7 @@ void stein(const T* x, const T* grad, T* step, int64_t D, double bandwidth, bool
         dr0 += kj * g0[j];
         pu0 += kj * x0[j];
       }
-      store(step + c * Pp + i, (dr0 + two_over_h * (load(x0 + i) * load(rowsum + i) - pu0)) * inv_p);
+      store(step + c * ld + i, (dr0 + two_over_h * (load(x0 + i) * load(rowsum + i) - pu0)) * inv_p);
     }
   }
 }

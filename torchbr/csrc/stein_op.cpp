@@ -25,9 +25,18 @@ void directions(const torch::Tensor& x, const torch::Tensor& grad, torch::Tensor
   const T *xp = x.data_ptr<T>(), *gp = grad.data_ptr<T>();
   T* op = out.data_ptr<T>();
   const int64_t *sx = x.strides().data(), *sg = grad.strides().data(), *so = out.strides().data();
+  // Stored coordinate-first with whole SIMD vectors of particles: each problem's rows are used
+  // where they lie, nothing copied.
+  const bool in_place = P % torchbr::Simd<T>::lanes == 0 && sx[1] == 1 && sg[1] == 1 && so[1] == 1 &&
+                        sx[2] == sg[2] && sx[2] == so[2] && sx[0] == sg[0] && sx[0] == so[0];
   at::parallel_for(0, N, 1, [&](int64_t begin, int64_t end) {
     torchbr::SteinScratch<T> w(P);
     const int64_t Pp = w.Pp;
+    if (in_place) {
+      for (int64_t n = begin; n < end; ++n)
+        torchbr::stein<T>(xp + n * sx[0], gp + n * sx[0], op + n * sx[0], D, sx[2], bandwidth, paper, w);
+      return;
+    }
     std::vector<T> xs(D * Pp, T(0)), gs(D * Pp, T(0)), step(D * Pp);
     for (int64_t n = begin; n < end; ++n) {
       for (int64_t d = 0; d < D; ++d)
@@ -35,7 +44,7 @@ void directions(const torch::Tensor& x, const torch::Tensor& grad, torch::Tensor
           xs[d * Pp + p] = at3(xp, sx, n, p, d);
           gs[d * Pp + p] = at3(gp, sg, n, p, d);
         }
-      torchbr::stein<T>(xs.data(), gs.data(), step.data(), D, bandwidth, paper, w);
+      torchbr::stein<T>(xs.data(), gs.data(), step.data(), D, Pp, bandwidth, paper, w);
       for (int64_t d = 0; d < D; ++d)
         for (int64_t p = 0; p < P; ++p) at3(op, so, n, p, d) = step[d * Pp + p];
     }

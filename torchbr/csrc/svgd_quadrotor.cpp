@@ -199,7 +199,7 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
             store(grad + i1, -(d0 * S[1] + d1 * S[3]) - b * load(gc + i1));
           }
         }
-        torchbr::stein<T>(u, grad, step, D, st.bandwidth, st.paper, w.stein);
+        torchbr::stein<T>(u, grad, step, D, Pp, st.bandwidth, st.paper, w.stein);
       }
       clip(st, w);
       const T step_size = static_cast<T>(st.lr * std::pow(st.lr_gamma, static_cast<double>(it - 1)) /

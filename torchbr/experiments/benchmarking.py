@@ -34,9 +34,26 @@ def _seconds(fn: Callable[[], object], device) -> float:
 def timed_runs(fn: Callable[[], object], repeats: int, warmup: int = 1, device="cpu") -> dict:
     """Wall times of ``fn()``: the first (warm-up) calls, which include any compilation, then
     ``repeats`` timed calls. Returns ``median_s``, ``times_s`` and ``first_call_s``."""
-    first = [_seconds(fn, device) for _ in range(warmup)]
-    times = [_seconds(fn, device) for _ in range(repeats)]
-    return {"median_s": statistics.median(times), "times_s": times, "first_call_s": first[0] if first else None}
+    return interleaved_runs({"fn": fn}, repeats, warmup, device)["fn"]
+
+
+def interleaved_runs(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 1, device="cpu") -> dict:
+    """:func:`timed_runs` of several functions at once, timed in rounds (each round calls every
+    function once, in turn), so that a machine whose speed drifts during the run slows them alike
+    and their ratios stay fair. Returns name → ``median_s``, ``times_s``, ``first_call_s``."""
+    first = {name: [_seconds(fn, device) for _ in range(warmup)] for name, fn in fns.items()}
+    times = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            times[name].append(_seconds(fn, device))
+    return {
+        name: {
+            "median_s": statistics.median(times[name]),
+            "times_s": times[name],
+            "first_call_s": (first[name] or [None])[0],
+        }
+        for name in fns
+    }
 
 
 class PeakMemory:

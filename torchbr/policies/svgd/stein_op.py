@@ -32,7 +32,9 @@ def available() -> bool:
     return True
 
 
-@torch.library.custom_op("torchbr::stein_direction", mutates_args=())
+# Exact strides: inductor hands over the particles and gradients in the layout they were traced
+# in (coordinate-first in the compiled engine), which the operator then reads in place.
+@torch.library.custom_op("torchbr::stein_direction", mutates_args=(), tags=(torch.Tag.needs_exact_strides,))
 def _stein(x: torch.Tensor, grad: torch.Tensor, bandwidth: float, paper: bool) -> torch.Tensor:
     return extension().stein_direction(x, grad, bandwidth, paper)
 
