@@ -63,8 +63,11 @@ class CompiledEngine(Engine):
         grad_c = to_particles(
             torch.func.grad(lambda G: masked_cost(self.problem, x, to_particles(G), cost_on).sum())(F)
         )
-        score = -((U - mean)[..., :, :, None] * precision).sum(-2) * prior_on[:, None].to(U)
-        return self.step(U, grad_c, score, b, zero, infinite, self._stein).permute(2, 3, 0, 1)
+        # −S_s⁻¹(u_s − μ_s) per step, computed coordinate-first so that the Stein operator reads
+        # the log-target gradient in place too
+        dev = F - mean[..., None, None]
+        score = -(dev[:, :, None] * precision[..., None, None]).sum(1) * prior_on[:, None, None, None].to(F)
+        return self.step(U, grad_c, to_particles(score), b, zero, infinite, self._stein).permute(2, 3, 0, 1)
 
     def _adam_impl(self, U, m, v, schedule_k, *args):
         return adam_update(U, m, v, -self._direction_impl(U, *args), schedule_k)
