@@ -14,12 +14,16 @@ from torchbr.policies.svgd.scalarize import SplitStackedStates
 from torchbr.policies.svgd.step import beta_masks
 
 
-def masked_cost(problem, x: torch.Tensor, U: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
+def masked_cost(problem, x: torch.Tensor, F: torch.Tensor, on: torch.Tensor) -> torch.Tensor:
     """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` (L,) True, in order; the state is
-    held through the other steps, so C is the cost of the active inputs alone. x (…, n), U (…, L, m)."""
+    held through the other steps, so C is the cost of the active inputs alone. x (N, 1, n) and
+    the inputs F (L, m, N, P) stored coordinate-first (u_s = F[s] seen as (N, P, m)); returns (N, P)."""
     dynamics, cost = problem.dynamics, problem.cost
     total = 0.0
-    for s, u in enumerate(problem.saturate(U).unbind(-2)):
+    for s, step in enumerate(F.unbind(0)):
+        # u_s stacked from its coordinates' planes: the post-grad pass then hands the module's
+        # selections (and their gradients) the planes themselves, so ∂C/∂F is written plane by plane
+        u = problem.saturate(torch.stack(step.unbind(0), -1))
         stage = cost.stage(x, u)
         total = total + torch.where(on[s], stage, torch.zeros_like(stage))
         x = torch.where(on[s], dynamics(x, u), x)
@@ -60,9 +64,7 @@ class CompiledEngine(Engine):
         # recipe sees them as (N, P, L, m) views.
         to_particles = lambda A: A.permute(2, 3, 0, 1)  # noqa: E731
         U = to_particles(F)
-        grad_c = to_particles(
-            torch.func.grad(lambda G: masked_cost(self.problem, x, to_particles(G), cost_on).sum())(F)
-        )
+        grad_c = to_particles(torch.func.grad(lambda G: masked_cost(self.problem, x, G, cost_on).sum())(F))
         # −S_s⁻¹(u_s − μ_s) per step, computed coordinate-first so that the Stein operator reads
         # the log-target gradient in place too
         dev = F - mean[..., None, None]
