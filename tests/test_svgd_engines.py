@@ -151,6 +151,7 @@ def test_a_closed_loop_through_the_compiled_engine_compiles_one_graph():
     problem, prior = _pendulum()
     policy = br.SVMPC(problem, prior, torch.tensor([1.0, 10.0], dtype=F64)[:, None], 4, 3, 0.05, backend="compiled")
     error = br.GaussianError(torch.tensor([0.0, 0.1], dtype=F64), torch.ones(2, dtype=F64))
+    torch._dynamo.reset()  # graphs compiled by earlier tests for the same code would be reused
     counters.clear()
     br.simulate(problem, policy, torch.randn(5, 2, dtype=F64), error, torch.Generator().manual_seed(0))
     assert counters["stats"]["unique_graphs"] == 1  # every step t and batch shape of the loop: one graph

@@ -48,6 +48,75 @@ T smallest(typename Simd<T>::Bits* bits, int64_t n, int64_t k) {
   return out;
 }
 
+#if defined(__GNUC__) && !defined(__clang__)
+// Sorting a few keys at once: a bitonic network over SIMD vectors of L lanes (GCC's vector
+// extensions and __builtin_shuffle), every layer's partners and directions known at compile
+// time, so each layer is a shuffle, a min, a max and a blend per vector.
+constexpr int64_t kSortKeys = 128;
+
+template <typename K>
+struct Keys {
+  typedef K V __attribute__((vector_size(kVectorBytes)));
+  static constexpr int L = kVectorBytes / sizeof(K), NV = kSortKeys / L;
+};
+
+// One layer of the network: element i is compared with i ^ j, ascending where (i & k) == 0.
+template <typename K, int k, int j>
+inline void bitonic_layer(typename Keys<K>::V* v) {
+  using V = typename Keys<K>::V;
+  constexpr int L = Keys<K>::L, NV = Keys<K>::NV;
+  if constexpr (j >= L) {  // partners in another vector
+    _Pragma("GCC unroll 64") for (int q = 0; q < NV; ++q) {
+      if (q & (j / L)) continue;
+      const V a = v[q], b = v[q + j / L];
+      const V lo = a < b ? a : b, hi = a < b ? b : a;
+      const bool ascending = ((q * L) & k) == 0;
+      v[q] = ascending ? lo : hi;
+      v[q + j / L] = ascending ? hi : lo;
+    }
+  } else {  // partners in the same vector
+    V partner;
+    _Pragma("GCC unroll 64") for (int lane = 0; lane < L; ++lane) partner[lane] = lane ^ j;
+    _Pragma("GCC unroll 64") for (int q = 0; q < NV; ++q) {
+      V keep_min;
+      _Pragma("GCC unroll 64") for (int lane = 0; lane < L; ++lane) {
+        const int i = q * L + lane;
+        keep_min[lane] = (((i & j) == 0) == ((i & k) == 0)) ? K(-1) : K(0);
+      }
+      const V a = v[q], b = __builtin_shuffle(a, partner);
+      const V lo = a < b ? a : b, hi = a < b ? b : a;
+      v[q] = keep_min ? lo : hi;
+    }
+  }
+}
+
+template <typename K, int k, int j>
+inline void bitonic_merge(typename Keys<K>::V* v) {
+  bitonic_layer<K, k, j>(v);
+  if constexpr (j > 1) bitonic_merge<K, k, j / 2>(v);
+}
+
+template <typename K, int k = 2>
+inline void bitonic_sort(typename Keys<K>::V* v) {
+  bitonic_merge<K, k, k / 2>(v);
+  if constexpr (k < kSortKeys) bitonic_sort<K, 2 * k>(v);
+}
+
+// Sorts keys[0 .. kSortKeys) ascending.
+template <typename K>
+inline void sort_keys(K* keys) {
+  typename Keys<K>::V v[Keys<K>::NV];
+  std::memcpy(v, keys, sizeof(v));
+  bitonic_sort<K>(v);
+  std::memcpy(keys, v, sizeof(v));
+}
+#else
+constexpr int64_t kSortKeys = 0;  // no vector shuffles: every selection takes the radix select
+
+template <typename K>
+inline void sort_keys(K*) {}
+#endif
+
 // Per-thread scratch of the Stein direction for P particles.
 template <typename T>
 struct SteinScratch {
@@ -56,7 +125,7 @@ struct SteinScratch {
   std::vector<typename Simd<T>::Bits> pairs;  // bit patterns of the pair distances
   explicit SteinScratch(int64_t P_)
       : P(P_), Pp((P_ + Simd<T>::lanes - 1) / Simd<T>::lanes * Simd<T>::lanes), d2(P * Pp), K(P * Pp), rowsum(Pp),
-        pairs(P * (P - 1) / 2) {}
+        pairs(std::max<int64_t>(P * (P - 1) / 2, kSortKeys)) {}
 };
 
 // The bandwidth h from the squared distances w.d2 (P rows of Pp): `bandwidth` > 0 is used as it
@@ -68,11 +137,27 @@ T stein_bandwidth(double bandwidth, bool paper, SteinScratch<T>& w) {
   if (P < 2) return T(1);
   const T* d2 = w.d2.data();
   const int64_t n = P * (P - 1) / 2;
-  auto pair_rank = [&](int64_t k) {  // the k-th smallest pair distance (squared)
+  auto gather = [&]() {  // the pair distances' bit patterns, i < j
     int64_t c = 0;
     for (int64_t i = 0; i < P; ++i)
       for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[c++], d2 + i * Pp + j, sizeof(T));
-    return smallest<T>(w.pairs.data(), n, k);
+  };
+  // Up to kSortKeys pairs: sorted once by the network (padded with the largest key); more: a
+  // radix select per rank asked for.
+  const bool sorted = n <= kSortKeys;
+  if (sorted) {
+    gather();
+    std::fill(w.pairs.begin() + n, w.pairs.begin() + kSortKeys, std::numeric_limits<typename Simd<T>::Bits>::max());
+    sort_keys(w.pairs.data());
+  }
+  auto pair_rank = [&](int64_t k) {  // the k-th smallest pair distance (squared)
+    if (!sorted) {
+      gather();
+      return smallest<T>(w.pairs.data(), n, k);
+    }
+    T out;
+    std::memcpy(&out, &w.pairs[k], sizeof(T));
+    return out;
   };
   T med;
   if (paper) {
