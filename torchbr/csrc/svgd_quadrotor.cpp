@@ -56,25 +56,23 @@ constexpr int64_t lanes = torchbr::Simd<T>::lanes;
 template <typename T>
 struct Scratch {
   int64_t H, P, Pp;
-  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next, dev, e, re;
+  std::vector<T> u, m, v, gc, grad, step, hist, sin_th, cos_th, lam, lam_next;
   torchbr::SteinScratch<T> stein;
   Scratch(int64_t H_, int64_t P_)
       : H(H_), P(P_), Pp((P_ + lanes<T> - 1) / lanes<T> * lanes<T>),
         u(2 * H * Pp), m(2 * H * Pp), v(2 * H * Pp), gc(2 * H * Pp), grad(2 * H * Pp), step(2 * H * Pp),
-        hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), dev(6 * Pp),
-        e(2 * Pp), re(2 * Pp), stein(P_) {}
+        hist(6 * (H + 1) * Pp), sin_th(H * Pp), cos_th(H * Pp), lam(6 * Pp), lam_next(6 * Pp), stein(P_) {}
 };
 
-// out = W d for a symmetric dim x dim W, d and out `dim` rows of Pp; zero entries skipped.
-template <typename T>
-inline void mat_rows(const std::vector<double>& W, int dim, const T* d, T* out, int64_t Pp) {
-  for (int i = 0; i < dim; ++i)
-    for (int64_t p = 0; p < Pp; p += lanes<T>) {
-      Vec<T> acc = broadcast<T>(0);
-      for (int j = 0; j < dim; ++j)
-        if (W[i * dim + j] != 0.0) acc += static_cast<T>(W[i * dim + j]) * load(d + j * Pp + p);
-      store(out + i * Pp + p, acc);
-    }
+// out_i = sum_j W_ij d_j over the nonzero entries of a dim x dim W (row-major), for vectors d.
+template <typename T, int dim>
+inline void mat_vecs(const T* W, const Vec<T>* d, Vec<T>* out) {
+  for (int i = 0; i < dim; ++i) {
+    Vec<T> acc = broadcast<T>(0);
+    for (int j = 0; j < dim; ++j)
+      if (W[i * dim + j] != T(0)) acc += W[i * dim + j] * d[j];
+    out[i] = acc;
+  }
 }
 
 // Cost gradient w.gc of the roll-out from x (6) by the forward pass and the adjoint sweep.
@@ -104,37 +102,44 @@ void cost_grad(const Settings& st, const T* x, Scratch<T>& w) {
       store(nxt + 5 * Pp + p, om + kw * mo);
     }
   }
-  T *dev = w.dev.data(), *e = w.e.data(), *re = w.re.data();
-  auto deviation = [&](int64_t s) {
-    for (int c = 0; c < 6; ++c)
-      for (int64_t p = 0; p < Pp; ++p) dev[c * Pp + p] = hist[(6 * s + c) * Pp + p] - static_cast<T>(st.x_ref[c]);
+  // The adjoint sweep, a SIMD vector of particles at a time with the deviations in registers.
+  T Q[36], R[4], Qf[36];
+  std::copy(st.Q.begin(), st.Q.end(), Q);
+  std::copy(st.R.begin(), st.R.end(), R);
+  std::copy(st.Qf.begin(), st.Qf.end(), Qf);
+  Vec<T> x_ref[6];
+  for (int c = 0; c < 6; ++c) x_ref[c] = broadcast<T>(static_cast<T>(st.x_ref[c]));
+  const Vec<T> u_ref0 = broadcast<T>(static_cast<T>(st.u_ref[0])), u_ref1 = broadcast<T>(static_cast<T>(st.u_ref[1]));
+  auto deviation = [&](int64_t s, int64_t p, Vec<T>* d) {
+    for (int c = 0; c < 6; ++c) d[c] = load(hist + (6 * s + c) * Pp + p) - x_ref[c];
   };
-  deviation(H);
   T* lam = w.lam.data();
   T* next = w.lam_next.data();
-  mat_rows(st.Qf, 6, dev, lam, Pp);
+  for (int64_t p = 0; p < Pp; p += l) {  // lambda_H = Qf d_H
+    Vec<T> d[6], q[6];
+    deviation(H, p, d);
+    mat_vecs<T, 6>(Qf, d, q);
+    for (int c = 0; c < 6; ++c) store(lam + c * Pp + p, q[c]);
+  }
   for (int64_t s = H - 1; s >= 0; --s) {
     const T* thrust = w.u.data() + 2 * s * Pp;
-    for (int64_t p = 0; p < Pp; ++p) {
-      e[p] = thrust[p] - static_cast<T>(st.u_ref[0]);
-      e[Pp + p] = thrust[Pp + p] - static_cast<T>(st.u_ref[1]);
-    }
-    mat_rows(st.R, 2, e, re, Pp);
-    deviation(s);
-    mat_rows(st.Q, 6, dev, next, Pp);  // lambda_s = Q d_s + (df/dx)' lambda_{s+1}
     for (int64_t p = 0; p < Pp; p += l) {
       const Vec<T> ly = load(lam + p), lz = load(lam + Pp + p), lth = load(lam + 2 * Pp + p),
                    lvy = load(lam + 3 * Pp + p), lvz = load(lam + 4 * Pp + p), lw = load(lam + 5 * Pp + p);
       const Vec<T> sn = load(w.sin_th.data() + s * Pp + p), cs = load(w.cos_th.data() + s * Pp + p),
                    f = load(thrust + p);
-      store(w.gc.data() + 2 * s * Pp + p, load(re + p) + k * (cs * lvz - sn * lvy));
-      store(w.gc.data() + (2 * s + 1) * Pp + p, load(re + Pp + p) + kw * lw);
-      store(next + p, load(next + p) + ly);
-      store(next + Pp + p, load(next + Pp + p) + lz);
-      store(next + 2 * Pp + p, load(next + 2 * Pp + p) + (lth - k * f * (cs * lvy + sn * lvz)));
-      store(next + 3 * Pp + p, load(next + 3 * Pp + p) + (dt * ly + lvy));
-      store(next + 4 * Pp + p, load(next + 4 * Pp + p) + (dt * lz + lvz));
-      store(next + 5 * Pp + p, load(next + 5 * Pp + p) + (dt * lth + lw));
+      Vec<T> e[2] = {f - u_ref0, load(thrust + Pp + p) - u_ref1}, re[2], d[6], q[6];
+      mat_vecs<T, 2>(R, e, re);
+      deviation(s, p, d);
+      mat_vecs<T, 6>(Q, d, q);  // lambda_s = Q d_s + (df/dx)' lambda_{s+1}
+      store(w.gc.data() + 2 * s * Pp + p, re[0] + k * (cs * lvz - sn * lvy));
+      store(w.gc.data() + (2 * s + 1) * Pp + p, re[1] + kw * lw);
+      store(next + p, q[0] + ly);
+      store(next + Pp + p, q[1] + lz);
+      store(next + 2 * Pp + p, q[2] + (lth - k * f * (cs * lvy + sn * lvz)));
+      store(next + 3 * Pp + p, q[3] + (dt * ly + lvy));
+      store(next + 4 * Pp + p, q[4] + (dt * lz + lvz));
+      store(next + 5 * Pp + p, q[5] + (dt * lth + lw));
     }
     std::swap(lam, next);
   }
