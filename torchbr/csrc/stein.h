@@ -137,10 +137,9 @@ T stein_bandwidth(double bandwidth, bool paper, SteinScratch<T>& w) {
   if (P < 2) return T(1);
   const T* d2 = w.d2.data();
   const int64_t n = P * (P - 1) / 2;
-  auto gather = [&]() {  // the pair distances' bit patterns, i < j
-    int64_t c = 0;
-    for (int64_t i = 0; i < P; ++i)
-      for (int64_t j = i + 1; j < P; ++j) std::memcpy(&w.pairs[c++], d2 + i * Pp + j, sizeof(T));
+  auto gather = [&]() {  // the pair distances' bit patterns, i < j: row i from column i + 1 on
+    auto* out = w.pairs.data();
+    for (int64_t i = 0; i + 1 < P; out += P - 1 - i, ++i) std::memcpy(out, d2 + i * Pp + i + 1, (P - 1 - i) * sizeof(T));
   };
   // Up to kSortKeys pairs: sorted once by the network (padded with the largest key); more: a
   // radix select per rank asked for.
