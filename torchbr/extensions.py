@@ -25,7 +25,7 @@ def has_compiler(ninja: bool = True) -> bool:
 
 
 def _flags() -> list[str]:
-    flags = ["-O3", "-march=native", "-fno-math-errno"]
+    flags = ["-O3", "-march=native", "-fno-math-errno", "-funroll-loops"]
     if platform.machine().lower() in ("x86_64", "amd64"):
         # Some -march=native tunings (AMD Zen 1) split unaligned 256-bit loads and stores in two.
         flags += ["-mno-avx256-split-unaligned-load", "-mno-avx256-split-unaligned-store"]

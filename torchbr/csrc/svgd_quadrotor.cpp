@@ -40,6 +40,17 @@ struct Settings {
   int64_t active;     // steps in the cost; the rest of the H steps is padding
   bool paper;
   double lr_gamma;    // the learning rate of iteration it (from 1) is lr * lr_gamma^(it - 1)
+  std::vector<double> schedule;  // per iteration: Adam's step size and sqrt(1 - beta2^it), from `adam_schedule`
+
+  // Adam's per-iteration constants, the same for every problem: computed once.
+  void adam_schedule() {
+    schedule.resize(2 * iterations);
+    for (int64_t it = 1; it <= iterations; ++it) {
+      schedule[2 * (it - 1)] = lr * std::pow(lr_gamma, static_cast<double>(it - 1)) /
+                               (1.0 - std::pow(beta1, static_cast<double>(it)));
+      schedule[2 * it - 1] = std::sqrt(1.0 - std::pow(beta2, static_cast<double>(it)));
+    }
+  }
 };
 
 using torchbr::broadcast;
@@ -207,9 +218,7 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
         torchbr::stein<T>(u, grad, step, D, Pp, st.bandwidth, st.paper, w.stein);
       }
       clip(st, w);
-      const T step_size = static_cast<T>(st.lr * std::pow(st.lr_gamma, static_cast<double>(it - 1)) /
-                                         (1.0 - std::pow(st.beta1, static_cast<double>(it))));
-      const T bias2_sqrt = static_cast<T>(std::sqrt(1.0 - std::pow(st.beta2, static_cast<double>(it))));
+      const T step_size = static_cast<T>(st.schedule[2 * (it - 1)]), bias2_sqrt = static_cast<T>(st.schedule[2 * it - 1]);
       for (int64_t i = 0; i < D * Pp; ++i) {
         const T g = -step[i];
         m[i] += one_minus_b1 * (g - m[i]);
@@ -267,6 +276,7 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
               "settings: expected 4 dynamics constants, Q 36, R 4, Qf 36, x_ref 6 and u_ref 2 entries");
   Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, iterations, lr,
               beta1, beta2, eps, bandwidth, max_norm, clip_rule, active, paper, lr_gamma};
+  st.adam_schedule();
   U = U.contiguous();
   x = x.to(U.dtype()).contiguous();
   beta = beta.to(torch::kFloat64).contiguous();
