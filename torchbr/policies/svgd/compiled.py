@@ -34,11 +34,13 @@ class CompiledEngine(Engine):
     """One compiled graph per iteration for any dynamics and stage/terminal cost modules.
 
     Particles are padded to the full horizon L = T (zeros in front for the steps already taken,
-    masked out of cost and prior), so one graph serves every step t. The gradient of the masked
-    roll-out comes from ``torch.func.grad``; a post-grad pass (:mod:`.scalarize`) keeps stacked
-    states as per-coordinate vectors so inductor vectorises over the batch. With Adam the update
-    is in the graph; another optimiser steps outside it on the compiled direction. The first call
-    compiles; a new batch shape compiles again.
+    masked out of cost and prior), so one graph serves every step t, and stored coordinate-first,
+    (L, m, N, P) for N problems, for the whole run. The gradient of the masked roll-out comes from
+    ``torch.func.grad``; a post-grad pass (:mod:`.scalarize`) keeps stacked states and inputs as
+    per-coordinate planes so inductor vectorises over the batch. On the CPU the Stein direction
+    is the C++ operator of :mod:`.stein_op`. With Adam the update is in the graph; another
+    optimiser steps outside it on the compiled direction. The first call compiles; a new batch
+    shape compiles again.
     """
 
     name = "compiled"
@@ -62,17 +64,16 @@ class CompiledEngine(Engine):
         # F holds the particles coordinate-first, (L, m, N, P): each step's inputs and states are
         # then contiguous over the trials and particles, so the roll-out's loops vectorise. The
         # recipe sees them as (N, P, L, m) views.
-        to_particles = lambda A: A.permute(2, 3, 0, 1)  # noqa: E731
-        U = to_particles(F)
-        grad_c = to_particles(torch.func.grad(lambda G: masked_cost(self.problem, x, G, cost_on).sum())(F))
+        swap = lambda A: A.permute(2, 3, 0, 1)  # noqa: E731  (L, m, N, P) <-> (N, P, L, m), its own inverse
+        grad_c = torch.func.grad(lambda G: masked_cost(self.problem, x, G, cost_on).sum())(F)
         # −S_s⁻¹(u_s − μ_s) per step, computed coordinate-first so that the Stein operator reads
         # the log-target gradient in place too
         dev = F - mean[..., None, None]
         score = -(dev[:, :, None] * precision[..., None, None]).sum(1) * prior_on[:, None, None, None].to(F)
-        return self.step(U, grad_c, to_particles(score), b, zero, infinite, self._stein).permute(2, 3, 0, 1)
+        return swap(self.step(swap(F), swap(grad_c), swap(score), b, zero, infinite, self._stein))
 
-    def _adam_impl(self, U, m, v, schedule_k, *args):
-        return adam_update(U, m, v, -self._direction_impl(U, *args), schedule_k)
+    def _adam_impl(self, F, m, v, schedule_k, *args):
+        return adam_update(F, m, v, -self._direction_impl(F, *args), schedule_k)
 
     def run(self, U, x, beta, t, remaining=None):
         T, H = self.problem.horizon, U.shape[-2]
