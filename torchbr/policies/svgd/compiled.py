@@ -3,6 +3,8 @@ one ``torch.compile`` graph (roll-out, its gradient, prior score, Stein step, cl
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 
 from torchbr.extensions import has_compiler
@@ -94,7 +96,9 @@ class CompiledEngine(Engine):
         masks = [a.expand(full + (1, 1, 1)).reshape(-1, 1, 1, 1) for a in beta_masks(beta.to(U))]
         args = (xs, *masks, mean, precision, cost_on, prior_on)
         try:
-            F = self._iterate(F, args)
+            with warnings.catch_warnings():  # inductor's own deprecation notice, printed at every compile
+                warnings.filterwarnings("ignore", message=r"`torch\._prims_common\.check` is deprecated")
+                F = self._iterate(F, args)
             return F.permute(2, 3, 0, 1).reshape(full + (P, L, m))[..., pad:, :]
         except torch.OutOfMemoryError:
             raise
@@ -105,7 +109,7 @@ class CompiledEngine(Engine):
                 root = root.__cause__
             lines = [line for line in str(root).splitlines() if line.strip()]
             hint = (
-                "dynamics and costs must compute new tensors, not update their inputs in place; "
+                "dynamics and costs must compute new tensors, not update tensors in place; "
                 if any(w in str(root) for w in ("in-place", "inplace", "mutate"))
                 else ""
             )
