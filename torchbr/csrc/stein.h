@@ -184,7 +184,27 @@ void stein(const T* x, const T* grad, T* step, int64_t D, int64_t ld, double ban
            SteinScratch<T>& w) {
   const int64_t P = w.P, Pp = w.Pp, l = Simd<T>::lanes;
   T* d2 = w.d2.data();
-  for (int64_t i = 0; i < P; ++i)  // |x_i - x_j|^2 summed over coordinates c in order, vectorised over j
+  // |x_i - x_j|^2 summed over coordinates c in order, vectorised over j; four rows i at a time, so
+  // that four independent sums hide the latency of each
+  int64_t i = 0;
+  for (; i + 4 <= P; i += 4)
+    for (int64_t j = 0; j < Pp; j += l) {
+      Vec<T> a0 = broadcast<T>(0), a1 = a0, a2 = a0, a3 = a0;
+      for (int64_t c = 0; c < D; ++c) {
+        const T* row = x + c * ld;
+        const Vec<T> xj = load(row + j), e0 = row[i] - xj, e1 = row[i + 1] - xj, e2 = row[i + 2] - xj,
+                     e3 = row[i + 3] - xj;
+        a0 += e0 * e0;
+        a1 += e1 * e1;
+        a2 += e2 * e2;
+        a3 += e3 * e3;
+      }
+      store(d2 + i * Pp + j, a0);
+      store(d2 + (i + 1) * Pp + j, a1);
+      store(d2 + (i + 2) * Pp + j, a2);
+      store(d2 + (i + 3) * Pp + j, a3);
+    }
+  for (; i < P; ++i)
     for (int64_t j = 0; j < Pp; j += l) {
       Vec<T> acc = broadcast<T>(0);
       for (int64_t c = 0; c < D; ++c) {
