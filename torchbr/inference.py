@@ -109,6 +109,12 @@ def median_bandwidth(sq_dists: torch.Tensor, all_pairs: bool = False) -> torch.T
 BANDWIDTH_RULES = ("median", "median_all")
 
 
+def check_bandwidth_rule(bandwidth) -> None:
+    """A ``ValueError`` naming ``bandwidth`` when it is a string that names no rule."""
+    if isinstance(bandwidth, str) and bandwidth not in BANDWIDTH_RULES:
+        raise ValueError(f"bandwidth: expected a positive number or one of {BANDWIDTH_RULES}, got {bandwidth!r}")
+
+
 def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median") -> torch.Tensor:
     """SVGD direction φ(x_i) = (1/P) Σ_j [k(x_j, x_i)∇log p(x_j) + ∇_{x_j} k(x_j, x_i)].
 
@@ -116,8 +122,7 @@ def stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median
     rule recomputed from x on each call: ``"median"`` or ``"median_all"`` (the paper code's; see
     :func:`median_bandwidth`). Returns (..., P, d).
     """
-    if isinstance(bandwidth, str) and bandwidth not in BANDWIDTH_RULES:
-        raise ValueError(f"bandwidth: expected a positive number or one of {BANDWIDTH_RULES}, got {bandwidth!r}")
+    check_bandwidth_rule(bandwidth)
     d2 = pairwise_sq_dists(x)
     h = (
         median_bandwidth(d2, bandwidth == "median_all")

@@ -175,6 +175,49 @@ T stein_bandwidth(double bandwidth, bool paper, SteinScratch<T>& w) {
                   std::numeric_limits<T>::min());
 }
 
+// Rows i .. i + B - 1 of the squared pair distances into w.d2: |x_i - x_j|^2 summed over the
+// coordinates c in order, vectorised over j; B rows at a time, so that B independent sums hide
+// each other's latency.
+template <typename T, int B>
+inline void pair_rows(const T* x, int64_t D, int64_t ld, int64_t i, SteinScratch<T>& w) {
+  for (int64_t j = 0; j < w.Pp; j += Simd<T>::lanes) {
+    Vec<T> acc[B];
+    for (int b = 0; b < B; ++b) acc[b] = broadcast<T>(0);
+    for (int64_t c = 0; c < D; ++c) {
+      const T* row = x + c * ld;
+      const Vec<T> xj = load(row + j);
+      for (int b = 0; b < B; ++b) {
+        const Vec<T> diff = row[i + b] - xj;
+        acc[b] += diff * diff;
+      }
+    }
+    for (int b = 0; b < B; ++b) store(w.d2.data() + (i + b) * w.Pp + j, acc[b]);
+  }
+}
+
+// Coordinates c .. c + C - 1 of the Stein direction, C per pass over the kernel matrix w.K:
+// step_i = (1/P) [sum_j k_ij grad_j + (2/h)(x_i rowsum_i - sum_j k_ij x_j)].
+template <typename T, int C>
+inline void stein_coords(const T* x, const T* grad, T* step, int64_t c, int64_t ld, T two_over_h, T inv_p,
+                         SteinScratch<T>& w) {
+  const int64_t P = w.P, Pp = w.Pp;
+  const T* K = w.K.data();
+  for (int64_t i = 0; i < Pp; i += Simd<T>::lanes) {
+    Vec<T> drive[C], pull[C];
+    for (int a = 0; a < C; ++a) drive[a] = pull[a] = broadcast<T>(0);
+    for (int64_t j = 0; j < P; ++j) {
+      const Vec<T> kj = load(K + j * Pp + i);  // k_ji = k_ij
+      for (int a = 0; a < C; ++a) {
+        drive[a] += kj * grad[(c + a) * ld + j];
+        pull[a] += kj * x[(c + a) * ld + j];
+      }
+    }
+    const Vec<T> rs = load(w.rowsum.data() + i);
+    for (int a = 0; a < C; ++a)
+      store(step + (c + a) * ld + i, (drive[a] + two_over_h * (load(x + (c + a) * ld + i) * rs - pull[a])) * inv_p);
+  }
+}
+
 // The Stein direction `step` of particles x and log-target gradients grad, each D rows (one
 // per coordinate) of w.Pp particles, consecutive rows `ld` apart: ld = Pp for scratch, or the
 // coordinate stride of particles stored coordinate-first. Padding lanes hold any finite values
@@ -183,37 +226,11 @@ template <typename T>
 void stein(const T* x, const T* grad, T* step, int64_t D, int64_t ld, double bandwidth, bool paper,
            SteinScratch<T>& w) {
   const int64_t P = w.P, Pp = w.Pp, l = Simd<T>::lanes;
-  T* d2 = w.d2.data();
-  // |x_i - x_j|^2 summed over coordinates c in order, vectorised over j; four rows i at a time, so
-  // that four independent sums hide the latency of each
   int64_t i = 0;
-  for (; i + 4 <= P; i += 4)
-    for (int64_t j = 0; j < Pp; j += l) {
-      Vec<T> a0 = broadcast<T>(0), a1 = a0, a2 = a0, a3 = a0;
-      for (int64_t c = 0; c < D; ++c) {
-        const T* row = x + c * ld;
-        const Vec<T> xj = load(row + j), e0 = row[i] - xj, e1 = row[i + 1] - xj, e2 = row[i + 2] - xj,
-                     e3 = row[i + 3] - xj;
-        a0 += e0 * e0;
-        a1 += e1 * e1;
-        a2 += e2 * e2;
-        a3 += e3 * e3;
-      }
-      store(d2 + i * Pp + j, a0);
-      store(d2 + (i + 1) * Pp + j, a1);
-      store(d2 + (i + 2) * Pp + j, a2);
-      store(d2 + (i + 3) * Pp + j, a3);
-    }
-  for (; i < P; ++i)
-    for (int64_t j = 0; j < Pp; j += l) {
-      Vec<T> acc = broadcast<T>(0);
-      for (int64_t c = 0; c < D; ++c) {
-        const Vec<T> diff = x[c * ld + i] - load(x + c * ld + j);
-        acc += diff * diff;
-      }
-      store(d2 + i * Pp + j, acc);
-    }
+  for (; i + 4 <= P; i += 4) pair_rows<T, 4>(x, D, ld, i, w);
+  for (; i < P; ++i) pair_rows<T, 1>(x, D, ld, i, w);
   const T h = stein_bandwidth<T>(bandwidth, paper, w);
+  const T* d2 = w.d2.data();
   T* K = w.K.data();
   for (int64_t i = 0; i < P * Pp; i += l) store(K + i, exp_nonpositive<T>(-(load(d2 + i) / h)));
   T* rowsum = w.rowsum.data();
@@ -224,34 +241,8 @@ void stein(const T* x, const T* grad, T* step, int64_t D, int64_t ld, double ban
   }
   const T two_over_h = T(2) / h, inv_p = T(1) / static_cast<T>(P);
   int64_t c = 0;
-  for (; c + 1 < D; c += 2) {  // two coordinates per pass over K
-    const T *x0 = x + c * ld, *x1 = x0 + ld, *g0 = grad + c * ld, *g1 = g0 + ld;
-    for (int64_t i = 0; i < Pp; i += l) {
-      Vec<T> dr0 = broadcast<T>(0), dr1 = dr0, pu0 = dr0, pu1 = dr0;
-      for (int64_t j = 0; j < P; ++j) {
-        const Vec<T> kj = load(K + j * Pp + i);  // k_ji = k_ij
-        dr0 += kj * g0[j];
-        dr1 += kj * g1[j];
-        pu0 += kj * x0[j];
-        pu1 += kj * x1[j];
-      }
-      const Vec<T> rs = load(rowsum + i);
-      store(step + c * ld + i, (dr0 + two_over_h * (load(x0 + i) * rs - pu0)) * inv_p);
-      store(step + (c + 1) * ld + i, (dr1 + two_over_h * (load(x1 + i) * rs - pu1)) * inv_p);
-    }
-  }
-  for (; c < D; ++c) {  // an odd D's last coordinate
-    const T *x0 = x + c * ld, *g0 = grad + c * ld;
-    for (int64_t i = 0; i < Pp; i += l) {
-      Vec<T> dr0 = broadcast<T>(0), pu0 = dr0;
-      for (int64_t j = 0; j < P; ++j) {
-        const Vec<T> kj = load(K + j * Pp + i);
-        dr0 += kj * g0[j];
-        pu0 += kj * x0[j];
-      }
-      store(step + c * ld + i, (dr0 + two_over_h * (load(x0 + i) * load(rowsum + i) - pu0)) * inv_p);
-    }
-  }
+  for (; c + 1 < D; c += 2) stein_coords<T, 2>(x, grad, step, c, ld, two_over_h, inv_p, w);
+  if (c < D) stein_coords<T, 1>(x, grad, step, c, ld, two_over_h, inv_p, w);  // an odd D's last coordinate
 }
 
 }  // namespace torchbr

@@ -12,7 +12,7 @@ import torch
 
 from torchbr.extensions import extension as build_extension
 from torchbr.extensions import has_compiler
-from torchbr.inference import BANDWIDTH_RULES
+from torchbr.inference import check_bandwidth_rule
 
 
 def extension():
@@ -53,8 +53,7 @@ def serves(device: torch.device, bandwidth) -> bool:
 def native_stein_direction(x: torch.Tensor, grad_log_p: torch.Tensor, bandwidth="median") -> torch.Tensor:
     """:func:`torchbr.inference.stein_direction` by the C++ operator, for particles where it
     :func:`serves`. x and ∇log p (..., P, d); returns (..., P, d)."""
-    if isinstance(bandwidth, str) and bandwidth not in BANDWIDTH_RULES:
-        raise ValueError(f"bandwidth: expected a positive number or one of {BANDWIDTH_RULES}, got {bandwidth!r}")
+    check_bandwidth_rule(bandwidth)
     fixed = -1.0 if isinstance(bandwidth, str) else float(bandwidth)
     flat = lambda a: a.reshape((-1,) + x.shape[-2:])  # noqa: E731  (a view where the batch dims merge)
     return _stein(flat(x), flat(grad_log_p.to(x)), fixed, bandwidth == "median_all").view(x.shape)
