@@ -161,7 +161,9 @@ def main(argv: list[str] | None = None) -> dict:
         if args.only and name not in args.only:
             continue
         native = engines.get("native")
-        if native is not None and br.policies.svgd.NativeEngine.unsupported(native, "adam", x0.device, "standard"):
+        if native is not None and br.policies.svgd.NativeEngine.unsupported(
+            br.policies.svgd.Request(native, device=x0.device)
+        ):
             del engines["native"]
         runs = measure(prior, x0, engines, args.trials, args.particles, args.iterations, args.repeats)
         for engine in engines:

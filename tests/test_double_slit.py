@@ -73,11 +73,22 @@ def test_workspace_absorbs_at_goal_and_on_crash():
     assert float(term[0]) == 0.0 and bool(torch.isinf(term[1:4]).all())
 
 
-def test_compiled_and_eager_rollouts_agree_and_wide_slit_is_preferred_at_low_beta():
+def test_compiled_and_eager_steps_agree_and_wide_slit_is_preferred_at_low_beta():
     setup = ds.double_slit()
+    # The compiled and the eager step on the same counter-based inputs: every roll-out's outcome
+    # agrees, but for the rare path that grazes a box within float32 rounding (which compiled and
+    # eager code may round either way, differently on each CPU).
+    key, std, T, chunk = ds.key_from(torch.Generator().manual_seed(0), None), setup.prior.stddev, 100, 1 << 14
+    finals = []
+    for advance in (torch.compile(ds._advance, dynamic=True), ds._advance):
+        state = torch.cat((setup.start[:, None].expand(3, chunk), torch.arange(chunk, dtype=std.dtype)[None]))
+        for t in range(T):
+            state = advance(setup.problem.dynamics, state, key, torch.tensor(t), std[t])
+        finals.append(state)
+    same = finals[0][2] == finals[1][2]
+    assert float(same.float().mean()) >= 0.999 and {0.0, 2.0} <= set(finals[1][2].tolist())
+    torch.testing.assert_close(finals[0][:2, same], finals[1][:2, same], rtol=1e-4, atol=1e-4)
     roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0))
-    eager = ds.prior_rollouts(setup, 1, torch.Generator().manual_seed(0), compile=False)
-    torch.testing.assert_close(eager.paths[0], roll.paths[0])
     # The kept input sequences, run through the problem's own roll-out and cost, give the paths.
     states = setup.problem.rollout(setup.start, roll.inputs)
     torch.testing.assert_close(states[..., :2], roll.paths)

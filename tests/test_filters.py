@@ -9,6 +9,7 @@ import torch
 from torch.distributions import MultivariateNormal
 
 import torchbr as br
+from torchbr.filters import Belief
 
 F64 = torch.float64
 
@@ -66,6 +67,60 @@ def test_the_extended_kalman_filter_of_a_linear_model_is_the_kalman_filter():
     assert runs[0].estimates.shape == (2, 2, 16, problem.horizon, 3)
     torch.testing.assert_close(runs[1].estimates, runs[0].estimates, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(runs[1].total_cost, runs[0].total_cost, rtol=1e-10, atol=1e-12)
+
+
+def test_one_extended_kalman_step_equals_a_hand_written_step_with_nonlinear_models():
+    """Predict with F = ∂f/∂x at the belief's mean and update with H = ∂h/∂x at the *predicted*
+    mean (not at the true state), written out by hand for a pendulum measured by a range and a
+    bearing (both nonlinear)."""
+    dt = 0.1
+
+    class Pendulum(torch.nn.Module):
+        state_dim, input_dim = 2, 1
+
+        def forward(self, x, u):
+            th, w = x[..., 0], x[..., 1]
+            return torch.stack((th + dt * w, w + dt * (-9.81 * torch.sin(th) + u[..., 0])), -1)
+
+    def h(x):  # the bob at (sin θ, −cos θ) seen from (2, 0): squared range and bearing
+        px, py = torch.sin(x[..., 0]) - 2.0, -torch.cos(x[..., 0])
+        return torch.stack((px**2 + py**2, torch.atan2(py, px)), -1)
+
+    V = torch.diag(torch.tensor([0.02, 0.01], dtype=F64))
+    W = torch.diag(torch.tensor([1e-3, 4e-3], dtype=F64))
+    prior = MultivariateNormal(
+        torch.tensor([0.4, -0.3], dtype=F64), torch.tensor([[0.2, 0.05], [0.05, 0.1]], dtype=F64)
+    )
+    ekf = br.ExtendedKalmanFilter(Pendulum(), h, V, W, x0=prior)
+    m, P = prior.mean, prior.covariance_matrix
+    u, x_next, xi = (
+        torch.tensor([0.7], dtype=F64),
+        torch.tensor([0.9, 0.2], dtype=F64),
+        torch.tensor([0.3, -1.1], dtype=F64),
+    )
+    x_hat, belief = ekf.step(Belief(m, P), u, x_next, xi)
+
+    th, w = m.tolist()
+    m_pred = torch.tensor([th + dt * w, w + dt * (-9.81 * math.sin(th) + 0.7)], dtype=F64)
+    F = torch.tensor([[1.0, dt], [-dt * 9.81 * math.cos(th), 1.0]], dtype=F64)
+    P_pred = F @ P @ F.T + W
+    a = float(m_pred[0])  # H at the predicted mean
+    px, py = math.sin(a) - 2.0, -math.cos(a)
+    r2 = px**2 + py**2
+    H = torch.tensor([[2 * px * math.cos(a) + 2 * py * math.sin(a)], [(px * math.sin(a) - py * math.cos(a)) / r2]],
+                     dtype=F64)  # fmt: skip
+    H = torch.cat((H, torch.zeros(2, 1, dtype=F64)), 1)
+    y = h(x_next) + torch.linalg.cholesky(V) @ xi
+    S = H @ P_pred @ H.T + V
+    K = P_pred @ H.T @ torch.linalg.inv(S)
+    want_mean = m_pred + K @ (y - h(m_pred))
+    I_KH = torch.eye(2, dtype=F64) - K @ H
+    want_cov = I_KH @ P_pred @ I_KH.T + K @ V @ K.T
+    torch.testing.assert_close(x_hat, want_mean, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(belief.cov, want_cov, rtol=1e-12, atol=1e-12)
+    # H at the true state instead would be a different filter:
+    b = float(x_next[0])
+    assert abs(math.cos(a) - math.cos(b)) > 0.1
 
 
 def test_the_filters_error_covariance_matches_monte_carlo():

@@ -80,6 +80,44 @@ def test_bad_shapes_and_times_in_calls_are_rejected(paper):
         br.LQR(br.Problem(br.PlanarQuadrotor(), paper.problem.cost, 12))
 
 
+def test_a_non_finite_initial_state_is_refused_and_error_sizes_are_checked(paper):
+    policy = br.LQBR(paper.problem, paper.prior, 10.0)
+    x0 = torch.zeros(3, 6, dtype=F64)
+    for bad in (math.nan, math.inf):
+        x0[1, 2] = bad
+        with pytest.raises(ValueError, match="x0: expected finite values"):
+            br.simulate(paper.problem, policy, x0)
+    five = br.GaussianError(1.0, [0.25] * 5)
+    match = "scale: GaussianError is set up for states of 5 coordinates, but the problem's state has 6"
+    with pytest.raises(ValueError, match=match):
+        br.simulate(paper.problem, policy, torch.zeros(3, 6, dtype=F64), five)
+    with pytest.raises(ValueError, match=match):
+        br.expected_cost(paper.problem, policy, paper.x0, five)
+    with pytest.raises(ValueError, match="errors: ReplayError is set up for states of 4"):
+        br.simulate(paper.problem, policy, torch.zeros(3, 6, dtype=F64), br.ReplayError(torch.zeros(12, 4)))
+
+
+def test_every_controller_turns_a_nan_estimate_into_nan_inputs_never_a_prior_draw(paper):
+    """NaN in, NaN out, per trial, wherever the input depends on the estimate (β > 0; at β = 0 the
+    prior ignores it); the other trials' inputs stay finite (documented; no check per call)."""
+    beta = torch.tensor([0.0, 10.0, math.inf], dtype=F64)
+    x = paper.x0.mean.expand(4, 1, 6).clone()
+    x[2, 0, 1] = math.nan
+    controllers = {
+        "lqr": br.LQR(paper.problem),
+        "lqbr": br.LQBR(paper.problem, paper.prior, beta),
+        "is_sample": br.ImportanceSampling(paper.problem, paper.prior, beta, 32),
+        "is_mean": br.ImportanceSampling(paper.problem, paper.prior, beta, 32, mode="mean"),
+        "svmpc": br.SVMPC(paper.problem, paper.prior, beta, 4, 3, 0.1),
+        "mpc": br.GradientMPC(paper.problem, 3, 0.1),
+    }
+    for name, policy in controllers.items():
+        u = policy(x, 0, torch.Generator().manual_seed(0))  # (trials, β or 1, m)
+        depends = slice(1, None) if u.shape[1] == 3 else slice(None)  # the columns with β > 0
+        assert bool(torch.isnan(u[2, depends]).all()), name
+        assert bool(torch.isfinite(u[[0, 1, 3]]).all()), name
+
+
 def test_policy_call_shapes_and_crn_over_beta(paper):
     beta = torch.tensor([1.0, 10.0, math.inf], dtype=F64)
     policy = br.LQBR(paper.problem, paper.prior, beta)

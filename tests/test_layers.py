@@ -44,11 +44,41 @@ def test_core_modules_hold_no_scene_constants_of_the_experiments():
     assert not found, found
 
 
+def _code_lines(node) -> int:
+    """A function's lines without its docstring (argument docs may be long; the code may not)."""
+    lines = node.end_lineno - node.lineno + 1
+    first = node.body[0]
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+        lines -= first.end_lineno - first.lineno + 1
+    return lines
+
+
 def test_no_function_is_longer_than_fifty_lines():
     long = {
-        f"{path.relative_to(PACKAGE)}:{node.name}": node.end_lineno - node.lineno + 1
+        f"{path.relative_to(PACKAGE)}:{node.name}": _code_lines(node)
         for path in sorted(PACKAGE.rglob("*.py"))
         for node in ast.walk(ast.parse(path.read_text()))
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 50
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and _code_lines(node) > 50
     }
     assert not long, long
+
+
+def test_import_torchbr_is_light():
+    """``import torchbr`` loads neither the compiler stack (dynamo, inductor: imported when a compiled
+    backend is chosen) nor the experiment layer's libraries."""
+    import subprocess
+    import sys
+
+    heavy = (
+        "torch._dynamo",
+        "torch._inductor",
+        "matplotlib",
+        "hydra",
+        "omegaconf",
+        "tensorboard",
+        "pytorch_kinematics",
+    )
+    code = f"import sys, torchbr; print(sorted(m for m in sys.modules if m.startswith({heavy!r})))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout

@@ -13,7 +13,7 @@ from torch.distributions import MultivariateNormal
 import torchbr as br
 from torchbr.experiments.double_slit import double_slit
 from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
-from torchbr.policies.svgd import ENGINES
+from torchbr.policies.svgd import ENGINES, Request
 
 F64 = torch.float64
 
@@ -137,7 +137,7 @@ def test_an_engine_that_cannot_serve_says_what_it_serves_and_what_would_work():
         br.SVMPC(slit.problem, slit.prior, 1.0, 4, 5, 0.1, backend="compiled")
     assert set(ENGINES) == {"eager", "compiled", "native"}
     for engine in ENGINES.values():
-        assert engine.serves and engine.unsupported(linear.problem, "adam", torch.device("cpu"), "standard") in (
+        assert engine.serves and engine.unsupported(Request(linear.problem)) in (
             None,
             "this problem is LinearSystem with QuadraticCost",
         )

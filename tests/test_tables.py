@@ -47,7 +47,7 @@ def test_auto_takes_torch_where_gradients_are_needed_and_native_refuses_them(pap
     cost = cost_table(paper.problem, paper.prior, beta, paper.x0)
     cost.sum().backward()
     assert beta.grad is not None and bool(torch.isfinite(beta.grad).all())
-    with pytest.raises(ValueError, match="backend: 'native' cannot serve.*gradients"):
+    with pytest.raises(ValueError, match="backend: 'native' serves .*, but it computes no gradients"):
         cost_table(paper.problem, paper.prior, beta, paper.x0, backend="native")
     with pytest.raises(ValueError, match="backend: expected one of"):
         cost_table(paper.problem, paper.prior, beta.detach(), paper.x0, backend="jax")

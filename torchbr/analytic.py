@@ -7,7 +7,7 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_covariance, broadcast_batch
 from torchbr.distributions import gaussian_kl, symmetrize
-from torchbr.estimation import GaussianError
+from torchbr.estimation import GaussianError, check_state_dim
 from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
 from torchbr.problem import Problem
@@ -179,6 +179,7 @@ def expected_cost(
     (:func:`filtered_moments`). Shape: the broadcast of the policy's, the error's and x₀'s batch
     shapes.
     """
+    check_state_dim(error, problem.state_dim)
     if isinstance(error, KalmanFilter):
         return moments_cost(problem, filtered_moments(problem, policy, x0, error, process_noise))
     offline = moments_cost(problem, closed_loop_moments(problem, policy, x0, process_noise=process_noise))

@@ -16,6 +16,19 @@ from torch import nn
 from torchbr.checks import as_tensor, check_finite, check_shape
 
 
+def check_state_dim(error, n: int) -> None:
+    """A ``ValueError`` when ``error`` (an error model or estimator, or None) serves states of
+    another size than the problem's n, naming the argument that set its size (the model's
+    ``size_argument``, e.g. ``scale`` of :class:`GaussianError`)."""
+    size = getattr(error, "state_dim", None)
+    if error is not None and isinstance(size, int) and size != n:
+        name = getattr(error, "size_argument", "error")
+        raise ValueError(
+            f"{name}: {type(error).__name__} is set up for states of {size} coordinates, but the problem's "
+            f"state has {n}"
+        )
+
+
 class MemorylessError(nn.Module):
     """An error model as an estimator (:class:`torchbr.protocols.Estimator`) without memory:
     x̂_t = perturb(x_t, draw_t) at every step, whatever came before."""
@@ -52,6 +65,8 @@ class GaussianError(MemorylessError):
     ``scale`` v (n,) holds non-negative per-coordinate variances. Batch shapes broadcast with the
     state's leading dimensions like torch tensors (right-aligned).
     """
+
+    size_argument = "scale"  # what sets the state size, for the errors of check_state_dim
 
     def __init__(self, sigma2, scale):
         super().__init__()
@@ -110,6 +125,8 @@ class ReplayError(MemorylessError):
     noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
     Replaying sqrt(σ² v)·ξ with the ξ that ``GaussianError`` would draw gives its closed loops.
     """
+
+    size_argument = "errors"
 
     def __init__(self, errors, gain=1.0):
         super().__init__()

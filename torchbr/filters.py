@@ -71,6 +71,8 @@ class GaussianFilter(nn.Module):
     """What the Kalman filters share: noise covariances, the prior, the noise draws and the loop
     ``start``/``step`` over a subclass's ``_predict(belief, u)`` and ``_update(prior, x, ξ)``."""
 
+    size_argument = "x0"  # the filter's prior sets the state size
+
     def __init__(self, state_dim: int, V, W, x0: MultivariateNormal):
         super().__init__()
         if not isinstance(x0, MultivariateNormal):

@@ -22,7 +22,8 @@ def log_weights(
     ``beta`` broadcasts against the dims of ``costs`` left of ``dim`` (right-aligned). Infinite costs (collisions) get
     weight 0 for every β, β = 0 included (the limit β → 0⁺); β = ∞ puts equal weight on the
     minimisers. If every cost along ``dim`` is infinite, the weights fall back to uniform (the
-    prior) rather than NaN.
+    prior) rather than NaN. A NaN cost (a NaN state estimate, say) makes every weight along
+    ``dim`` NaN for β > 0: NaN in, NaN out, never a silent prior draw.
     """
     dim = dim % costs.dim()
     beta = torch.as_tensor(beta, dtype=costs.dtype, device=costs.device)
@@ -44,7 +45,9 @@ def log_weights(
     logits = torch.where(finite, tilted, torch.full_like(tilted, -math.inf))
     none = ~finite.any(dim, keepdim=True)
     logits = torch.where(none, torch.zeros_like(logits), logits)
-    return logits - torch.logsumexp(logits, dim, keepdim=True)
+    out = logits - torch.logsumexp(logits, dim, keepdim=True)
+    nan = torch.isnan(costs).any(dim, keepdim=True) & (beta != 0)  # β = 0 ignores the costs
+    return torch.where(nan, torch.full_like(out, math.nan), out)
 
 
 def effective_sample_size(log_w: torch.Tensor, dim: int = -1) -> torch.Tensor:

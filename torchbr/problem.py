@@ -152,6 +152,20 @@ class Problem(nn.Module):
             x = self.dynamics(x, u)
         return total + self.cost.terminal(x)
 
+    def masked_cost(self, x0: torch.Tensor, inputs, on: torch.Tensor) -> torch.Tensor:
+        """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, in order, the state held
+        through the others: the cost of the active inputs alone, for roll-outs of a fixed length
+        (one compiled graph for every step t, the steps already taken padded and masked out).
+        ``inputs`` is a sequence of the steps' inputs (..., m), ``on`` a bool tensor of its length."""
+        total = 0.0
+        x = x0
+        for s, u in enumerate(inputs):
+            u = self.saturate(u)
+            stage = self.cost.stage(x, u)
+            total = total + torch.where(on[s], stage, torch.zeros_like(stage))
+            x = torch.where(on[s], self.dynamics(x, u), x)
+        return total + self.cost.terminal(x)
+
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """C_t(x, U) (...) and ∇_U C (..., S, m), without building an autograd graph.
 

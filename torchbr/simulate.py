@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import torch
 
-from torchbr.checks import as_covariance, broadcast_batch, check_shape
+from torchbr.checks import as_covariance, broadcast_batch, check_finite, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
-from torchbr.estimation import as_estimator
+from torchbr.estimation import as_estimator, check_state_dim
 from torchbr.linear_loops import linear_blocks, serves
 from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
@@ -89,7 +89,9 @@ def simulate(
     outputs. Trials lead (N, *batch, n), so policies broadcast their batch as torch does.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
+    check_finite(x0, "x0")
     _check_arguments(error, generator, steps)
+    check_state_dim(error, problem.state_dim)
     noise = ProcessNoise(process_noise, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch

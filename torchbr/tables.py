@@ -2,17 +2,58 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr import backends
 from torchbr.analytic import expected_cost
 from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError
-from torchbr.extensions import extension, has_compiler
+from torchbr.extensions import KernelBuildError, extension, has_compiler
 from torchbr.policies.lq import LQBR, check_lqbr
 from torchbr.problem import Problem
 
-BACKENDS = ("auto", "torch", "native")
+
+@dataclass(frozen=True)
+class Request:
+    """A cost table to compute: the problem, the prior, the β grid (B,), x₀ and the error (or None)."""
+
+    problem: Problem
+    prior: MultivariateNormal
+    beta: torch.Tensor
+    x0: MultivariateNormal
+    error: GaussianError | None
+
+
+class NativeTable(backends.Engine):
+    """The whole table in one C++ call (:mod:`torchbr.csrc.lq_table`)."""
+
+    name = "native"
+    serves = (
+        "one prior of batch shape (T,), float64 on the CPU, without gradients, where a C++ compiler and ninja exist"
+    )
+
+    @classmethod
+    def unsupported(cls, request: Request) -> str | None:
+        return native_unsupported(request.problem, request.prior, request.beta, request.x0, request.error)
+
+
+class TorchTable(backends.Engine):
+    """:func:`~torchbr.analytic.expected_cost` of the batched LQBR policy: differentiable, any device."""
+
+    name = "torch"
+    serves = "any LQBR table, differentiable, on any device and dtype"
+
+    @classmethod
+    def unsupported(cls, request: Request) -> str | None:
+        return None
+
+
+#: The engines, fastest first.
+ENGINES: dict[str, type[backends.Engine]] = {e.name: e for e in (NativeTable, TorchTable)}
+BACKENDS = backends.names(ENGINES)
 
 
 def cost_table(
@@ -24,8 +65,9 @@ def cost_table(
     J_on(β, Σ_e) = J_off(β) + tr(G(β)Σ_e) (:func:`torchbr.analytic.error_cost_weight`).
     ``backend``: ``"torch"`` (:func:`~torchbr.analytic.expected_cost`; differentiable, any device
     and dtype), ``"native"`` (one C++ call over the grid, float64 on the CPU, no gradients; built
-    on first use, about 25 s, and then cached) or ``"auto"`` (native where it serves, else torch).
-    Both give the same numbers to rounding, in the problem's dtype.
+    on first use, about 25 s, and then cached) or ``"auto"`` (native where it serves, else torch;
+    torch with one warning if the kernel does not build). Both give the same numbers to rounding,
+    in the problem's dtype.
     """
     check_lqbr(problem, prior, "cost_table")
     beta = as_beta(beta)
@@ -35,16 +77,18 @@ def cost_table(
         raise TypeError(f"error: a cost table takes a GaussianError or None, got {type(error).__name__}")
     if not isinstance(x0, MultivariateNormal):
         raise TypeError(f"x0: expected a torch.distributions.MultivariateNormal, got {type(x0).__name__}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
-    reason = native_unsupported(problem, prior, beta, x0, error)
-    if backend == "native" and reason:
-        raise ValueError(f"backend: 'native' cannot serve this table: {reason}; backend='torch' can")
-    if backend == "torch" or (backend == "auto" and reason):
-        shape = (-1,) + (1,) * (0 if error is None else len(error.batch_shape))
-        return expected_cost(problem, LQBR(problem, prior, beta.reshape(shape)), x0, error)
-    dtype = torch.promote_types(problem.dynamics.A.dtype, problem.cost.Q.dtype)  # as the torch path's
-    return _native_table(problem, prior, beta, x0, error).to(dtype)
+    request = Request(problem, prior, beta, x0, error)
+    chosen = backends.choose(ENGINES, backend, request)
+    if chosen == "native":
+        try:
+            dtype = torch.promote_types(problem.dynamics.A.dtype, problem.cost.Q.dtype)  # as the torch path's
+            return _native_table(problem, prior, beta, x0, error).to(dtype)
+        except KernelBuildError as exc:
+            if backend != backends.AUTO:
+                raise
+            backends.fallback_warning("cost_table", "native", "torch", exc)
+    shape = (-1,) + (1,) * (0 if error is None else len(error.batch_shape))
+    return expected_cost(problem, LQBR(problem, prior, beta.reshape(shape)), x0, error)
 
 
 def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -> str | None:

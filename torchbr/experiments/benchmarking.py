@@ -13,7 +13,7 @@ import torch
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_text
-from torchbr.policies.sampling import SVMPC
+from torchbr.policies.svmpc import SVMPC
 from torchbr.simulate import simulate
 
 

@@ -279,7 +279,7 @@ def closed_loop(
     """Receding-horizon importance sampling (mode "sample") with position-estimation error
     x̂ = x + N(0, σ² I) on (p_x, p_y); the whole (β, σ², trial) grid in one simulation."""
     from torchbr.estimation import GaussianError
-    from torchbr.policies.sampling import ImportanceSampling
+    from torchbr.policies.importance_sampling import ImportanceSampling
     from torchbr.simulate import simulate
 
     dtype = setup.start.dtype

@@ -19,8 +19,9 @@ from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 from torchbr.plots import pyplot, save_figure
-from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC
+from torchbr.policies.gradient_mpc import GradientMPC
 from torchbr.policies.svgd import BACKENDS
+from torchbr.policies.svmpc import SVMPC, VARIANTS
 from torchbr.simulate import simulate
 
 

@@ -21,7 +21,8 @@ from torch.distributions import MultivariateNormal
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_csv
 from torchbr.plots import pyplot, save_figure
-from torchbr.policies.sampling import SVMPC, ImportanceSampling
+from torchbr.policies.importance_sampling import ImportanceSampling
+from torchbr.policies.svmpc import SVMPC
 from torchbr.problem import Problem
 from torchbr.simulate import simulate
 from torchbr.systems.arm import ArmReachCost, PlanarArm

@@ -21,7 +21,7 @@ from torchbr.files import atomic_write_csv, atomic_write_text
 from torchbr.inference import gibbs_discrepancy, kernel_stein_discrepancy
 from torchbr.plots import pyplot, save_figure
 from torchbr.policies.gibbs_sequence import gibbs_sequence
-from torchbr.policies.sampling import SVMPC
+from torchbr.policies.svmpc import SVMPC
 
 BETAS = (1e3, 1e4, 1e5)
 GRID = {"particles": (16, 64), "iterations": (500, 2000), "lr": (0.1, 0.01), "lr_decay": (1.0, 0.01)}

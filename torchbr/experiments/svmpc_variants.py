@@ -33,7 +33,7 @@ from torchbr.files import atomic_write_csv, atomic_write_text, read_csv
 from torchbr.inference import gibbs_discrepancy
 from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.lq import LQR
-from torchbr.policies.sampling import PAPER_PRIOR_JITTER, SVMPC, VARIANTS
+from torchbr.policies.svmpc import PAPER_PRIOR_JITTER, SVMPC, VARIANTS
 
 NOISE_MODES = {"independent": False, "shared": True}
 BETAS = [0.0, 1e3, 3e3, 1e4, 3e4, 1e5, 3e5, 1e6, math.inf]

@@ -65,12 +65,16 @@ class SequencePrior(nn.Module):
         return -torch.einsum("...si,sij->...sj", dev, self.precision[window].to(U))
 
     def log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
-        """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...).
+        """log p_t(U) = Σ_s log N(u_s; μ_s, S_s) for U (..., T−t, m), shape (...)."""
+        return self.step_log_prob(U, t).sum(-1)
+
+    def step_log_prob(self, U: torch.Tensor, t: int) -> torch.Tensor:
+        """log N(u_s; μ_s, S_s) per step for U (..., S, m) holding steps t … t+S−1, shape (..., S).
 
         Whitened by the inverse Cholesky factors L_s⁻¹, computed once: one einsum, no per-sample solve.
         """
-        dev = U - self.mean[t:].to(U)
-        white = torch.einsum("sij,...sj->...si", self.whitener[t:].to(U), dev)  # L_s⁻¹(u_s − μ_s)
-        logdet = self.scale_tril[t:].to(U).diagonal(dim1=-2, dim2=-1).log().sum((-1, -2))
-        m = U.shape[-1]
-        return -0.5 * white.square().sum((-1, -2)) - logdet - 0.5 * m * U.shape[-2] * math.log(2 * math.pi)
+        window = slice(t, t + U.shape[-2])
+        dev = U - self.mean[window].to(U)
+        white = torch.einsum("sij,...sj->...si", self.whitener[window].to(U), dev)  # L_s⁻¹(u_s − μ_s)
+        logdet = self.scale_tril[window].to(U).diagonal(dim1=-2, dim2=-1).log().sum(-1)
+        return -0.5 * white.square().sum(-1) - logdet - 0.5 * U.shape[-1] * math.log(2 * math.pi)

@@ -21,6 +21,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from torchbr.runner import errors
 from torchbr.runner.config import register, unknown_keys
 
 _PACKAGE_CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -74,12 +75,6 @@ def _check_task(cfg) -> None:
         )
 
 
-def _message(exc: BaseException) -> str:
-    if isinstance(exc, OmegaConfBaseException) and getattr(exc, "full_key", None):
-        return f"{exc.full_key}: {str(exc).splitlines()[0]}"
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-
-
 def task(cfg) -> None:
     from torchbr.runner.job import run_job
 
@@ -93,20 +88,49 @@ def task(cfg) -> None:
     try:
         check(cfg)
         run_job(cfg, out_dir)
+        FINISHED.append(out_dir)
         (out_dir / ERROR).unlink(missing_ok=True)
     except (ValueError, TypeError, OSError, OmegaConfBaseException) as exc:
-        message = _message(exc)
+        message = errors.message(exc)
         if not multirun:
-            print(f"torchbr: error: {message}", file=sys.stderr)
-            sys.exit(2)
+            errors.fail(message)
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / ERROR).write_text(message + "\n")
         print(f"torchbr: error in {out_dir}: {message}", file=sys.stderr)
 
 
+#: The output folders of the jobs this process finished, for the line printed after Ctrl-C.
+FINISHED: list[Path] = []
+
+
+def interrupted_line() -> str:
+    """What Ctrl-C leaves: the jobs of this sweep (or process) that finished keep their results,
+    and a rerun skips them and resumes with the rest."""
+    manifest = os.environ.get(MANIFEST_ENV)
+    started = (
+        [Path(line) for line in Path(manifest).read_text().split()] if manifest and Path(manifest).exists() else []
+    )
+    from torchbr.runner.job import finished
+
+    done = sorted({p for p in [*started, *FINISHED] if finished(p)})
+    if not done:
+        return "interrupted before any job finished; nothing was kept, and a rerun starts again"
+    if len(done) == 1:
+        return f"interrupted: 1 job finished and kept its results (in {done[0]}); a rerun skips it and resumes"
+    return (
+        f"interrupted: {len(done)} jobs finished and kept their results (in {done[0].parent}); a rerun skips "
+        f"them and resumes with the rest"
+    )
+
+
 def main() -> None:
     register()
-    hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")(task)()
+    errors.install()
+    try:
+        hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")(task)()
+    except KeyboardInterrupt:
+        print(f"torchbr: {interrupted_line()}", file=sys.stderr)
+        sys.exit(errors.INTERRUPTED)
 
 
 if __name__ == "__main__":

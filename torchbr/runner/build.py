@@ -10,9 +10,12 @@ from torchbr.checks import as_beta
 from torchbr.estimation import GaussianError, ReplayError
 from torchbr.experiments import kalman
 from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
+from torchbr.policies.gradient_mpc import GradientMPC
+from torchbr.policies.importance_sampling import ImportanceSampling
 from torchbr.policies.lq import LQBR, LQR
-from torchbr.policies.sampling import SVMPC, VARIANTS, GradientMPC, ImportanceSampling
-from torchbr.policies.svgd import BACKENDS, choose_backend
+from torchbr.policies.svgd import BACKENDS, Request, choose_backend
+from torchbr.policies.svmpc import SVMPC, VARIANTS
+from torchbr.runner.errors import ConfigError
 from torchbr.systems import PlanarQuadrotor
 
 SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")
@@ -28,10 +31,6 @@ CONFIG_KEYS = {
     "x0_mean": "system.x0_mean",
     "error_scale": "error.scale",
 }
-
-
-class ConfigError(ValueError):
-    """A config value that does not fit; the runner prints it on one line and exits non-zero."""
 
 
 def setup(cfg, dtype: torch.dtype, device) -> QuadrotorSetup:
@@ -212,7 +211,7 @@ def _check_controller(cfg, setup_: QuadrotorSetup) -> None:
         raise ConfigError(f"controller.backend: expected one of {', '.join(BACKENDS)}, got {c.backend!r}")
     if c.name == "svmpc":
         try:
-            choose_backend(c.backend, setup_.problem, c.optimizer, setup_.x0.mean.device, c.variant)
+            choose_backend(c.backend, Request(setup_.problem, c.optimizer, setup_.x0.mean.device, c.variant))
         except ValueError as exc:
             raise ConfigError(f"controller.{exc}") from exc
     if c.name in LINEAR_ONLY and not setup_.linear:
@@ -233,10 +232,9 @@ def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
     if c.name == "lqbr":
         return LQBR(problem, prior, b)
     if c.name == "importance_sampling":
-        backend = "eager" if c.backend == "auto" else c.backend  # eager | compiled for the sampler
         try:
             return ImportanceSampling(
-                problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start, backend=backend
+                problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start, backend=c.backend
             )
         except ValueError as exc:
             raise ConfigError(f"controller.{exc}") from exc

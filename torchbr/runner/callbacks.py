@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,17 +20,19 @@ from hydra.experimental.callback import Callback
 from torchbr.files import atomic_write_csv, read_csv
 from torchbr.plots import sweep_costs
 from torchbr.runner.app import ERROR, MANIFEST_ENV
+from torchbr.runner.errors import fail
 
 SWEEP_METRICS = "sweep_metrics.csv"
 
 
 def _writable(folder: Path, key: str) -> None:
-    """Create ``folder`` or end with one line naming ``key``."""
+    """Create ``folder`` (if needed) and write a file in it, or end with one line naming ``key``."""
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
     except OSError as exc:
-        print(f"torchbr: error: {key}: cannot create the output folder {folder} ({exc.strerror})", file=sys.stderr)
-        sys.exit(2)
+        fail(f"{key}: cannot write the output folder {folder} ({exc.strerror or exc})")
 
 
 def gather(jobs: list[Path], root: Path) -> tuple[list[dict], dict[str, str]]:

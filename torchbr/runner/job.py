@@ -29,6 +29,7 @@ from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text
 from torchbr.filters import KalmanFilter
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.runner import build
+from torchbr.runner.errors import ConfigError
 from torchbr.runner.tensorboard_log import fresh_log_dir
 from torchbr.simulate import simulate, states_fit
 
@@ -107,19 +108,50 @@ def changed_keys(old: dict, new: dict, prefix: str = "") -> list[str]:
     return keys
 
 
-def finished_hash(out_dir: Path) -> str | None:
-    """The config hash a finished job recorded in ``out_dir``, or None if it has not finished."""
+def job_record(out_dir: Path) -> dict | None:
+    """The record a finished job wrote in ``out_dir`` (``job.json``), None if there is none; a
+    ``ConfigError`` naming the file and the fix if it is not a torchbr job record (corrupted, or
+    another program's)."""
     path = Path(out_dir) / JOB
-    if not (path.exists() and (Path(out_dir) / METRICS).exists()):
+    if not path.exists():
         return None
-    return json.loads(path.read_text()).get("config_hash")
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        record = None
+    if not (isinstance(record, dict) and isinstance(record.get("config_hash"), str)):
+        raise ConfigError(
+            f"{path}: not a torchbr job record (corrupted, or written by another program); force=true reruns "
+            f"the job and replaces it"
+        )
+    return record
+
+
+def finished(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds a finished job (a readable ``job.json`` and ``metrics.csv``)."""
+    try:
+        return job_record(out_dir) is not None and (Path(out_dir) / METRICS).exists()
+    except ConfigError:
+        return False
+
+
+def finished_hash(out_dir: Path, force: bool = False) -> str | None:
+    """The config hash a finished job recorded in ``out_dir``, or None if it has not finished
+    (with ``force``, an unreadable record counts as none)."""
+    try:
+        record = job_record(out_dir)
+    except ConfigError:
+        if force:
+            return None
+        raise
+    return record["config_hash"] if record is not None and (Path(out_dir) / METRICS).exists() else None
 
 
 def run_job(cfg, out_dir: Path) -> dict:
     """Run the job of ``cfg`` into ``out_dir``, or skip it when the folder holds a finished run of
     the same config (hash) and not ``cfg.force``."""
     out_dir = Path(out_dir)
-    digest, done = config_hash(cfg), finished_hash(out_dir)
+    digest, done = config_hash(cfg), finished_hash(out_dir, cfg.force)
     if done == digest and not cfg.force:
         print(f"torchbr: {out_dir} already holds this config's results; skipping (force=true reruns)")
         return {"skipped": True, "rows": read_csv(out_dir / METRICS), "out_dir": str(out_dir)}
@@ -142,9 +174,9 @@ def run_job(cfg, out_dir: Path) -> dict:
 def _dtype_device(cfg) -> tuple[torch.dtype, torch.device]:
     """``cfg.dtype`` and ``cfg.device``, checked."""
     if cfg.dtype not in ("float32", "float64"):
-        raise build.ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
+        raise ConfigError(f"dtype: expected float32 or float64, got {cfg.dtype!r}")
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise build.ConfigError(f"device: {cfg.device} requested but CUDA is not available")
+        raise ConfigError(f"device: {cfg.device} requested but CUDA is not available")
     return getattr(torch, cfg.dtype), torch.device(cfg.device)
 
 
@@ -293,8 +325,11 @@ def _write(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -
 
 def _difference(out_dir: Path, cfg) -> str:
     """Why a finished folder does not match ``cfg``: the keys that changed, where it recorded them."""
-    old = json.loads((out_dir / JOB).read_text()).get("config") if (out_dir / JOB).exists() else None
-    if old is None:
+    try:
+        old = (job_record(out_dir) or {}).get("config")
+    except ConfigError:
+        old = None
+    if not isinstance(old, dict):
         return "its config differs from the one there"
     keys = changed_keys(old, json.loads(json.dumps(hashed_config(cfg), default=str)))
     shown = ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")

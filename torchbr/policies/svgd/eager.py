@@ -17,7 +17,7 @@ class EagerEngine(Engine):
     serves = "any system, optimiser and device"
 
     @classmethod
-    def unsupported(cls, problem, optimizer, device, variant) -> str | None:
+    def unsupported(cls, request) -> str | None:
         return None
 
     def run(self, U, x, beta, t, remaining=None):

@@ -3,24 +3,37 @@ settings in; particles after the iterations out; and a statement of what it can 
 
 from __future__ import annotations
 
+import abc
+from dataclasses import dataclass
+
 import torch
 
+from torchbr import backends
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd.step import SteinStep
 from torchbr.problem import Problem
 
 
-class Engine:
+@dataclass(frozen=True)
+class Request:
+    """What decides which engine can run an SV-MPC: the problem, the optimiser (a name, class or
+    callable of :mod:`torchbr.policies.descent`), the device, the variant and the iterations per call."""
+
+    problem: Problem
+    optimizer: object = "adam"
+    device: torch.device = torch.device("cpu")
+    variant: str = "standard"
+    iterations: int | None = None
+
+
+class Engine(backends.Engine):
     """Runs ``iterations`` optimiser steps of a :class:`SteinStep` on SV-MPC's particles.
 
     ``prior`` is the sequence prior the particles' score comes from (for the paper variant its
     padded version); ``optimizer`` a name, class or callable of :mod:`torchbr.policies.descent`.
-    Subclasses set ``name`` and ``serves`` (what they can run, in words) and implement
-    :meth:`unsupported` and :meth:`run`.
+    Subclasses set ``name`` and ``serves`` and implement ``unsupported(request)`` (a
+    :class:`Request`) and :meth:`run`.
     """
-
-    name = "engine"
-    serves = ""
 
     def __init__(
         self,
@@ -35,13 +48,8 @@ class Engine:
         self.problem, self.prior, self.step = problem, prior, step
         self.iterations, self.optimizer, self.lr, self.lr_decay = iterations, optimizer, lr, lr_decay
 
-    @classmethod
-    def unsupported(cls, problem: Problem, optimizer, device: torch.device, variant: str) -> str | None:
-        """Why this engine cannot serve the request (in words), or None if it can."""
-        raise NotImplementedError
-
+    @abc.abstractmethod
     def run(self, U: torch.Tensor, x: torch.Tensor, beta: torch.Tensor, t: int, remaining: int | None = None):
         """Particles after the iterations from U (*full, P, H, m) holding u_t … u_{t+H−1}, for
         estimates x (*lead, n) and β (*batch) broadcasting to ``full`` (0 and ∞ included). Only the
         first ``remaining`` steps (default H) enter the cost; the prior scores all H."""
-        raise NotImplementedError

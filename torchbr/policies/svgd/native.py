@@ -53,7 +53,8 @@ class NativeEngine(Engine):
         self.clip_rule = {"inf": 0, "2": 1, "inf_rescale": 2}[step.norm]
 
     @classmethod
-    def unsupported(cls, problem, optimizer, device, variant) -> str | None:
+    def unsupported(cls, request) -> str | None:
+        problem, optimizer, device = request.problem, request.optimizer, torch.device(request.device)
         if not (isinstance(problem.dynamics, PlanarQuadrotor) and isinstance(problem.cost, QuadraticCost)):
             return f"this problem is {type(problem.dynamics).__name__} with {type(problem.cost).__name__}"
         if problem.bounded:

@@ -1,0 +1,47 @@
+"""Shooting MPC, the β = ∞ baseline: gradient steps on the open-loop cost of the remaining inputs."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.checks import as_tensor, check_shape, check_time
+from torchbr.policies.descent import check_optimizer, descend
+from torchbr.policies.sampler import check_positive_int
+from torchbr.problem import Problem
+
+
+class GradientMPC(nn.Module):
+    """Shooting MPC, the β = ∞ baseline: minimise C_t(x̂, U) over U from ``init`` by gradient steps.
+
+    ``init`` (T, m) is the initial full sequence (its steps t … T−1 are used at step t); default
+    the cost's u_ref repeated (the hover input for a quadrotor cost about hover). Deterministic.
+    """
+
+    batch_shape = torch.Size()
+
+    def __init__(self, problem: Problem, iterations: int, lr: float, optimizer="adam", init=None):
+        super().__init__()
+        self.problem = problem
+        self.iterations = check_positive_int(iterations, "iterations")
+        check_optimizer(optimizer, lr)
+        self.lr, self.optimizer = float(lr), optimizer
+        T, m = problem.horizon, problem.input_dim
+        if init is None:
+            u_ref = getattr(problem.cost, "u_ref", None)
+            init = torch.zeros(T, m, dtype=torch.float64) if u_ref is None else u_ref.expand(T, m)
+        init = as_tensor(init, "init")
+        check_shape(init, "init", (T, m))
+        self.register_buffer("init", init.clone())
+
+    @property
+    def horizon(self) -> int:
+        return self.problem.horizon
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        t = check_time(t, self.horizon)
+        check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
+        x = x_hat.detach()
+        U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
+        U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)
+        return self.problem.saturate(U[..., 0, :])

@@ -1,0 +1,126 @@
+"""Self-normalised importance sampling of the sequence-level Gibbs measure (MPPI with λ = 1/β)."""
+
+from __future__ import annotations
+
+import torch
+from torch.distributions import MultivariateNormal
+
+from torchbr import backends
+from torchbr.checks import check_shape
+from torchbr.distributions import box_muller, uniform_pairs
+from torchbr.inference import draw_uniform, effective_sample_size, resample
+from torchbr.policies.importance import ENGINES, Request
+from torchbr.policies.sampler import SequenceSampler, check_positive_int, first_input
+from torchbr.policies.sequence_prior import SequencePrior
+from torchbr.problem import Problem
+
+#: Values of ``ImportanceSampling(mode=...)``.
+MODES = ("sample", "mean")
+
+
+class ImportanceSampling(SequenceSampler, backends.EngineChoice):
+    """Self-normalised importance sampling of the Gibbs measure with prior proposals.
+
+    K = ``num_samples`` sequences U^k ~ p_t, log-weights −βC_t(x̂, U^k) normalised by logsumexp.
+    ``mode="sample"`` returns the first input of one resampled U^k (a draw from the weighted
+    empirical measure, what the theorem covers); ``mode="mean"`` returns the weighted mean of the
+    first inputs (MPPI with λ = 1/β). β = 0 returns a prior sample, β = ∞ the best sample.
+    Infinite costs get zero weight; when all K are infinite the weights fall back to uniform (a
+    proposal sample). A NaN estimate gives NaN inputs. ``proposal`` (a ``MultivariateNormal`` of
+    the prior's shape) draws the sequences from q instead of p, with weights corrected by
+    log p(U) − log q(U): the same target, for problems where prior draws rarely have finite cost;
+    a tensor of means (…, T, m) instead (one per trial or β, broadcasting like x̂) draws around
+    each with the prior's covariances.
+
+    ``warm_start=True`` makes the last call's weighted-mean ``plan`` (one per trial and β) the
+    proposal mean of the next: shifted by one step, the new last step at the prior's mean when the
+    call is at the same t (a receding horizon, ``simulate(..., steps=N)``), samples drawn around it
+    with the prior's covariances and weighted by p/q. With a N(0, σ²I) prior, ``mode="mean"`` and
+    β = 1/λ this is MPPI's update (whose first plan is a random draw; here the first call samples
+    around the prior's mean). After each call ``plan`` (…, T−t, m), ``log_weights`` (…, K) and
+    ``ess`` (…) hold the weighted-mean sequence, the normalised log-weights and the effective
+    sample size, with the call's batch (…) = x̂'s leading dims broadcast with β's (inside
+    ``simulate``: trials first); :meth:`reset` forgets the plan, and ``simulate`` calls it first.
+
+    ``backend`` picks the engine (:mod:`torchbr.policies.importance`): ``"eager"`` (the default:
+    plain torch, any system), ``"compiled"`` (the samples, p/q, the roll-out and the weights as
+    one ``torch.compile`` graph per batch shape for a whole closed loop; the same numbers to
+    rounding, several times faster on large batches once built, seconds on the first call) or
+    ``"auto"`` (compiled where it serves, else eager; eager with one warning if the compile fails).
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        prior: MultivariateNormal,
+        beta,
+        num_samples: int,
+        mode: str = "sample",
+        proposal: MultivariateNormal | torch.Tensor | None = None,
+        warm_start: bool = False,
+        backend: str = "eager",
+    ):
+        super().__init__(problem, prior, beta)
+        self.num_samples = check_positive_int(num_samples, "num_samples")
+        if mode not in MODES:
+            raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
+        if warm_start and proposal is not None:
+            raise ValueError("proposal: a warm start makes its own proposal; give proposal or warm_start=True")
+        self.mode, self.warm_start = mode, bool(warm_start)
+        self.proposal = self.proposal_means = None
+        if isinstance(proposal, torch.Tensor):
+            check_shape(proposal, "proposal", (problem.horizon, problem.input_dim), batch=True)
+            self.proposal_means = proposal
+        elif proposal is not None:
+            self.proposal = SequencePrior(proposal, problem.horizon, problem.input_dim)
+        request = Request(problem, self.prior.mean.device)
+        self._choose_engine(ENGINES, backend, request, lambda name: ENGINES[name](problem, self.prior, self.proposal))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last call's plan, weights and effective sample size."""
+        self.plan = self.log_weights = None
+
+    @property
+    def ess(self) -> torch.Tensor | None:
+        """Effective sample size 1/Σw² of the last call's weights (…), None before a call."""
+        return None if self.log_weights is None else effective_sample_size(self.log_weights)
+
+    def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        t, lead, full, beta = self._start(x_hat, t)
+        center, xi, drift = self._draw(t, lead, full, generator, x_hat)
+        U, log_w, plan = self._run_engine(
+            "ImportanceSampling", lambda engine: engine.score(x_hat, center, xi, drift, t, beta, full)
+        )
+        self.plan, self.log_weights = plan.detach(), log_w.detach()
+        if self.mode == "mean":
+            return self.plan[..., 0, :]
+        u = first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
+        return torch.where(torch.isnan(log_w[..., :1]), torch.full_like(u, float("nan")), u)  # NaN in, NaN out
+
+    def _draw(self, t, lead, full, generator, like):
+        """The K sequences' centre (…, T−t, m), their standard normals ξ (*lead, K, T−t, m) (from
+        uniforms by :func:`torchbr.distributions.box_muller`), and S⁻¹(centre − μ) per step when
+        they are drawn around a mean (the shifted plan or the given means), else None."""
+        shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
+        xi = box_muller(uniform_pairs(shape, generator, like), shape)
+        mean = self._shifted_plan(t, full)
+        if mean is None and self.proposal_means is not None:
+            mean = self.proposal_means[..., t:, :].to(like)
+        if mean is None:
+            source = self.prior if self.proposal is None else self.proposal
+            return source.mean[t:].to(like), xi, None
+        prior_mean = self.prior.mean[t:].to(like)
+        drift = ((mean - prior_mean)[..., None] * self.prior.precision[t:].to(like)).sum(-2)[..., None, :, :]
+        return mean, xi, drift
+
+    def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
+        """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""
+        plan, r = self.plan, self.horizon - t
+        if not self.warm_start or plan is None or plan.shape[:-2] != full or plan.shape[-2] not in (r, r + 1):
+            return None
+        shifted = plan[..., 1:, :]
+        if shifted.shape[-2] < r:  # the same t again: the new last step from the prior's mean
+            last = self.prior.mean[-1].to(plan).expand(full + (1, plan.shape[-1]))
+            shifted = torch.cat((shifted, last), -2)
+        return shifted
