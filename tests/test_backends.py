@@ -75,14 +75,13 @@ def _swing(T=12):
 
 
 @pytest.fixture
-def no_cxx(monkeypatch):
+def no_cxx():
     """Inductor without a working C++ compiler (and no cached graphs): every CPU compile fails."""
     import torch._inductor.config as inductor
 
-    monkeypatch.setattr(inductor, "fx_graph_cache", False)
-    monkeypatch.setattr(inductor.cpp, "cxx", ("/nonexistent/c++",))
     torch._dynamo.reset()
-    yield
+    with inductor.patch({"fx_graph_cache": False, "cpp.cxx": ("/nonexistent/c++",)}):
+        yield
     torch._dynamo.reset()
 
 

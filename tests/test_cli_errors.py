@@ -81,11 +81,12 @@ def test_a_corrupted_or_foreign_job_record_is_named_and_force_reruns_it(tmp_path
         f"{out / 'job.json'}: not a torchbr job record (corrupted, or written by another program); force=true "
         f"reruns the job and replaces it"
     )
-    forced = cli(f"hydra.run.dir={out}", *FAST, "force=true", cwd=tmp_path)
-    assert forced.returncode == 0, forced.stderr
-    assert "cost_online" in read_csv(out / "metrics.csv")[0]
-    again = cli(f"hydra.run.dir={out}", *FAST, cwd=tmp_path)
-    assert again.returncode == 0 and "skipping" in again.stdout
+    if content.startswith("{not"):  # one of them rerun by force, then skipped as finished
+        forced = cli(f"hydra.run.dir={out}", *FAST, "force=true", cwd=tmp_path)
+        assert forced.returncode == 0, forced.stderr
+        assert "cost_online" in read_csv(out / "metrics.csv")[0]
+        again = cli(f"hydra.run.dir={out}", *FAST, cwd=tmp_path)
+        assert again.returncode == 0 and "skipping" in again.stdout
 
 
 def test_ctrl_c_says_what_finished_and_a_rerun_resumes(tmp_path):
