@@ -118,7 +118,7 @@ def test_sequence_cost_equals_stage_and_terminal_sums():
 @pytest.mark.slow
 def test_closed_loop_with_zero_and_nonzero_noise():
     setup = ds.double_slit()
-    table = ds.closed_loop(setup, torch.tensor([0.0, 8.0]), torch.tensor([0.0, 1e-3]), trials=3, num_samples=64)
+    table = ds.closed_loop_study(setup, torch.tensor([0.0, 8.0]), torch.tensor([0.0, 1e-3]), trials=3, num_samples=64)
     for name in ("success", "crash", "timeout", "wide", "narrow"):
         value = getattr(table, name)
         assert value.shape == (2, 2) and bool(((value >= 0) & (value <= 1)).all())

@@ -245,7 +245,7 @@ def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_o
 
     tiny = ["sweep.trials=20", "sweep.beta=[30.0,188.0]", "sweep.beta_logspace=null", "sweep.sigma2=[1.0,4.0]"]
     beta = torch.tensor([30.0, 188.0, math.inf], dtype=F64)[:, None]
-    for floor, override in ((1e-11, []), (None, ["prior.floor=null"])):
+    for floor, override in ((1e-11, []), (None, ["setup.floor=null"])):
         out = tmp_path / str(floor)
         proc = _runner(f"hydra.run.dir={out}", *tiny, *override)
         assert proc.returncode == 0, proc.stderr
@@ -254,8 +254,8 @@ def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_o
         error = br.GaussianError(torch.tensor([1.0, 4.0], dtype=F64), setup.error_scale)
         want = br.expected_cost(setup.problem, br.LQBR(setup.problem, setup.prior, beta), setup.x0, error)
         torch.testing.assert_close(got, want.flatten(), rtol=1e-9, atol=0)
-    bad = _runner(f"hydra.run.dir={tmp_path / 'bad'}", *tiny, "prior.floor=-1")
-    assert bad.returncode != 0 and "prior.floor" in bad.stderr
+    bad = _runner(f"hydra.run.dir={tmp_path / 'bad'}", *tiny, "setup.floor=-1")
+    assert bad.returncode != 0 and "setup.floor" in bad.stderr
 
 
 @pytest.mark.slow

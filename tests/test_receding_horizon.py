@@ -122,7 +122,7 @@ def test_the_runner_runs_a_receding_horizon_with_a_warm_start(tmp_path):
     register()
     overrides = [
         "controller=importance_sampling",
-        "system=quadrotor",
+        "setup=quadrotor",
         "controller.num_samples=32",
         "controller.warm_start=true",
         "sweep.beta=[1000.0]",

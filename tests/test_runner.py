@@ -15,7 +15,7 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 
 import torchbr as br
 from torchbr.files import atomic_write_text, read_csv
-from torchbr.runner.app import config_dir
+from torchbr.runner.app import cli_overrides, config_dir
 from torchbr.runner.config import register
 
 pytestmark = pytest.mark.slow
@@ -46,41 +46,49 @@ def test_compose_presets_and_schema_errors():
     register()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
         cfg = compose(config_name="config")
-        assert cfg.name == "paper_linear" and cfg.controller.name == "lqbr" and cfg.sweep.beta_logspace.num == 50
+        assert cfg.name == "paper_linear" and cfg.controller._target_ == "torchbr.LQBR"
+        assert cfg.setup._target_.endswith("quadrotor_setup") and cfg.setup.floor == 1e-11
+        assert cfg.sweep.beta_logspace.num == 50
         quad = compose(config_name="config", overrides=["experiment=paper_quadrotor"])
-        assert quad.system.mass == 1.0 and quad.controller.iterations == 2000 and quad.sweep.include_zero
+        assert quad.setup.mass == 1.0 and quad.controller.iterations == 2000 and quad.sweep.include_zero
         assert list(quad.error.scale) == pytest.approx([0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01])
         with pytest.raises(ConfigCompositionException):
-            compose(config_name="config", overrides=["system.bogus=1"])
+            compose(config_name="config", overrides=["sweep.bogus=1"])
         with pytest.raises(ConfigCompositionException):
             compose(config_name="config", overrides=["sweep.trials=many"])
         with pytest.raises(ConfigCompositionException):
-            compose(config_name="config", overrides=["system=mars_rover"])
-        arm = compose(config_name="config", overrides=["experiment=planar_arm", "params.trials=3"])
-        assert arm.task == "planar_arm" and arm.params.trials == 3 and arm.params.controller == "importance_sampling"
-        with pytest.raises(ConfigCompositionException, match="tirals"):  # each task's settings are closed too
-            compose(config_name="config", overrides=["experiment=planar_arm", "params.tirals=3"])
-        with pytest.raises(ConfigCompositionException, match="params.successes"):
-            compose(config_name="config", overrides=["experiment=double_slit", "params.successes=many"])
+            compose(config_name="config", overrides=["setup=mars_rover"])
+        arm = compose(config_name="config", overrides=["experiment=planar_arm", "sweep.trials=3"])
+        assert arm.setup._target_.endswith("arm_setup") and arm.controller._target_ == "torchbr.ImportanceSampling"
+        slit = compose(config_name="config", overrides=cli_overrides(["experiment=double_slit", "task.successes=7"]))
+        assert slit.task.successes == 7 and slit.controller is None
 
 
-def test_every_experiment_task_has_a_preset_and_a_task_needs_its_settings():
-    from torchbr.runner.app import check
-    from torchbr.runner.build import ConfigError
-    from torchbr.runner.tasks import tasks
+def test_every_preset_names_targets_whose_signatures_take_its_keys():
+    """Each experiment's set-up, controller, error model and task are checked against their
+    targets' signatures as a job does before any work; a misspelled or mistyped key is named."""
+    from torchbr.runner import targets
+    from torchbr.runner.errors import ConfigError
 
-    assert set(tasks()) == {"double_slit", "planar_arm"}
-    presets = {p.stem: p.read_text() for p in (config_dir() / "experiment").glob("*.yaml")}
-    for name in tasks():
-        assert f"task: {name}" in presets[name] and f"/params: {name}" in presets[name]
     register()
+    presets = sorted(p.stem for p in (config_dir() / "experiment").glob("*.yaml"))
+    assert {"paper_linear", "paper_quadrotor", "kalman_linear", "planar_arm", "double_slit"} <= set(presets)
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        for name in presets:
+            cfg = compose(config_name="config", overrides=[f"experiment={name}"])
+            groups = ("task",) if cfg.task is not None else ("setup", "controller", "error")
+            for group in groups:
+                fn, kwargs = targets.arguments(cfg[group], group, dict.fromkeys(targets.RUNNER_ARGUMENTS[group]))
+                assert callable(fn) and isinstance(kwargs, dict), (name, group)
         for override, message in (
-            ("task=planar_arm", "params: task=planar_arm needs"),
-            ("task=moon", "task: expected"),
+            ("setup.horizn=3", "setup.horizn: unknown argument of torchbr.experiments.paper_setups.quadrotor_setup"),
+            ("setup.horizon=abc", "setup.horizon: expected an integer, got 'abc'"),
+            ("controller.lr=0.1", "controller.lr: unknown argument of torchbr.LQBR"),
         ):
+            cfg = compose(config_name="config", overrides=cli_overrides([override]))
+            group = override.split(".")[0]
             with pytest.raises(ConfigError, match=message):
-                check(compose(config_name="config", overrides=[override]))
+                targets.arguments(cfg[group], group, {})
 
 
 @pytest.fixture(scope="module")
@@ -155,7 +163,7 @@ def test_tensorboard_scalars_and_hparams_read_back(linear_run):
     ][0]
     assert start.hparams["beta"].number_value == 100.0 and start.hparams["sigma2"].number_value == 1.0
     assert start.hparams["controller"].string_value == "lqbr"
-    assert start.hparams["system.name"].string_value == "linear_quadrotor"
+    assert start.hparams["setup.dynamics"].string_value == "linearized"
     row = [r for r in rows if float(r["beta"]) == 100.0 and float(r["sigma2"]) == 1.0][0]
     for metric in ("cost_online", "delta_j", "log10_bound", "kl", "delta_j_ucb95"):
         assert hp.Scalars(metric)[0].value == pytest.approx(float(row[metric]), rel=1e-6)
@@ -264,19 +272,18 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
     "override, message",
     [
         ("sweep.beta=[-1.0]", "sweep.beta: expected non-negative"),
-        ("system=quadrotor", "controller lqbr needs a linear system"),
-        ("system.x0_mean=[1.0,2.0]", "system.x0_mean: expected 6 values"),
-        ("system.x0_std=[0.1,0.1,-1.0,0.0,0.0,0.0]", "system.x0_std: expected non-negative"),
+        ("setup.x0_mean=[1.0,2.0]", "setup.x0_mean: expected 6 values"),
+        ("setup.x0_std=[0.1,0.1,-1.0,0.0,0.0,0.0]", "setup.x0_std: expected non-negative"),
         ("sweep.memory_budget=lots", "sweep.memory_budget: expected"),
-        ("controller.backend=fast", "controller.backend: expected one of"),
+        ("controller=importance_sampling controller.backend=fast", "controller.backend: expected one of"),
         ("sweep.trials=0", "sweep.trials: expected a positive"),
         ("error.sigma2=-1", "error.sigma2: expected non-negative"),
-        ("prior.floor=-1", "prior.floor: expected non-negative"),
+        ("setup.floor=-1", "setup.floor: expected non-negative"),
         ("+sweep.tirals=20", "sweep.tirals: unknown config key"),
-        ("controller=base_controller", "controller.name: missing value"),
-        ("error=kalman", "sweep.sigma2: error=kalman needs positive measurement noise"),
-        ("error=kalman system=quadrotor controller=importance_sampling", "error=kalman needs a linear system"),
+        ("error=kalman", "error.sigma2: a filter needs positive measurement noise"),
+        ("error=kalman setup=quadrotor controller=importance_sampling", "error.extended: the Kalman filter needs"),
         ("error=ekf error.measured=[0,9]", "error.measured: expected distinct state coordinates"),
+        ("setup.dynamics=wobbly", "setup.dynamics: expected one of linearized, nonlinear"),
     ],
 )
 def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, message):
@@ -286,7 +293,8 @@ def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, messag
 
     register()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[*TINY, "tensorboard=false", "figures=false", *override.split()])
+        overrides = cli_overrides([*TINY, "tensorboard=false", "figures=false", *override.split()])
+        cfg = compose(config_name="config", overrides=overrides)
     with pytest.raises(ValueError, match=message):  # ConfigError is a ValueError; the CLI prints either
         check(cfg)
         run_job(cfg, tmp_path / "bad")
@@ -294,11 +302,12 @@ def test_bad_configs_are_config_errors_naming_the_key(tmp_path, override, messag
 
 
 def test_a_bad_config_ends_the_cli_with_one_error_line(tmp_path):
-    proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, "system=quadrotor")
+    proc = run_cli(f"hydra.run.dir={tmp_path / 'bad'}", *TINY, "setup=planar_arm")
     assert proc.returncode == 2
     assert [line for line in proc.stderr.splitlines() if line.strip()] == [
-        "torchbr: error: controller lqbr needs a linear system; system quadrotor is nonlinear (use "
-        "system.dynamics=linearized or a sampling controller)"
+        "torchbr: error: controller=lqbr: torchbr.LQBR needs a linear-quadratic problem; set-up paper_linear is "
+        "PlanarArm with ArmReachCost and gives no linear_problem (use a sampling controller: "
+        "controller=importance_sampling or controller=svmpc)"
     ]
 
 
@@ -326,12 +335,12 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     proc = run_cli(
         "experiment=double_slit_closed_loop",
         f"hydra.run.dir={out}",
-        "params.successes=3",
-        "params.betas=[0.0,8.0]",
-        "params.sigma2=[0.0,0.001]",
-        "params.trials=2",
-        "params.samples=32",
-        "params.compile=false",
+        "task.successes=3",
+        "task.betas=[0.0,8.0]",
+        "task.sigma2=[0.0,0.001]",
+        "task.trials=2",
+        "task.samples=32",
+        "task.compile=false",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = read_csv(out / "metrics.csv")
@@ -339,7 +348,7 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     assert [float(r["beta"]) for r in rows] == [0.0, 8.0] and rows[0]["n_success"] == "3"
     assert len(read_csv(out / "closed_loop.csv")) == 4
     assert json.loads((out / "summary.json").read_text())["goal_rule"] == "endpoint"
-    assert "goal_rule: endpoint" in (out / "config.yaml").read_text() and "goal rule endpoint" in proc.stdout
+    assert "goal_rule: endpoint" not in (out / "config.yaml").read_text() and "goal rule endpoint" in proc.stdout
     ea = EventAccumulator(str(out))
     ea.Reload()
     assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(
@@ -349,14 +358,20 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     proc = run_cli(
         "experiment=planar_arm",
         f"hydra.run.dir={arm}",
-        "params.trials=2",
-        "params.controller=svmpc",
-        "params.iterations=2",
-        "params.particles=2",
-        "params.betas=[1.0,inf]",
-        "params.sigma2=[0.0]",
+        "sweep.trials=2",
+        "controller=svmpc",
+        "controller.iterations=2",
+        "controller.num_particles=2",
+        "sweep.beta=[1.0]",
+        "sweep.sigma2=[0.0]",
+        "bounds=false",
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert {r["controller"] for r in read_csv(arm / "metrics.csv")} == {"svmpc"}
-    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "params.betas=[-1.0]")
-    assert bad.returncode != 0 and "params.betas" in bad.stderr
+    assert "controller.num_samples (set by the preset for another option) is not an argument" in proc.stdout
+    rows = read_csv(arm / "metrics.csv")
+    assert {r["controller"] for r in rows} == {"svmpc"} and {r["setup"] for r in rows} == {"planar_arm"}
+    for key in ("success", "collision", "narrow", "wide", "success_se"):  # the set-up's own per-trial metrics
+        assert 0 <= float(rows[0][key]) <= 1, key
+    assert "cost_online_ucb95" in rows[0]  # NaN below 20 trials
+    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "sweep.beta=[-1.0]")
+    assert bad.returncode == 2 and "sweep.beta" in bad.stderr

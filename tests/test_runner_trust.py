@@ -91,8 +91,9 @@ def test_a_sweep_gathers_only_its_own_jobs_across_experiments(tmp_path):
     assert both.returncode == 0, both.stderr[-2000:]
     rows = read_csv(tmp_path / "two" / "sweep_metrics.csv")
     jobs = {r["job"] for r in rows}
-    found = {part for j in jobs for part in j.split(",") if part.startswith("experiment=")}
-    assert len(jobs) == 2 and found == {"experiment=paper_linear", "experiment=paper_quadrotor_quick"}
+    found = {j.split("-", 1)[0] for j in jobs}  # each job's folder starts with its experiment, once
+    assert len(jobs) == 2 and found == {"paper_linear", "paper_quadrotor_quick"}
+    assert not any("experiment=" in j for j in jobs)
     assert {r["controller"] for r in rows} == {"lqbr", "svmpc"}
 
 

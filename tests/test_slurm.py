@@ -106,3 +106,25 @@ def test_a_bad_point_on_slurm_fails_alone(cluster, tmp_path):
     assert proc.returncode == 1
     assert "1 of 2 jobs failed" in proc.stderr and "error.sigma2: expected non-negative" in proc.stderr
     assert len(read_csv(tmp_path / "bad" / "sweep_metrics.csv")) == 3
+
+
+def test_a_users_own_set_up_runs_on_slurm(cluster, tmp_path):
+    """The README's cart-pole (a module in the user's folder, not in the package) as a Slurm array:
+    the workers import it too, and the sweep equals the basic launcher's."""
+    from test_user_problem import readme_files
+
+    for name, text in readme_files().items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    sweep = ["--config-dir", "conf", "-m", "experiment=cartpole", "setup.pole_mass=0.1,0.2", "sweep.trials=20"]
+    quiet = ["progress=false", "tensorboard=false", "figures=false", "bounds=false"]
+    env = dict(cluster, PYTHONPATH=os.pathsep.join(filter(None, (str(tmp_path), cluster.get("PYTHONPATH")))))
+    outs = {}
+    for launcher in ("basic", "slurm"):
+        extra = ["hydra/launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.mem_gb=1"]
+        args = [*sweep, f"hydra.sweep.dir={tmp_path / launcher}", *quiet, *(extra if launcher == "slurm" else [])]
+        command = [sys.executable, "-m", "torchbr.runner.app", *args]
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        outs[launcher] = read_csv(tmp_path / launcher / "sweep_metrics.csv")
+    assert len(outs["slurm"]) == 2 * 4 * 2 and outs["slurm"] == outs["basic"]

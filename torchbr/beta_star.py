@@ -6,7 +6,9 @@ function per method, each saying which it is in the returned record's ``method``
   β = ∞ compared as well;
 - :func:`bound_beta_star`: the same search on log10 of the Theorem 2 bound, with common random
   numbers (one seed) so that the Monte-Carlo bound is a smooth function of β;
-- :func:`grid_beta_star`: the argmin over grid results, e.g. of a sampling controller.
+- :func:`monte_carlo_beta_star`: the argmin over paired Monte Carlo results, with the tie rule
+  that every report of β* uses (a finite β must beat β = ∞ and β = 0 beyond the Monte Carlo error);
+- :func:`grid_beta_star`: the plain argmin over grid results (exact costs).
 """
 
 from __future__ import annotations
@@ -23,6 +25,12 @@ from torchbr.estimation import GaussianError
 from torchbr.optimize import grid_then_golden
 from torchbr.policies.lq import LQBR
 from torchbr.problem import Problem
+
+#: The one-sided level of the tie rule: a finite β* must beat β = ∞ (and β = 0) by more than the
+#: one-sided 95% paired confidence bound of the Monte Carlo error.
+TIE_LEVEL = 0.95
+#: Where the costs are exact: a finite β* must beat β = ∞ (and β = 0) by more than this relative margin.
+EXACT_TIE = 1e-12
 
 
 @dataclass
@@ -64,9 +72,9 @@ def exact_beta_star(
     lo, hi = log10_range
     log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
     beta = 10.0**log_beta
-    for edge in edges:
+    for edge in edges:  # a finite β* must beat each edge by more than rounding (EXACT_TIE)
         edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)
-        wins = edge_cost < best
+        wins = edge_cost - best <= EXACT_TIE * best.abs()
         beta = torch.where(wins, torch.full_like(beta, edge), beta)
         best = torch.where(wins, edge_cost, best)
     return BetaStar(beta, best, (lo, hi))
@@ -116,6 +124,60 @@ def bound_beta_star(
     )
 
 
+def _paired_ucb(a: torch.Tensor, b: torch.Tensor, level: float) -> torch.Tensor:
+    """One-sided upper confidence bound on E[a − b] from paired trials (…, N): mean + z·s.e.
+    (NaN-free: fewer than two trials give +inf, which never counts as strictly better)."""
+    d = a - b
+    N = d.shape[-1]
+    if N < 2:
+        return torch.full(d.shape[:-1], math.inf, dtype=d.dtype, device=d.device)
+    z = float(torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(level, dtype=torch.float64)))
+    return d.mean(-1) + z * d.std(-1) / math.sqrt(N)
+
+
+def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: float = TIE_LEVEL) -> BetaStar:
+    """β* per σ² from paired Monte Carlo totals (B, S, N) at ``betas`` (B,): the β of the lowest mean
+    online cost, except that a finite β > 0 is reported only if it is *strictly* better than
+    β = ∞ and β = 0 (those of them in the grid) beyond the Monte Carlo error: its paired difference
+    (the trials share their random numbers across β) must have a one-sided ``level`` upper
+    confidence bound below 0. Otherwise β* is the edge it does not beat (∞ if it beats neither and
+    ∞ costs less). The one rule every report of β* uses: the runner's ``summary.json``, its figures
+    and TensorBoard runs, and the β search."""
+    if totals.shape[0] != betas.shape[0]:
+        raise ValueError(
+            f"totals: expected (B, ...) trials with betas of shape (B,), got totals {tuple(totals.shape)} and "
+            f"betas {tuple(betas.shape)}"
+        )
+    mean = totals.mean(-1)  # (B, S)
+    idx = mean.argmin(0)  # (S,)
+    best = totals.gather(0, idx[None, :, None].expand((1,) + totals.shape[1:]))[0]  # (S, N)
+    beta = betas[idx].clone()
+    cost = mean.gather(0, idx[None])[0].clone()
+    finite = (beta > 0) & torch.isfinite(beta)
+    # Each edge in the grid: its mean cost, and where the best finite β does not beat it strictly.
+    edges = {}
+    for edge in (math.inf, 0.0):
+        where = (betas == edge).nonzero().flatten()
+        if where.numel():
+            edge_totals = totals[where[0]]
+            edges[edge] = (edge_totals.mean(-1), finite & (_paired_ucb(best, edge_totals, level) >= 0))
+    if len(edges) == 2:  # both unbeaten: the cheaper edge (∞ on a tie)
+        (inf_cost, inf_tie), (zero_cost, zero_tie) = edges[math.inf], edges[0.0]
+        edges[math.inf] = (inf_cost, inf_tie & (~zero_tie | (inf_cost <= zero_cost)))
+        edges[0.0] = (zero_cost, zero_tie & (~inf_tie | (zero_cost < inf_cost)))
+    for edge, (edge_cost, wins) in edges.items():
+        beta = torch.where(wins, torch.full_like(beta, edge), beta)
+        cost = torch.where(wins, edge_cost, cost)
+    span = _span(betas)
+    method = f"argmin over the grid; β = ∞ (or 0) unless beaten beyond the one-sided {level:.0%} paired MC bound"
+    return BetaStar(beta, cost, span, method)
+
+
+def _span(betas: torch.Tensor) -> tuple[float, float]:
+    finite = betas[(betas > 0) & torch.isfinite(betas)]
+    return (float(finite.min().log10()), float(finite.max().log10())) if finite.numel() else (math.nan, math.nan)
+
+
 def grid_beta_star(betas: torch.Tensor, costs: torch.Tensor) -> BetaStar:
     """The argmin over dim 0 of grid results ``costs`` (B, ...) at ``betas`` (B,)."""
     if costs.shape[0] != betas.shape[0]:
@@ -124,6 +186,4 @@ def grid_beta_star(betas: torch.Tensor, costs: torch.Tensor) -> BetaStar:
             f"{tuple(costs.shape)} and betas {tuple(betas.shape)}"
         )
     idx = costs.argmin(0)
-    finite = betas[(betas > 0) & torch.isfinite(betas)]
-    span = (float(finite.min().log10()), float(finite.max().log10())) if finite.numel() else (math.nan, math.nan)
-    return BetaStar(betas[idx], costs.gather(0, idx[None])[0], span, "argmin over the grid results")
+    return BetaStar(betas[idx], costs.gather(0, idx[None])[0], _span(betas), "argmin over the grid results")

@@ -22,6 +22,7 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.analytic import expected_cost, expected_kl
 from torchbr.checks import check_shape
+from torchbr.closed_loop import simulate
 from torchbr.distributions import broadcast_stack, gaussian_kl, sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.filters import KalmanFilter
@@ -29,7 +30,6 @@ from torchbr.inference import log_weights
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.problem import Problem
-from torchbr.simulate import simulate
 
 LN10 = math.log(10.0)
 
@@ -257,7 +257,7 @@ def estimation_samples(
 def filtered_estimates(states: torch.Tensor, inputs: torch.Tensor, estimator, generator) -> torch.Tensor:
     """A filter's estimates x̂_t (…, N, T, n) along closed loops, states (…, N, T+1, n) and inputs
     (…, N, T, m): it measures x_t (its noise drawn up front, shared across β) and is told u_t.
-    Trials lead while it runs, as in :func:`torchbr.simulate`, so its grid broadcasts right-aligned
+    Trials lead while it runs, as in :func:`torchbr.closed_loop`, so its grid broadcasts right-aligned
     over the states' leading dims."""
     xs, us = states.movedim(-3, 0), inputs.movedim(-3, 0)  # (N, …, T+1, n), (N, …, T, m)
     T, N = us.shape[-2], xs.shape[0]

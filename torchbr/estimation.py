@@ -1,6 +1,6 @@
 """State-estimation error models: the controller sees x̂ ~ X̂(x) instead of x.
 
-Both models follow one protocol, which :func:`torchbr.simulate` uses: ``draw(steps, trials,
+Both models follow one protocol, which :func:`torchbr.closed_loop` uses: ``draw(steps, trials,
 batch_dims, like, generator)`` gives the whole run's error draws up front, shape
 (steps, trials or 1, *1s, n), and ``perturb(x, draw[t])`` turns a state (..., n) into x̂_t
 (:class:`torchbr.protocols.ErrorModel`). They are the memoryless estimators
@@ -141,6 +141,31 @@ class ReplayError(MemorylessError):
         self.register_buffer("errors", errors)
         self.register_buffer("gain", gain)
 
+    @classmethod
+    def from_file(cls, file: str, sigma2=1.0) -> "ReplayError":
+        """The errors of a ``.pt`` file (one tensor) or a ``.npy`` array, (T, n) or (N, T, n), replayed
+        with gain σ = √σ² (``sigma2`` a float or a grid), so σ² = 1 replays them as they are."""
+        from pathlib import Path
+
+        if file is None or not Path(file).is_file():
+            raise ValueError(f"file: no such file {file!r} (a .pt or .npy array of errors (T, n) or (N, T, n))")
+        path = Path(file)
+        try:
+            if path.suffix == ".npy":
+                import numpy as np
+
+                value = torch.from_numpy(np.load(path))
+            else:
+                value = torch.load(path, map_location="cpu", weights_only=True) if path.suffix == ".pt" else None
+        except Exception as exc:  # a corrupt file: numpy and torch raise many kinds
+            raise ValueError(f"file: cannot read {file!r} ({type(exc).__name__})") from exc
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"file: expected a .npy array or a .pt file holding one tensor, got {file!r}")
+        try:
+            return cls(value.to(torch.float64), as_tensor(sigma2, "sigma2").sqrt())
+        except ValueError as exc:
+            raise ValueError(f"file: {exc} in {file}") from exc
+
     @property
     def batch_shape(self) -> torch.Size:
         return self.gain.shape
@@ -158,22 +183,23 @@ class ReplayError(MemorylessError):
         self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
         """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random."""
-        T, n = self.errors.shape[-2:]
-        if like.shape[-1] != n:
-            raise ValueError(
-                f"errors: expected {like.shape[-1]} entries per step (the state's), got shape "
-                f"{tuple(self.errors.shape)}"
-            )
-        if T < steps:
-            raise ValueError(f"errors: expected at least {steps} steps, got {T} (shape {tuple(self.errors.shape)})")
-        if not self.shared and self.errors.shape[0] != trials:
-            raise ValueError(
-                f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape "
-                f"{tuple(self.errors.shape)}"
-            )
+        self.check_draws(steps, trials, like.shape[-1])
+        n = self.errors.shape[-1]
         e = self.errors[..., :steps, :].to(like)
         e = e[:, None] if self.shared else e.transpose(0, 1)  # (steps, N or 1, n)
         return e.reshape(e.shape[:2] + (1,) * batch_dims + (n,))
+
+    def check_draws(self, steps: int, trials: int, state_dim: int) -> None:
+        """A ``ValueError`` unless the errors serve ``trials`` closed loops of ``steps`` steps of
+        ``state_dim`` coordinates (what :meth:`draw` will be asked for)."""
+        T, n = self.errors.shape[-2:]
+        shape = tuple(self.errors.shape)
+        if state_dim != n:
+            raise ValueError(f"errors: expected {state_dim} entries per step (the state's), got shape {shape}")
+        if T < steps:
+            raise ValueError(f"errors: expected at least {steps} steps, got {T} (shape {shape})")
+        if not self.shared and self.errors.shape[0] != trials:
+            raise ValueError(f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape {shape}")
 
     def perturb(self, x: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
         """x̂ = x + g·e for states x and errors e broadcasting to (..., n)."""

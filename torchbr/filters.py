@@ -1,6 +1,6 @@
 """State estimators in the loop: the Kalman filter and the extended Kalman filter.
 
-A filter follows :class:`torchbr.protocols.Estimator`, which :func:`torchbr.simulate` uses:
+A filter follows :class:`torchbr.protocols.Estimator`, which :func:`torchbr.closed_loop` uses:
 ``draw`` makes every step's measurement noise up front (standard normal ξ, shape (steps, trials,
 *(1,)·batch_dims, p): common random numbers across β and noise grids), ``start(x_0, ξ_0)``
 measures the initial state and returns (x̂_0, belief), and ``step(belief, u_t, x_{t+1}, ξ_{t+1})``

@@ -8,7 +8,7 @@ every closed loop splits as x_t = a_t + σ b_t and u_t = c_t + σ d_t, where
 
 do not depend on σ. A quadratic cost is then α₀ + σα₁ + σ²α₂ per trial, so one pair of roll-outs
 per β and trial gives the totals of every σ² on the grid, from the same draws (ξ, w, ζ) that
-:func:`torchbr.simulate` makes, in its order: equal to its totals up to rounding. States are
+:func:`torchbr.closed_loop` makes, in its order: equal to its totals up to rounding. States are
 stored feature-first, (*β, n, N), so each product is one matrix times a long row of trials, in
 blocks of β and of trials that keep the working set under the memory budget.
 """
@@ -52,12 +52,12 @@ def serves(problem, policy, error, noise_batch: torch.Size) -> bool:
 
 
 def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w, generator, budget: int):
-    """Totals of the ``steps`` closed-loop steps :func:`torchbr.simulate` would run from x0 (N, n)
+    """Totals of the ``steps`` closed-loop steps :func:`torchbr.closed_loop` would run from x0 (N, n)
     (``receding``: every step plans at t = 0), one block of the policy's leading batch dim (β)
     at a time: yields (b, *batch[1:], N) tensors that join along dim 0 to (*batch, N).
 
     ``xi`` and ``w`` are the error's and the plant's standard draws, (T, N, 1…, n) each or None,
-    made as :func:`torchbr.simulate` makes them; the policy's normals ζ_t follow, step by step.
+    made as :func:`torchbr.closed_loop` makes them; the policy's normals ζ_t follow, step by step.
     Blocks of β and of trials keep the working set under ``budget`` bytes.
     """
     N, n, m = x0.shape[0], x0.shape[-1], policy.K.shape[-2]

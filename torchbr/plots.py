@@ -81,18 +81,13 @@ def cost_vs_beta_figure(title: str, results: dict):
     finite = (beta > 0) & beta.isfinite()
     zero, inf = (beta == 0).nonzero().flatten(), torch.isinf(beta).nonzero().flatten()
     names = ["β = 0"] * bool(len(zero)) + ["β"] + ["β = ∞"] * bool(len(inf))
-    fig, axes = plt.subplots(
-        1,
-        len(names),
-        figsize=(4 + 1.6 * len(names), 4),
-        dpi=110,
-        sharey=True,
-        gridspec_kw={"width_ratios": [4 if n == "β" else 1 for n in names]},
-        squeeze=False,
-    )
+    ratios = {"width_ratios": [4 if n == "β" else 1 for n in names]}
+    size = (4 + 1.6 * len(names), 4)
+    fig, axes = plt.subplots(1, len(names), figsize=size, dpi=110, sharey=True, gridspec_kw=ratios, squeeze=False)
     panel = dict(zip(names, axes[0]))
     ax = panel["β"]
     side = [(panel[n], rows) for n, rows in (("β = 0", zero), ("β = ∞", inf)) if n in panel]
+    outside = []
     for j, s in enumerate(sigma2.tolist()):
         (line,) = ax.semilogx(beta[finite], cost[finite, j], marker=".", label=f"σ² = {s:g}")
         band = (cost[finite, j] - se[finite, j], cost[finite, j] + se[finite, j])
@@ -101,8 +96,8 @@ def cost_vs_beta_figure(title: str, results: dict):
             beta[finite], cost[finite, j], ucb[finite, j], color=line.get_color(), alpha=0.08, hatch="//"
         )
         b_star = float(results["beta_star"][j])
-        if bool(finite.any()) and b_star > 0 and float(beta[finite].min()) <= b_star <= float(beta[finite].max()):
-            ax.plot([b_star], [float(results["beta_star_cost"][j])], "*", ms=14, color=line.get_color(), mec="k")
+        if not _mark_star(ax, beta[finite], b_star, float(results["beta_star_cost"][j]), line.get_color()):
+            outside.append(f"σ² = {s:g}: β* = {b_star:.3g}")
         for a, rows in side:
             star = b_star == float(beta[rows[0]])
             style = dict(fmt="*", ms=12, mec="k") if star else dict(fmt="o", ms=6)
@@ -110,6 +105,8 @@ def cost_vs_beta_figure(title: str, results: dict):
     if bool((cost > 0).all()):
         ax.set_yscale("log")
     ax.set(xlabel="β")
+    if outside:  # β* off the swept grid (an exact optimum): say where
+        ax.text(0.02, 0.02, "outside the grid: " + "; ".join(outside), transform=ax.transAxes, fontsize=7)
     axes[0][0].set_ylabel("online cost (mean ± s.e.)")
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
@@ -119,6 +116,17 @@ def cost_vs_beta_figure(title: str, results: dict):
         a.set_xlabel("σ²")
     fig.tight_layout()
     return fig
+
+
+def _mark_star(ax, finite_beta: torch.Tensor, b_star: float, cost: float, color) -> bool:
+    """★ at (β*, its cost) when β* is a finite β > 0 inside the swept grid; False when β* is
+    finite but outside it (an exact optimum off the grid, for the figure to note)."""
+    if not (b_star > 0 and math.isfinite(b_star)):
+        return True  # β* = 0 or ∞: marked on its side panel
+    if finite_beta.numel() and float(finite_beta.min()) <= b_star <= float(finite_beta.max()):
+        ax.plot([b_star], [cost], "*", ms=14, color=color, mec="k")
+        return True
+    return False
 
 
 def trajectories_figure(results: dict):

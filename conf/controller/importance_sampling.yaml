@@ -1,6 +1,6 @@
-defaults:
-  - base_controller
-  - _self_
-name: importance_sampling
+# Self-normalised importance sampling of the Gibbs measure (mode mean: MPPI with λ = 1/β).
+_target_: torchbr.ImportanceSampling
 num_samples: 1024
 mode: sample
+warm_start: false
+backend: eager       # eager | compiled | auto

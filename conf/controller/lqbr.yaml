@@ -1,4 +1,2 @@
-defaults:
-  - base_controller
-  - _self_
-name: lqbr
+# The exact linear-quadratic bounded-rational policy (soft Riccati). Needs a linear-quadratic problem.
+_target_: torchbr.LQBR

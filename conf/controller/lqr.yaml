@@ -1,4 +1,2 @@
-defaults:
-  - base_controller
-  - _self_
-name: lqr
+# Finite-horizon LQR (the β = ∞ reference; no β: it runs once). Needs a linear-quadratic problem.
+_target_: torchbr.LQR

@@ -1,8 +1,5 @@
-# Gradient (shooting) MPC from the hover sequence: the β = ∞ baseline.
-defaults:
-  - base_controller
-  - _self_
-name: mpc
+# Gradient (shooting) MPC from the cost's u_ref (hover): the β = ∞ baseline (no β: it runs once).
+_target_: torchbr.GradientMPC
 iterations: 2000
 lr: 0.1
 optimizer: adam

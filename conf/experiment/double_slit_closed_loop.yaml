@@ -4,5 +4,5 @@ defaults:
   - double_slit
   - _self_
 name: double_slit_closed_loop
-params:
+task:
   closed_loop: true

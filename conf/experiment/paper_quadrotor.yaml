@@ -1,7 +1,7 @@
 # @package _global_
 # The paper's nonlinear experiment: SV-MPC on the mass = inertia = 1 quadrotor, noise std s·v.
 defaults:
-  - override /system: quadrotor_paper
+  - override /setup: quadrotor_paper
   - override /controller: svmpc
   - override /sweep: paper_quadrotor
 name: paper_quadrotor

@@ -10,11 +10,11 @@ from typing import Callable
 
 import torch
 
+from torchbr.closed_loop import simulate
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_text
 from torchbr.policies.svmpc import SVMPC
-from torchbr.simulate import simulate
 
 
 def synchronize(device: torch.device | str) -> None:
@@ -145,7 +145,7 @@ def svmpc_closed_loop(
     warm_start: bool = False,
 ) -> torch.Tensor:
     """Total costs (B, S, N) of one batched closed loop of SV-MPC (lr 0.1, ∞-clip 1) on a
-    :class:`~torchbr.experiments.paper_setups.QuadrotorSetup`, β (B,) × noise level s (S,) × trials,
+    :class:`~torchbr.Setup`, β (B,) × noise level s (S,) × trials,
     through the SV-MPC engine ``backend``."""
     policy = SVMPC(
         setup.problem,

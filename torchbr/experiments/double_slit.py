@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -267,7 +267,7 @@ class ClosedLoopTable:
         ]
 
 
-def closed_loop(
+def closed_loop_study(
     setup: DoubleSlit,
     beta: torch.Tensor,
     sigma2: torch.Tensor,
@@ -278,9 +278,9 @@ def closed_loop(
 ) -> ClosedLoopTable:
     """Receding-horizon importance sampling (mode "sample") with position-estimation error
     x̂ = x + N(0, σ² I) on (p_x, p_y); the whole (β, σ², trial) grid in one simulation."""
+    from torchbr.closed_loop import simulate
     from torchbr.estimation import GaussianError
     from torchbr.policies.importance_sampling import ImportanceSampling
-    from torchbr.simulate import simulate
 
     dtype = setup.start.dtype
     beta, sigma2 = beta.to(dtype), sigma2.to(dtype)
@@ -375,55 +375,51 @@ def double_slit_figure(rollouts, betas: tuple[float, float], path: Path, generat
     return save_figure(fig, path)
 
 
-@dataclass
-class RunnerSettings:
-    """The runner's ``params.*`` for ``task=double_slit``: offline successes and β list, and
-    (``closed_loop``) the importance-sampling closed loop over ``sigma2``. ``goal_rule`` is the
-    paper code's "endpoint" or "segment" (a segment entering the goal counts)."""
-
-    successes: int = 2000
-    betas: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 4.0, 8.0, 16.0])
-    closed_loop: bool = False
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 1e-4, 1e-3])
-    trials: int = 50
-    samples: int = 1024
-    compile: bool = True
-    goal_rule: str = "endpoint"
-    seed: int = 0
-
-
-def runner_task(c, out_dir: Path) -> dict:
-    """The runner's ``double_slit`` task on its config settings ``c`` (:class:`RunnerSettings`): the
-    offline roll-outs and, with ``c.closed_loop``, the closed loop (``closed_loop.csv``). Returns
-    the ``metrics.csv`` rows, a summary, TensorBoard series, the figure and a text to print."""
-    if c.successes < 1:
-        raise ValueError(f"params.successes: expected a positive integer, got {c.successes}")
-    if any(not b >= 0 for b in c.betas):
-        raise ValueError(f"params.betas: expected non-negative values, got {list(c.betas)}")
-    if c.goal_rule not in GOAL_RULES:
-        raise ValueError(f"params.goal_rule: expected one of {', '.join(GOAL_RULES)}, got {c.goal_rule!r}")
-    gen = torch.Generator().manual_seed(c.seed)
-    roll = prior_rollouts(double_slit(goal_rule=c.goal_rule), c.successes, gen, compile=c.compile)
-    table = route_statistics(roll, torch.tensor(list(c.betas)))
+def runner_task(
+    out_dir: Path,
+    successes: int = 2000,
+    betas: list[float] = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0),
+    closed_loop: bool = False,
+    sigma2: list[float] = (0.0, 1e-4, 1e-3),
+    trials: int = 50,
+    samples: int = 1024,
+    compile: bool = True,
+    goal_rule: str = "endpoint",
+    seed: int = 0,
+) -> dict:
+    """The runner's double-slit task (``task.*`` are these arguments): the offline roll-outs until
+    ``successes`` reach the goal, weighted for each of ``betas`` and, with ``closed_loop``, the
+    importance-sampling closed loop over ``sigma2`` (``trials`` each, ``samples`` per step),
+    written to ``closed_loop.csv``. ``goal_rule`` is the paper code's "endpoint" or "segment" (a
+    segment entering the goal counts). Returns the ``metrics.csv`` rows, a summary, TensorBoard
+    series, the figure and a text."""
+    if successes < 1:
+        raise ValueError(f"successes: expected a positive integer, got {successes}")
+    if any(not b >= 0 for b in betas):
+        raise ValueError(f"betas: expected non-negative values, got {list(betas)}")
+    if goal_rule not in GOAL_RULES:
+        raise ValueError(f"goal_rule: expected one of {', '.join(GOAL_RULES)}, got {goal_rule!r}")
+    betas, sigma2 = list(betas), list(sigma2)
+    gen = torch.Generator().manual_seed(seed)
+    roll = prior_rollouts(double_slit(goal_rule=goal_rule), successes, gen, compile=compile)
+    table = route_statistics(roll, torch.tensor(list(betas)))
     rows = route_rows(roll, table)
-    figure = double_slit_figure(roll, (float(c.betas[0]), float(c.betas[-1])), out_dir / "figure1.png", gen)
-    summary = {"goal_rule": c.goal_rule, "rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
+    figure = double_slit_figure(roll, (float(betas[0]), float(betas[-1])), out_dir / "figure1.png", gen)
+    summary = {"goal_rule": goal_rule, "rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
     series = {
         "double_slit/p_wide_slit": [r["p_wide_slit"] for r in rows],
         "double_slit/ess": [r["ess"] for r in rows],
-        "double_slit/beta": list(c.betas),
+        "double_slit/beta": list(betas),
     }
     text = [
         f"{len(roll.cost)} successes of {roll.n_rollouts:,} roll-outs ({summary['rollouts_per_s']:,.0f}/s), "
-        f"goal rule {c.goal_rule}"
+        f"goal rule {goal_rule}"
     ]
-    if c.closed_loop:
-        setup = double_slit(compile=c.compile, goal_rule=c.goal_rule)
-        loop = closed_loop(
-            setup, torch.tensor(list(c.betas)), torch.tensor(list(c.sigma2)), c.trials, c.samples, c.seed
-        )
+    if closed_loop:
+        setup = double_slit(compile=compile, goal_rule=goal_rule)
+        loop = closed_loop_study(setup, torch.tensor(list(betas)), torch.tensor(list(sigma2)), trials, samples, seed)
         atomic_write_csv(out_dir / "closed_loop.csv", loop.rows())
-        for j, s in enumerate(c.sigma2):
+        for j, s in enumerate(sigma2):
             series[f"closed_loop/success/sigma2={s:g}"] = loop.success[:, j].tolist()
             series[f"closed_loop/wide/sigma2={s:g}"] = loop.wide[:, j].tolist()
         text.insert(0, format_closed_loop(loop))
@@ -478,7 +474,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     print(f"wrote {args.out / 'metrics.csv'} and {fig}")
     if args.closed_loop:
-        loop = closed_loop(
+        loop = closed_loop_study(
             double_slit(compile=not args.eager, goal_rule=args.goal_rule),
             torch.tensor(args.betas),
             torch.tensor(args.sigma2),

@@ -16,31 +16,69 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import torch
 
 from torchbr.analytic import error_cost_weight, expected_cost
 from torchbr.beta_star import grid_beta_star
+from torchbr.closed_loop import simulate
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
-from torchbr.experiments.paper_setups import QuadrotorSetup, paper_linear, paper_quadrotor
+from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
 from torchbr.filters import ExtendedKalmanFilter, KalmanFilter
 from torchbr.policies import LQBR, SVMPC, ImportanceSampling
-from torchbr.simulate import simulate
+from torchbr.setup import Setup
 
 #: The measured coordinates of the state (y, z, θ, y', z', θ'): positions and the angle.
 MEASURED = (0, 1, 2)
 
 
 def measurement_filter(
-    setup: QuadrotorSetup, sigma2: torch.Tensor, measured=MEASURED, W=None, extended: bool = False, scale=None
+    setup: Setup,
+    sigma2: torch.Tensor,
+    measured: Sequence[int] = MEASURED,
+    W=None,
+    extended: bool = False,
+    scale=None,
 ) -> KalmanFilter | ExtendedKalmanFilter:
-    """The Kalman filter (``extended``: the EKF, for a nonlinear plant) of the coordinates
-    ``measured`` with noise σ² diag(v) on them, a grid over σ² (> 0); v is ``scale`` (n,),
-    default the set-up's error scale; W the process noise in the filter's model; prior x₀'s."""
-    problem, measured = setup.problem, list(measured)
-    scale = setup.error_scale if scale is None else scale
-    V = sigma2[:, None, None] * torch.diag(scale[measured])
+    """The Kalman filter (``extended``: the EKF, for a nonlinear plant) of the set-up's problem that
+    measures the coordinates ``measured`` with noise σ² diag(v) on them: a grid over σ² (> 0).
+
+    Args:
+        setup: the set-up; its x₀ is the filter's prior, its process noise (if any) its model's.
+        sigma2: σ², a float or a 1-D grid (S,) of positive values.
+        measured: the measured state coordinates, distinct.
+        W: the process noise of the filter's model (n, n); None: the set-up's.
+        extended: the extended Kalman filter (Jacobians by autograd) instead of the Kalman filter,
+            which needs linear dynamics.
+        scale: v (n,); None: the set-up's error scale.
+
+    Returns:
+        The filter, batch shape (S,) (or () for a float σ²).
+
+    Raises:
+        ValueError: a σ² that is not positive, bad coordinates, or a linear filter of a nonlinear plant.
+    """
+    problem, n = setup.problem, setup.problem.state_dim
+    measured = list(measured)
+    if not measured or any(not 0 <= i < n for i in measured) or len(set(measured)) != len(measured):
+        raise ValueError(f"measured: expected distinct state coordinates in 0..{n - 1}, got {measured}")
+    if not extended and not problem.is_linear_quadratic:
+        raise ValueError(
+            "extended: the Kalman filter needs linear dynamics (a linearised set-up); extended=true (error=ekf) "
+            "filters a nonlinear one"
+        )
+    sigma2 = torch.as_tensor(sigma2, dtype=setup.x0.mean.dtype, device=setup.x0.mean.device)
+    if bool((sigma2 <= 0).any()):
+        raise ValueError(f"sigma2: a filter needs positive measurement noise, got {sigma2.tolist()} (drop the 0)")
+    scale = setup.error_scale if scale is None else torch.as_tensor(scale).to(setup.error_scale)
+    if not bool((scale[measured] > 0).all()):
+        raise ValueError(
+            f"scale: a filter needs positive variances on the measured {measured}, got {scale[measured].tolist()}"
+        )
+    W = setup.process_noise if W is None else W
+    V = sigma2[..., None, None] * torch.diag(scale[measured])
     if extended:
         return ExtendedKalmanFilter(problem.dynamics, lambda x: x[..., measured], V, W, x0=setup.x0)
     C = torch.eye(problem.state_dim, dtype=V.dtype, device=V.device)[measured]
@@ -75,7 +113,7 @@ class KalmanStudy:
         }
 
 
-def run(setup: QuadrotorSetup | None = None, sigma2=(1e-2, 1.0, 4.0, 9.0), betas: int = 241) -> KalmanStudy:
+def run(setup: Setup | None = None, sigma2=(1e-2, 1.0, 4.0, 9.0), betas: int = 241) -> KalmanStudy:
     """Every cost in one batched call per model; β = 10^linspace(0, 6, betas) and ∞ (LQR); β* the
     grid's argmin (so all three models are searched alike)."""
     setup = setup or paper_linear()

@@ -15,14 +15,15 @@ import torch
 
 from torchbr.analytic import expected_cost
 from torchbr.beta_star import BetaStar, exact_beta_star
+from torchbr.closed_loop import simulate
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError
-from torchbr.experiments.paper_setups import QuadrotorSetup, paper_linear
+from torchbr.experiments.paper_setups import paper_linear
 from torchbr.files import atomic_write_csv
 from torchbr.plots import cost_against_beta
 from torchbr.policies.lq import LQBR
 from torchbr.policies.prior import PAPER_FLOOR
-from torchbr.simulate import simulate
+from torchbr.setup import Setup
 
 
 @dataclass
@@ -51,7 +52,7 @@ def paper_beta_grid(num: int = 50, dtype=torch.float64) -> torch.Tensor:
 
 
 def run(
-    setup: QuadrotorSetup | None = None,
+    setup: Setup | None = None,
     beta: torch.Tensor | None = None,
     sigma2=(0.0, 1.0, 4.0, 9.0),
     trials: int = 1000,
@@ -179,7 +180,7 @@ def _floor(text: str) -> float | None:
     return value
 
 
-def plot(table: LinearTable, path: Path, setup: QuadrotorSetup | None = None) -> Path:
+def plot(table: LinearTable, path: Path, setup: Setup | None = None) -> Path:
     """The exact online cost over 10^[-6, 12] for each σ², LQR lines, β* stars, the paper's grid."""
     setup = setup or paper_linear()
     wide = 10.0 ** torch.linspace(-6.0, 12.0, 361, dtype=table.beta.dtype)

@@ -14,15 +14,16 @@ from pathlib import Path
 
 import torch
 
+from torchbr.closed_loop import simulate
 from torchbr.distributions import sample_mvn
 from torchbr.estimation import GaussianError, ReplayError
-from torchbr.experiments.paper_setups import QuadrotorSetup, paper_quadrotor
+from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
 from torchbr.plots import pyplot, save_figure
 from torchbr.policies.gradient_mpc import GradientMPC
 from torchbr.policies.svgd import BACKENDS
 from torchbr.policies.svmpc import SVMPC, VARIANTS
-from torchbr.simulate import simulate
+from torchbr.setup import Setup
 
 
 @dataclass
@@ -123,7 +124,7 @@ def _stats(total: torch.Tensor):
     return total.mean(-1), total.std(-1), total.median(-1).values, total.std(-1) / math.sqrt(n)
 
 
-def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTable:
+def run(config: QuadrotorConfig, setup: Setup | None = None) -> CostTable:
     """All (β, s, trial) SV-MPC closed loops in one batched simulation, then the GradientMPC baseline.
 
     Noise std s·v (variance s²·v²): independent per trial and step, or with ``shared_noise`` one
@@ -154,7 +155,7 @@ def run(config: QuadrotorConfig, setup: QuadrotorSetup | None = None) -> CostTab
     )  # fmt: skip
 
 
-def _controllers(config: QuadrotorConfig, setup: QuadrotorSetup) -> tuple[SVMPC, GradientMPC]:
+def _controllers(config: QuadrotorConfig, setup: Setup) -> tuple[SVMPC, GradientMPC]:
     """SV-MPC over the (B, 1) β batch of ``config`` and the gradient-MPC baseline started at hover."""
     problem, dtype = setup.problem, getattr(torch, config.dtype)
     controller = SVMPC(

@@ -12,19 +12,20 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr.closed_loop import simulate
 from torchbr.estimation import GaussianError
 from torchbr.files import atomic_write_csv
 from torchbr.plots import pyplot, save_figure
 from torchbr.policies.importance_sampling import ImportanceSampling
 from torchbr.policies.svmpc import SVMPC
 from torchbr.problem import Problem
-from torchbr.simulate import simulate
+from torchbr.setup import Setup
 from torchbr.systems.arm import ArmReachCost, PlanarArm
 
 #: The reaching scene: a wall at x ∈ [0.45, 0.5] with a narrow opening y ∈ [0, 0.08] and a wide
@@ -51,6 +52,38 @@ def planar_arm(dtype=torch.float64, horizon: int = 20, prior_std: float = 1.0) -
         torch.zeros(horizon, 3, dtype=dtype), prior_std**2 * torch.eye(3, dtype=dtype).expand(horizon, 3, 3)
     )
     return ArmSetup(problem, prior, torch.tensor(START, dtype=dtype))
+
+
+def trial_metrics(problem: Problem, states: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per closed loop of the arm, from its states (..., N, T+1, 3): ``success`` (the end effector
+    within 0.05 of the goal at the end), ``collision`` (a link point inside the wall at any step),
+    and ``narrow``/``wide`` (the opening the final arm passes), each 0 or 1, shape (..., N)."""
+    arm, final = problem.dynamics, states[..., -1, :]
+    ee = arm.joint_positions(final)[..., -1, :]
+    y = opening_height(arm, final)
+    flags = {
+        "success": (ee - torch.tensor(GOAL, dtype=ee.dtype, device=ee.device)).norm(dim=-1) < 0.05,
+        "collision": (problem.cost.collision(states) > 0).any(-1),
+        "narrow": (y >= NARROW[0]) & (y <= NARROW[1]),
+        "wide": (y >= WIDE[0]) & (y <= WIDE[1]),
+    }
+    return {k: v.to(states.dtype) for k, v in flags.items()}
+
+
+def arm_setup(horizon: int = 20, prior_std: float = 1.0, name: str | None = None, dtype=torch.float64) -> Setup:
+    """The reaching scene as a :class:`~torchbr.Setup`: the arm starts folded at ``START`` (no
+    spread), the joint encoders err by x̂ = q + N(0, σ² I), the prior is N(0, prior_std² I) per
+    step, and the closed loops report :func:`trial_metrics`."""
+    scene = planar_arm(dtype, horizon, prior_std)
+    start = MultivariateNormal(scene.start, scale_tril=torch.zeros(3, 3, dtype=dtype), validate_args=False)
+    return Setup(
+        scene.problem,
+        start,
+        scene.prior,
+        torch.ones(3, dtype=dtype),
+        name=name,
+        metrics=lambda loops: trial_metrics(scene.problem, loops.states),
+    )
 
 
 def opening_height(arm: PlanarArm, q: torch.Tensor) -> torch.Tensor:
@@ -108,7 +141,7 @@ def study(
     seed: int = 0,
 ) -> ArmTable:
     """The whole (β, σ², trial) grid as one closed-loop simulation."""
-    problem, arm = setup.problem, setup.problem.dynamics
+    problem = setup.problem
     b = beta.to(setup.start)[:, None]
     if controller == "svmpc":
         policy = SVMPC(problem, setup.prior, b, particles, iterations, lr=0.1, clip=1.0)
@@ -120,23 +153,16 @@ def study(
     start_time = time.perf_counter()
     sim = simulate(problem, policy, setup.start.expand(trials, 3).clone(), error, torch.Generator().manual_seed(seed))
     seconds = time.perf_counter() - start_time
-    final = sim.states[..., -1, :]
-    ee = arm.joint_positions(final)[..., -1, :]
-    success = (ee - torch.tensor(GOAL, dtype=ee.dtype)).norm(dim=-1) < 0.05
-    collided = (problem.cost.collision(sim.states) > 0).any(-1)
-    y = opening_height(arm, final)
-    narrow = (y >= NARROW[0]) & (y <= NARROW[1])
-    wide = (y >= WIDE[0]) & (y <= WIDE[1])
-    rate = lambda m: m.to(ee.dtype).mean(-1)  # noqa: E731
+    rates = {k: v.mean(-1) for k, v in trial_metrics(problem, sim.states).items()}
     return ArmTable(
         beta,
         sigma2,
-        rate(success),
-        rate(collided),
-        rate(narrow),
-        rate(wide),
+        rates["success"],
+        rates["collision"],
+        rates["narrow"],
+        rates["wide"],
         sim.total_cost.mean(-1),
-        final,
+        sim.states[..., -1, :],
         trials,
         seconds,
     )
@@ -179,53 +205,6 @@ def arm_figure(table, arm, path: Path) -> Path:
             fontsize=8,
         )
     return save_figure(fig, path)
-
-
-@dataclass
-class RunnerSettings:
-    """The runner's ``params.*`` for ``task=planar_arm``: the controller (importance_sampling or
-    svmpc), the β and σ² lists and the sampler sizes."""
-
-    controller: str = "importance_sampling"
-    betas: list[float] = field(default_factory=lambda: [10.0, 100.0, 1000.0, float("inf")])
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 0.001, 0.01])
-    trials: int = 20
-    particles: int = 8
-    iterations: int = 300
-    samples: int = 512
-    seed: int = 0
-
-
-def runner_task(c, out_dir: Path) -> dict:
-    """The runner's ``planar_arm`` task on its config settings ``c`` (:class:`RunnerSettings`): the study, its rows,
-    a summary, TensorBoard series, the figure and a text to print."""
-    if any(not b >= 0 for b in c.betas):
-        raise ValueError(f"params.betas: expected non-negative values, got {list(c.betas)}")
-    setup = planar_arm()
-    table = study(
-        setup,
-        torch.tensor(list(c.betas)),
-        torch.tensor(list(c.sigma2)),
-        c.trials,
-        c.controller,
-        c.particles,
-        c.iterations,
-        c.samples,
-        c.seed,
-    )
-    figure = arm_figure(table, setup.problem.dynamics, out_dir / "arm.png")
-    finite = [i for i, b in enumerate(c.betas) if math.isfinite(b)]
-    series = {}
-    for j, s in enumerate(c.sigma2):
-        series[f"arm/success/sigma2={s:g}"] = [float(table.success[i, j]) for i in finite]
-        series[f"arm/collision/sigma2={s:g}"] = [float(table.collision[i, j]) for i in finite]
-    return {
-        "rows": table.rows(c.controller),
-        "summary": {"controller": c.controller, "seconds": table.seconds},
-        "series": series,
-        "figure": figure,
-        "text": format_table(table),
-    }
 
 
 def main(argv: list[str] | None = None) -> None:

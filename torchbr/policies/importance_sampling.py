@@ -49,6 +49,9 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
     ``"auto"`` (compiled where it serves, else eager; eager with one warning if the compile fails).
     """
 
+    #: Targets the sequence-level Gibbs measure p(U)·exp(−βC): the theorem's terms are estimated for it.
+    targets_gibbs = True
+
     def __init__(
         self,
         problem: Problem,

@@ -47,6 +47,9 @@ class LQR(LinearGaussianPolicy):
     ``eta_cov`` is zero. ``P``, ``b``, ``d`` give the cost-to-go ½xᵀP_t x + b_tᵀx + d_t.
     """
 
+    #: Built from, and exact on, a linear-quadratic problem (the runner hands it the set-up's).
+    needs_linear_quadratic = True
+
     def __init__(self, problem: Problem):
         problem.require_linear_quadratic("LQR")
         sol = _solve(problem, torch.tensor(math.inf, dtype=problem.dynamics.A.dtype), None)
@@ -72,6 +75,9 @@ class LQBR(LinearGaussianPolicy):
     the free energy V_t(x) = ½xᵀP_t x + b_tᵀx + d_t, the optimal objective from x at step t.
     A tensor β that requires grad (or an ``nn.Parameter``) keeps the gains differentiable in β.
     """
+
+    #: Built from, and exact on, a linear-quadratic problem (the runner hands it the set-up's).
+    needs_linear_quadratic = True
 
     def __init__(self, problem: Problem, prior: MultivariateNormal, beta):
         check_lqbr(problem, prior, "LQBR")

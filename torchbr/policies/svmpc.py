@@ -56,6 +56,9 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
     prior alone. Particles are redrawn at every step (no ``warm_start``).
     """
 
+    #: Targets the sequence-level Gibbs measure p(U)·exp(−βC): the theorem's terms are estimated for it.
+    targets_gibbs = True
+
     def __init__(
         self,
         problem: Problem,

@@ -2,9 +2,11 @@
 
     torchbr                                   # experiment=paper_linear
     torchbr experiment=paper_quadrotor_quick
+    torchbr --config-dir DIR experiment=NAME  # a set-up, controller or error model of your own
     torchbr -m controller=lqr,lqbr error.sigma2=0,1,4,9 hydra/launcher=joblib
 
-Set ``TORCHBR_CONFIG_DIR`` to use another config folder. A bad config ends a single run with one
+Set ``TORCHBR_CONFIG_DIR`` to replace the shipped config folder (``--config-dir`` adds one of
+yours). A bad config ends a single run with one
 ``torchbr: error: …`` line and exit status 2; in a multirun the failing job records its error in
 its folder (``error.txt``), the others finish, and the sweep exits non-zero naming it.
 """
@@ -40,39 +42,40 @@ def config_dir() -> Path:
 
 
 def check(cfg) -> None:
-    """Errors a config can show before any work: keys the schema lacks, values left missing."""
-    from torchbr.runner.build import CONTROLLERS, ConfigError
-
+    """Errors a config can show before any work: keys the schema lacks, a job without its parts."""
     extra = unknown_keys(cfg)
     if extra:
-        raise ConfigError(
+        raise errors.ConfigError(
             f"{', '.join(extra)}: unknown config key{'s' if len(extra) > 1 else ''} (the schema is "
             f"closed, '+' cannot add keys; check the spelling)"
         )
-    if cfg.task != "control":
-        _check_task(cfg)
-    elif cfg.params is not None:
-        raise ConfigError("params: only experiment tasks take params.* (for instance experiment=double_slit)")
-    missing = sorted(OmegaConf.missing_keys(cfg))
-    if missing:
-        hint = f" (pick one: controller={'|'.join(CONTROLLERS)})" if "controller.name" in missing else ""
-        raise ConfigError(f"{', '.join(missing)}: missing value{'s' if len(missing) > 1 else ''}{hint}")
+    groups = ("task",) if cfg.task is not None else ("setup", "controller", "error")
+    for group in groups:
+        node = cfg[group]
+        if node is None:
+            raise errors.ConfigError(f"{group}: missing; pick an option ({group}=NAME) or give {group}._target_")
+        if not OmegaConf.is_dict(node) or "_target_" not in node:
+            raise errors.ConfigError(f"{group}._target_: missing; {group} needs a node naming what to build")
 
 
-def _check_task(cfg) -> None:
-    from torchbr.runner.build import ConfigError
-    from torchbr.runner.tasks import tasks
+def job_dir(name: str, overrides) -> str:
+    """A job's folder name: ``name`` (the experiment's), then the overrides that differ from the
+    preset (not ``experiment=``, ``hydra.*``, ``force`` or ``progress``), short: a folder of a
+    run is never inside another's, and a long name ends in a hash of the whole."""
+    import hashlib
 
-    found = tasks()
-    if cfg.task not in found:
-        raise ConfigError(f"task: expected control or one of {', '.join(found)}, got {cfg.task!r}")
-    if cfg.params is None or OmegaConf.get_type(cfg.params) is not found[cfg.task].RunnerSettings:
-        raise ConfigError(f"params: task={cfg.task} needs its settings (run experiment={cfg.task})")
-    extra = unknown_keys(cfg.params, found[cfg.task].RunnerSettings, "params.")
-    if extra:
-        raise ConfigError(
-            f"{', '.join(extra)}: unknown key of task {cfg.task} (the schema is closed; check the spelling)"
-        )
+    skip = ("experiment", "force", "progress", "hydra", "hydra/")
+    parts = []
+    for item in overrides or ():
+        item = str(item).lstrip("+~")
+        key = item.split("=", 1)[0]
+        if key.startswith(skip) and (key in skip or key.startswith(("hydra.", "hydra/"))):
+            continue
+        parts.append(item.replace("/", "_"))
+    text = ",".join(parts)
+    if len(text) > 80:
+        text = text[:70] + "-" + hashlib.sha1(text.encode()).hexdigest()[:8]
+    return f"{name}-{text}" if text else name
 
 
 def task(cfg) -> None:
@@ -123,9 +126,34 @@ def interrupted_line() -> str:
     )
 
 
+#: The groups whose keys set a target's arguments: ``GROUP.KEY=VALUE`` on the command line sets
+#: the key whether or not the preset lists it (the job checks it against the target's signature).
+ARGUMENT_GROUPS = ("setup", "controller", "error", "task")
+
+
+def cli_overrides(args: list[str]) -> list[str]:
+    """The command line with ``GROUP.KEY=VALUE`` of :data:`ARGUMENT_GROUPS` as ``++GROUP.KEY=VALUE``
+    (set or add), so an argument the preset leaves at its default is set like any other."""
+    out = []
+    for arg in args:
+        key = arg.split("=", 1)[0]
+        plain = "=" in arg and not arg.startswith(("-", "+", "~"))
+        if plain and "." in key and key.split(".", 1)[0] in ARGUMENT_GROUPS:
+            arg = "++" + arg
+        out.append(arg)
+    return out
+
+
 def main() -> None:
     register()
     errors.install()
+    OmegaConf.register_new_resolver("torchbr_dir", job_dir, replace=True)
+    # A user's module beside their configs is importable, here and in every launcher's workers.
+    cwd = os.getcwd()
+    if cwd not in sys.path:
+        sys.path.insert(0, cwd)
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (cwd, os.environ.get("PYTHONPATH")) if p)
+    sys.argv[1:] = cli_overrides(sys.argv[1:])
     try:
         hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")(task)()
     except KeyboardInterrupt:

@@ -1,80 +1,79 @@
-"""Build the problem, prior, error model, β grid and controller of a job from its config."""
+"""Build a control job's parts from its config: the set-up, the β and σ² grids, the controller and
+the error model, each through its ``_target_`` (:mod:`torchbr.runner.targets`)."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
+from omegaconf import OmegaConf
 
 from torchbr.checks import as_beta
-from torchbr.estimation import GaussianError, ReplayError
-from torchbr.experiments import kalman
-from torchbr.experiments.paper_setups import QuadrotorSetup, quadrotor_setup
-from torchbr.policies.gradient_mpc import GradientMPC
-from torchbr.policies.importance_sampling import ImportanceSampling
-from torchbr.policies.lq import LQBR, LQR
-from torchbr.policies.svgd import BACKENDS, Request, choose_backend
-from torchbr.policies.svmpc import SVMPC, VARIANTS
+from torchbr.policies.linear_gaussian import LinearGaussianPolicy
+from torchbr.problem import Problem
+from torchbr.protocols import Policy
+from torchbr.runner import targets
 from torchbr.runner.errors import ConfigError
-from torchbr.systems import PlanarQuadrotor
-
-SYSTEMS = ("linear_quadrotor", "quadrotor", "quadrotor_paper")
-DYNAMICS = ("linearized", "nonlinear")
-CONTROLLERS = ("lqr", "lqbr", "importance_sampling", "svmpc", "mpc")
-LINEAR_ONLY = ("lqr", "lqbr")
+from torchbr.setup import Setup
 
 
-#: The config key behind each argument of ``quadrotor_setup``, for its error messages.
-CONFIG_KEYS = {
-    "floor": "prior.floor",
-    "x0_std": "system.x0_std",
-    "x0_mean": "system.x0_mean",
-    "error_scale": "error.scale",
-}
+@dataclass
+class Parts:
+    """What a control job runs: ``setup`` (named ``name``), the controller option ``controller``
+    built as ``policy`` for the β grid ``beta`` (B,) on the ``plant`` (the set-up's problem, or its
+    linear problem for an LQ controller) with its ``prior``; the error model ``error`` of the σ²
+    grid ``sigma2`` (S,), ``no_error`` the same model at σ² = 0 for the offline run (paired: the
+    same draws), or None (the offline run sees the state); ``process_noise`` W or None."""
+
+    setup: Setup
+    name: str
+    controller: str
+    plant: Problem
+    prior: object
+    beta: torch.Tensor
+    sigma2: torch.Tensor
+    policy: object
+    error: object
+    no_error: object
+
+    @property
+    def process_noise(self):
+        return self.setup.process_noise
+
+    @property
+    def exact(self) -> bool:
+        """Whether the closed forms serve this job: a linear-Gaussian policy on an LQ plant."""
+        return isinstance(self.policy, LinearGaussianPolicy) and self.plant.is_linear_quadratic
 
 
-def setup(cfg, dtype: torch.dtype, device) -> QuadrotorSetup:
-    """The planar-quadrotor problem of ``cfg.system`` (:func:`~torchbr.experiments.paper_setups.quadrotor_setup`)
-    with the prior floor ``cfg.prior.floor``."""
-    s = cfg.system
-    if s.name not in SYSTEMS:
-        raise ConfigError(f"system.name: expected one of {', '.join(SYSTEMS)}, got {s.name!r}")
-    if s.dynamics not in DYNAMICS:
-        raise ConfigError(f"system.dynamics: expected one of {', '.join(DYNAMICS)}, got {s.dynamics!r}")
-    scale = cfg.error.scale if cfg.error.scale is not None else s.error_scale
-    args = dict(x0_mean=list(s.x0_mean), x0_std=list(s.x0_std), error_scale=list(scale))
-    try:
-        return quadrotor_setup(
-            PlanarQuadrotor(s.dt, s.mass, s.gravity, s.inertia),
-            s.q,
-            s.r,
-            s.qf,
-            s.horizon,
-            floor=cfg.prior.floor,
-            nonlinear=s.dynamics == "nonlinear",
-            dtype=dtype,
-            device=device,
-            **args,
+def setup(cfg, dtype: torch.dtype, device) -> Setup:
+    """The set-up that ``cfg.setup`` names, in the job's dtype and on its device."""
+    if cfg.setup is None:
+        raise ConfigError("setup: missing; pick one (setup=linear_quadrotor) or give setup._target_ in an experiment")
+    made = targets.build(cfg.setup, "setup", {"dtype": dtype, "device": device})
+    if not isinstance(made, Setup):
+        raise ConfigError(
+            f"setup._target_: {targets.target_name(cfg.setup)} returned {type(made).__name__}; expected a torchbr.Setup"
         )
-    except ValueError as exc:
-        key, _, rest = str(exc).partition(":")
-        raise ConfigError(f"{CONFIG_KEYS.get(key, key)}:{rest}") from exc
+    if made.x0.mean.dtype != dtype or made.x0.mean.device != torch.device(device):
+        made = made.to(dtype, device)
+    return made
 
 
-def beta_grid(cfg, dtype) -> torch.Tensor:
-    """The job's β values: explicit values, the logspace, 0 and inf as asked, then its chunk."""
+def beta_grid(cfg, dtype, sweeps_beta: bool = True) -> torch.Tensor:
+    """The job's β values: explicit values, the logspace, 0 and inf as asked, then its chunk; only
+    inf for a controller without β (it runs once, as the β = ∞ reference)."""
     sw = cfg.sweep
     values = list(sw.beta)
     if sw.beta_logspace is not None:
-        values += (
-            10.0
-            ** torch.linspace(sw.beta_logspace.start, sw.beta_logspace.stop, sw.beta_logspace.num, dtype=torch.float64)
-        ).tolist()
+        space = sw.beta_logspace
+        values += (10.0 ** torch.linspace(space.start, space.stop, space.num, dtype=torch.float64)).tolist()
     if sw.include_zero and 0.0 not in values:
         values = [0.0] + values
     if sw.include_inf and math.inf not in values:
         values.append(math.inf)
-    if cfg.controller.name in ("lqr", "mpc"):
+    if not sweeps_beta:
         values = [math.inf]
     if not values:
         raise ConfigError("sweep.beta: the β grid is empty; give sweep.beta, sweep.beta_logspace or include_inf")
@@ -88,12 +87,14 @@ def beta_grid(cfg, dtype) -> torch.Tensor:
 
 
 def sigma2_grid(cfg, dtype) -> torch.Tensor:
-    """The job's σ² values: ``error.sigma2`` if set (one σ²), else ``sweep.sigma2``."""
-    key = "error.sigma2" if cfg.error.sigma2 is not None else "sweep.sigma2"
-    values = [cfg.error.sigma2] if cfg.error.sigma2 is not None else list(cfg.sweep.sigma2)
+    """The job's σ² values: ``error.sigma2`` if the error node sets it (a number or a list), else
+    ``sweep.sigma2``."""
+    given = cfg.error.get("sigma2") if cfg.error is not None else None
+    key = "error.sigma2" if given is not None else "sweep.sigma2"
+    values = list(given) if OmegaConf.is_list(given) else [given] if given is not None else list(cfg.sweep.sigma2)
     if not values:
         raise ConfigError(f"{key}: expected at least one σ²")
-    if any(not (v >= 0 and math.isfinite(v)) for v in values):
+    if any(not (isinstance(v, (int, float)) and v >= 0 and math.isfinite(v)) for v in values):
         raise ConfigError(f"{key}: expected non-negative finite variances, got {values}")
     return torch.tensor(values, dtype=dtype)
 
@@ -114,150 +115,59 @@ def trials(cfg) -> int:
     return n
 
 
-ERRORS = ("gaussian", "replay", "kalman", "ekf")
-FILTERS = ("kalman", "ekf")
-
-
-def error_model(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
-    """GaussianError(σ², scale), or ReplayError(errors of ``error.file``, gain σ)."""
-    e = cfg.error
-    if e.name not in ERRORS:
-        raise ConfigError(f"error.name: expected one of {', '.join(ERRORS)}, got {e.name!r}")
-    sigma2 = sigma2.to(setup_.error_scale.device)
-    if e.name == "gaussian":
-        return GaussianError(sigma2, setup_.error_scale)
-    if e.name in FILTERS:
-        return measurement_filter(cfg, setup_, sigma2)
-    if e.file is None:
-        raise ConfigError("error.file: error=replay needs a file of errors (.pt or .npy, shape (T, n) or (N, T, n))")
-    errors = load_errors(e.file).to(setup_.error_scale)
-    n, T, N = setup_.problem.state_dim, setup_.problem.horizon, cfg.sweep.trials
-    if (
-        errors.dim() not in (2, 3)
-        or errors.shape[-1] != n
-        or errors.shape[-2] < T
-        or (errors.dim() == 3 and errors.shape[0] != N)
-    ):
+def controller(cfg, st: Setup, beta: torch.Tensor, option: str):
+    """(policy, plant, prior): the controller of ``cfg.controller`` with β as a (B, 1) batch, so that
+    it broadcasts against the σ² grid; a controller that declares ``needs_linear_quadratic`` (LQR,
+    LQBR) is built on, and runs on, the set-up's linear problem with its LQ prior."""
+    if cfg.controller is None:
+        raise ConfigError("controller: missing; pick one, for instance controller=importance_sampling")
+    fn = targets.locate(cfg.controller, "controller")
+    lq = bool(getattr(fn, "needs_linear_quadratic", False))
+    plant, prior = (st.linear_problem, st.lq_prior) if lq else (st.problem, st.prior)
+    if plant is None:
         raise ConfigError(
-            f"error.file: expected errors of shape ({T}, {n}) or (sweep.trials={N}, {T}, {n}) (more "
-            f"steps are replayed from the start), got {tuple(errors.shape)} in {e.file}"
+            f"controller={option}: {targets.target_name(cfg.controller)} needs a linear-quadratic problem; set-up "
+            f"{st.name} is {type(st.problem.dynamics).__name__} with {type(st.problem.cost).__name__} and gives no "
+            f"linear_problem (use a sampling controller: controller=importance_sampling or controller=svmpc)"
         )
-    try:
-        return ReplayError(errors, sigma2.sqrt())
-    except ValueError as exc:
-        raise ConfigError(f"error.file: {exc} in {e.file}") from exc
-
-
-def process_noise(cfg, setup_: QuadrotorSetup) -> torch.Tensor | None:
-    """W = w·I of ``error.process_noise`` w (the plant's and a filter's), or None."""
-    w = cfg.error.process_noise if cfg.error.name in FILTERS else None
-    if w is None:
-        return None
-    if not w >= 0:
-        raise ConfigError(f"error.process_noise: expected a non-negative variance, got {w!r}")
-    return w * torch.eye(setup_.problem.state_dim, dtype=setup_.error_scale.dtype, device=setup_.error_scale.device)
-
-
-def measurement_filter(cfg, setup_: QuadrotorSetup, sigma2: torch.Tensor):
-    """The ``kalman`` or ``ekf`` filter measuring ``error.measured`` with noise σ² diag(scale) there."""
-    e, n = cfg.error, setup_.problem.state_dim
-    measured = list(range(n)) if e.measured is None else list(e.measured)
-    if not measured or any(not 0 <= i < n for i in measured) or len(set(measured)) != len(measured):
-        raise ConfigError(f"error.measured: expected distinct state coordinates in 0..{n - 1}, got {measured}")
-    if e.name == "kalman" and not setup_.linear:
+    provided = {"problem": plant, "prior": prior, "beta": beta[:, None], "x0": st.x0, "setup": st}
+    policy = targets.build(cfg.controller, "controller", provided)
+    if not isinstance(policy, Policy):
         raise ConfigError(
-            "error=kalman needs a linear system (system.dynamics=linearized); error=ekf filters a nonlinear one"
+            f"controller._target_: {targets.target_name(cfg.controller)} gave a {type(policy).__name__}, which does "
+            f"not follow torchbr.protocols.Policy (a batch_shape and a call policy(x_hat, t, generator))"
         )
-    if bool((sigma2 <= 0).any()):
-        raise ConfigError(
-            f"sweep.sigma2: error={e.name} needs positive measurement noise, got {sigma2.tolist()} (drop the 0)"
-        )
-    scale = setup_.error_scale[measured]
-    if not bool((scale > 0).all()):
-        raise ConfigError(
-            f"error.scale: a filter needs positive variances on the measured {measured}, got {scale.tolist()}"
-        )
-    W = process_noise(cfg, setup_)
-    return kalman.measurement_filter(setup_, sigma2, measured, W, extended=e.name == "ekf")
+    return policy, plant, prior
 
 
-def load_errors(path: str) -> torch.Tensor:
-    """An error array from a .pt (a tensor) or .npy file."""
-    from pathlib import Path
-
-    file = Path(path)
-    if not file.is_file():
-        raise ConfigError(f"error.file: no such file {path!r}")
-    try:
-        if file.suffix == ".npy":
-            import numpy as np
-
-            return torch.from_numpy(np.load(file)).to(torch.float64)
-        value = torch.load(file, map_location="cpu", weights_only=True) if file.suffix == ".pt" else None
-    except Exception as exc:  # a corrupt file: numpy and torch raise many kinds
-        raise ConfigError(f"error.file: cannot read {path!r} ({type(exc).__name__})") from exc
-    if isinstance(value, torch.Tensor):
-        return value.to(torch.float64)
-    raise ConfigError(f"error.file: expected a .npy array or a .pt file holding one tensor, got {path!r}")
+def error_model(cfg, st: Setup, plant: Problem, sigma2: torch.Tensor):
+    """The error model or estimator of ``cfg.error`` for the σ² grid."""
+    if cfg.error is None:
+        raise ConfigError("error: missing; pick one, for instance error=gaussian")
+    node = {k: v for k, v in cfg.error.items() if k != "sigma2"}  # the grid is the runner's
+    provided = {"sigma2": sigma2, "scale": st.error_scale, "problem": plant, "x0": st.x0, "setup": st}
+    return targets.build(node, "error", provided)
 
 
-def _check_controller(cfg, setup_: QuadrotorSetup) -> None:
-    c = cfg.controller
-    if c.name not in CONTROLLERS:
-        raise ConfigError(f"controller.name: expected one of {', '.join(CONTROLLERS)}, got {c.name!r}")
-    if c.variant not in VARIANTS:
-        raise ConfigError(f"controller.variant: expected one of {', '.join(VARIANTS)}, got {c.variant!r}")
-    if c.backend not in BACKENDS:
-        raise ConfigError(f"controller.backend: expected one of {', '.join(BACKENDS)}, got {c.backend!r}")
-    if c.name == "svmpc":
+def parts(cfg, dtype: torch.dtype, device, controller_option: str) -> Parts:
+    """Every part of a control job, built in its dtype and on its device."""
+    st = setup(cfg, dtype, device)
+    name = st.name or cfg.name
+    st.name = name
+    sweeps_beta = cfg.controller is not None and targets.takes(cfg.controller, "controller", "beta")
+    beta = beta_grid(cfg, dtype, sweeps_beta).to(device)
+    sigma2 = sigma2_grid(cfg, dtype).to(device)
+    policy, plant, prior = controller(cfg, st, beta, controller_option)
+    error = error_model(cfg, st, plant, sigma2)
+    check = getattr(error, "check_draws", None)  # what the closed loops will draw, checked before any work
+    if callable(check):
+        T, N = steps(cfg) or plant.horizon, trials(cfg)
         try:
-            choose_backend(c.backend, Request(setup_.problem, c.optimizer, setup_.x0.mean.device, c.variant))
+            check(T, N, plant.state_dim)
         except ValueError as exc:
-            raise ConfigError(f"controller.{exc}") from exc
-    if c.name in LINEAR_ONLY and not setup_.linear:
-        raise ConfigError(
-            f"controller {c.name} needs a linear system; system {cfg.system.name} is nonlinear "
-            f"(use system.dynamics=linearized or a sampling controller)"
-        )
-
-
-def controller(cfg, setup_: QuadrotorSetup, beta: torch.Tensor):
-    """The controller with β as a (B, 1) batch, so that it broadcasts against the σ² grid."""
-    _check_controller(cfg, setup_)
-    c = cfg.controller
-    b = beta[:, None].to(setup_.x0.mean.device)
-    problem, prior = setup_.problem, setup_.prior
-    if c.name == "lqr":
-        return LQR(problem)
-    if c.name == "lqbr":
-        return LQBR(problem, prior, b)
-    if c.name == "importance_sampling":
-        try:
-            return ImportanceSampling(
-                problem, prior, b, c.num_samples, c.mode, warm_start=c.warm_start, backend=c.backend
-            )
-        except ValueError as exc:
-            raise ConfigError(f"controller.{exc}") from exc
-    try:
-        bandwidth = c.bandwidth if c.bandwidth == "median" else float(c.bandwidth)
-    except ValueError:
-        bandwidth = -1.0
-    if not (bandwidth == "median" or bandwidth > 0):
-        raise ConfigError(f"controller.bandwidth: expected 'median' or a positive number, got {c.bandwidth!r}")
-    if c.name == "svmpc":
-        return SVMPC(
-            problem,
-            prior,
-            b,
-            c.num_particles,
-            c.iterations,
-            c.lr,
-            c.optimizer,
-            bandwidth,
-            c.clip,
-            c.warm_start,
-            backend=c.backend,
-            variant=c.variant,
-        )
-    hover = problem.cost.u_ref.expand(problem.horizon, problem.input_dim)
-    return GradientMPC(problem, c.iterations, c.lr, c.optimizer, init=hover)
+            raise ConfigError(f"error: {exc} (sweep.trials={N}, {T} steps)") from exc
+    paired = callable(getattr(error, "perturb", None)) and targets.takes(
+        {k: v for k, v in cfg.error.items()}, "error", "sigma2"
+    )
+    no_error = error_model(cfg, st, plant, torch.zeros_like(sigma2[:1])) if paired else None
+    return Parts(st, name, controller_option, plant, prior, beta, sigma2, policy, error, no_error)

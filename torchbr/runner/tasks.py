@@ -1,45 +1,28 @@
-"""Runner tasks other than quadrotor control, each provided by its experiment module.
+"""Experiments with outputs of their own (the double slit), run as a job's ``task``.
 
-A module of :mod:`torchbr.experiments` provides the task named after it when it defines
-``RunnerSettings`` (a dataclass: the task's ``params.*`` schema) and ``runner_task(params, out_dir)``,
-which computes and returns rows, a summary, TensorBoard series, a figure and a text. This module
-finds those tasks and writes their results the way the control task does: ``config.yaml``,
-``summary.json``, a TensorBoard run, and ``metrics.csv`` last. Adding an experiment is one module
-and one preset in ``conf/experiment/`` (``task: NAME`` and ``defaults: [/params: NAME]``).
+A preset's ``task`` node names a function (``_target_``) whose keyword arguments are the task's
+settings and which takes the job's folder as ``out_dir``; it returns rows, a summary, TensorBoard
+series, a figure and a text. This module writes them the way the control task writes its own:
+``config.yaml``, ``summary.json``, a TensorBoard run, and ``metrics.csv`` last. Adding such an
+experiment is its function and one preset with ``task: {_target_: module.function, …}``.
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
-import pkgutil
 from pathlib import Path
-from types import ModuleType
 
 import torch
 from omegaconf import OmegaConf
 
-import torchbr.experiments
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
-
-
-@functools.cache
-def tasks() -> dict[str, ModuleType]:
-    """The experiment modules that provide a runner task, by name."""
-    found = {}
-    for info in pkgutil.iter_modules(torchbr.experiments.__path__):
-        module = importlib.import_module(f"torchbr.experiments.{info.name}")
-        if hasattr(module, "runner_task") and hasattr(module, "RunnerSettings"):
-            found[info.name] = module
-    return found
+from torchbr.runner import targets
 
 
 def run_task(cfg, out_dir: Path) -> list[dict]:
-    """Run the experiment task ``cfg.task`` on ``cfg.params`` into ``out_dir``; returns its ``metrics.csv`` rows."""
-    module = tasks()[cfg.task]
+    """Run the job's ``task`` into ``out_dir``; returns its ``metrics.csv`` rows."""
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    result = module.runner_task(cfg.params, out_dir)
+    result = targets.build(cfg.task, "task", {"out_dir": out_dir})
     atomic_write_text(out_dir / "summary.json", json_text(result["summary"]))
     if cfg.tensorboard:
         _scalars(out_dir, result["series"], result["figure"])

@@ -19,7 +19,7 @@ SCALARS = (
     "log10_bound", "gamma", "kl", "kl_se", "kl_ess",
 )  # fmt: skip
 #: The config keys an HParams session carries (prefixes): those that set what a control job computes.
-HPARAM_KEYS = ("name", "dtype", "system.", "controller.", "error.", "prior.", "sweep.trials", "sweep.seed")
+HPARAM_KEYS = ("name", "dtype", "setup.", "controller.", "error.", "sweep.trials", "sweep.seed")
 #: HParams keep finite numbers only: log10 β of β = ∞ (and −this for β = 0), and ±∞ metrics and β = ∞.
 LOG10_BETA_INF, INF_SENTINEL = 999.0, 1e30
 
@@ -77,7 +77,7 @@ def _point_name(i: int, j: int) -> str:
 def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -> None:
     """Scalars against β per σ², one HParams session per (β, σ²) point, and the figures."""
     beta, sigma2 = results["beta"].tolist(), results["sigma2"].tolist()
-    title = f"{cfg.name}: {cfg.controller.name} on {cfg.system.name}"
+    title = f"{cfg.name}: {summary['controller']} on {summary['setup']}"
     figures = runner_figures(title, results) if cfg.figures else {}
     for name, fig in figures.items():
         fig.savefig(out_dir / f"{name}.png")
@@ -107,7 +107,7 @@ def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) 
         for i, b in enumerate(beta):
             for j, s in enumerate(sigma2):
                 row = rows[i * len(sigma2) + j]
-                hparams = point_hparams(flat, cfg.controller.name, b, s)
+                hparams = point_hparams(flat, summary["controller"], b, s)
                 metrics = {k: finite_metric(row[k]) for k in HPARAM_METRICS if k in row}
                 writer.add_hparams(hparams, metrics, run_name=_point_name(i, j))
     _close(figures)
