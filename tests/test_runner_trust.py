@@ -239,8 +239,8 @@ def test_an_installed_wheel_runs_from_any_folder(tmp_path):
         env=env,
     )
     assert proc.returncode == 0, proc.stderr
-    found = list((elsewhere / "outputs" / "paper_linear").rglob("metrics.csv"))
-    assert len(found) == 1 and len(read_csv(found[0])) == 3 * 2
+    found = list((elsewhere / "outputs").rglob("metrics.csv"))
+    assert len(found) == 1 and found[0].parent.name.startswith("paper_linear-") and len(read_csv(found[0])) == 3 * 2
 
 
 def test_metrics_rows_hold_only_per_point_metrics_even_with_fewer_trials_than_sigma2(tmp_path):
