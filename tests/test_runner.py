@@ -143,31 +143,37 @@ def test_metrics_equal_expected_cost_called_directly(linear_run, paper):
 
 
 def test_tensorboard_scalars_and_hparams_read_back(linear_run):
+    from torchbr.runner.tensorboard_log import card_tag, hparams_root
+
     out, _ = linear_run
     rows = read_csv(out / "metrics.csv")
-    ea = EventAccumulator(str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    run = out / f"σ²=1 · β*={float(summary['beta_star']['1']):.3g}"
+    ea = EventAccumulator(str(run))
     ea.Reload()
-    tags = ea.Tags()["scalars"]
-    assert "sweep/beta" in tags and "cost_online/sigma2=1" in tags
-    assert [e.value for e in ea.Scalars("sweep/beta")] == pytest.approx([10.0, 100.0])
     online = [float(r["cost_online"]) for r in rows if r["sigma2"] == "1.0" and math.isfinite(float(r["beta"]))]
-    assert [e.value for e in ea.Scalars("cost_online/sigma2=1")] == pytest.approx(online, rel=1e-6)
-    point = out / "hparams" / "beta001_sigma201"  # β = 100, σ² = 1
+    points = ea.Scalars(card_tag("cost_online", 100))
+    assert [e.step for e in points] == [100, 200] and [e.value for e in points] == pytest.approx(online, rel=1e-6)
+    reference = EventAccumulator(str(out / "σ²=1 · β=∞"))
+    reference.Reload()
+    lqr = [float(r["cost_online"]) for r in rows if r["sigma2"] == "1.0" and r["beta"] == "inf"][0]
+    assert [e.value for e in reference.Scalars(card_tag("cost_online", 100))] == pytest.approx([lqr, lqr], rel=1e-6)
+    point = hparams_root(out) / "β=100.0 · σ²=1"
     hp = EventAccumulator(str(point))
     hp.Reload()
     content = hp.PluginTagToContent("hparams")
-    start = [
-        plugin_data_pb2.HParamsPluginData.FromString(c).session_start_info
-        for c in content.values()
-        if plugin_data_pb2.HParamsPluginData.FromString(c).HasField("session_start_info")
-    ][0]
+    parsed = [plugin_data_pb2.HParamsPluginData.FromString(c) for c in content.values()]
+    start = [p.session_start_info for p in parsed if p.HasField("session_start_info")][0]
+    assert not any(p.HasField("experiment") for p in parsed)  # TensorBoard then lists the union of metrics
     assert start.hparams["beta"].number_value == 100.0 and start.hparams["sigma2"].number_value == 1.0
-    assert start.hparams["controller"].string_value == "lqbr"
+    assert start.hparams["controller"].string_value == "lqbr" and start.hparams["beta_label"].string_value == "100"
     assert start.hparams["setup.dynamics"].string_value == "linearized"
     row = [r for r in rows if float(r["beta"]) == 100.0 and float(r["sigma2"]) == 1.0][0]
     for metric in ("cost_online", "delta_j", "log10_bound", "kl", "delta_j_ucb95"):
         assert hp.Scalars(metric)[0].value == pytest.approx(float(row[metric]), rel=1e-6)
-    assert "figures/cost_vs_beta" in ea.Tags()["images"]
+    images = EventAccumulator(str(out / "σ²=0 · β*=∞"))
+    images.Reload()
+    assert "5 figures/cost_vs_beta" in images.Tags()["images"]
 
 
 def test_a_job_sliced_to_a_small_memory_budget_gives_the_same_metrics(linear_run, tmp_path):
@@ -240,10 +246,14 @@ def test_sampling_controller_preset_runs(tmp_path):
         if 0 < float(r["beta"]) < math.inf:
             assert all(math.isfinite(float(r[k])) for k in ("log10_bound", "gamma", "kl", "kl_ess")), r
             assert r["vacuous"] in ("0.0", "1.0") and float(r["kl_se"]) >= 0  # ∞ where the KL estimate saturates
-    ea = EventAccumulator(str(out))
-    ea.Reload()
-    for tag in ("kl/sigma2=4", "log10_bound/sigma2=4", "delta_j_ucb95/sigma2=4", "cost_online_ucb95/sigma2=0"):
-        assert len(ea.Scalars(tag)) == 3, tag  # β = 0, 1e3 and 1e6
+    from torchbr.runner.tensorboard_log import card_tag
+
+    summary = json.loads((out / "summary.json").read_text())
+    for s, key in ((4, "kl"), (4, "log10_bound"), (4, "delta_j_ucb95"), (0, "cost_online_ucb95")):
+        star = float(summary["beta_star"][str(s)])
+        ea = EventAccumulator(str(out / f"σ²={s} · β*={'∞' if math.isinf(star) else f'{star:.3g}'}"))
+        ea.Reload()
+        assert len(ea.Scalars(card_tag(key, 100))) == 2, key  # the finite β > 0: 1e3 and 1e6
 
 
 def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):

@@ -144,25 +144,29 @@ def _sessions(folder: Path):
 
 
 def test_tensorboard_is_clean_after_a_forced_rerun_and_keeps_beta_infinity(tmp_path):
+    from torchbr.runner.tensorboard_log import card_tag, hparams_root
+
     out = tmp_path / "job"
     for extra in ([], ["force=true"]):
         assert cli(f"hydra.run.dir={out}", *TINY, *extra).returncode == 0
-    assert len(list(out.glob("events.out.tfevents.*"))) == 1
-    ea = EventAccumulator(str(out))
+    runs = sorted(p.name for p in out.iterdir() if p.is_dir() and list(p.glob("events.out.tfevents.*")))
+    assert runs == ["offline", "σ²=0 · β*=∞", "σ²=0 · β=∞", "σ²=1 · β*=189", "σ²=1 · β=∞"]  # exact β* 188.5
+    assert all(len(list((out / r).glob("events.out.tfevents.*"))) == 1 for r in runs)  # the rerun replaced them
+    ea = EventAccumulator(str(out / "σ²=1 · β*=189"))
     ea.Reload()
-    assert len(ea.Scalars("cost_online/sigma2=1")) == 2  # two finite β, once each
-    points = sorted((out / "hparams").iterdir())
+    assert len(ea.Scalars(card_tag("cost_online", 100))) == 2  # two finite β, once each
+    points = sorted(hparams_root(out).iterdir())
     assert len(points) == 3 * 2 and all(len(list(p.glob("events.out.tfevents.*"))) == 1 for p in points)
-    starts, hp = _sessions(out / "hparams" / "beta002_sigma201")  # β = ∞, σ² = 1
+    starts, hp = _sessions(hparams_root(out) / "β=inf · σ²=1")
     start = starts[0]
     assert start.hparams["beta_label"].string_value == "inf"
-    assert start.hparams["log10_beta"].number_value == 999.0 and start.hparams["beta"].number_value == 1e30
+    assert "beta" not in start.hparams and "log10_beta" not in start.hparams  # no number stands for ∞
     assert start.hparams["controller"].string_value == "lqbr"
-    assert not any(k.startswith(("params", "tensorboard")) for k in start.hparams)
+    assert not any(k.startswith(("params", "tensorboard", "figures", "hydra")) for k in start.hparams)
     assert len(start.hparams) < 40
-    bound = hp.Scalars("log10_bound")[0].value
-    assert math.isfinite(bound) and bound == pytest.approx(1e30, rel=1e-6)  # the infinite bound's sentinel
-    starts, _ = _sessions(out / "hparams" / "beta000_sigma201")
+    assert "log10_bound" not in hp.Tags()["scalars"]  # the infinite bound at β = ∞: left out, not 1e30
+    assert math.isfinite(hp.Scalars("cost_online")[0].value)
+    starts, _ = _sessions(hparams_root(out) / "β=10.0 · σ²=1")
     assert starts[0].hparams["log10_beta"].number_value == pytest.approx(1.0)
 
 
@@ -189,8 +193,10 @@ def test_figures_sort_beta_and_show_beta_zero(tmp_path):
     assert titles[0].startswith("β = 0") and titles[-1].startswith("β = ∞")
     xs = figs["cost_vs_beta"].axes[1].lines[0].get_xdata()
     assert list(xs) == sorted(xs) and 0.0 not in list(xs)
-    labels = [t.get_text() for t in figs["trajectories"].axes[0].get_legend().get_texts()]
-    assert labels and all(label.startswith("β = ") and "σ² = " in label for label in labels)
+    panels = figs["trajectories"].axes  # one panel per σ², the legend on the last one
+    assert [a.get_title() for a in panels] == ["σ² = 0", "σ² = 1"]
+    labels = [t.get_text() for t in panels[-1].get_legend().get_texts()]
+    assert labels[-2:] == ["start", "goal (x_ref)"] and all(label.startswith("β = ") for label in labels[:-2])
 
 
 def test_an_installed_wheel_runs_from_any_folder(tmp_path):

@@ -67,7 +67,7 @@ def test_the_readmes_cart_pole_runs_as_written(user_folder):
     sampled, exact = (read_csv(j / "metrics.csv") for j in jobs)
     for name in ("metrics.csv", "summary.json", "results.pt", "job.json", "config.yaml", "cost_vs_beta.png"):
         assert (jobs[0] / name).exists(), name
-    assert list(jobs[0].glob("events.out.tfevents.*"))
+    assert list(jobs[0].glob("σ²=0.5 · β*=*/events.out.tfevents.*"))  # a TensorBoard run per σ²
     needed = {"cost_online", "cost_offline", "delta_j", "delta_j_se", "cost_online_ucb95", "delta_j_ucb95", "kl"}
     assert needed <= set(sampled[0]) and {r["bound_method"] for r in sampled} == {"estimated"}
     assert {r["setup"] for r in sampled} == {"cartpole"} and {r["controller"] for r in sampled} == {

@@ -130,59 +130,61 @@ def _mark_star(ax, finite_beta: torch.Tensor, b_star: float, cost: float, color)
 
 
 def trajectories_figure(results: dict):
-    """y–z paths of up to four (β, σ²) points of a job, each named in the legend."""
+    """Sampled closed loops in the plane of the first two state coordinates, one panel per σ² (up
+    to four), up to four β each (colour, legend), ○ at the starts and ★ at the cost's reference
+    state (``results["x_ref"]``, where the job has one)."""
     plt = pyplot()
-    sigma2 = results["sigma2"]
+    beta, sigma2 = results["beta"], results["sigma2"]
     states = results["states_sample"]  # (B, S, ≤8, T+1, n)
-    B, S = len(results["beta"]), len(sigma2)
-    states = states.expand((B, S) + tuple(states.shape[-3:])).reshape((B * S,) + tuple(states.shape[-3:]))
-    fig2, ax2 = plt.subplots(figsize=(5.5, 4), dpi=110)
-    picks = sorted({round(k * (B * S - 1) / 3) for k in range(4)}) if B * S > 1 else [0]
+    B, S = len(beta), len(sigma2)
+    states = states.expand((B, S) + tuple(states.shape[-3:]))
+    cols = sorted({round(k * (S - 1) / 3) for k in range(4)}) if S > 1 else [0]
+    rows = sorted({round(k * (B - 1) / 3) for k in range(4)}) if B > 1 else [0]
+    fig, axes = plt.subplots(1, len(cols), figsize=(3.6 * len(cols), 3.6), dpi=110, squeeze=False, sharey=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for c, flat in enumerate(picks):
-        i, j = divmod(flat, S)
-        for n, path in enumerate(states[flat]):
-            ax2.plot(
-                path[:, 0],
-                path[:, 1],
-                lw=0.8,
-                alpha=0.7,
-                color=colors[c % len(colors)],
-                label=f"β = {float(results['beta'][i]):.3g}, σ² = {float(sigma2[j]):g}" if n == 0 else None,
-            )
-    ax2.set_xlabel("y")
-    ax2.set_ylabel("z")
-    ax2.set_title(f"{states.shape[1]} sampled closed loops per (β, σ²) point shown", fontsize=10)
-    ax2.legend(fontsize=7)
-    fig2.tight_layout()
-    return fig2
+    for ax, j in zip(axes[0], cols):
+        for c, i in enumerate(rows):
+            for n, path in enumerate(states[i, j]):
+                label = f"β = {_beta_label(float(beta[i]))}" if n == 0 else None
+                ax.plot(path[:, 0], path[:, 1], lw=0.8, alpha=0.7, color=colors[c % len(colors)], label=label)
+        starts = states[:, j, :, 0, :].reshape(-1, states.shape[-1])
+        ax.plot(starts[:, 0], starts[:, 1], "o", ms=4, mfc="none", color="k", label="start")
+        if "x_ref" in results:
+            ref = results["x_ref"]
+            ax.plot([float(ref[0])], [float(ref[1])], "*", ms=14, color="tab:green", mec="k", label="goal (x_ref)")
+        ax.set_title(f"σ² = {float(sigma2[j]):g}", fontsize=10)
+        ax.set_xlabel("state[0]")
+    axes[0][0].set_ylabel("state[1]")
+    axes[0][-1].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{states.shape[2]} sampled closed loops per (β, σ²)", fontsize=10)
+    fig.tight_layout()
+    return fig
 
 
-def sweep_costs(rows: list[dict], path: Path) -> Path:
-    """Online cost against β for every (job, σ²) of a sweep (dashed: β = ∞)."""
+def _beta_label(beta: float) -> str:
+    return "∞" if math.isinf(beta) else f"{beta:.3g}"
+
+
+def sweep_costs(rows: list[dict], path: Path, labels: dict[str, str] | None = None) -> Path:
+    """Online cost against β for every configuration and σ² of a sweep (a configuration's chunks
+    joined into one curve; dashed: β = ∞), each named by its short ``labels[job]``."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
-    keys = sorted({(r["job"], r["sigma2"]) for r in rows})
-    for job, s in keys:
-        pts = [
-            r
-            for r in rows
-            if r["job"] == job and r["sigma2"] == s and math.isfinite(float(r["beta"])) and float(r["beta"]) > 0
-        ]
-        pts.sort(key=lambda r: float(r["beta"]))
-        if pts:
-            ax.semilogx(
-                [float(r["beta"]) for r in pts],
-                [float(r["cost_online"]) for r in pts],
-                marker=".",
-                label=f"{job or '.'}, σ²={s}",
-            )
-        inf = [r for r in rows if r["job"] == job and r["sigma2"] == s and math.isinf(float(r["beta"]))]
-        for r in inf:
-            ax.axhline(float(r["cost_online"]), ls="--", lw=0.8, label=None if pts else f"{job or '.'}, σ²={s}, β = ∞")
+    name = (lambda job: labels.get(job, job)) if labels else (lambda job: job or ".")
+    curves: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for r in rows:
+        curves.setdefault((name(r["job"]), r["sigma2"]), []).append((float(r["beta"]), float(r["cost_online"])))
+    for (label, s), points in sorted(curves.items()):
+        finite = sorted((b, c) for b, c in points if 0 < b < math.inf)
+        text = f"{label}, σ² = {s}" if label != "this sweep" else f"σ² = {s}"
+        line = ax.semilogx(*zip(*finite), marker=".", label=text)[0] if finite else None
+        for b, c in points:
+            if math.isinf(b):
+                color = line.get_color() if line is not None else None
+                ax.axhline(c, ls="--", lw=0.8, color=color, label=None if finite else f"{text}, β = ∞")
     ax.set_xlabel("β")
     ax.set_ylabel("online cost")
-    ax.set_title("sweep: online cost per job (dashed: β = ∞)", fontsize=10)
-    if len(keys) <= 12 and ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=6)
+    ax.set_title("sweep: online cost per configuration (dashed: β = ∞)", fontsize=10)
+    if len(curves) <= 16 and ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="center left", bbox_to_anchor=(1.0, 0.5))
     return save_figure(fig, path)

@@ -28,6 +28,8 @@ from torchbr.runner.config import register, unknown_keys
 
 _PACKAGE_CONF = Path(__file__).resolve().parents[1] / "conf"
 ERROR = "error.txt"
+#: The config groups of the command (their options are picked with GROUP=OPTION).
+GROUPS = ("setup", "controller", "error", "sweep", "task")
 #: Set by the sweep callback for the jobs of one multirun: the file each job appends its folder to.
 MANIFEST_ENV = "TORCHBR_SWEEP_MANIFEST"
 
@@ -60,21 +62,24 @@ def check(cfg) -> None:
 
 def job_dir(name: str, overrides) -> str:
     """A job's folder name: ``name`` (the experiment's), then the overrides that differ from the
-    preset (not ``experiment=``, ``hydra.*``, ``force`` or ``progress``), short: a folder of a
-    run is never inside another's, and a long name ends in a hash of the whole."""
+    preset (not ``experiment=``, ``hydra.*``, ``force`` or ``progress``): the options picked first,
+    then the groups' keys, then the job's own settings; a long value cut to its file name or its
+    first characters, a long whole ended by a hash of it. A run's folder is never inside another's."""
     import hashlib
 
-    skip = ("experiment", "force", "progress", "hydra", "hydra/")
-    parts = []
+    picked, keys, flags = [], [], []
     for item in overrides or ():
-        item = str(item).lstrip("+~")
-        key = item.split("=", 1)[0]
-        if key.startswith(skip) and (key in skip or key.startswith(("hydra.", "hydra/"))):
+        key, _, value = str(item).lstrip("+~").partition("=")
+        if key in ("experiment", "force", "progress") or key.startswith(("hydra.", "hydra/")) or key == "hydra":
             continue
-        parts.append(item.replace("/", "_"))
-    text = ",".join(parts)
+        if len(value) > 24:
+            value = Path(value).name if "/" in value and len(Path(value).name) <= 24 else value[:20] + "…"
+        kind = picked if key in GROUPS else keys if "." in key else flags
+        kind.append(f"{key.replace('/', '_')}={value}")
+    text = ",".join(picked + keys + flags)
     if len(text) > 80:
-        text = text[:70] + "-" + hashlib.sha1(text.encode()).hexdigest()[:8]
+        whole = ",".join(map(str, overrides))
+        text = text[:70] + "-" + hashlib.sha1(whole.encode()).hexdigest()[:8]
     return f"{name}-{text}" if text else name
 
 

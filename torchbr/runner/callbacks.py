@@ -18,9 +18,9 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 
 from torchbr.files import atomic_write_csv, read_csv
-from torchbr.plots import sweep_costs
 from torchbr.runner.app import ERROR, MANIFEST_ENV
 from torchbr.runner.errors import fail
+from torchbr.runner.sweep import write_summary
 
 SWEEP_METRICS = "sweep_metrics.csv"
 
@@ -33,6 +33,10 @@ def _writable(folder: Path, key: str) -> None:
             pass
     except OSError as exc:
         fail(f"{key}: cannot write the output folder {folder} ({exc.strerror or exc})")
+
+
+def _folder(name: str, root: Path) -> Path:
+    return Path(name) if Path(name).is_absolute() else root / name
 
 
 def gather(jobs: list[Path], root: Path) -> tuple[list[dict], dict[str, str]]:
@@ -50,8 +54,9 @@ def gather(jobs: list[Path], root: Path) -> tuple[list[dict], dict[str, str]]:
 
 
 class AggregateMetrics(Callback):
-    """Checks the output folder before a run; at the end of a multirun writes ``sweep_metrics.csv``
-    and ``sweep_cost.png`` at the sweep root from this multirun's jobs, and exits non-zero if any failed."""
+    """Checks the output folder before a run; at the end of a multirun writes ``sweep_metrics.csv``,
+    ``sweep_summary.json`` (the global β* of every configuration), ``sweep_cost.png`` and the sweep's
+    TensorBoard run at the sweep root from this multirun's jobs, and exits non-zero if any failed."""
 
     def on_run_start(self, config, **kwargs) -> None:
         _writable(Path(config.hydra.run.dir), "hydra.run.dir")
@@ -71,8 +76,13 @@ class AggregateMetrics(Callback):
         rows, failed = gather(jobs, sweep_dir)
         if rows:
             atomic_write_csv(sweep_dir / SWEEP_METRICS, rows)
-            sweep_costs(rows, sweep_dir / "sweep_cost.png")
-            print(f"torchbr: {len(rows)} rows from {len({r['job'] for r in rows})} jobs in {sweep_dir / SWEEP_METRICS}")
+            finished = {r["job"]: _folder(r["job"], sweep_dir) for r in rows}
+            stars = write_summary(sweep_dir, rows, finished)
+            print(f"torchbr: {len(rows)} rows from {len(finished)} jobs in {sweep_dir / SWEEP_METRICS}")
+            for label, info in stars.items():
+                if info["chunks"] > 1:
+                    joined = ", ".join(f"σ²={s}: β*={b:.6g}" for s, b in info["beta_star"].items())
+                    print(f"torchbr: {label}: global β* over {info['chunks']} chunks: {joined}")
         for name, message in failed.items():
             print(f"torchbr: job {name} failed: {message}", file=sys.stderr)
         if failed:

@@ -95,6 +95,9 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     results["beta_star_cost"] = star.cost
     if online.states is not None:
         results["states_sample"] = online.states[..., :8, :, :]
+    x_ref = getattr(job.plant.cost, "x_ref", None)
+    if isinstance(x_ref, torch.Tensor) and x_ref.shape == (job.plant.state_dim,):
+        results["x_ref"] = x_ref  # the trajectories figure marks it as the goal
     summary = {
         "beta_star": {f"{s:g}": float(b) for s, b in zip(job.sigma2.tolist(), star.beta.tolist())},
         "beta_star_method": star.method,
@@ -107,10 +110,11 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     _write(cfg, job, out_dir, rows, results, summary)
     for s, b in summary["beta_star"].items():
         print(f"torchbr: sigma2={s}: beta*={b:.6g} ({star.method})")
-    print(
-        f"torchbr: {B}x{S}x{summary['grid'][2]} grid in {summary['seconds']:.2f} s; results in {out_dir}; "
-        f"tensorboard --logdir {out_dir}"
-    )
+    print(f"torchbr: {B}x{S}x{summary['grid'][2]} grid in {summary['seconds']:.2f} s; results in {out_dir}")
+    if cfg.tensorboard:
+        from torchbr.runner.tensorboard_view import view_url
+
+        print(f"torchbr: tensorboard --logdir {out_dir.parent}, then open {view_url('http://localhost:6006')}")
     return rows
 
 

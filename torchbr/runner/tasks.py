@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 from omegaconf import OmegaConf
 
 from torchbr.files import atomic_write_csv, atomic_write_text, json_text
@@ -25,21 +24,10 @@ def run_task(cfg, out_dir: Path) -> list[dict]:
     result = targets.build(cfg.task, "task", {"out_dir": out_dir})
     atomic_write_text(out_dir / "summary.json", json_text(result["summary"]))
     if cfg.tensorboard:
-        _scalars(out_dir, result["series"], result["figure"])
+        from torchbr.runner.tensorboard_log import log_series
+
+        log_series(out_dir, result["series"], result["figure"])
     atomic_write_csv(out_dir / "metrics.csv", result["rows"])
     print(result["text"])
     print(f"torchbr: results in {out_dir}")
     return result["rows"]
-
-
-def _scalars(out_dir: Path, series: dict[str, list[float]], figure: Path) -> None:
-    from torch.utils.tensorboard import SummaryWriter
-
-    from torchbr.plots import pyplot
-
-    with SummaryWriter(log_dir=str(out_dir)) as writer:
-        for tag, values in series.items():
-            for step, value in enumerate(values):
-                writer.add_scalar(tag, value, step)
-        image = pyplot().imread(figure)
-        writer.add_image(f"figures/{figure.stem}", torch.as_tensor(image[..., :3]).permute(2, 0, 1), 0)
