@@ -1,5 +1,5 @@
-# torchbr: `make run` runs the default experiment, `make test` the whole test suite, `make test-fast` its
-# fast tier, `make lint` ruff.
+# torchbr: `make run` runs the default experiment, `make test` the test suite (what CI runs), `make
+# test-fast` its fast tier, `make test-all` every test (the slow tier too), `make lint` ruff.
 # Both create .venv with pip and constraints.txt (torch==2.13.0, the CPU build) if it is missing.
 
 PYTHON ?= python3
@@ -7,7 +7,10 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-fast lint bench clean
+# Two test processes (one torch thread each) on the two cores; a file's tests stay in one process.
+PARALLEL := -n 2 --dist loadfile
+
+.PHONY: run test test-fast test-all lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,10 +21,13 @@ run: $(STAMP)
 	$(VENV)/bin/torchbr
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest $(PARALLEL) -m "not slow"
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest $(PARALLEL) -m "not integration and not slow"
+
+test-all: $(STAMP)
+	$(PY) -m pytest $(PARALLEL)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

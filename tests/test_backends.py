@@ -85,7 +85,7 @@ def no_cxx():
     torch._dynamo.reset()
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_auto_importance_sampling_falls_back_to_eager_with_one_warning(no_cxx):
     problem, prior = _swing(6)
@@ -107,7 +107,7 @@ def test_auto_importance_sampling_falls_back_to_eager_with_one_warning(no_cxx):
         explicit(x, 0, torch.Generator().manual_seed(0))
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_auto_sv_mpc_falls_back_when_the_kernel_does_not_build(tmp_path, monkeypatch):
     import torchbr.extensions as ext
@@ -132,7 +132,7 @@ def test_auto_sv_mpc_falls_back_when_the_kernel_does_not_build(tmp_path, monkeyp
         ext._module.cache_clear()
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_a_closed_loop_of_compiled_importance_sampling_compiles_one_graph(recwarn):
     from torch._dynamo.utils import counters

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench.py"
 
 
+@pytest.mark.slow
 def test_bench_quick_writes_medians_device_and_threads(tmp_path):
     spec = importlib.util.spec_from_file_location("bench", SCRIPT)
     bench = importlib.util.module_from_spec(spec)
@@ -30,6 +31,7 @@ def test_bench_quick_writes_medians_device_and_threads(tmp_path):
         assert data[f"f_summary_{trials}"]["closed_loops_per_s"] > 0
 
 
+@pytest.mark.slow
 def test_engine_bench_quick_times_eager_and_compiled_on_a_plain_module(tmp_path):
     spec = importlib.util.spec_from_file_location("bench_engines", SCRIPT.with_name("bench_engines.py"))
     bench = importlib.util.module_from_spec(spec)

@@ -12,7 +12,7 @@ import pytest
 
 from torchbr.files import read_csv
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 FAST = [
     "sweep.trials=20",

@@ -73,6 +73,7 @@ def test_workspace_absorbs_at_goal_and_on_crash():
     assert float(term[0]) == 0.0 and bool(torch.isinf(term[1:4]).all())
 
 
+@pytest.mark.integration
 def test_compiled_and_eager_steps_agree_and_wide_slit_is_preferred_at_low_beta():
     setup = ds.double_slit()
     # The compiled and the eager step on the same counter-based inputs: every roll-out's outcome
@@ -115,7 +116,7 @@ def test_sequence_cost_equals_stage_and_terminal_sums():
     assert bool(torch.isfinite(by_steps).any()) and bool(torch.isinf(by_steps).any())
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_closed_loop_with_zero_and_nonzero_noise():
     setup = ds.double_slit()
     table = ds.closed_loop_study(setup, torch.tensor([0.0, 8.0]), torch.tensor([0.0, 1e-3]), trials=3, num_samples=64)

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from conftest import needs_compiler
 
-pytestmark = needs_compiler
+pytestmark = [needs_compiler, pytest.mark.integration]
 
 # A plain CPython module (no torch headers: it builds in a second) whose answer comes from a header.
 SOURCE = """

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "figures.py"
 
@@ -19,6 +19,7 @@ def _module():
     return module
 
 
+@pytest.mark.slow
 def test_gallery_quick_writes_pngs_and_lists_commands(tmp_path, capsys):
     figures = _module()
     names = ["fig2_linear", "bound_tightness", "fig1_double_slit"]

@@ -65,7 +65,7 @@ def test_lr_decay_is_checked():
 
 
 @needs_compiler
-@pytest.mark.slow
+@pytest.mark.integration
 def test_lr_decay_is_the_same_schedule_on_the_kernel_the_compiled_and_the_eager_paths():
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=F64)[:, None]

@@ -39,7 +39,7 @@ def _peak_rise(keep: str, budget: int) -> int:
     return json.loads(out.stdout.splitlines()[-1])["rise"]
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="measures the peak through Linux's /proc")
 def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outputs():
     budget = 96 * MiB

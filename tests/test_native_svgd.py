@@ -13,7 +13,7 @@ from torchbr.distributions import sample_mvn
 from torchbr.experiments.paper_setups import paper_quadrotor
 from torchbr.policies.svgd.native import extension, quadrotor_constants
 
-pytestmark = [pytest.mark.slow, needs_compiler]
+pytestmark = [pytest.mark.integration, needs_compiler]
 
 
 @pytest.mark.parametrize("dtype, span, exp_floor", [(torch.float32, 1e3, -87.0), (torch.float64, 1e6, -708.0)])

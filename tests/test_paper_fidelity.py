@@ -168,7 +168,7 @@ def test_paper_variant_direction_has_each_of_the_paper_codes_details(beta):
         assert np.abs(other - moved).max() > 1e-3 * np.abs(moved).max(), flag
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 @pytest.mark.parametrize("backend, particles", [("native", 16), ("native", 5), ("compiled", 5)])
 def test_paper_variant_engines_equal_eager(backend, particles):
@@ -198,6 +198,7 @@ def test_paper_variant_rejects_what_it_does_not_run():
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_the_floor_moves_beta_star_by_orders_of_magnitude_but_not_the_gain_over_lqr():
     from torchbr.experiments import prior_floor
 
@@ -239,7 +240,7 @@ def _runner(*args):
     )
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_override_away(tmp_path):
     from torchbr.files import read_csv
 
@@ -258,7 +259,7 @@ def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_o
     assert bad.returncode != 0 and "setup.floor" in bad.stderr
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_runner_replays_a_file_of_errors(tmp_path):
     from torchbr.files import read_csv
 
@@ -293,7 +294,7 @@ def test_runner_replays_a_file_of_errors(tmp_path):
     assert bad.returncode != 0 and "sweep.trials=5" in bad.stderr
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     from torchbr.experiments import svmpc_variants
 
@@ -309,7 +310,7 @@ def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp  # loaded, not rerun
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_runner_quadrotor_preset_takes_the_paper_variant(tmp_path):
     from torchbr.files import read_csv
 

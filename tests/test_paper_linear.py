@@ -64,6 +64,7 @@ def test_table_has_lqr_row_and_mc_within_4_se(paper):
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_script_prints_the_table_and_writes_csv(tmp_path):
     out = tmp_path / "table.csv"
     proc = subprocess.run(

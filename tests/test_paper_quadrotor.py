@@ -44,6 +44,7 @@ def test_the_quadrotors_hand_adjoint_matches_autograd():
         torch.testing.assert_close(grad, G, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.integration
 def test_compiled_svmpc_equals_the_eager_path():
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=torch.float64)
@@ -59,6 +60,7 @@ def test_compiled_svmpc_equals_the_eager_path():
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_quick_script_with_independent_and_shared_noise(tmp_path):
     for flag in ([], ["--shared-noise"]):
         out = tmp_path / ("shared" if flag else "independent")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 DATA = Path(__file__).resolve().parent / "data" / "presets"
 TINY = "sweep.trials=40 sweep.beta=[10.0,100.0] sweep.beta_logspace=null sweep.sigma2=[0.0,1.0] bound_trials=64"

@@ -233,6 +233,7 @@ def policy_plan_max(problem, prior, x0):
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_the_mppi_comparison_runs_and_reports_both_where_pytorch_mppi_is_installed(tmp_path):
     import importlib.util
     import json
@@ -256,7 +257,7 @@ def test_the_mppi_comparison_runs_and_reports_both_where_pytorch_mppi_is_install
     assert data["batched"]["torchbr_compiled_ms_per_step"] > 0
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_compiled_importance_sampling_gives_the_eager_numbers():
     """backend="compiled" (one torch.compile graph after the draws) against eager, to rounding: a
     warm-started receding horizon (samples around a plan, weighted by p/q) with bounds, and prior

@@ -18,7 +18,7 @@ from torchbr.files import atomic_write_text, read_csv
 from torchbr.runner.app import cli_overrides, config_dir
 from torchbr.runner.config import register
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 TINY = [
     "sweep.trials=40",

@@ -16,7 +16,7 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 from torchbr.files import read_csv
 from torchbr.runner.app import config_dir
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [

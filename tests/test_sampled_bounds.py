@@ -58,6 +58,7 @@ def test_a_sampling_controllers_bound_is_estimated_and_finite_up_to_beta_1e12():
 
 
 @pytest.mark.slow
+@pytest.mark.integration
 def test_the_certificate_covers_the_exact_gap_and_cost_in_95_percent_of_seeds():
     """400 seeds × 1000 paired trials of LQBR on the paper's linear quadrotor: the bootstrap-t
     bound must lie above the exact ΔJ and online cost in 95% of seeds, up to the coverage

@@ -69,7 +69,7 @@ def test_gibbs_sequence_is_the_lqbr_closed_loop_input_law_from_a_known_state():
         )
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_importance_sampling_matches_the_exact_first_input_law():
     lq, x = _setup()
     beta = torch.tensor([0.0, 0.1, 0.3], dtype=F64)
@@ -139,7 +139,7 @@ def test_beta_infinity_importance_sampling_returns_the_best_sample():
         torch.testing.assert_close(same(x.expand(7, 2), 0, generator=torch.Generator().manual_seed(4)), u)
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_gradient_mpc_and_svmpc_at_infinity_reach_the_open_loop_optimum():
     lq, x = _setup(horizon=3)
     optimum = br.gibbs_sequence(lq.problem, lq.prior, math.inf, x).mean[:2]
@@ -243,7 +243,7 @@ def test_bad_arguments_raise_clear_errors():
         br.ImportanceSampling(lq.problem, lq.prior, 1.0, 4)(torch.zeros(3), 0)
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 def test_receding_horizon_importance_sampling_reproduces_the_lqbr_online_cost():
     """The sequence Gibbs measure's first input is LQBR's law, so in closed loop (with estimation
     error) exact sampling reproduces LQBR's exact online cost."""

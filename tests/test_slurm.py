@@ -29,7 +29,7 @@ TINY = [
 SWEEP = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4"]
 
 pytestmark = [
-    pytest.mark.slow,
+    pytest.mark.integration,
     pytest.mark.skipif(
         os.geteuid() != 0
         or not all(shutil.which(d) for d in ("slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd")),
@@ -75,6 +75,7 @@ def test_slurm_multirun_equals_the_basic_launcher(cluster, tmp_path):
     assert len(list((tmp_path / "slurm" / ".submitit").glob("*"))) > 0  # the jobs went through sbatch
 
 
+@pytest.mark.slow
 def test_a_job_that_dies_on_slurm_surfaces_its_error(cluster, tmp_path):
     # The second array task's batch script exits before Python starts: no result, state FAILED.
     die = 'hydra.launcher.setup=["export OMP_NUM_THREADS=1","[ \\"$SLURM_ARRAY_TASK_ID\\" != 1 ] || exit 3"]'
@@ -92,6 +93,7 @@ def test_a_job_that_dies_on_slurm_surfaces_its_error(cluster, tmp_path):
     assert "FAILED" in proc.stderr or "failed" in proc.stderr, proc.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_a_bad_point_on_slurm_fails_alone(cluster, tmp_path):
     proc = run(
         "-m",

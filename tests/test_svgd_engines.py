@@ -63,7 +63,7 @@ def _run(problem, prior, backend, x, ts, **kw):
     return outs
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 @pytest.mark.parametrize(
     "settings",
@@ -83,7 +83,7 @@ def test_the_compiled_engine_equals_eager_on_a_plain_user_module(settings):
         torch.testing.assert_close(u_c, u_e, rtol=1e-9, atol=1e-10)
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_every_engine_equals_eager_on_the_quadrotor():
     setup = paper_quadrotor()
@@ -96,7 +96,7 @@ def test_every_engine_equals_eager_on_the_quadrotor():
             torch.testing.assert_close(u, u_e, rtol=1e-7, atol=1e-8)
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_the_compiled_engine_runs_branching_modules_and_names_what_it_cannot_run():
     x = torch.tensor([[0.5, 0.0]], dtype=F64)
@@ -143,7 +143,7 @@ def test_an_engine_that_cannot_serve_says_what_it_serves_and_what_would_work():
         )
 
 
-@pytest.mark.slow
+@pytest.mark.integration
 @needs_compiler
 def test_a_closed_loop_through_the_compiled_engine_compiles_one_graph():
     from torch._dynamo.utils import counters

@@ -18,7 +18,7 @@ import torch
 from torchbr.files import read_csv
 from torchbr.runner import tensorboard_view as view
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 SMALL = [
     "sweep.trials=60",

@@ -16,7 +16,7 @@ import torch
 
 from torchbr.files import read_csv
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.integration
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 TORCHBR = Path(sys.executable).with_name("torchbr")
