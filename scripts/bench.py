@@ -108,7 +108,7 @@ def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "1
     x0 = sample_mvn(setup.x0, trials, gen).float()
 
     def run(keep="totals"):
-        return br.simulate(problem, policy, x0, error, gen, keep, memory_budget=memory_budget).total_cost
+        return br.simulate(problem, policy, x0, error, gen, keep=keep, memory_budget=memory_budget).total_cost
 
     closed_loops = trials * 50 * 4
     out = {}
@@ -141,7 +141,7 @@ def bench_memory(device, quick: bool, repeats: int) -> dict:
         x0 = sample_mvn(setup.x0, trials, gen)
         with PeakMemory() as memory:
             start = time.perf_counter()
-            summary = br.simulate(setup.problem, policy, x0, error, gen, "summary", memory_budget=budget).summary
+            summary = br.simulate(setup.problem, policy, x0, error, gen, keep="summary", memory_budget=budget).summary
             seconds = time.perf_counter() - start
         draws = 12 * trials * (6 + 2) * 8  # the error's and the policy's normals, made once
         out[f"f_summary_{trials}"] = {

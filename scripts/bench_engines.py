@@ -122,7 +122,16 @@ def measure(prior, x0, engines, trials, particles, iterations, repeats) -> dict:
     counts = {e: max(1, iterations // 10) if e == "eager" else iterations for e in engines}
     calls = {}
     for engine, problem in engines.items():
-        policy = br.SVMPC(problem, prior, torch.tensor(1e4), particles, counts[engine], 0.1, clip=1.0, backend=engine)
+        policy = br.SVMPC(
+            problem,
+            prior,
+            torch.tensor(1e4),
+            num_particles=particles,
+            iterations=counts[engine],
+            lr=0.1,
+            clip=1.0,
+            backend=engine,
+        )
         x = x0.expand(trials, x0.shape[-1]).contiguous()
         calls[engine] = lambda policy=policy, x=x: policy(x, 0, torch.Generator().manual_seed(0))
     timing = interleaved_runs(calls, repeats, 1)

@@ -78,7 +78,7 @@ def policy_for(samples: int, beta: tuple, backend: str):
     so a compiled one builds its graph once."""
     problem, prior = swing_up()
     b = torch.tensor(beta, dtype=torch.float64)[:, None] if len(beta) > 1 else beta[0]
-    return br.ImportanceSampling(problem, prior, b, samples, mode="mean", warm_start=True, backend=backend)
+    return br.ImportanceSampling(problem, prior, b, num_samples=samples, mode="mean", warm_start=True, backend=backend)
 
 
 def torchbr_run(x0, steps, samples, beta=(1.0,), backend="eager"):

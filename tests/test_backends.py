@@ -90,8 +90,8 @@ def no_cxx():
 def test_auto_importance_sampling_falls_back_to_eager_with_one_warning(no_cxx):
     problem, prior = _swing(6)
     beta = torch.tensor([1.0, 10.0], dtype=F64)[:, None]
-    auto = br.ImportanceSampling(problem, prior, beta, 32, backend="auto")
-    eager = br.ImportanceSampling(problem, prior, beta, 32)
+    auto = br.ImportanceSampling(problem, prior, beta, num_samples=32, backend="auto")
+    eager = br.ImportanceSampling(problem, prior, beta, num_samples=32)
     assert auto.backend == "compiled"
     x = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)[:, None, None, :]
     with warnings.catch_warnings(record=True) as caught:
@@ -102,7 +102,7 @@ def test_auto_importance_sampling_falls_back_to_eager_with_one_warning(no_cxx):
     assert len(mine) == 1 and auto.backend == "eager"
     assert torch.equal(first, eager(x, 0, torch.Generator().manual_seed(0)))
     assert torch.equal(second, eager(x, 1, torch.Generator().manual_seed(1)))
-    explicit = br.ImportanceSampling(problem, prior, beta, 32, backend="compiled")
+    explicit = br.ImportanceSampling(problem, prior, beta, num_samples=32, backend="compiled")
     with pytest.raises(backends.CompileError, match="backend='compiled': .* failed under torch.compile"):
         explicit(x, 0, torch.Generator().manual_seed(0))
 
@@ -145,7 +145,7 @@ def test_a_closed_loop_of_compiled_importance_sampling_compiles_one_graph(recwar
     for mode in ("sample", "mean"):
         for backend in ("eager", "compiled"):
             policy = br.ImportanceSampling(
-                problem, prior, beta, 64, mode=mode, warm_start=mode == "mean", backend=backend
+                problem, prior, beta, num_samples=64, mode=mode, warm_start=mode == "mean", backend=backend
             )
             if backend == "compiled":
                 torch._dynamo.reset()

@@ -118,7 +118,7 @@ def test_importance_sampling_kl_converges_to_the_closed_form():
     # A sampler at β = ∞ targets a point mass: the estimate saturates at log K (the true KL is ∞).
     greedy = bounds.sampled_trajectory_kl(
         lq.problem,
-        br.ImportanceSampling(lq.problem, lq.prior, math.inf, 8),
+        br.ImportanceSampling(lq.problem, lq.prior, math.inf, num_samples=8),
         lq.prior,
         lq.x0,
         num_states=10,

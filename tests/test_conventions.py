@@ -41,7 +41,9 @@ def test_beta_sigma2_and_estimate_mismatches_are_value_errors_naming_both_shapes
         br.expected_cost(paper.problem, policy, paper.x0, error)
     with pytest.raises(ValueError, match=r"x_hat \(2,\), policy \(3,\)"):
         policy(torch.zeros(2, 6, dtype=F64), 0)
-    sampler = br.ImportanceSampling(paper.problem, paper.prior, torch.tensor([1.0, 10.0, 100.0], dtype=F64), 8)
+    sampler = br.ImportanceSampling(
+        paper.problem, paper.prior, torch.tensor([1.0, 10.0, 100.0], dtype=F64), num_samples=8
+    )
     with pytest.raises(ValueError, match=r"x_hat \(2,\), beta \(3,\)"):
         sampler(torch.zeros(2, 6, dtype=F64), 0)
 

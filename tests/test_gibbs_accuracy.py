@@ -20,7 +20,9 @@ F64 = torch.float64
 def _svmpc_fit(iterations: int, lr_decay: float, particles: int = 64):
     lq = random_lq(3, 2, 1, 3)
     beta = torch.tensor([0.3, 3.0], dtype=F64)
-    svmpc = br.SVMPC(lq.problem, lq.prior, beta, particles, iterations, 0.05, lr_decay=lr_decay)
+    svmpc = br.SVMPC(
+        lq.problem, lq.prior, beta, num_particles=particles, iterations=iterations, lr=0.05, lr_decay=lr_decay
+    )
     svmpc(lq.x0.mean, 0, generator=torch.Generator().manual_seed(0))
     target = br.gibbs_sequence(lq.problem, lq.prior, beta, lq.x0.mean, 0)
     U = svmpc.particles.flatten(-2)
@@ -61,7 +63,7 @@ def test_discrepancies_of_exact_and_shifted_samples():
 def test_lr_decay_is_checked():
     lq = random_lq(3, 2, 1, 3)
     with pytest.raises(ValueError, match="lr_decay"):
-        br.SVMPC(lq.problem, lq.prior, 1.0, 4, 10, 0.1, lr_decay=0.0)
+        br.SVMPC(lq.problem, lq.prior, 1.0, num_particles=4, iterations=10, lr=0.1, lr_decay=0.0)
 
 
 @needs_compiler

@@ -106,10 +106,10 @@ def test_every_controller_turns_a_nan_estimate_into_nan_inputs_never_a_prior_dra
     controllers = {
         "lqr": br.LQR(paper.problem),
         "lqbr": br.LQBR(paper.problem, paper.prior, beta),
-        "is_sample": br.ImportanceSampling(paper.problem, paper.prior, beta, 32),
-        "is_mean": br.ImportanceSampling(paper.problem, paper.prior, beta, 32, mode="mean"),
-        "svmpc": br.SVMPC(paper.problem, paper.prior, beta, 4, 3, 0.1),
-        "mpc": br.GradientMPC(paper.problem, 3, 0.1),
+        "is_sample": br.ImportanceSampling(paper.problem, paper.prior, beta, num_samples=32),
+        "is_mean": br.ImportanceSampling(paper.problem, paper.prior, beta, num_samples=32, mode="mean"),
+        "svmpc": br.SVMPC(paper.problem, paper.prior, beta, num_particles=4, iterations=3, lr=0.1),
+        "mpc": br.GradientMPC(paper.problem, iterations=3, lr=0.1),
     }
     for name, policy in controllers.items():
         u = policy(x, 0, torch.Generator().manual_seed(0))  # (trials, β or 1, m)

@@ -37,8 +37,8 @@ class Opaque(nn.Module):
 
 
 def _both(problem, policy, x0, error, keep="totals", **kw):
-    fast = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(5), keep, **kw)
-    slow = br.simulate(problem, Opaque(policy), x0, error, torch.Generator().manual_seed(5), keep, **kw)
+    fast = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(5), keep=keep, **kw)
+    slow = br.simulate(problem, Opaque(policy), x0, error, torch.Generator().manual_seed(5), keep=keep, **kw)
     return fast, slow
 
 
@@ -69,10 +69,10 @@ def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case)
         policy, error, x0, rtol = policy.to(torch.float32), error.to(torch.float32), x0.float(), 2e-4
     assert linear_loops.serves(problem, policy, error, torch.Size())
     fast, slow = _both(problem, policy, x0, error, **kw)
-    assert fast.totals.shape == slow.totals.shape
-    torch.testing.assert_close(fast.totals, slow.totals, rtol=rtol, atol=rtol * float(slow.totals.abs().mean()))
+    assert fast.total_cost.shape == slow.total_cost.shape
+    torch.testing.assert_close(fast.total_cost, slow.total_cost, rtol=rtol, atol=rtol * float(slow.total_cost.abs().mean()))
     summary, _ = _both(problem, policy, x0, error, "summary", **kw)
-    torch.testing.assert_close(summary.summary.mean, slow.totals.mean(-1), rtol=rtol, atol=0)
+    torch.testing.assert_close(summary.summary.mean, slow.total_cost.mean(-1), rtol=rtol, atol=0)
 
 
 def test_the_fast_path_agrees_with_the_exact_expected_cost(paper):
@@ -81,7 +81,7 @@ def test_the_fast_path_agrees_with_the_exact_expected_cost(paper):
     policy = br.LQBR(paper.problem, paper.prior, beta)
     error = br.GaussianError(SIGMA2, paper.error_scale)
     x0 = sample_mvn(paper.x0, 20_000, torch.Generator().manual_seed(2))
-    summary = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), "summary").summary
+    summary = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), keep="summary").summary
     z = (summary.mean - br.expected_cost(paper.problem, policy, paper.x0, error)) / summary.se
     assert bool((z.abs() < 4).all()), z
 
@@ -99,8 +99,8 @@ def test_the_fast_path_steps_aside_where_the_split_does_not_hold(paper):
     assert not linear_loops.serves(problem, scalar_beta, error, torch.Size())
     x0 = sample_mvn(paper.x0, 50, torch.Generator().manual_seed(4))
     for pol in (policy, scalar_beta):  # both still right, through whichever path simulate takes
-        costs = br.simulate(problem, pol, x0, error, torch.Generator().manual_seed(6), "costs").total_cost
-        totals = br.simulate(problem, pol, x0, error, torch.Generator().manual_seed(6), "totals").total_cost
+        costs = br.simulate(problem, pol, x0, error, torch.Generator().manual_seed(6), keep="costs").total_cost
+        totals = br.simulate(problem, pol, x0, error, torch.Generator().manual_seed(6), keep="totals").total_cost
         torch.testing.assert_close(totals, costs, rtol=1e-10, atol=0)
 
 
@@ -116,7 +116,7 @@ def test_the_split_holds_on_random_problems_with_offsets(seed, n, m, horizon):
     )
     x0 = sample_mvn(lq.x0, 40, gen)
     fast, slow = _both(lq.problem, policy, x0, error, process_noise=0.1 * torch.eye(n, dtype=torch.float64))
-    torch.testing.assert_close(fast.totals, slow.totals, rtol=1e-9, atol=1e-9 * float(slow.totals.abs().mean()))
+    torch.testing.assert_close(fast.total_cost, slow.total_cost, rtol=1e-9, atol=1e-9 * float(slow.total_cost.abs().mean()))
 
 
 def test_no_trials_give_empty_totals_on_both_paths(paper):
@@ -124,4 +124,4 @@ def test_no_trials_give_empty_totals_on_both_paths(paper):
     error = br.GaussianError(SIGMA2, paper.error_scale)
     none = torch.zeros(0, 6, dtype=torch.float64)
     fast, slow = _both(paper.problem, policy, none, error)
-    assert fast.totals.shape == slow.totals.shape == (2, 3, 0)
+    assert fast.total_cost.shape == slow.total_cost.shape == (2, 3, 0)

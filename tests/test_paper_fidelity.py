@@ -192,9 +192,11 @@ def test_paper_variant_engines_equal_eager(backend, particles):
 def test_paper_variant_rejects_what_it_does_not_run():
     setup = paper_quadrotor()
     with pytest.raises(ValueError, match="variant"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, variant="jax")
+        br.SVMPC(setup.problem, setup.prior, 1.0, num_particles=4, iterations=2, lr=0.1, variant="jax")
     with pytest.raises(ValueError, match="warm_start"):
-        br.SVMPC(setup.problem, setup.prior, 1.0, 4, 2, 0.1, warm_start=True, variant="paper")
+        br.SVMPC(
+            setup.problem, setup.prior, 1.0, num_particles=4, iterations=2, lr=0.1, warm_start=True, variant="paper"
+        )
 
 
 @pytest.mark.slow

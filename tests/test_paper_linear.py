@@ -33,7 +33,7 @@ def test_golden_section_is_batched_and_exact_on_known_functions():
 
 def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
     error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0], dtype=torch.float64), paper.error_scale)
-    star = exact_beta_star(paper.problem, paper.prior, paper.x0, error, (1.0, 2.7))
+    star = exact_beta_star(paper.problem, paper.prior, paper.x0, error, log10_range=(1.0, 2.7))
     dense = 10 ** torch.linspace(1.0, 2.7, 2001, dtype=torch.float64)
     J = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, dense[:, None]), paper.x0, error)
     lqr = br.expected_cost(paper.problem, br.LQR(paper.problem), paper.x0, error)

@@ -24,7 +24,13 @@ def test_free_energy_gradient_converges_to_the_lqbr_value_functions():
     sim = br.simulate(lq.problem, lqbr, sample_mvn(lq.x0, 64, torch.Generator().manual_seed(0)), None,
                       torch.Generator().manual_seed(1))  # fmt: skip
     got = bounds.free_energy_lipschitz(
-        lq.problem, lq.prior, beta[..., None], sim.states, sim.inputs, 20000, torch.Generator().manual_seed(2)
+        lq.problem,
+        lq.prior,
+        beta[..., None],
+        sim.states,
+        sim.inputs,
+        num_samples=20000,
+        generator=torch.Generator().manual_seed(2),
     )
     A, B, Q, x_ref = lq.problem.dynamics.A, lq.problem.dynamics.B, lq.problem.cost.Q, lq.problem.cost.x_ref
     want = []

@@ -237,10 +237,10 @@ def test_bad_arguments_raise_clear_errors():
             lq.problem,
             MultivariateNormal(torch.zeros(3, 2, dtype=F64), torch.eye(2, dtype=F64).expand(3, 2, 2)),
             1.0,
-            4,
+            num_samples=4,
         )
     with pytest.raises(ValueError, match="x_hat"):
-        br.ImportanceSampling(lq.problem, lq.prior, 1.0, 4)(torch.zeros(3), 0)
+        br.ImportanceSampling(lq.problem, lq.prior, 1.0, num_samples=4)(torch.zeros(3), 0)
 
 
 @pytest.mark.integration

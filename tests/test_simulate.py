@@ -209,7 +209,9 @@ def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, co
     assert costs_only.states is None and costs_only.inputs is None
     torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=0, atol=0)
     for keep in ("totals", "summary"):  # summed during the run: equal to rounding
-        lean = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(9), keep, memory_budget="1KiB")
+        lean = br.simulate(
+            problem, policy, x0, error, torch.Generator().manual_seed(9), keep=keep, memory_budget="1KiB"
+        )
         assert lean.states is None and lean.costs is None
         if keep == "totals":
             torch.testing.assert_close(lean.total_cost, whole.total_cost, rtol=1e-12, atol=0)
@@ -241,7 +243,7 @@ def test_the_default_keeps_the_states_when_they_fit_and_a_summary_when_not(paper
     for bad in ((0.5, 1.5), (), "median"):
         with pytest.raises(ValueError, match="quantiles"):
             br.simulate(paper.problem, policy, x0, error, keep="summary", quantiles=bad)
-    one = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), "summary", quantiles=0.5)
+    one = br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(3), keep="summary", quantiles=0.5)
     half = torch.quantile(small.total_cost, 0.5, dim=-1)
     torch.testing.assert_close(one.summary.quantiles[..., 0], half, rtol=1e-12, atol=0)
 

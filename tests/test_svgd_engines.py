@@ -101,8 +101,12 @@ def test_every_engine_equals_eager_on_the_quadrotor():
 def test_the_compiled_engine_runs_branching_modules_and_names_what_it_cannot_run():
     x = torch.tensor([[0.5, 0.0]], dtype=F64)
     problem, prior = _pendulum(BranchingPendulum())
-    eager = br.SVMPC(problem, prior, 1.0, 3, 2, 0.05)(x, 0, torch.Generator().manual_seed(0))
-    compiled = br.SVMPC(problem, prior, 1.0, 3, 2, 0.05, backend="compiled")(x, 0, torch.Generator().manual_seed(0))
+    eager = br.SVMPC(problem, prior, 1.0, num_particles=3, iterations=2, lr=0.05)(
+        x, 0, torch.Generator().manual_seed(0)
+    )
+    compiled = br.SVMPC(problem, prior, 1.0, num_particles=3, iterations=2, lr=0.05, backend="compiled")(
+        x, 0, torch.Generator().manual_seed(0)
+    )
     torch.testing.assert_close(compiled, eager, rtol=1e-9, atol=1e-10)
     with pytest.raises(ValueError, match=r"dynamics: InPlacePendulum\(x, u\) updated its input x in place"):
         _pendulum(InPlacePendulum())  # the probe catches it before any engine runs
@@ -113,7 +117,10 @@ def test_auto_picks_the_fastest_engine_that_serves_the_problem():
     quad, linear = paper_quadrotor(), paper_linear()
     pend, pend_prior = _pendulum()
     slit = double_slit()
-    pick = lambda problem, prior, n=200, **kw: br.SVMPC(problem, prior, 1.0, 4, n, 0.1, backend="auto", **kw).backend  # noqa: E731
+
+    def pick(problem, prior, n=200, **kw):
+        return br.SVMPC(problem, prior, 1.0, num_particles=4, iterations=n, lr=0.1, backend="auto", **kw).backend
+
     assert pick(quad.problem, quad.prior) == "native"
     assert pick(quad.problem, quad.prior, optimizer="sgd") == "compiled"
     assert pick(linear.problem, linear.prior) == "compiled"
@@ -124,17 +131,19 @@ def test_auto_picks_the_fastest_engine_that_serves_the_problem():
 def test_an_engine_that_cannot_serve_says_what_it_serves_and_what_would_work():
     quad, linear, slit = paper_quadrotor(), paper_linear(), double_slit()
     with pytest.raises(ValueError, match="backend: expected one of"):
-        br.SVMPC(quad.problem, quad.prior, 1.0, 4, 5, 0.1, backend="fast")
+        br.SVMPC(quad.problem, quad.prior, 1.0, num_particles=4, iterations=5, lr=0.1, backend="fast")
     with pytest.raises(ValueError, match="backend: 'native' serves .* with Adam.* but the optimizer is 'sgd'"):
-        br.SVMPC(quad.problem, quad.prior, 1.0, 4, 5, 0.1, optimizer="sgd", backend="native")
+        br.SVMPC(
+            quad.problem, quad.prior, 1.0, num_particles=4, iterations=5, lr=0.1, optimizer="sgd", backend="native"
+        )
     with pytest.raises(
         ValueError,
         match="backend: 'native' serves the planar quadrotor .* but this problem is LinearSystem with "
         "QuadraticCost; backend='compiled' serves any system .*, and backend='eager' any system",
     ):
-        br.SVMPC(linear.problem, linear.prior, 1.0, 4, 5, 0.1, backend="native")
+        br.SVMPC(linear.problem, linear.prior, 1.0, num_particles=4, iterations=5, lr=0.1, backend="native")
     with pytest.raises(ValueError, match="backend: 'compiled' serves .* but the cost PathLengthCost evaluates whole"):
-        br.SVMPC(slit.problem, slit.prior, 1.0, 4, 5, 0.1, backend="compiled")
+        br.SVMPC(slit.problem, slit.prior, 1.0, num_particles=4, iterations=5, lr=0.1, backend="compiled")
     assert set(ENGINES) == {"eager", "compiled", "native"}
     for engine in ENGINES.values():
         assert engine.serves and engine.unsupported(Request(linear.problem)) in (
@@ -149,7 +158,15 @@ def test_a_closed_loop_through_the_compiled_engine_compiles_one_graph():
     from torch._dynamo.utils import counters
 
     problem, prior = _pendulum()
-    policy = br.SVMPC(problem, prior, torch.tensor([1.0, 10.0], dtype=F64)[:, None], 4, 3, 0.05, backend="compiled")
+    policy = br.SVMPC(
+        problem,
+        prior,
+        torch.tensor([1.0, 10.0], dtype=F64)[:, None],
+        num_particles=4,
+        iterations=3,
+        lr=0.05,
+        backend="compiled",
+    )
     error = br.GaussianError(torch.tensor([0.0, 0.1], dtype=F64), torch.ones(2, dtype=F64))
     torch._dynamo.reset()  # graphs compiled by earlier tests for the same code would be reused
     counters.clear()

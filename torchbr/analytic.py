@@ -7,16 +7,26 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_covariance, broadcast_batch
 from torchbr.distributions import gaussian_kl, symmetrize
-from torchbr.estimation import GaussianError, check_state_dim
-from torchbr.filters import KalmanFilter
-from torchbr.policies.linear_gaussian import LinearGaussianPolicy, Moments
+from torchbr.estimation import check_state_dim
+from torchbr.policies.linear_gaussian import Moments
 from torchbr.problem import Problem
+from torchbr.protocols import (
+    AdditiveGaussian,
+    LinearFilter,
+    LinearGaussian,
+    is_additive_gaussian,
+    is_linear_filter,
+    is_linear_gaussian,
+)
 
 
 def _check(problem: Problem, policy, x0, who: str) -> None:
     problem.require_linear_quadratic(who)
-    if not isinstance(policy, LinearGaussianPolicy):
-        raise TypeError(f"policy: {who} needs a linear-Gaussian policy (LQR, LQBR), got {type(policy).__name__}")
+    if not is_linear_gaussian(policy):
+        raise TypeError(
+            f"policy: {who} needs a linear-Gaussian policy (LQR, LQBR; torchbr.protocols.LinearGaussian), got "
+            f"{type(policy).__name__}"
+        )
     if policy.horizon != problem.horizon:
         raise ValueError(f"policy: expected horizon {problem.horizon}, got {policy.horizon}")
     if not isinstance(x0, MultivariateNormal):
@@ -25,8 +35,8 @@ def _check(problem: Problem, policy, x0, who: str) -> None:
         raise ValueError(f"x0: expected event shape ({problem.state_dim},), got {tuple(x0.event_shape)}")
 
 
-def _gaussian(error) -> GaussianError:
-    if not isinstance(error, GaussianError):
+def _gaussian(error) -> AdditiveGaussian:
+    if not is_additive_gaussian(error):
         raise TypeError(
             f"error: the exact analytics need a GaussianError (x̂ = x + N(0, Σ_e)) or a KalmanFilter, got "
             f"{type(error).__name__}; simulate() takes any error model"
@@ -40,9 +50,9 @@ def _process_cov(process_noise, n: int, dtype) -> torch.Tensor | None:
 
 def closed_loop_moments(
     problem: Problem,
-    policy: LinearGaussianPolicy,
+    policy: LinearGaussian,
     x0: MultivariateNormal,
-    error: GaussianError | KalmanFilter | None = None,
+    error: AdditiveGaussian | LinearFilter | None = None,
     process_noise=None,
 ) -> Moments:
     """State and input moments of the closed loop in which the policy sees x̂ = x + e, or the
@@ -51,7 +61,7 @@ def closed_loop_moments(
     Batch dims broadcast the policy's, the error's and x₀'s batch shapes (right-aligned): β of
     shape (B, 1) and σ² of shape (S,) give (B, S).
     """
-    if isinstance(error, KalmanFilter):
+    if is_linear_filter(error):
         return filtered_moments(problem, policy, x0, error, process_noise)
     _check(problem, policy, x0, "closed_loop_moments")
     dtype = policy.K.dtype
@@ -64,7 +74,7 @@ def closed_loop_moments(
 
 
 def filtered_moments(
-    problem: Problem, policy: LinearGaussianPolicy, x0: MultivariateNormal, kf: KalmanFilter, process_noise=None
+    problem: Problem, policy: LinearGaussian, x0: MultivariateNormal, kf: LinearFilter, process_noise=None
 ) -> Moments:
     """Exact moments when the policy acts on a Kalman filter's estimate x̂_t = E[x_t | y_0 … y_t].
 
@@ -140,7 +150,7 @@ def moments_cost(problem: Problem, moments: Moments) -> torch.Tensor:
     return stage + quad(moments.state_mean[..., -1, :], moments.state_cov[..., -1, :, :], cost.x_ref, Qf)
 
 
-def error_cost_weight(problem: Problem, policy: LinearGaussianPolicy) -> torch.Tensor:
+def error_cost_weight(problem: Problem, policy: LinearGaussian) -> torch.Tensor:
     """G (policy batch, n, n) with J_on = J_off + tr(G Σ_e) for every error covariance Σ_e.
 
     The closed loop's covariances are affine in Σ_e and its means do not depend on it, so the
@@ -165,9 +175,9 @@ def error_cost_weight(problem: Problem, policy: LinearGaussianPolicy) -> torch.T
 
 def expected_cost(
     problem: Problem,
-    policy: LinearGaussianPolicy,
+    policy: LinearGaussian,
     x0: MultivariateNormal,
-    error: GaussianError | KalmanFilter | None = None,
+    error: AdditiveGaussian | LinearFilter | None = None,
     process_noise=None,
 ) -> torch.Tensor:
     """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e, or on a Kalman
@@ -180,7 +190,7 @@ def expected_cost(
     shapes.
     """
     check_state_dim(error, problem.state_dim)
-    if isinstance(error, KalmanFilter):
+    if is_linear_filter(error):
         return moments_cost(problem, filtered_moments(problem, policy, x0, error, process_noise))
     offline = moments_cost(problem, closed_loop_moments(problem, policy, x0, process_noise=process_noise))
     if error is None:
@@ -193,10 +203,10 @@ def expected_cost(
 
 def expected_kl(
     problem: Problem,
-    policy: LinearGaussianPolicy,
+    policy: LinearGaussian,
     prior: MultivariateNormal,
     x0: MultivariateNormal,
-    error: GaussianError | KalmanFilter | None = None,
+    error: AdditiveGaussian | LinearFilter | None = None,
 ) -> torch.Tensor:
     """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory
     (``error`` a ``GaussianError``, a ``KalmanFilter`` or None).

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field, replace
 
 import torch
 
@@ -13,6 +14,7 @@ from torchbr.estimation import as_estimator, check_state_dim
 from torchbr.linear_loops import linear_blocks, serves
 from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
+from torchbr.protocols import Sliceable
 from torchbr.summary import DEFAULT_QUANTILES, CostSummary, check_levels
 
 #: What :func:`simulate` can keep, from the most to the least.
@@ -23,25 +25,29 @@ KEEP = ("states", "costs", "totals", "summary")
 class Trajectories:
     """Simulated closed loops; (...) is the broadcast batch of the policy and the error model.
 
-    ``states`` (..., N, T+1, n), ``estimates`` (..., N, T, n) the x̂_t the policy saw,
-    ``inputs`` (..., N, T, m), ``costs`` (..., N, T+1) per step with the terminal cost last (T the
-    number of steps simulated: the horizon, or ``steps`` of a receding horizon), ``totals``
-    (..., N) per trial, ``summary`` a :class:`~torchbr.summary.CostSummary` of the totals per
-    cell (...). Which are kept depends on ``simulate(keep=...)``; the others are None.
+    Attributes:
+        states: (..., N, T+1, n), or None.
+        estimates: (..., N, T, n), the x̂_t the policy saw, or None.
+        inputs: (..., N, T, m), or None.
+        costs: (..., N, T+1) per step with the terminal cost last (T the number of steps
+            simulated: the horizon, or ``steps`` of a receding horizon), or None.
+        summary: a :class:`~torchbr.summary.CostSummary` of the totals per cell (...), or None.
+
+    Which are kept depends on ``simulate(keep=...)``; the per-trial totals are :attr:`total_cost`.
     """
 
-    states: torch.Tensor | None
-    estimates: torch.Tensor | None
-    inputs: torch.Tensor | None
-    costs: torch.Tensor | None
-    totals: torch.Tensor | None = None
+    states: torch.Tensor | None = None
+    estimates: torch.Tensor | None = None
+    inputs: torch.Tensor | None = None
+    costs: torch.Tensor | None = None
     summary: CostSummary | None = None
+    per_trial: torch.Tensor | None = field(default=None, repr=False)  # the totals of keep="totals"
 
     @property
     def total_cost(self) -> torch.Tensor:
         """Σ_t c_t + c_T per trial, shape (..., N)."""
-        if self.totals is not None:
-            return self.totals
+        if self.per_trial is not None:
+            return self.per_trial
         if self.costs is None:
             raise ValueError(
                 "total_cost: this simulation kept only a summary (keep='summary', the default when the states "
@@ -56,6 +62,7 @@ def simulate(
     x0: torch.Tensor,
     error=None,
     generator: torch.Generator | None = None,
+    *,
     keep: str | None = None,
     memory_budget=None,
     steps: int | None = None,
@@ -65,76 +72,154 @@ def simulate(
     """Run N closed loops x_{t+1} = f(x_t, u_t) + w_t, u_t = policy(x̂_t, t), x̂_t from ``error``.
 
     By default the horizon shrinks, as in the paper: T steps t = 0 … T−1, each planning to the end
-    of the problem's horizon. ``steps=S`` runs a receding horizon: S steps of ``policy(x̂, 0)``,
-    replanning over the full horizon (time-invariant problems); costs: S stages and c_T(x_S).
+    of the problem's horizon. Error draws are made up front, independent per trial and step and
+    shared across β, σ² and controllers (common random numbers); a policy with ``reset()`` (a
+    warm start) is reset first. The paper code's shared noise is ``ReplayError(errors)`` with
+    errors (T, n).
 
-    ``x0`` (N, n) initial states. ``error``: a memoryless error model (``GaussianError``,
-    ``ReplayError``; ``draw``/``perturb``), or an estimator that measures each new state and
-    remembers (``KalmanFilter``, ``ExtendedKalmanFilter``; ``draw``/``start``/``step``). Its draws
-    are made up front (a Gaussian one: standard-normal ξ (T, N, n)), independent per trial and
-    step and shared across β, σ² and controllers (common random numbers). ``process_noise`` W
-    (n, n) or (*b, n, n), positive semi-definite, adds w_t ~ N(0, W), drawn next and shared
-    likewise (None: w = 0). The policy draws its own randomness from ``generator``; a policy with
-    ``reset()`` (a warm start) is reset first. The paper code's shared noise is
-    ``ReplayError(errors)`` with errors (T, n).
+    Args:
+        problem: the plant and the cost.
+        policy: ``policy(x_hat, t, generator)`` with a ``batch_shape`` (:class:`~torchbr.protocols.Policy`);
+            trials lead, (N, *batch, n), so it broadcasts its batch as torch does. Its randomness
+            comes from ``generator``.
+        x0: initial states (N, n), finite.
+        error: None (the policy sees x), a memoryless error model (``GaussianError``,
+            ``ReplayError``: ``draw``/``perturb``), or an estimator that measures each new state
+            and remembers (``KalmanFilter``, ``ExtendedKalmanFilter``: ``draw``/``start``/``step``).
+        generator: the ``torch.Generator`` of every draw (the error's, the plant's, the policy's).
+        keep: ``"states"`` (states, estimates, inputs and costs), ``"costs"`` (per-step costs),
+            ``"totals"`` (per-trial totals, summed during the run) or ``"summary"`` (mean, standard
+            error and ``quantiles`` of the totals per cell); None keeps the states when they fit
+            in ``memory_budget`` and the summary otherwise.
+        memory_budget: bytes or e.g. ``"512MiB"`` (default 4 GiB): a larger sweep runs in slices of
+            the policy's leading batch dim (β) that have ``batch_slice`` (each from the same
+            generator state: exactly the unsliced result); the peak is about the budget plus the
+            draws (T × N × n each, made once) plus the kept outputs. A policy without
+            ``batch_slice`` runs unsliced, with one warning when it exceeds the budget.
+        steps: None (the shrinking horizon) or S, a receding horizon: S steps of
+            ``policy(x̂, 0)``, replanning over the full horizon; costs: S stages and c_T(x_S).
+        process_noise: W (n, n) or (*b, n, n), positive semi-definite: w_t ~ N(0, W), drawn after
+            the error's draws and shared likewise; None: w = 0.
+        quantiles: the quantile levels of ``keep="summary"``.
 
-    ``keep``: ``"states"`` (states, estimates, inputs and costs), ``"costs"`` (per-step costs),
-    ``"totals"`` (per-trial totals, summed during the run) or ``"summary"`` (mean, standard error
-    and ``quantiles`` of the totals per cell, :class:`~torchbr.summary.CostSummary`); None keeps
-    the states when they fit in ``memory_budget`` and the summary otherwise. ``memory_budget``
-    (bytes or e.g. ``"512MiB"``; default 4 GiB) bounds the working memory of a batch: a larger
-    sweep runs in slices of the policy's leading batch dim (β), each from the same generator
-    state, which gives exactly the unsliced result, and only what ``keep`` asks for outlives its
-    slice: the peak is about the budget plus the draws, made once (T × N × n each), plus the kept
-    outputs. Trials lead (N, *batch, n), so policies broadcast their batch as torch does.
+    Returns:
+        :class:`Trajectories` with what ``keep`` asks for; (...) the broadcast of the policy's,
+        the error's and the process noise's batch shapes.
+
+    Raises:
+        ValueError: bad shapes, a non-finite ``x0``, an error model for another state size, a
+            bad ``keep``, ``steps`` or budget.
+        TypeError: an ``error`` or ``generator`` of the wrong kind.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
     check_finite(x0, "x0")
     _check_arguments(error, generator, steps)
     check_state_dim(error, problem.state_dim)
-    noise = ProcessNoise(process_noise, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch
-    budget = parse_budget(memory_budget)
-    run, slices = _plan(problem, policy, x0, error, noise, keep, budget, steps, quantiles)
+    request = _Request(keep, parse_budget(memory_budget), steps, ProcessNoise(process_noise, problem.state_dim))
+    run, slices = _plan(problem, policy, x0, error, request, check_levels(quantiles))
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
     draws = _draw(error, run, steps or problem.horizon, x0, generator)
-    return _dispatch(problem, policy, x0, error, generator, run, slices, draws, budget)
+    loop = _Loop(problem, policy, x0, error, generator, run, draws)
+    return _dispatch(loop, slices)
 
 
-def _dispatch(problem, policy, x0, error, generator, run: "_Run", slices, draws, budget: int) -> Trajectories:
+@dataclass(frozen=True)
+class _Request:
+    """What a caller of :func:`simulate` asked for, checked: ``keep`` (None: by the budget), the
+    memory budget in bytes, the receding horizon's steps and the plant's process noise."""
+
+    keep: str | None
+    budget: int
+    steps: int | None
+    noise: "ProcessNoise"
+
+
+@dataclass(frozen=True)
+class _Run:
+    """How :func:`_simulate` runs: what it keeps (one of :data:`KEEP`), the receding horizon's
+    steps (None: the shrinking horizon), the plant's process noise, the summary's quantile
+    levels, the number of batch dims and the memory budget."""
+
+    keep: str
+    steps: int | None
+    noise: "ProcessNoise"
+    levels: tuple[float, ...]
+    batch_dims: int
+    budget: int
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """One simulation's parts: the problem, the policy (or a slice of it), x₀, the error model,
+    the generator, how it runs and the error's and the plant's draws (ξ, w)."""
+
+    problem: Problem
+    policy: object
+    x0: torch.Tensor
+    error: object
+    generator: torch.Generator | None
+    run: _Run
+    draws: tuple
+
+    @property
+    def steps(self) -> int:
+        return self.run.steps or self.problem.horizon
+
+
+def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
     """The linear-Gaussian fast path where it serves the request, else the stepped loop, sliced."""
-    T = run.steps or problem.horizon
-    if run.keep in ("totals", "summary") and serves(problem, policy, error, run.noise.batch_shape):
-        blocks = linear_blocks(problem, policy, x0, error, T, run.steps is not None, *draws, generator, budget)
+    run = loop.run
+    if run.keep in ("totals", "summary") and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
+        blocks = linear_blocks(loop, run.steps is not None)
         return _join([_lean(totals, run) for totals in blocks])
     if len(slices) == 1:
-        return _simulate(problem, policy, x0, error, generator, run, draws)
-    return _in_slices(problem, policy, x0, error, generator, run, slices, draws)
+        return _simulate(loop)
+    state = loop.generator.get_state()  # each slice replays the policy's draws from one state
+    parts = []
+    for piece in slices:
+        loop.generator.set_state(state)
+        parts.append(_simulate(replace(loop, policy=loop.policy.batch_slice(piece))))
+    return _join(parts)
 
 
-def _draw(error, run: "_Run", T: int, x0: torch.Tensor, generator) -> tuple:
-    """The error's and the plant's draws (ξ, w), each (T, N, 1…, n) or None, made once and shared
-    by every slice."""
+def _draw(error, run: _Run, T: int, x0: torch.Tensor, generator) -> tuple:
+    """The error's and the plant's draws (ξ, w) of T steps, each (T, N, 1…, n) or None, made once
+    and shared by every slice."""
     N = x0.shape[0]
     xi = None if error is None else error.draw(T, N, run.batch_dims, x0, generator)
     return xi, run.noise.draw(T, N, run.batch_dims, x0, generator)
 
 
-def _plan(problem, policy, x0, error, noise, keep, budget: int, steps, quantiles) -> tuple["_Run", list[slice]]:
+_UNSLICED_WARNED: set[type] = set()
+
+
+def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, list[slice]]:
     """How to run: what to keep (None resolved against the budget), and the slices of the
-    policy's leading batch dim whose working memory fits the budget."""
+    policy's leading batch dim whose working memory fits the budget (one warning per policy
+    class that cannot be sliced and exceeds it)."""
     policy_batch = getattr(policy, "batch_shape", torch.Size())
+    noise, budget, steps = request.noise, request.budget, request.steps
     batch = broadcast_batch(
         policy=policy_batch, error=getattr(error, "batch_shape", torch.Size()), process_noise=noise.batch_shape
     )
     loops = x0.shape[0] * math.prod(batch)
-    keep = _resolve_keep(keep, states_fit(problem, loops, x0.element_size(), budget, steps))
+    keep = _resolve_keep(request.keep, states_fit(problem, loops, x0.element_size(), budget, steps))
     total = x0.element_size() * _per_loop(problem, keep, steps) * loops
-    sliceable = hasattr(policy, "batch_slice") and len(policy_batch) == len(batch) and len(batch) > 0
+    sliceable = isinstance(policy, Sliceable) and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
-    return _Run(keep, steps, noise, check_levels(quantiles), len(batch)), slices
+    if not sliceable and total > budget and type(policy) not in _UNSLICED_WARNED:
+        _UNSLICED_WARNED.add(type(policy))
+        warnings.warn(
+            f"simulate: {type(policy).__name__} has no batch_slice, so the sweep runs unsliced and needs about "
+            f"{total / 2**20:.0f} MiB, above memory_budget ({budget / 2**20:.0f} MiB); give the policy "
+            f"batch_slice(index) (torchbr.protocols.Sliceable) to bound it",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return _Run(keep, steps, noise, levels, len(batch), budget), slices
 
 
 def _states_numbers(problem: Problem, steps: int | None) -> int:
@@ -182,38 +267,16 @@ def _check_arguments(error, generator, steps) -> None:
         raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
 
 
-def _in_slices(problem, policy, x0, error, generator, run, slices, draws) -> Trajectories:
-    """:func:`_simulate` on each slice of the policy's leading batch dim with the same draws and
-    generator state, concatenated."""
-    state = generator.get_state()
-    parts = []
-    for piece in slices:
-        generator.set_state(state)
-        parts.append(_simulate(problem, policy.batch_slice(piece), x0, error, generator, run, draws))
-    return _join(parts)
-
-
 def _join(parts: list[Trajectories]) -> Trajectories:
     """Trajectories of consecutive slices of the leading batch dim, joined along it."""
     if len(parts) == 1:
         return parts[0]
-    fields = ("states", "estimates", "inputs", "costs", "totals")
-    joined = ([getattr(p, f) for p in parts] for f in fields)
+    joined = {}
+    for name in ("states", "estimates", "inputs", "costs", "per_trial"):
+        pieces = [getattr(p, name) for p in parts]
+        joined[name] = None if pieces[0] is None else torch.cat(pieces)
     summary = None if parts[0].summary is None else CostSummary.cat([p.summary for p in parts])
-    return Trajectories(*(None if field[0] is None else torch.cat(field) for field in joined), summary)
-
-
-@dataclass(frozen=True)
-class _Run:
-    """How :func:`_simulate` runs: what it keeps (one of :data:`KEEP`), the receding horizon's
-    steps (None: the shrinking horizon), the plant's process noise, the summary's quantile
-    levels and the number of batch dims."""
-
-    keep: str
-    steps: int | None
-    noise: "ProcessNoise"
-    levels: tuple[float, ...]
-    batch_dims: int
+    return Trajectories(**joined, summary=summary)
 
 
 class ProcessNoise:
@@ -240,26 +303,27 @@ class ProcessNoise:
 def _lean(totals: torch.Tensor, run: _Run) -> Trajectories:
     """Trajectories holding the totals (*batch, N), or only their summary."""
     if run.keep == "totals":
-        return Trajectories(None, None, None, None, totals)
-    return Trajectories(None, None, None, None, None, CostSummary.of(totals, run.levels))
+        return Trajectories(per_trial=totals)
+    return Trajectories(summary=CostSummary.of(totals, run.levels))
 
 
-def _simulate(problem: Problem, policy, x0, error, generator, run: _Run, draws) -> Trajectories:
-    """One batch of :func:`simulate`, with the error's and the plant's ``draws`` (ξ, w)."""
-    T, N, keep_states = run.steps or problem.horizon, x0.shape[0], run.keep == "states"
+def _simulate(loop: _Loop) -> Trajectories:
+    """One batch of :func:`simulate`, with the error's and the plant's draws (ξ, w) of ``loop``."""
+    problem, policy, error, run = loop.problem, loop.policy, loop.error, loop.run
+    T, N, keep_states = loop.steps, loop.x0.shape[0], run.keep == "states"
     batch = broadcast_batch(
         policy=getattr(policy, "batch_shape", torch.Size()),
         error=getattr(error, "batch_shape", torch.Size()),
         process_noise=run.noise.batch_shape,
     )
-    x = x0.reshape((N,) + (1,) * len(batch) + x0.shape[-1:])
-    xi, w = draws
+    x = loop.x0.reshape((N,) + (1,) * len(batch) + loop.x0.shape[-1:])
+    xi, w = loop.draws
     estimator = as_estimator(error)
     x_hat, belief = (x, None) if estimator is None else estimator.start(x, xi[0])
     states, estimates, inputs, costs = [x], [], [], []
     accumulate = run.keep in ("totals", "summary")  # a running total instead of the per-step costs
     for t in range(T):
-        u = problem.saturate(policy(x_hat, 0 if run.steps else t, generator=generator))  # the plant's bounds
+        u = problem.saturate(policy(x_hat, 0 if run.steps else t, generator=loop.generator))  # the plant's bounds
         stage = problem.cost.stage(x, u)
         costs = [costs[0] + stage] if accumulate and costs else costs + [stage]
         x = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
@@ -275,10 +339,10 @@ def _simulate(problem: Problem, policy, x0, error, generator, run: _Run, draws) 
         return _lean(costs[0].expand(full).movedim(0, -1), run)
     cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)
     if not keep_states:
-        return Trajectories(None, None, None, cost)
+        return Trajectories(costs=cost)
 
     def stack(seq, last):
         return torch.stack([s.expand(full + last) for s in seq], dim=len(full)).movedim(0, len(full) - 1)
 
-    n, m = x0.shape[-1], inputs[0].shape[-1]
+    n, m = loop.x0.shape[-1], inputs[0].shape[-1]
     return Trajectories(stack(states, (n,)), stack(estimates, (n,)), stack(inputs, (m,)), cost)

@@ -16,6 +16,7 @@ blocks of β and of trials that keep the working set under the memory budget.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -51,15 +52,18 @@ def serves(problem, policy, error, noise_batch: torch.Size) -> bool:
     return len(policy.batch_shape) >= len(error_batch)
 
 
-def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w, generator, budget: int):
-    """Totals of the ``steps`` closed-loop steps :func:`torchbr.closed_loop` would run from x0 (N, n)
-    (``receding``: every step plans at t = 0), one block of the policy's leading batch dim (β)
-    at a time: yields (b, *batch[1:], N) tensors that join along dim 0 to (*batch, N).
+def linear_blocks(loop, receding: bool):
+    """Totals of the closed-loop steps :func:`torchbr.simulate` would run for ``loop`` (its problem,
+    policy, x0 (N, n), error model, generator, run and draws), one block of the policy's leading
+    batch dim (β) at a time (``receding``: every step plans at t = 0): yields (b, *batch[1:], N)
+    tensors that join along dim 0 to (*batch, N).
 
-    ``xi`` and ``w`` are the error's and the plant's standard draws, (T, N, 1…, n) each or None,
-    made as :func:`torchbr.closed_loop` makes them; the policy's normals ζ_t follow, step by step.
-    Blocks of β and of trials keep the working set under ``budget`` bytes.
+    The loop's draws ξ and w are the error's and the plant's standard draws, (T, N, 1…, n) each or
+    None; the policy's normals ζ_t follow, step by step, as its ``forward`` draws them. Blocks of β
+    and of trials keep the working set under the run's budget.
     """
+    problem, policy, x0, error, generator = loop.problem, loop.policy, loop.x0, loop.error, loop.generator
+    steps, budget, (xi, w) = loop.steps, loop.run.budget, loop.draws
     N, n, m = x0.shape[0], x0.shape[-1], policy.K.shape[-2]
     batch = torch.broadcast_shapes(policy.batch_shape, torch.Size() if error is None else error.batch_shape)
     ones = (1,) * len(batch)
@@ -77,16 +81,28 @@ def linear_blocks(problem, policy, x0, error, steps: int, receding: bool, xi, w,
         pieces = []
         for j in range(0, max(N, 1), n_block):  # an empty batch of trials still gives its (…, 0) totals
             idx = slice(j, j + n_block)
-            draws = [None if v is None else v[..., idx] for v in (xi, w)] + [
-                None if zeta is None else [z[:, idx] for z in zeta]
-            ]
-            pieces.append(_totals(problem, part, x0[idx], error, steps, receding, *draws))
+            block = _Block(
+                *(None if v is None else v[..., idx] for v in (xi, w)),
+                None if zeta is None else [z[:, idx] for z in zeta],
+            )
+            pieces.append(_totals(problem, part, x0[idx], error, steps, receding, block))
         yield torch.cat(pieces, -1)
 
 
-def _totals(problem, policy, x0, error, T: int, receding: bool, xi, w, zeta) -> torch.Tensor:
-    """Totals (*batch, N) of one block from its feature-first draws xi, w (T, n, N) and ζ_t (m, N)."""
+@dataclass(frozen=True)
+class _Block:
+    """One block's feature-first draws: the error's ξ and the plant's w (T, n, N) or None, and the
+    policy's normals ζ_t (m, N) per step or None."""
+
+    xi: torch.Tensor | None
+    w: torch.Tensor | None
+    zeta: list[torch.Tensor] | None
+
+
+def _totals(problem, policy, x0, error, T: int, receding: bool, block: _Block) -> torch.Tensor:
+    """Totals (*batch, N) of one block of trials x0 (N, n) from its draws."""
     N, dtype = x0.shape[0], x0.dtype
+    xi, w, zeta = block.xi, block.w, block.zeta
     batch = torch.broadcast_shapes(policy.batch_shape, torch.Size() if error is None else error.batch_shape)
     cost, dyn = problem.cost, problem.dynamics
     A, B = dyn.A.to(dtype), dyn.B.to(dtype)

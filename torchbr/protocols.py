@@ -1,6 +1,7 @@
 """The rules a module follows to plug into torchbr, written as ``typing.Protocol`` classes.
 
-Nothing has to inherit from these: torchbr checks structure, not ancestry. ``Problem`` probes a
+Nothing has to inherit from these: torchbr checks structure, not ancestry (the ``is_*`` functions
+below and ``isinstance`` with the runtime-checkable protocols). ``Problem`` probes a
 dynamics module and a cost once, at construction, with a small batch (:func:`check_system`), and
 says in plain words what is missing. Capabilities are declared by structure too: a dynamics
 module with tensors ``A`` (n, n) and ``B`` (n, m) declares the linear form x' = Ax + Bu, a cost
@@ -73,6 +74,37 @@ class Policy(Protocol):
 
 
 @runtime_checkable
+class Sliceable(Protocol):
+    """Optional capability of a policy: ``batch_slice(index)`` → the policy restricted to ``index``
+    (a slice) of its leading batch dim, sharing its settings. :func:`torchbr.simulate` slices a
+    sweep over β with it to stay within its memory budget (a policy without it runs unsliced)."""
+
+    def batch_slice(self, index: slice): ...
+
+
+@runtime_checkable
+class Resettable(Protocol):
+    """Optional capability of a policy: ``reset()`` forgets what it keeps between calls (a warm
+    start's plan); :func:`torchbr.simulate` calls it before every simulation."""
+
+    def reset(self) -> None: ...
+
+
+class LinearGaussian(Policy, Protocol):
+    """Declares u_t = K_t x̂ + η_t, η_t ~ N(η̄_t, Σ_t): tensors ``K`` (..., T, m, n), ``eta_mean``
+    (..., T, m), ``eta_cov`` and ``eta_scale_tril`` (..., T, m, m), and ``moments(A, B, x0_mean,
+    x0_cov, error_cov, process_cov)``, the exact closed-loop moments: what the exact analytics and
+    the closed-form bound need (LQR, LQBR and :class:`~torchbr.LinearGaussianPolicy` have it)."""
+
+    K: torch.Tensor
+    eta_mean: torch.Tensor
+    eta_cov: torch.Tensor
+    eta_scale_tril: torch.Tensor
+
+    def moments(self, A, B, x0_mean, x0_cov, error_cov=None, process_cov=None): ...
+
+
+@runtime_checkable
 class ErrorModel(Protocol):
     """The controller sees x̂ = perturb(x, draw_t): ``draw`` makes every step's draws up front,
     shape (steps, trials or 1, *(1,)·batch_dims, n); ``batch_shape`` is the model's own grid."""
@@ -105,6 +137,56 @@ class Estimator(Protocol):
     def start(self, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, object]: ...
 
     def step(self, belief, u: torch.Tensor, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, object]: ...
+
+
+class AdditiveGaussian(Protocol):
+    """Declares x̂ = x + e with independent Gaussian coordinates, e ~ N(0, diag(std²)): tensors
+    ``std`` (*batch, n) and ``cov`` (*batch, n, n) = Σ_e beside the :class:`ErrorModel` methods;
+    what the exact analytics and the theorem's terms need of an error model (``GaussianError``)."""
+
+    std: torch.Tensor
+    cov: torch.Tensor
+
+
+class LinearFilter(Protocol):
+    """Declares a Kalman filter of a linear-Gaussian model beside the :class:`Estimator` methods:
+    tensors ``A``, ``B`` (its model), ``C``, ``V`` (its measurement), ``m0``, ``P0`` (its prior)
+    and ``gains(steps, dtype)`` → (L_t, P_{t|t}), which do not depend on the data; what the exact
+    analytics need of an estimator (``KalmanFilter``)."""
+
+    A: torch.Tensor
+    B: torch.Tensor
+    C: torch.Tensor
+    V: torch.Tensor
+    m0: torch.Tensor
+
+    def gains(self, steps: int, dtype=None): ...
+
+
+def is_linear_gaussian(policy) -> bool:
+    """Whether ``policy`` declares :class:`LinearGaussian`: the tensors and ``moments``."""
+    tensors = all(isinstance(getattr(policy, k, None), torch.Tensor) for k in ("K", "eta_mean", "eta_cov"))
+    return tensors and getattr(policy, "K").dim() >= 3 and callable(getattr(policy, "moments", None))
+
+
+def is_additive_gaussian(error) -> bool:
+    """Whether ``error`` declares :class:`AdditiveGaussian`: ``std``, a square ``cov`` and ``perturb``."""
+    cov, std = getattr(error, "cov", None), getattr(error, "std", None)
+    tensors = isinstance(cov, torch.Tensor) and isinstance(std, torch.Tensor) and cov.dim() >= 2
+    return tensors and callable(getattr(error, "perturb", None))
+
+
+def is_linear_filter(error) -> bool:
+    """Whether ``error`` declares :class:`LinearFilter`: its model's tensors and ``gains``."""
+    tensors = all(isinstance(getattr(error, k, None), torch.Tensor) for k in ("A", "B", "C", "V", "m0"))
+    return tensors and callable(getattr(error, "gains", None)) and callable(getattr(error, "step", None))
+
+
+def is_gibbs_sampler(policy) -> bool:
+    """Whether ``policy`` declares that it samples the sequence-level Gibbs measure of its problem,
+    prior and β (``targets_gibbs = True`` and a tensor ``beta``): the theorem's terms are then
+    estimated from its own samples (importance sampling, SV-MPC)."""
+    return bool(getattr(policy, "targets_gibbs", False)) and isinstance(getattr(policy, "beta", None), torch.Tensor)
 
 
 def _tensor(obj, name: str, shape: tuple[int, ...]) -> bool:

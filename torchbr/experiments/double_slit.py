@@ -289,7 +289,7 @@ def closed_loop_study(
         setup.problem,
         setup.prior,
         beta[:, None],
-        num_samples,
+        num_samples=num_samples,
         proposal=goal_drift_proposal(setup) if proposal is None else proposal,
     )
     start = time.perf_counter()

@@ -164,8 +164,10 @@ def nonlinear(
     }
     b = torch.tensor(betas, dtype=dtype)[:, None]
     controllers = {
-        "importance_sampling": ImportanceSampling(problem, setup.prior, b, samples),
-        "svmpc": SVMPC(problem, setup.prior, b, particles, iterations, 0.1, clip=1.0, backend="auto"),
+        "importance_sampling": ImportanceSampling(problem, setup.prior, b, num_samples=samples),
+        "svmpc": SVMPC(
+            problem, setup.prior, b, num_particles=particles, iterations=iterations, lr=0.1, clip=1.0, backend="auto"
+        ),
     }
     x0 = sample_mvn(setup.x0, trials, torch.Generator().manual_seed(seed))
     out = {}

@@ -84,7 +84,7 @@ def run(
         total.mean(-1),
         total.std(-1) / math.sqrt(trials),
         trials,
-        exact_beta_star(problem, prior, x0, error, (lo, hi), edges=(math.inf,)),
+        exact_beta_star(problem, prior, x0, error, log10_range=(lo, hi), edges=(math.inf,)),
         exact_beta_star(problem, prior, x0, error),
         seconds,
     )

@@ -144,9 +144,9 @@ def study(
     problem = setup.problem
     b = beta.to(setup.start)[:, None]
     if controller == "svmpc":
-        policy = SVMPC(problem, setup.prior, b, particles, iterations, lr=0.1, clip=1.0)
+        policy = SVMPC(problem, setup.prior, b, num_particles=particles, iterations=iterations, lr=0.1, clip=1.0)
     elif controller == "importance_sampling":
-        policy = ImportanceSampling(problem, setup.prior, b, samples)
+        policy = ImportanceSampling(problem, setup.prior, b, num_samples=samples)
     else:
         raise ValueError(f"controller: expected 'svmpc' or 'importance_sampling', got {controller!r}")
     error = GaussianError(sigma2.to(setup.start), torch.ones(3, dtype=setup.start.dtype))

@@ -34,7 +34,9 @@ def study(grid: dict = GRID, betas=BETAS, t: int = 6, clip: float = 1.0, seed: i
     target = gibbs_sequence(problem, prior, beta, x, t)
     rows = []
     for particles, iterations, lr, lr_decay in itertools.product(*grid.values()):
-        svmpc = SVMPC(problem, prior, beta, particles, iterations, lr, clip=clip, lr_decay=lr_decay)
+        svmpc = SVMPC(
+            problem, prior, beta, num_particles=particles, iterations=iterations, lr=lr, clip=clip, lr_decay=lr_decay
+        )
         svmpc(x, t, generator=torch.Generator().manual_seed(seed))
         U = svmpc.particles.flatten(-2)  # (B, P, D)
         fit = gibbs_discrepancy(U, target)

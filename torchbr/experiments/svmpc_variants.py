@@ -145,7 +145,9 @@ def gibbs_comparison(
         jittered = MultivariateNormal(base.mean, base.covariance_matrix + PAPER_PRIOR_JITTER * eye)
         for variant in VARIANTS:
             prior = jittered if variant == "paper" else base
-            svmpc = SVMPC(problem, base, beta, particles, iterations, lr, clip=clip, variant=variant)
+            svmpc = SVMPC(
+                problem, base, beta, num_particles=particles, iterations=iterations, lr=lr, clip=clip, variant=variant
+            )
             svmpc(x.expand(repeats, 1, 6), t, generator=torch.Generator().manual_seed(seed))
             U = svmpc.particles.flatten(-2).movedim(1, 0).flatten(1, 2)  # (B, R·P, D)
             target = gibbs_sequence(problem, prior, beta, x, t)

@@ -59,7 +59,9 @@ def study(num_trials: int = 4096, seed: int = 0) -> list[dict]:
         error = GaussianError(torch.tensor(sigma2, dtype=F64), scale)
         policy = LQBR(problem, prior, beta[:, None])
         gen = torch.Generator().manual_seed(seed)
-        rec = theorem_bound(problem, policy, prior, x0, error, statement, num_trials=num_trials, generator=gen)
+        rec = theorem_bound(
+            problem, policy, prior, x0, error, statement=statement, num_trials=num_trials, generator=gen
+        )
         rows += _rows(name, beta.tolist(), sigma2, rec)
     return rows
 

@@ -20,7 +20,7 @@ class GradientMPC(nn.Module):
 
     batch_shape = torch.Size()
 
-    def __init__(self, problem: Problem, iterations: int, lr: float, optimizer="adam", init=None):
+    def __init__(self, problem: Problem, *, iterations: int, lr: float, optimizer="adam", init=None):
         super().__init__()
         self.problem = problem
         self.iterations = check_positive_int(iterations, "iterations")

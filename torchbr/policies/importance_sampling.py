@@ -57,6 +57,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         problem: Problem,
         prior: MultivariateNormal,
         beta,
+        *,
         num_samples: int,
         mode: str = "sample",
         proposal: MultivariateNormal | torch.Tensor | None = None,

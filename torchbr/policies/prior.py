@@ -14,7 +14,7 @@ PAPER_FLOOR = 1e-11
 
 
 def lqr_input_prior(
-    problem: Problem, x0: MultivariateNormal, floor=None, jitter: float | None = None, max_tries: int = 12
+    problem: Problem, x0: MultivariateNormal, *, floor=None, jitter: float | None = None, max_tries: int = 12
 ) -> MultivariateNormal:
     """N(K_t m_t + k_t, K_t C_t K_tᵀ + ε_t I), batch shape (T,), event shape (m,).
 

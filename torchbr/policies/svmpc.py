@@ -64,6 +64,7 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         problem: Problem,
         prior: MultivariateNormal,
         beta,
+        *,
         num_particles: int,
         iterations: int,
         lr: float,

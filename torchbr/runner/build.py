@@ -10,9 +10,8 @@ import torch
 from omegaconf import OmegaConf
 
 from torchbr.checks import as_beta
-from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.problem import Problem
-from torchbr.protocols import Policy
+from torchbr.protocols import Policy, is_linear_gaussian
 from torchbr.runner import targets
 from torchbr.runner.errors import ConfigError
 from torchbr.setup import Setup
@@ -44,7 +43,7 @@ class Parts:
     @property
     def exact(self) -> bool:
         """Whether the closed forms serve this job: a linear-Gaussian policy on an LQ plant."""
-        return isinstance(self.policy, LinearGaussianPolicy) and self.plant.is_linear_quadratic
+        return is_linear_gaussian(self.policy) and self.plant.is_linear_quadratic
 
 
 def setup(cfg, dtype: torch.dtype, device) -> Setup:

@@ -19,10 +19,9 @@ from torchbr.bounds import mean_upper_bound, theorem_bound
 from torchbr.chunking import parse_budget
 from torchbr.closed_loop import simulate, states_fit
 from torchbr.distributions import sample_mvn
-from torchbr.estimation import GaussianError
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, json_text
-from torchbr.filters import KalmanFilter
 from torchbr.policies.lq import LQBR
+from torchbr.protocols import is_additive_gaussian, is_gibbs_sampler, is_linear_filter
 from torchbr.runner import build
 from torchbr.runner.build import Parts
 from torchbr.runner.errors import ConfigError
@@ -142,7 +141,7 @@ def _closed_loops(cfg, job: Parts, device):
                     x0,
                     model,
                     gen,
-                    "states" if fits else "totals",
+                    keep="states" if fits else "totals",
                     memory_budget=budget,
                     steps=steps,
                     process_noise=job.process_noise,
@@ -166,8 +165,8 @@ def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int, ge
         "cost_offline": off.mean(-1)[:, None].expand(B, S),
         "delta_j": gap.mean(-1),
         "delta_j_se": gap.std(-1) / math.sqrt(N),
-        "cost_online_ucb95": mean_upper_bound(on, 0.95, generator=generator),
-        "delta_j_ucb95": mean_upper_bound(gap, 0.95, generator=generator),
+        "cost_online_ucb95": mean_upper_bound(on, level=0.95, generator=generator),
+        "delta_j_ucb95": mean_upper_bound(gap, level=0.95, generator=generator),
     }
     return metrics, {"total_cost_online": on, "total_cost_offline": off}
 
@@ -195,12 +194,12 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
     monte_carlo = lambda: monte_carlo_beta_star(job.beta, online_totals)  # noqa: E731
     if cfg.sweep.steps is not None:  # a receding horizon: no closed form, no theorem
         return monte_carlo()
-    if job.exact and isinstance(job.error, (GaussianError, KalmanFilter)):
+    if job.exact and (is_additive_gaussian(job.error) or is_linear_filter(job.error)):
         exact = job if job.beta.dtype == torch.float64 else build.parts(cfg, torch.float64, device, job.controller)
         metrics.update(_exact(cfg, exact, device))
         if isinstance(exact.policy, LQBR) and exact.process_noise is None:
             return exact_beta_star(exact.plant, exact.prior, exact.setup.x0, exact.error)
-    elif cfg.bounds and getattr(job.policy, "targets_gibbs", False) and isinstance(job.error, GaussianError):
+    elif cfg.bounds and is_gibbs_sampler(job.policy) and is_additive_gaussian(job.error):
         if offline.states is None:
             print("torchbr: bounds skipped: the offline states exceed sweep.memory_budget, so only totals were kept")
         else:
