@@ -44,8 +44,7 @@ from torchbr.experiments.benchmarking import (
     timed_runs,
 )
 from torchbr.experiments.double_slit import double_slit, prior_rollouts
-from torchbr.experiments.paper_linear import paper_beta_grid
-from torchbr.experiments.paper_setups import paper_linear, paper_quadrotor
+from torchbr.experiments.paper_setups import paper_beta_grid, paper_linear, paper_quadrotor
 from torchbr.tables import kernel, native_unsupported
 
 TARGETS_S = {

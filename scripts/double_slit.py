@@ -1,6 +1,8 @@
-"""The paper's double slit offline (Fig. 1): ``python scripts/double_slit.py --help``."""
+"""The paper's double slit (Fig. 1): ``python scripts/double_slit.py [OVERRIDES]`` is
+``torchbr experiment=double_slit [OVERRIDES]``, for instance ``task.successes=100``, and with
+``experiment=double_slit_closed_loop`` the closed loop too (``--help`` lists the options)."""
 
-from torchbr.experiments.double_slit import main
+from torchbr.runner.app import main
 
 if __name__ == "__main__":
-    main()
+    main(experiment="double_slit")

@@ -18,72 +18,81 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from torchbr.experiments import (
-    double_slit,
-    paper_linear,
-    paper_quadrotor,
-    planar_arm,
-    prior_floor,
-    svmpc_variants,
-    tightness,
-)
+from torchbr.experiments import prior_floor, svmpc_variants, tightness
 
 
 @dataclass
 class Figure:
-    """One gallery figure: the experiment's ``main``, its arguments (``{tmp}`` is the output
-    folder), quick arguments, and the file it writes there."""
+    """One gallery figure: its script, the arguments (``{tmp}`` is the output folder) and quick
+    arguments, and the file it writes there. A script that is a runner preset (``experiment``) takes
+    overrides and writes into ``hydra.run.dir``; a study's script takes its ``main``'s options."""
 
     script: str
-    main: Callable[[list[str]], None]
     argv: list[str]
     quick_argv: list[str]
     produces: str
+    experiment: str | None = None
+    main: Callable[[list[str]], None] | None = None
 
     def command(self, quick: bool = False) -> str:
-        args = " ".join(self.quick_argv if quick else self.argv).replace("{tmp}", "OUT")
-        return f"python scripts/{self.script} {args}"
+        args = list(self.quick_argv if quick else self.argv)
+        args += ["hydra.run.dir=OUT"] if self.experiment else []
+        return f"python scripts/{self.script} {' '.join(args)}".replace("{tmp}", "OUT")
+
+    def make(self, tmp: str, quick: bool = False) -> None:
+        args = [a.replace("{tmp}", tmp) for a in (self.quick_argv if quick else self.argv)]
+        if self.experiment is None:
+            self.main(args)
+            return
+        from torchbr.runner import run
+
+        run(self.experiment, *args, out_dir=tmp)
 
 
-NONLINEAR_BETAS = ["0", "1e3", "3e3", "1e4", "3e4", "1e5", "1e6", "inf"]
+NONLINEAR_BETAS = "sweep.beta=[1e3,3e3,1e4,3e4,1e5,1e6]"
+SMALL_SVMPC = ["sweep.trials=4", "sweep.sigma2=[0.0,4.0]", "controller.num_particles=4", "controller.iterations=30"]
 
 GALLERY = {
     "fig2_linear": Figure(
         "paper_linear.py",
-        paper_linear.main,
-        ["--plot", "{tmp}/fig.png"],
-        ["--trials", "100", "--betas", "10", "--plot", "{tmp}/fig.png"],
-        "fig.png",
+        [],
+        ["sweep.trials=100", "sweep.beta_logspace.num=10"],
+        "exact_cost_vs_beta.png",
+        experiment="paper_linear",
     ),
     "prior_floor": Figure(
-        "prior_floor.py", prior_floor.main, ["--out", "{tmp}"], ["--out", "{tmp}"], "floor_study.png"
+        "prior_floor.py", ["--out", "{tmp}"], ["--out", "{tmp}"], "floor_study.png", main=prior_floor.main
     ),
     "fig2_nonlinear": Figure(
         "paper_quadrotor.py",
-        paper_quadrotor.main,
-        ["--trials", "10", "--betas", *NONLINEAR_BETAS, "--backend", "auto", "--plot", "{tmp}/fig.png"],
-        ["--quick", "--plot", "{tmp}/fig.png"],
-        "fig.png",
+        ["sweep.trials=10", NONLINEAR_BETAS, "sweep.beta_logspace=null", "bounds=false"],
+        [*SMALL_SVMPC, "sweep.beta=[1e4]", "sweep.beta_logspace=null", "bounds=false"],
+        "cost_vs_beta.png",
+        experiment="paper_quadrotor",
     ),
     "svmpc_variants": Figure(
         "svmpc_variants.py",
-        svmpc_variants.main,
         ["--out", "{tmp}"],
         ["--quick", "--out", "{tmp}"],
         "svmpc_variants.png",
+        main=svmpc_variants.main,
     ),
     "fig1_double_slit": Figure(
-        "double_slit.py",
-        double_slit.main,
-        ["--out", "{tmp}"],
-        ["--successes", "40", "--betas", "0", "8", "--out", "{tmp}"],
-        "figure1.png",
+        "double_slit.py", [], ["task.successes=40", "task.betas=[0.0,8.0]"], "figure1.png", experiment="double_slit"
     ),
     "bound_tightness": Figure(
-        "bound_tightness.py", tightness.main, ["--out", "{tmp}"], ["--trials", "256", "--out", "{tmp}"], "tightness.png"
+        "bound_tightness.py",
+        ["--out", "{tmp}"],
+        ["--trials", "256", "--out", "{tmp}"],
+        "tightness.png",
+        main=tightness.main,
     ),
     "planar_arm": Figure(
-        "planar_arm.py", planar_arm.main, ["--out", "{tmp}"], ["--quick", "--out", "{tmp}"], "arm.png"
+        "planar_arm.py",
+        [],
+        ["sweep.trials=2", "controller.num_samples=32", "bounds=false"],
+        "planar_arm.png",
+        experiment="planar_arm",
     ),
 }
 
@@ -92,7 +101,7 @@ def make(name: str, out: Path, quick: bool = False) -> Path:
     """Run the figure's experiment into a temporary folder; copy its figure to ``out/name.png``."""
     figure = GALLERY[name]
     with tempfile.TemporaryDirectory() as tmp:
-        figure.main([a.replace("{tmp}", tmp) for a in (figure.quick_argv if quick else figure.argv)])
+        figure.make(tmp, quick)
         out.mkdir(parents=True, exist_ok=True)
         return Path(shutil.copyfile(Path(tmp) / figure.produces, out / f"{name}.png"))
 

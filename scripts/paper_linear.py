@@ -1,6 +1,7 @@
-"""The paper's linear-quadrotor table: ``python scripts/paper_linear.py --help``."""
+"""The paper's linear table: ``python scripts/paper_linear.py [OVERRIDES]`` is
+``torchbr experiment=paper_linear [OVERRIDES]`` (``--help`` lists them)."""
 
-from torchbr.experiments.paper_linear import main
+from torchbr.runner.app import main
 
 if __name__ == "__main__":
-    main()
+    main(experiment="paper_linear")

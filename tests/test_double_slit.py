@@ -5,9 +5,11 @@ import math
 import pytest
 import torch
 
+from torchbr.costs import PathLengthCost
 from torchbr.experiments import double_slit as ds
-from torchbr.experiments.double_slit import DOUBLE_SLIT_OBSTACLES
-from torchbr.systems.workspace import CRASHED, GOAL, MOVING, BoxWorkspace, PathLengthCost, segment_box_entry
+from torchbr.experiments.double_slit import DOUBLE_SLIT_OBSTACLES, rollouts
+from torchbr.systems.workspace import CRASHED, GOAL, MOVING, BoxWorkspace, segment_box_entry
+from torchbr.threefry import key_from
 
 F64 = torch.float64
 WALL = torch.tensor(DOUBLE_SLIT_OBSTACLES, dtype=F64)
@@ -79,9 +81,9 @@ def test_compiled_and_eager_steps_agree_and_wide_slit_is_preferred_at_low_beta()
     # The compiled and the eager step on the same counter-based inputs: every roll-out's outcome
     # agrees, but for the rare path that grazes a box within float32 rounding (which compiled and
     # eager code may round either way, differently on each CPU).
-    key, std, T, chunk = ds.key_from(torch.Generator().manual_seed(0), None), setup.prior.stddev, 100, 1 << 14
+    key, std, T, chunk = key_from(torch.Generator().manual_seed(0), None), setup.prior.stddev, 100, 1 << 14
     finals = []
-    for advance in (torch.compile(ds._advance, dynamic=True), ds._advance):
+    for advance in (torch.compile(rollouts._advance, dynamic=True), rollouts._advance):
         state = torch.cat((setup.start[:, None].expand(3, chunk), torch.arange(chunk, dtype=std.dtype)[None]))
         for t in range(T):
             state = advance(setup.problem.dynamics, state, key, torch.tensor(t), std[t])

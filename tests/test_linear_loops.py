@@ -70,7 +70,9 @@ def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case)
     assert linear_loops.serves(problem, policy, error, torch.Size())
     fast, slow = _both(problem, policy, x0, error, **kw)
     assert fast.total_cost.shape == slow.total_cost.shape
-    torch.testing.assert_close(fast.total_cost, slow.total_cost, rtol=rtol, atol=rtol * float(slow.total_cost.abs().mean()))
+    torch.testing.assert_close(
+        fast.total_cost, slow.total_cost, rtol=rtol, atol=rtol * float(slow.total_cost.abs().mean())
+    )
     summary, _ = _both(problem, policy, x0, error, "summary", **kw)
     torch.testing.assert_close(summary.summary.mean, slow.total_cost.mean(-1), rtol=rtol, atol=0)
 
@@ -116,7 +118,9 @@ def test_the_split_holds_on_random_problems_with_offsets(seed, n, m, horizon):
     )
     x0 = sample_mvn(lq.x0, 40, gen)
     fast, slow = _both(lq.problem, policy, x0, error, process_noise=0.1 * torch.eye(n, dtype=torch.float64))
-    torch.testing.assert_close(fast.total_cost, slow.total_cost, rtol=1e-9, atol=1e-9 * float(slow.total_cost.abs().mean()))
+    torch.testing.assert_close(
+        fast.total_cost, slow.total_cost, rtol=1e-9, atol=1e-9 * float(slow.total_cost.abs().mean())
+    )
 
 
 def test_no_trials_give_empty_totals_on_both_paths(paper):

@@ -15,7 +15,7 @@ PROBE = """
 import json, sys, torch
 import torchbr as br
 from torchbr.distributions import sample_mvn
-from torchbr.experiments.paper_linear import paper_beta_grid
+from torchbr.experiments.paper_setups import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear
 torch.set_num_threads(1)
 setup = paper_linear(torch.float32, "cpu")
@@ -29,7 +29,7 @@ def status(key):  # bytes, from /proc/self/status (VmHWM is this process's own p
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")  # reset the peak to the current resident set
 before = status("VmRSS")
-br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(1), sys.argv[1], memory_budget=sys.argv[2])
+br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(1), keep=sys.argv[1], memory_budget=sys.argv[2])
 print(json.dumps({"rise": status("VmHWM") - before}))
 """
 

@@ -305,11 +305,19 @@ def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     assert "paper, shared noise" in first and "progress" in first
     for name in ("costs.csv", "gibbs.csv", "summary.txt", "svmpc_variants.png"):
         assert (tmp_path / name).exists(), name
-    runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
-    assert runs == ["paper_independent", "paper_shared", "standard_independent", "standard_shared"]
-    stamp = (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns
+    runs = sorted(p.name for p in (tmp_path / "runs").iterdir() if (p / "job.json").exists())
+    assert runs == [
+        "mpc_independent",
+        "mpc_shared",
+        "paper_independent",
+        "paper_shared",
+        "standard_independent",
+        "standard_shared",
+    ]
+    stamp = (tmp_path / "runs" / "paper_shared" / "job.json").stat().st_mtime_ns
     svmpc_variants.main(["--quick", "--out", str(tmp_path)])
-    assert (tmp_path / "runs" / "paper_shared" / "costs.csv").stat().st_mtime_ns == stamp  # loaded, not rerun
+    assert "already holds this config's results" in capsys.readouterr().out
+    assert (tmp_path / "runs" / "paper_shared" / "job.json").stat().st_mtime_ns == stamp  # read back, not rerun
 
 
 @pytest.mark.integration

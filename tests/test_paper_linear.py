@@ -1,4 +1,4 @@
-"""The paper's linear experiment: the table, β* by bounded optimisation, and the script."""
+"""The paper's linear experiment: β* by bounded optimisation, the runner's table, and the script."""
 
 import math
 import subprocess
@@ -10,7 +10,6 @@ import torch
 
 import torchbr as br
 from torchbr.beta_star import exact_beta_star
-from torchbr.experiments import paper_linear as exp
 from torchbr.optimize import golden_section, grid_then_golden
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,38 +51,38 @@ def test_beta_star_beats_a_dense_grid_and_respects_bounds(paper):
     assert float(wide.beta[0]) == math.inf  # without error LQR is best
 
 
-def test_table_has_lqr_row_and_mc_within_4_se(paper):
-    table = exp.run(paper, beta=exp.paper_beta_grid(6), trials=400, seed=1)
-    assert table.exact.shape == (7, 4) and math.isinf(float(table.beta[-1]))
+def test_the_runner_table_has_an_lqr_row_mc_within_4_se_and_the_exact_curve(paper, tmp_path):
+    from torchbr.runner import run
+
+    args = ("sweep.trials=400", "sweep.beta_logspace.num=6", "sweep.seed=1", "progress=false", "tensorboard=false")
+    result = run("paper_linear", *args, "bounds=false", out_dir=tmp_path / "job")
+    assert len(result.rows) == 7 * 4 and math.isinf(result.rows[-1]["beta"])
     from lq_random import numpy_lqr_expected_cost
 
-    assert float(table.exact[-1, 0]) == pytest.approx(numpy_lqr_expected_cost(paper.problem, paper.x0), rel=1e-10)
-    assert bool((((table.mc_mean - table.exact) / table.mc_se).abs() < 4).all())
-    text = exp.format_table(table)
-    assert "LQR (inf)" in text and "beta*" in text
+    lqr_offline = [r for r in result.rows if math.isinf(r["beta"]) and r["sigma2"] == 0.0][0]
+    assert lqr_offline["cost_online_exact"] == pytest.approx(
+        numpy_lqr_expected_cost(paper.problem, paper.x0), rel=1e-10
+    )
+    z = (result.column("cost_online") - result.column("cost_online_exact")) / result.column("cost_online_se")
+    assert bool((z[result.column("cost_online_se") > 0].abs() < 4).all())
+    wide = result.tensors
+    assert wide["wide_cost"].shape == (361, 4) and wide["wide_lqr_cost"].shape == (4,)
+    torch.testing.assert_close(wide["wide_lqr_cost"], wide["cost_online_exact"][-1], rtol=1e-12, atol=0)
+    assert (tmp_path / "job" / "exact_cost_vs_beta.png").stat().st_size > 10_000
+    assert run("paper_linear", *args, "bounds=false", out_dir=tmp_path / "job").skipped
 
 
-@pytest.mark.slow
 @pytest.mark.integration
-def test_script_prints_the_table_and_writes_csv(tmp_path):
-    out = tmp_path / "table.csv"
+def test_the_script_is_the_runner_preset(tmp_path):
+    """``python scripts/paper_linear.py ARGS`` is ``torchbr experiment=paper_linear ARGS``."""
+    args = ["sweep.trials=20", "sweep.beta_logspace.num=3", "bounds=false", "tensorboard=false", "progress=false"]
     proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "scripts" / "paper_linear.py"),
-            "--trials",
-            "50",
-            "--betas",
-            "5",
-            "--csv",
-            str(out),
-        ],
+        [sys.executable, str(ROOT / "scripts" / "paper_linear.py"), *args, f"hydra.run.dir={tmp_path / 'job'}"],
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
-    assert "LQR (inf)" in proc.stdout and "sigma2=9" in proc.stdout
-    rows = out.read_text().splitlines()
-    assert rows[0] == "beta,sigma2,cost_online_exact,cost_online,cost_online_se,n_trials"
-    assert len(rows) == 1 + 6 * 4
+    assert "sigma2=9: beta*=" in proc.stdout
+    rows = (tmp_path / "job" / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("controller,setup,beta,sigma2,cost_online,") and len(rows) == 1 + 4 * 4

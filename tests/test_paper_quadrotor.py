@@ -4,14 +4,12 @@ import json
 import math
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import torch
 
 import torchbr as br
-from torchbr.experiments import paper_quadrotor as exp
 from torchbr.experiments.paper_setups import paper_quadrotor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,48 +57,50 @@ def test_compiled_svmpc_equals_the_eager_path():
         torch.testing.assert_close(compiled, eager, rtol=1e-7, atol=1e-9)
 
 
-@pytest.mark.slow
 @pytest.mark.integration
-def test_quick_script_with_independent_and_shared_noise(tmp_path):
-    for flag in ([], ["--shared-noise"]):
-        out = tmp_path / ("shared" if flag else "independent")
-        proc = subprocess.run(
-            [sys.executable, str(ROOT / "scripts" / "paper_quadrotor.py"), "--quick", "--out", str(out), *flag],
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        assert proc.returncode == 0, proc.stderr
-        assert "gradient_mpc" in proc.stdout and "beta*" in proc.stdout
-        assert ("ONE shared noise" in proc.stdout) == bool(flag)
-        rows = (out / "costs.csv").read_text().splitlines()
-        assert rows[0] == "controller,variant,shared_noise,beta,noise_std_scale,mean,std,median,se,n_trials"
-        assert len(rows) == 1 + 4 * 2
-        assert set(json.loads((out / "summary.json").read_text())["beta_star"]) == {"0.0", "2.0"}
+def test_the_script_is_the_runner_preset_and_error_shared_replays_one_sequence(tmp_path):
+    """``python scripts/paper_quadrotor.py ARGS`` is ``torchbr experiment=paper_quadrotor ARGS``;
+    with ``error=shared`` every trial meets the same errors."""
+    tiny = [
+        "sweep.beta=[1e4]",
+        "sweep.beta_logspace=null",
+        "sweep.include_zero=false",
+        "sweep.sigma2=[4.0]",
+        "sweep.trials=3",
+        "controller.num_particles=2",
+        "controller.iterations=2",
+        "bounds=false",
+        "tensorboard=false",
+        "progress=false",
+    ]
+    out = tmp_path / "job"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "paper_quadrotor.py"), *tiny, "error=shared", f"hydra.run.dir={out}"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "_target_: torchbr.ReplayError.one_draw" in (out / "config.yaml").read_text()
+    assert set(json.loads((out / "summary.json").read_text())["beta_star"]) == {"4"}
+    states = torch.load(out / "results.pt")["states_sample"]  # (B, S, N, T+1, n)
+    assert states.shape[:3] == (2, 1, 3)
 
 
-def test_shared_noise_gives_every_trial_the_same_errors():
-    config = exp.QuadrotorConfig.quick(trials=3, iterations=2, baseline_iterations=2, betas=[math.inf])
-    tables = [exp.run(replace(config, shared_noise=shared)) for shared in (False, True)]
-    # One replayed sequence: trials from one x₀ differ only by the controller's own randomness.
+def test_one_draw_gives_every_trial_the_same_errors_with_the_gaussian_variance():
     setup = paper_quadrotor()
     x0 = setup.x0.mean.expand(5, 6).clone()
     policy = br.GradientMPC(setup.problem, iterations=2, lr=0.1)
-    sequence = torch.randn(12, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    for error, shared in (
-        (br.GaussianError(4.0, setup.error_scale**2), False),
-        (br.ReplayError(setup.error_scale * sequence, 2.0), True),
-    ):
+    scale = setup.error_scale**2
+    shared = br.ReplayError.one_draw(torch.tensor([1.0, 4.0], dtype=torch.float64), scale, setup.problem, seed=3)
+    assert shared.errors.shape == (12, 6) and shared.batch_shape == (2,)
+    again = br.ReplayError.one_draw(4.0, scale, setup.problem, seed=3)
+    torch.testing.assert_close(again.gain * again.errors, shared.gain[1] * shared.errors)
+    for error, same in ((br.GaussianError(4.0, scale), False), (again, True)):
         sim = br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(0))
         e = sim.estimates - sim.states[..., :-1, :]
-        assert torch.equal(e[0], e[1]) == shared
-    assert all(t.mean.shape == (2, 2) for t in tables) and tables[1].shared_noise
-
-
-def test_table_statistics_and_beta_star():
-    config = exp.QuadrotorConfig.quick(trials=4, iterations=5, baseline_iterations=5)
-    table = exp.run(config)
-    assert table.mean.shape == (4, 2) and table.labels[-1] == "gradient_mpc"
-    assert bool((table.se * math.sqrt(4) - table.std).abs().max() < 1e-4)
-    for j, b in enumerate(table.beta_star):
-        assert table.mean[config.betas.index(b), j] == table.mean[:-1, j].min()
+        assert torch.equal(e[0], e[1]) == same
+    # Over seeds, the replayed errors have the variance σ²·v of GaussianError(σ², v) per coordinate.
+    draws = torch.stack([br.ReplayError.one_draw(4.0, scale, setup.problem, seed=k).errors * 2.0 for k in range(400)])
+    ratio = draws.flatten(0, 1).var(0) / (4.0 * scale)
+    assert bool(((ratio - 1).abs() < 0.1).all()), ratio

@@ -30,8 +30,9 @@ def test_fk_matches_the_closed_form_planar_kinematics():
 
 
 def test_gradients_flow_through_the_arm_cost():
-    setup = pa.planar_arm()
-    q = setup.start.clone().requires_grad_(True)
+    setup = pa.arm_setup()
+    start = setup.x0.mean
+    q = start.clone().requires_grad_(True)
     u = torch.full((3,), 0.3, dtype=F64, requires_grad=True)
     cost = setup.problem.cost
     total = cost.stage(q, u) + cost.terminal(q)
@@ -40,12 +41,12 @@ def test_gradients_flow_through_the_arm_cost():
     torch.testing.assert_close(gu, cost.r * u.detach())
     h = 1e-5
     e = torch.tensor([h, 0.0, 0.0], dtype=F64)
-    fd = (cost.terminal(setup.start + e) - cost.terminal(setup.start - e)) / (2 * h)
-    q2 = setup.start.clone().requires_grad_(True)
+    fd = (cost.terminal(start + e) - cost.terminal(start - e)) / (2 * h)
+    q2 = start.clone().requires_grad_(True)
     (g2,) = torch.autograd.grad(cost.terminal(q2), q2)
     assert float(g2[0]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
     U = torch.zeros(2, 20, 3, dtype=F64)
-    total, grad = setup.problem.cost_and_grad(setup.start.expand(2, 3), U)
+    total, grad = setup.problem.cost_and_grad(start.expand(2, 3), U)
     assert grad.shape == (2, 20, 3) and bool(torch.isfinite(grad).all())
 
 
@@ -61,24 +62,19 @@ def test_collision_penalty_and_opening_height():
     assert math.isnan(float(pa.opening_height(arm, torch.tensor([math.pi / 2, 0.0, 0.0], dtype=F64))))
 
 
-def test_quick_study_runs_with_both_controllers(tmp_path):
-    setup = pa.planar_arm()
-    for controller in ("svmpc", "importance_sampling"):
-        table = pa.study(
-            setup,
-            torch.tensor([1.0, math.inf]),
-            torch.tensor([0.0, 1e-2]),
-            trials=2,
-            controller=controller,
-            particles=2,
-            iterations=3,
-            samples=16,
-        )
-        for name in ("success", "collision", "narrow", "wide"):
-            value = getattr(table, name)
-            assert value.shape == (2, 2) and bool(torch.isclose(value * 2, (value * 2).round()).all())
-    from torchbr.experiments.planar_arm import arm_figure
+@pytest.mark.integration
+def test_the_runner_preset_with_both_controllers_reports_routes_and_draws_the_arm(tmp_path):
+    from torchbr.runner import run
 
-    assert arm_figure(table, setup.problem.dynamics, tmp_path / "arm.png").exists()
-    with pytest.raises(ValueError, match="controller"):
-        pa.study(setup, torch.tensor([1.0]), torch.tensor([0.0]), trials=1, controller="lqr")
+    tiny = ("sweep.beta=[1.0]", "sweep.sigma2=[0.0,0.01]", "sweep.trials=2", "progress=false", "tensorboard=false")
+    sizes = {
+        "svmpc": ("controller.num_particles=2", "controller.iterations=3"),
+        "importance_sampling": ("controller.num_samples=16",),
+    }
+    for controller, size in sizes.items():
+        job = run("planar_arm", f"controller={controller}", *tiny, *size, out_dir=tmp_path / controller)
+        assert len(job.rows) == 2 * 2  # β ∈ {1, ∞} × σ²
+        for name in ("success", "collision", "narrow", "wide"):
+            value = job.column(name)
+            assert bool(torch.isclose(value * 2, (value * 2).round()).all())  # fractions of the 2 trials
+        assert (tmp_path / controller / "planar_arm.png").stat().st_size > 10_000

@@ -166,6 +166,26 @@ class ReplayError(MemorylessError):
         except ValueError as exc:
             raise ValueError(f"file: {exc} in {file}") from exc
 
+    @classmethod
+    def one_draw(cls, sigma2, scale, problem, *, steps: int | None = None, seed: int = 0) -> "ReplayError":
+        """One standard-normal sequence ξ (T, n), drawn from ``seed``, that every trial meets:
+        x̂_t = x_t + √σ²·√v·ξ_t, each step with the variance of ``GaussianError(σ², v)`` but the
+        same for every trial (the paper code's noise).
+
+        Args:
+            sigma2: σ², a float or a grid (its shape is the batch shape).
+            scale: v (n,), the per-coordinate variance scale.
+            problem: gives T (its horizon) and n (its state dimension).
+            steps: the sequence's length where it differs from the horizon (a receding horizon).
+            seed: of the sequence.
+        """
+        scale = as_tensor(scale, "scale")
+        check_shape(scale, "scale", (problem.state_dim,))
+        T = problem.horizon if steps is None else steps
+        gen = torch.Generator().manual_seed(seed)
+        xi = torch.randn(T, problem.state_dim, dtype=scale.dtype, generator=gen).to(scale.device)
+        return cls(scale.sqrt() * xi, as_tensor(sigma2, "sigma2", dtype=scale.dtype, device=scale.device).sqrt())
+
     @property
     def batch_shape(self) -> torch.Size:
         return self.gain.shape

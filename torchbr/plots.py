@@ -1,5 +1,5 @@
 """Figures that several parts of torchbr draw: cost against β (the runner, its TensorBoard runs,
-the sweeps and the linear experiment) and the plotting set-up. Each experiment draws its own
+the sweeps), the exact curve of LQBR, sampled closed loops, and the plotting set-up. Each experiment draws its own
 figure in its module. Headless safe: every function selects matplotlib's Agg backend first.
 """
 
@@ -31,39 +31,12 @@ def save_figure(fig, path: Path) -> Path:
     return path
 
 
-def cost_against_beta(
-    beta: torch.Tensor,
-    sigma2: torch.Tensor,
-    cost: torch.Tensor,
-    lqr: torch.Tensor,
-    star,
-    path: Path,
-    shade: tuple[float, float] | None = None,
-    title: str = "Exact online cost of LQBR against β",
-) -> Path:
-    """Online cost (B, S) over finite β (B,) per σ² (S,), LQR as dashed lines, β* as stars."""
-    plt = pyplot()
-
-    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
-    for j, s in enumerate(sigma2.tolist()):
-        (line,) = ax.loglog(beta.cpu(), cost[:, j].cpu(), label=f"σ² = {s:g}")
-        ax.axhline(float(lqr[j]), color=line.get_color(), ls="--", lw=0.8)
-        b = float(star.beta[j])
-        if math.isfinite(b) and b > 0:
-            ax.plot([b], [float(star.cost[j])], marker="*", ms=14, color=line.get_color(), mec="k")
-    if shade is not None:
-        ax.axvspan(*shade, color="0.9", zorder=0, label="paper's β grid")
-    ax.set_xlabel("β (inverse temperature)")
-    ax.set_ylabel("expected online cost")
-    ax.set_title(title + "\n(dashed: LQR, β = ∞; ★: β* by golden section)", fontsize=10)
-    ax.legend(fontsize=8)
-    return save_figure(fig, path)
-
-
 def runner_figures(title: str, results: dict) -> dict:
-    """``cost_vs_beta`` and, where the job kept a sample of its states, ``trajectories`` of a
-    runner job's results (unsaved figures)."""
+    """``cost_vs_beta``, ``exact_cost_vs_beta`` where the job has LQBR's exact curve, and
+    ``trajectories`` where it kept a sample of its states: a runner job's figures (unsaved)."""
     figures = {"cost_vs_beta": cost_vs_beta_figure(title, results)}
+    if "wide_beta" in results:
+        figures["exact_cost_vs_beta"] = exact_cost_figure(title, results)
     if "states_sample" in results:
         figures["trajectories"] = trajectories_figure(results)
     return figures
@@ -114,6 +87,30 @@ def cost_vs_beta_figure(title: str, results: dict):
         a.set_title(next(n for n, b in panel.items() if b is a) + " (★: β*)", fontsize=9)
         a.set_xticks(range(len(sigma2)), [f"{s:g}" for s in sigma2.tolist()])
         a.set_xlabel("σ²")
+    fig.tight_layout()
+    return fig
+
+
+def exact_cost_figure(title: str, results: dict):
+    """LQBR's exact online cost over a wide β range per σ² (``wide_beta`` (W,), ``wide_cost``
+    (W, S)), LQR's (``wide_lqr_cost`` (S,)) dashed, ★ at the exact β* and the swept grid shaded:
+    the paper's Fig. 2 (left) over decades on either side of its grid."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=120)
+    beta, cost, lqr = results["wide_beta"], results["wide_cost"], results["wide_lqr_cost"]
+    for j, s in enumerate(results["sigma2"].tolist()):
+        (line,) = ax.loglog(beta, cost[:, j], label=f"σ² = {s:g}")
+        ax.axhline(float(lqr[j]), color=line.get_color(), ls="--", lw=0.8)
+        b = float(results["beta_star"][j])
+        if math.isfinite(b) and b > 0:
+            ax.plot([b], [float(results["beta_star_cost"][j])], marker="*", ms=14, color=line.get_color(), mec="k")
+    swept = results["beta"][(results["beta"] > 0) & results["beta"].isfinite()]
+    if swept.numel():
+        ax.axvspan(float(swept.min()), float(swept.max()), color="0.9", zorder=0, label="the swept β grid")
+    ax.set_xlabel("β (inverse temperature)")
+    ax.set_ylabel("exact online cost")
+    ax.set_title(f"{title}\nexact online cost of LQBR (dashed: LQR, β = ∞; ★: β*)", fontsize=10)
+    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
 

@@ -59,6 +59,11 @@ class Setup:
             None: none. It needs the states, so it is skipped when they exceed the memory budget.
         process_noise: W (n, n), positive semi-definite: the plant adds w_t ~ N(0, W) at every
             step, and a Kalman filter's model assumes it; None: none.
+        figure: a picture of the closed loops in the set-up's own terms (the arm's final poses,
+            say), ``figure(results)`` → a matplotlib figure, from a runner job's results: β (B,),
+            σ² (S,), ``states_sample`` (B, S, ≤8, T+1, n) and every metric (B, S); the runner
+            saves it as ``NAME.png`` beside its own figures. None: none. It needs the states, so
+            it is skipped when they exceed the memory budget.
 
     Raises:
         TypeError, ValueError: an argument of the wrong kind or shape, named.
@@ -73,6 +78,7 @@ class Setup:
     name: str | None = None
     metrics: Callable | None = field(default=None, repr=False)
     process_noise: torch.Tensor | None = None
+    figure: Callable | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if not isinstance(self.problem, Problem):
@@ -101,8 +107,10 @@ class Setup:
             _gaussian(self.linear_prior, "linear_prior", m, (T,))
         if self.name is not None and not isinstance(self.name, str):
             raise TypeError(f"name: expected a string or None, got {type(self.name).__name__}")
-        if self.metrics is not None and not callable(self.metrics):
-            raise TypeError(f"metrics: expected a callable of the closed loops, got {type(self.metrics).__name__}")
+        for key in ("metrics", "figure"):
+            value = getattr(self, key)
+            if value is not None and not callable(value):
+                raise TypeError(f"{key}: expected a callable of the closed loops, got {type(value).__name__}")
         if self.process_noise is not None:
             self.process_noise = as_covariance(self.process_noise, "process_noise", n, self.x0.mean.dtype)
 

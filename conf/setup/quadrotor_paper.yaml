@@ -1,10 +1,3 @@
-# The quadrotor the paper's SV-MPC code ran: mass = inertia = 1, Q = I, R = 0.1 I, Qf = 100 I.
-_target_: torchbr.experiments.paper_setups.quadrotor_setup
-dynamics: nonlinear
-mass: 1.0
-inertia: 1.0
-q: 1.0
-r: 0.1
-qf: 100.0
-horizon: 12
-floor: null
+# The quadrotor the paper's SV-MPC code ran: mass = inertia = 1, Q = I, R = 0.1 I, Qf = 100 I
+# (torchbr.experiments.paper_setups.paper_quadrotor; setup.floor=1e-11 for a variance floor).
+_target_: torchbr.experiments.paper_setups.paper_quadrotor

@@ -1,3 +1,4 @@
+# The paper's linear grid: β ∈ 10^linspace(1, 2.7, 50) and ∞ (LQR), σ² ∈ {0, 1, 4, 9}, 1000 trials.
 defaults:
   - base_sweep
   - _self_

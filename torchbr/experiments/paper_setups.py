@@ -1,6 +1,7 @@
-"""The paper's planar-quadrotor problems, built from the public API (shared by the scripts, the
-runner and the tests): one constructor, :func:`quadrotor_setup`, for any quadrotor, weights and
-initial distribution, and the paper's two set-ups on top of it."""
+"""The paper's constants and its planar-quadrotor problems, built from the public API: one
+constructor, :func:`quadrotor_setup`, for any quadrotor, weights and initial distribution, the
+paper's two set-ups on top of it, and its linear experiment's β grid. The runner's set-up options
+name these functions; the presets' sweeps (``conf/sweep``) hold the paper's grids."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ from torchbr.systems import PlanarQuadrotor, linearize
 ERROR_SCALE = (0.25, 0.25, 0.1, 0.25, 0.25, 0.1)
 X0_MEAN = (1.0, -1.0, 0.0, 0.0, 0.0, 0.0)
 X0_STD = (0.1, 0.1, 1e-3, 1e-2, 1e-2, 1e-4)
+#: The paper's linear experiment: β ∈ 10^linspace(1, 2.7, 50).
+LINEAR_LOG10_BETA = (1.0, 2.7, 50)
 #: Values of ``quadrotor_setup(dynamics=...)``.
 DYNAMICS = ("linearized", "nonlinear")
 
@@ -124,3 +127,9 @@ def paper_quadrotor(dtype: torch.dtype = torch.float64, device=None, horizon: in
         dtype=dtype,
         device=device,
     )
+
+
+def paper_beta_grid(num: int = LINEAR_LOG10_BETA[2], dtype=torch.float64) -> torch.Tensor:
+    """β ∈ 10^linspace(1, 2.7, num), the paper's linear grid, shape (num,)."""
+    start, stop, _ = LINEAR_LOG10_BETA
+    return 10.0 ** torch.linspace(start, stop, num, dtype=dtype)

@@ -5,11 +5,12 @@ against the exact Gibbs measure.
 
 ``python scripts/svmpc_variants.py [--trials N] [--out DIR]``:
 
-1. the paper's nonlinear experiment (:mod:`torchbr.experiments.paper_quadrotor`) for each
-   SV-MPC variant ("standard", "paper") and noise mode (independent per trial and step, or one
-   sequence replayed for every trial as the paper's code did), each into ``OUT/runs/<variant>_<noise>``
-   (a finished run is loaded, not redone); mean ± s.e. per (β, s), β*, the β = ∞ and gradient-MPC
-   baselines, in one table and one figure;
+1. the paper's nonlinear experiment (the runner's ``paper_quadrotor`` preset) for each SV-MPC
+   variant ("standard", "paper") and noise mode (independent per trial and step, or one sequence
+   replayed for every trial as the paper's code did, ``error=shared``), with the gradient-MPC
+   baseline of each noise mode, every job in ``OUT/runs/<job>`` (a finished job is read back,
+   not redone); mean ± s.e. per (β, s), β*, the β = ∞ and gradient-MPC baselines, in one table
+   and one figure;
 2. on the linearised quadrotor, where the Gibbs measure p_t(U)·exp(−βC_t(x̂, U)) is an exact
    Gaussian (:func:`torchbr.gibbs_sequence`), each variant's particles at the paper's settings
    against it at a few (x̂, t): how far their mean moved from the prior mean towards the Gibbs
@@ -19,58 +20,77 @@ against the exact Gibbs measure.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch.distributions import MultivariateNormal
 
-from torchbr.experiments import paper_quadrotor as pq
+from torchbr.experiments.paper_quadrotor import NOISE_MODES, CostTable, cost_table, svmpc_cost_figure
 from torchbr.experiments.paper_setups import paper_quadrotor
-from torchbr.files import atomic_write_csv, atomic_write_text, read_csv
+from torchbr.files import atomic_write_csv, atomic_write_text
 from torchbr.inference import gibbs_discrepancy
 from torchbr.policies.gibbs_sequence import gibbs_sequence
 from torchbr.policies.lq import LQR
 from torchbr.policies.svmpc import PAPER_PRIOR_JITTER, SVMPC, VARIANTS
 
-NOISE_MODES = {"independent": False, "shared": True}
 BETAS = [0.0, 1e3, 3e3, 1e4, 3e4, 1e5, 3e5, 1e6, math.inf]
+NOISE_LEVELS = [0.0, 1.0, 2.0, 3.0]
 
 
-def run_all(config: pq.QuadrotorConfig, out: Path) -> dict[str, pq.CostTable]:
-    """Every (variant, noise mode) run of ``config``, each loaded from ``out/<variant>_<noise>`` when
-    that folder already holds a finished run of the same β grid and trials, else run and saved there."""
+@dataclass
+class Sizes:
+    """The runs' sizes: β grid (0 and ∞ allowed), noise levels s, trials, SV-MPC particles and Adam
+    steps (the baseline's too)."""
+
+    betas: list[float]
+    noise_levels: list[float]
+    trials: int
+    particles: int = 16
+    iterations: int = 2000
+
+    def overrides(self) -> list[str]:
+        """The runner's overrides shared by SV-MPC and the baseline."""
+        finite = [b for b in self.betas if 0 < b < math.inf]
+        return [
+            f"sweep.beta=[{','.join(map(repr, finite))}]",
+            "sweep.beta_logspace=null",
+            f"sweep.include_zero={0.0 in self.betas}",
+            f"sweep.sigma2=[{','.join(repr(s * s) for s in self.noise_levels)}]",
+            f"sweep.trials={self.trials}",
+            f"controller.iterations={self.iterations}",
+            "bounds=false",
+            "progress=false",
+        ]
+
+
+def run_all(sizes: Sizes, root: Path) -> dict[str, CostTable]:
+    """Every (variant, noise mode) table: the runner's paper_quadrotor jobs of SV-MPC and of the
+    gradient-MPC baseline in ``root`` (each job skipped where its folder already holds it)."""
+    from torchbr.runner import run
+
+    common = sizes.overrides()
+    baselines = {
+        noise: run("paper_quadrotor", "controller=mpc", f"error={option}", *common, out_dir=root / f"mpc_{noise}")
+        for noise, option in NOISE_MODES.items()
+    }
     tables = {}
     for variant in VARIANTS:
-        for noise, shared in NOISE_MODES.items():
-            folder = out / f"{variant}_{noise}"
-            cfg = replace(config, variant=variant, shared_noise=shared)
-            table = _load(folder, cfg)
-            if table is None:
-                table = pq.run(cfg)
-                pq.save(table, folder)
-            tables[f"{variant}, {noise} noise"] = table
+        for noise, option in NOISE_MODES.items():
+            svmpc = run(
+                "paper_quadrotor",
+                f"controller.variant={variant}",
+                f"controller.num_particles={sizes.particles}",
+                f"error={option}",
+                *common,
+                out_dir=root / f"{variant}_{noise}",
+            )
+            tables[f"{variant}, {noise} noise"] = cost_table(svmpc, baselines[noise], variant=variant, noise=noise)
     return tables
 
 
-def _load(folder: Path, config: pq.QuadrotorConfig) -> pq.CostTable | None:
-    if not (folder / "costs.csv").exists() or not (folder / "summary.json").exists():
-        return None
-    summary = json.loads((folder / "summary.json").read_text())
-    table = pq.CostTable.from_rows(read_csv(folder / "costs.csv"), summary["seconds"])
-    same = (
-        table.trials == config.trials
-        and table.beta[:-1] == list(config.betas)
-        and table.noise_levels == list(config.noise_levels)
-        and table.variant == config.variant
-        and table.shared_noise == config.shared_noise
-    )
-    return table if same else None
-
-
-def summarise(tables: dict[str, pq.CostTable]) -> str:
+def summarise(tables: dict[str, CostTable]) -> str:
     """Per run and noise level: β* with its mean ± s.e., β = ∞, gradient MPC, and whether β* beats
     β = ∞ by more than two standard errors of the difference."""
     lines = [
@@ -211,27 +231,40 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.quick:
-        config = pq.QuadrotorConfig.quick(trials=4, backend="auto")
+        sizes = Sizes([0.0, 1e4, math.inf], [0.0, 2.0], trials=4, particles=4, iterations=30)
         gibbs_kw = dict(times=(6,), repeats=2, iterations=30, betas=(1e4,))
     else:
-        config = pq.QuadrotorConfig(
-            betas=args.betas,
-            trials=args.trials,
-            iterations=args.iterations,
-            baseline_iterations=args.iterations,
-            backend="auto",
-        )
+        sizes = Sizes(args.betas, NOISE_LEVELS, trials=args.trials, iterations=args.iterations)
         gibbs_kw = dict(repeats=args.repeats, iterations=args.iterations)
-    tables = run_all(config, args.out / "runs")
+    tables = run_all(sizes, args.out / "runs")
     text = summarise(tables)
-    atomic_write_csv(args.out / "costs.csv", [row for t in tables.values() for row in t.rows()])
+    atomic_write_csv(args.out / "costs.csv", [row for t in tables.values() for row in _rows(t)])
     gibbs = gibbs_comparison(**gibbs_kw)
     atomic_write_csv(args.out / "gibbs.csv", [vars(r) for r in gibbs])
     text += "\n\nOn the linearised quadrotor, against the exact Gibbs measure:\n" + format_gibbs(gibbs)
     print(text)
     atomic_write_text(args.out / "summary.txt", text + "\n")
-    figure = pq.svmpc_cost_figure(tables, args.out / "svmpc_variants.png", ncols=2)
+    figure = svmpc_cost_figure(tables, args.out / "svmpc_variants.png", ncols=2)
     print(f"wrote {args.out / 'costs.csv'}, gibbs.csv, summary.txt and {figure}")
+
+
+def _rows(table: CostTable) -> list[dict]:
+    """costs.csv rows: per row of the table and noise level, its mean and s.e."""
+    last = len(table.beta) - 1
+    return [
+        {
+            "controller": "gradient_mpc" if i == last else "svmpc",
+            "variant": "" if i == last else table.variant,
+            "noise": table.noise,
+            "beta": b,
+            "noise_std_scale": s,
+            "mean": float(table.mean[i, j]),
+            "se": float(table.se[i, j]),
+            "n_trials": table.trials,
+        }
+        for i, b in enumerate(table.beta)
+        for j, s in enumerate(table.noise_levels)
+    ]
 
 
 if __name__ == "__main__":

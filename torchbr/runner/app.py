@@ -149,7 +149,11 @@ def cli_overrides(args: list[str]) -> list[str]:
     return out
 
 
-def main() -> None:
+def main(experiment: str | None = None) -> None:
+    """The ``torchbr`` command; with ``experiment``, the command for that preset (a script's
+    ``main(experiment="double_slit")`` is ``torchbr experiment=double_slit`` with its arguments)."""
+    if experiment is not None and not any(a.startswith("experiment=") for a in sys.argv[1:]):
+        sys.argv[1:1] = [f"experiment={experiment}"]
     register()
     errors.install()
     OmegaConf.register_new_resolver("torchbr_dir", job_dir, replace=True)

@@ -19,15 +19,18 @@ from omegaconf import MISSING
 
 @dataclass
 class LogSpace:
-    start: float = 1.0
-    stop: float = 2.7
-    num: int = 50
+    """β = 10^linspace(start, stop, num)."""
+
+    start: float = MISSING
+    stop: float = MISSING
+    num: int = MISSING
 
 
 @dataclass
 class SweepConfig:
     """The β grid (``beta`` values plus an optional ``beta_logspace``; 0 and inf allowed), the σ²
-    list, trials and seed. ``chunks``/``chunk`` split the β grid across jobs of a multirun;
+    list, trials and seed (the defaults: β = ∞ alone, σ² = 0, 100 trials; the presets in
+    ``conf/sweep`` give the paper's grids). ``chunks``/``chunk`` split the β grid across jobs of a multirun;
     ``memory_budget`` (bytes or "512MiB", "4GiB") bounds a job's working memory by slicing β.
     ``steps`` runs N receding-horizon steps (each replanning over the full horizon) instead of the
     shrinking horizon; the closed forms and the bound, which are for the latter, are then left out."""
@@ -36,13 +39,13 @@ class SweepConfig:
     beta_logspace: Optional[LogSpace] = None
     include_zero: bool = False
     include_inf: bool = True
-    sigma2: list[float] = field(default_factory=lambda: [0.0, 1.0, 4.0, 9.0])
-    trials: int = 1000
+    sigma2: list[float] = field(default_factory=lambda: [0.0])
+    trials: int = 100
     seed: int = 0
     chunks: int = 1
     chunk: int = 0
     memory_budget: str = "4GiB"
-    steps: Optional[int] = None  # null: the paper's shrinking horizon; N: N receding-horizon steps
+    steps: Optional[int] = None  # null: the shrinking horizon; N: N receding-horizon steps
 
 
 @dataclass

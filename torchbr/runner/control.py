@@ -86,12 +86,14 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, B, S, boot)
     metrics.update(_trial_metrics(job, online, B, S))
     star = _theory(cfg, job, offline, metrics, totals["total_cost_online"], device)
+    wide = metrics.pop("wide", {})
     method = metrics.pop("bound_method", None)
     rows = _rows(job, metrics, online.total_cost.shape[-1])
     for row in rows if method else ():
         row["bound_method"] = method
     results = {"beta": job.beta, "sigma2": job.sigma2, **metrics, **totals, "beta_star": star.beta}
     results["beta_star_cost"] = star.cost
+    results.update(wide)
     if online.states is not None:
         results["states_sample"] = online.states[..., :8, :, :]
     x_ref = getattr(job.plant.cost, "x_ref", None)
@@ -145,7 +147,7 @@ def _closed_loops(cfg, job: Parts, device):
                     memory_budget=budget,
                     steps=steps,
                     process_noise=job.process_noise,
-                )  # fmt: skip
+                )
             )
     return runs
 
@@ -198,6 +200,7 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
         exact = job if job.beta.dtype == torch.float64 else build.parts(cfg, torch.float64, device, job.controller)
         metrics.update(_exact(cfg, exact, device))
         if isinstance(exact.policy, LQBR) and exact.process_noise is None:
+            metrics["wide"] = _wide_curve(exact)
             return exact_beta_star(exact.plant, exact.prior, exact.setup.x0, exact.error)
     elif cfg.bounds and is_gibbs_sampler(job.policy) and is_additive_gaussian(job.error):
         if offline.states is None:
@@ -208,6 +211,20 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
             along = (offline.states, offline.inputs)
             metrics.update(_bound_columns(cfg, job, device, offline=along, l_quantile=1.0))
     return monte_carlo()
+
+
+#: LQBR's exact curve for the figure: β = 10^linspace(−6, 12, 361), decades either side of any grid.
+WIDE_LOG10_BETA = (-6.0, 12.0, 361)
+
+
+def _wide_curve(job: Parts) -> dict:
+    """LQBR's exact online cost over :data:`WIDE_LOG10_BETA` and LQR's, per σ² (float64 parts)."""
+    start, stop, num = WIDE_LOG10_BETA
+    dtype, device = job.beta.dtype, job.beta.device
+    finite = 10.0 ** torch.linspace(start, stop, num, dtype=dtype, device=device)
+    beta = torch.cat((finite, torch.tensor([math.inf], dtype=dtype, device=device)))
+    cost = expected_cost(job.plant, LQBR(job.plant, job.prior, beta[:, None]), job.setup.x0, job.error)
+    return {"wide_beta": beta[:-1], "wide_cost": cost[:-1], "wide_lqr_cost": cost[-1]}
 
 
 def _exact(cfg, job: Parts, device) -> dict:
@@ -260,5 +277,5 @@ def _write(cfg, job: Parts, out_dir: Path, rows: list[dict], results: dict, summ
     if cfg.tensorboard or cfg.figures:
         from torchbr.runner.tensorboard_log import log_job
 
-        log_job(cfg, out_dir, rows, results, summary)
+        log_job(cfg, out_dir, rows, results, summary, job.setup.figure)
     atomic_write_csv(out_dir / METRICS, rows)

@@ -107,10 +107,16 @@ def run_names(sigma2: list[float], beta_star: dict) -> list[str]:
     return [f"σ²={s:g} · β*={_label(float(beta_star[f'{s:g}']))}" for s in sigma2]
 
 
-def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict) -> None:
-    """The figures (files and images), the runs of the Time Series view and the HParams sessions."""
+def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict, setup_figure=None) -> None:
+    """The figures (files and images; ``setup_figure(results)``, the set-up's own, as
+    ``<set-up>.png``), the runs of the Time Series view and the HParams sessions."""
     title = f"{cfg.name}: {summary['controller']} on {summary['setup']}"
     figures = runner_figures(title, results) if cfg.figures else {}
+    if cfg.figures and setup_figure is not None:
+        if "states_sample" in results:
+            figures[summary["setup"]] = setup_figure(results)
+        else:
+            print("torchbr: the set-up's figure skipped: the states exceed sweep.memory_budget")
     for name, fig in figures.items():
         fig.savefig(out_dir / f"{name}.png")
     if cfg.tensorboard:

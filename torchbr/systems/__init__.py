@@ -2,6 +2,6 @@
 
 from torchbr.systems.linear import LinearSystem, linearize
 from torchbr.systems.quadrotor import PlanarQuadrotor
-from torchbr.systems.workspace import BoxWorkspace, PathLengthCost, segment_box_entry
+from torchbr.systems.workspace import BoxWorkspace, segment_box_entry
 
-__all__ = ["LinearSystem", "linearize", "PlanarQuadrotor", "BoxWorkspace", "PathLengthCost", "segment_box_entry"]
+__all__ = ["LinearSystem", "linearize", "PlanarQuadrotor", "BoxWorkspace", "segment_box_entry"]
