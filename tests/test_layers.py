@@ -1,41 +1,88 @@
-"""The core knows nothing of experiments: its modules import no experiment, runner, plotting,
-Hydra or TensorBoard code, and hold no scene constant of the paper's experiments."""
+"""The layers of the package: every module imports only modules of its own layer or below (the
+README's and the design note's layout, checked for every pair), the core imports no experiment
+library, holds no scene constant of the paper's experiments, no function is long, and the import
+is light."""
 
 import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "torchbr"
-UPPER = (
-    "torchbr.experiments",
-    "torchbr.runner",
-    "torchbr.plots",
-    "hydra",
-    "omegaconf",
-    "tensorboard",
-    "torch.utils.tensorboard",
-    "matplotlib",
-)
+LAYERS = {  # the first name under torchbr/ → its layer (1 lowest); a new module must be placed here
+    **dict.fromkeys(
+        ("protocols", "checks", "systems", "costs", "distributions", "threefry", "estimation", "filters"), 1
+    ),
+    **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions"), 1),
+    "problem": 2,
+    **dict.fromkeys(("policies", "inference", "optimize"), 3),
+    **dict.fromkeys(("linear_loops", "closed_loop", "analytic", "tables", "bounds", "beta_star", "setup"), 4),
+    **dict.fromkeys(("experiments", "plots", "runner", "__init__"), 5),  # __init__: torchbr's own namespace
+}
+UPPER = ("hydra", "omegaconf", "tensorboard", "torch.utils.tensorboard", "matplotlib")  # layer 5's libraries
 
 
-def core_files():
-    for path in sorted(PACKAGE.rglob("*.py")):
-        rel = path.relative_to(PACKAGE)
-        if rel.parts[0] not in ("experiments", "runner", "conf") and rel.name != "plots.py":
-            yield rel, path
+def module_name(path: Path, root: Path = PACKAGE.parent) -> list[str]:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return parts[:-1] if parts[-1] == "__init__" else parts
 
 
-def imports(path: Path):
+def imports(path: Path, root: Path = PACKAGE.parent):
+    """Every module ``path`` imports (at the top or inside a function), relative imports resolved
+    and ``from torchbr import name`` read as the submodule ``name`` where there is one."""
+    package = module_name(path, root) if path.name == "__init__.py" else module_name(path, root)[:-1]
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             yield from (alias.name for alias in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            yield node.module
+        elif isinstance(node, ast.ImportFrom):
+            base = ".".join(package[: len(package) - node.level + 1]) if node.level else ""
+            module = ".".join(filter(None, (base, node.module)))
+            for alias in node.names:
+                sub = root.joinpath(*module.split("."), alias.name)
+                yield f"{module}.{alias.name}" if sub.with_suffix(".py").exists() or sub.is_dir() else module
 
 
-def test_core_modules_import_nothing_above_them():
-    bad = {str(rel): name for rel, path in core_files() for name in imports(path) if name.startswith(UPPER)}
+def layer(module: str) -> int:
+    parts = module.split(".")
+    return LAYERS[parts[1] if len(parts) > 1 else "__init__"]
+
+
+def package_files():
+    return [p for p in sorted(PACKAGE.rglob("*.py")) if "conf" not in p.relative_to(PACKAGE).parts]
+
+
+def test_every_module_has_a_layer():
+    missing = {str(p.relative_to(PACKAGE)) for p in package_files() if ".".join(module_name(p)) != "torchbr"}
+    missing = {m for m in missing if Path(m).parts[0].removesuffix(".py") not in LAYERS}
+    assert not missing, f"place these in LAYERS: {sorted(missing)}"
+
+
+def test_no_module_imports_a_higher_layer():
+    """For every pair of layers (a, b) with a < b: no module of layer a imports one of layer b."""
+    bad = {}
+    for path in package_files():
+        own = layer(".".join(module_name(path)))
+        for name in imports(path):
+            if name.startswith("torchbr") and layer(name) > own:
+                bad[str(path.relative_to(PACKAGE))] = (own, name, layer(name))
+            elif own < 5 and name.startswith(UPPER):
+                bad[str(path.relative_to(PACKAGE))] = (own, name, 5)
     assert not bad, bad
-    assert len(list(core_files())) > 20
+
+
+def test_the_layer_check_sees_relative_and_function_level_imports(tmp_path):
+    """The check is not blind: a relative import inside a function resolves to its module."""
+    for name in ("torchbr/policies/probe.py", "torchbr/runner/api.py", "torchbr/plots.py"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text("")
+    probe = tmp_path / "torchbr/policies/probe.py"
+    probe.write_text("def f():\n    from ..runner import api\n    from torchbr import plots\n")
+    assert set(imports(probe, tmp_path)) == {"torchbr.runner.api", "torchbr.plots"}
+    assert layer("torchbr.runner.api") == 5 > layer("torchbr.policies.probe") == 3
+
+
+def core_files():
+    for path in package_files():
+        if layer(".".join(module_name(path))) < 5:
+            yield path.relative_to(PACKAGE), path
 
 
 def test_core_modules_hold_no_scene_constants_of_the_experiments():

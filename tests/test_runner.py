@@ -50,7 +50,8 @@ def test_compose_presets_and_schema_errors():
         assert cfg.setup._target_.endswith("quadrotor_setup") and cfg.setup.floor == 1e-11
         assert cfg.sweep.beta_logspace.num == 50
         quad = compose(config_name="config", overrides=["experiment=paper_quadrotor"])
-        assert quad.setup.mass == 1.0 and quad.controller.iterations == 2000 and quad.sweep.include_zero
+        assert quad.setup._target_.endswith("paper_setups.paper_quadrotor")
+        assert quad.controller.iterations == 2000 and quad.sweep.include_zero
         assert list(quad.error.scale) == pytest.approx([0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01])
         with pytest.raises(ConfigCompositionException):
             compose(config_name="config", overrides=["sweep.bogus=1"])

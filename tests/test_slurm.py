@@ -111,11 +111,11 @@ def test_a_bad_point_on_slurm_fails_alone(cluster, tmp_path):
 
 
 def test_a_users_own_set_up_runs_on_slurm(cluster, tmp_path):
-    """The README's cart-pole (a module in the user's folder, not in the package) as a Slurm array:
+    """The CLI guide's cart-pole (a module in the user's folder, not in the package) as a Slurm array:
     the workers import it too, and the sweep equals the basic launcher's."""
-    from test_user_problem import readme_files
+    from test_user_problem import guide_files
 
-    for name, text in readme_files().items():
+    for name, text in guide_files().items():
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_text(text)
     sweep = ["--config-dir", "conf", "-m", "experiment=cartpole", "setup.pole_mass=0.1,0.2", "sweep.trials=20"]

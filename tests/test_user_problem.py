@@ -1,4 +1,4 @@
-"""A user's own problem through the command line, in a folder outside the package: the README's
+"""A user's own problem through the command line, in a folder outside the package: the CLI guide's
 cart-pole (module, factory, experiment, commands, run as written), a controller and an error model
 of the user's own from a user config directory, misspelled keys named in one line before any work,
 the result files of a control job, and an edited user module rerun rather than skipped."""
@@ -18,18 +18,18 @@ from torchbr.files import read_csv
 
 pytestmark = pytest.mark.integration
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+GUIDE = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 TORCHBR = Path(sys.executable).with_name("torchbr")
 
 
-def readme_files() -> dict[str, str]:
-    """The README's files: a block right under a bold `path` line."""
-    found = re.findall(r"\*\*`([^`]+)`\*\*\s*\n```(?:python|yaml)\n(.*?)```", README.read_text(), re.S)
+def guide_files() -> dict[str, str]:
+    """The CLI guide's files: a block right under a bold `path` line."""
+    found = re.findall(r"\*\*`([^`]+)`\*\*\s*\n```(?:python|yaml)\n(.*?)```", GUIDE.read_text(), re.S)
     return dict(found)
 
 
-def readme_commands() -> list[list[str]]:
-    section = README.read_text().split("## Your own problem from the command line", 1)[1].split("\n## ", 1)[0]
+def guide_commands() -> list[list[str]]:
+    section = GUIDE.read_text().split("## Your own problem from the command line", 1)[1].split("\n## ", 1)[0]
     block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
     return [shlex.split(line.split("#", 1)[0]) for line in block.splitlines() if line.strip()]
 
@@ -42,7 +42,7 @@ def run(cwd: Path, *args, env=None):
 @pytest.fixture(scope="module")
 def user_folder(tmp_path_factory):
     folder = tmp_path_factory.mktemp("user")
-    files = readme_files()
+    files = guide_files()
     assert set(files) >= {"cartpole.py", "conf/experiment/cartpole.yaml"}
     for name, text in files.items():
         (folder / name).parent.mkdir(parents=True, exist_ok=True)
@@ -56,8 +56,8 @@ def one_line(proc) -> str:
     return lines[0]
 
 
-def test_the_readmes_cart_pole_runs_as_written(user_folder):
-    commands = readme_commands()
+def test_the_guides_cart_pole_runs_as_written(user_folder):
+    commands = guide_commands()
     assert len(commands) == 2 and all(c[0] == "torchbr" for c in commands)
     for command in commands:
         proc = run(user_folder, *command[1:], "progress=false")

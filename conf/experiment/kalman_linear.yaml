@@ -4,10 +4,12 @@
 # The same sweep with error=gaussian is the paper's additive model; scripts/kalman_study.py
 # compares the two exactly over a fine β grid.
 defaults:
-  - override /setup: paper_linear
+  - override /setup: linear_quadrotor
   - override /controller: lqbr
   - override /sweep: paper_linear
   - override /error: kalman
 name: kalman_linear
+setup:
+  floor: 1.0e-11
 sweep:
   sigma2: [0.01, 1.0, 4.0, 9.0]

@@ -86,7 +86,7 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, B, S, boot)
     metrics.update(_trial_metrics(job, online, B, S))
     star = _theory(cfg, job, offline, metrics, totals["total_cost_online"], device)
-    wide = metrics.pop("wide", {})
+    wide = metrics.pop(WIDE_CURVE, {})
     method = metrics.pop("bound_method", None)
     rows = _rows(job, metrics, online.total_cost.shape[-1])
     for row in rows if method else ():
@@ -200,7 +200,7 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
         exact = job if job.beta.dtype == torch.float64 else build.parts(cfg, torch.float64, device, job.controller)
         metrics.update(_exact(cfg, exact, device))
         if isinstance(exact.policy, LQBR) and exact.process_noise is None:
-            metrics["wide"] = _wide_curve(exact)
+            metrics[WIDE_CURVE] = _wide_curve(exact)
             return exact_beta_star(exact.plant, exact.prior, exact.setup.x0, exact.error)
     elif cfg.bounds and is_gibbs_sampler(job.policy) and is_additive_gaussian(job.error):
         if offline.states is None:
@@ -213,6 +213,8 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
     return monte_carlo()
 
 
+#: The key under which _theory hands the exact wide curve to the job (no set-up metric is named so).
+WIDE_CURVE = "_exact_wide_curve"
 #: LQBR's exact curve for the figure: β = 10^linspace(−6, 12, 361), decades either side of any grid.
 WIDE_LOG10_BETA = (-6.0, 12.0, 361)
 
