@@ -164,7 +164,9 @@ def bench_svmpc(device, quick: bool, repeats: int) -> dict:
     path = "native" if torch.device(device).type == "cpu" else "compiled"
 
     def run(iters=iterations, backend=path):
-        return svmpc_closed_loop(setup, beta, s, trials, particles, iters, backend, 0)
+        return svmpc_closed_loop(
+            setup, beta, s, trials=trials, particles=particles, iterations=iters, backend=backend, seed=0
+        )
 
     timing = timed_runs(run, repeats, 1, device)
     flops = closed_loops * svmpc_trial_flops(particles, iterations, setup.problem.horizon)
@@ -220,18 +222,19 @@ def bench_warm_start(device, quick: bool, repeats: int) -> dict:
     """Paired runs (same x₀, noise and seeds) at β = 1e4, s = 1."""
     setup = paper_quadrotor(torch.float32, device)
     trials, particles, cold_iters = (3, 4, 20) if quick else (32, 16, 2000)
+    sizes = dict(trials=trials, particles=particles)
     grid = [2, 5, 10, 20] if quick else [5, 10, 25, 50, 100, 200, 500, 1000, 2000]
     beta, s = torch.tensor([1e4], device=device), torch.tensor([1.0], device=device)
     path = "native" if torch.device(device).type == "cpu" else "compiled"
-    svmpc_closed_loop(setup, beta, s, trials, particles, 2, path, 0)  # build or compile
+    svmpc_closed_loop(setup, beta, s, **sizes, iterations=2, backend=path, seed=0)  # build or compile
     start = time.perf_counter()
-    cold = svmpc_closed_loop(setup, beta, s, trials, particles, cold_iters, path, 0)[0, 0]
+    cold = svmpc_closed_loop(setup, beta, s, **sizes, iterations=cold_iters, backend=path, seed=0)[0, 0]
     cold_s = time.perf_counter() - start
     cold_se = float(cold.std() / math.sqrt(trials))
     rows, match = [], None
     for iters in grid:
         start = time.perf_counter()
-        warm = svmpc_closed_loop(setup, beta, s, trials, particles, iters, path, 0, warm_start=True)[0, 0]
+        warm = svmpc_closed_loop(setup, beta, s, **sizes, iterations=iters, backend=path, seed=0, warm_start=True)[0, 0]
         seconds = time.perf_counter() - start
         gap = float(warm.mean() - cold.mean())
         rows.append(

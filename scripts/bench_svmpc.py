@@ -41,10 +41,17 @@ def main() -> None:
     }
     for trials in args.trials:
         one = (torch.tensor([1e4]), torch.tensor([1.0]))  # β = 1e4, s = 1
-        svmpc_closed_loop(setup, *one, trials, 16, min(args.iterations, 20), backend, 0)  # warm-up (compiles)
+        sizes = dict(trials=trials, particles=16)
+        svmpc_closed_loop(
+            setup, *one, **sizes, iterations=min(args.iterations, 20), backend=backend, seed=0
+        )  # warm-up (compiles)
         seeds = iter(range(args.repeats))
         timing = timed_runs(
-            lambda: svmpc_closed_loop(setup, *one, trials, 16, args.iterations, backend, next(seeds)), args.repeats, 0
+            lambda: svmpc_closed_loop(
+                setup, *one, **sizes, iterations=args.iterations, backend=backend, seed=next(seeds)
+            ),
+            args.repeats,
+            0,
         )
         med = timing["median_s"]
         results["runs"][str(trials)] = {"median_s": med, "trials_per_s": trials / med, "times_s": timing["times_s"]}

@@ -84,8 +84,9 @@ def policy_for(samples: int, beta: tuple, backend: str):
 def torchbr_run(x0, steps, samples, beta=(1.0,), backend="eager"):
     """Closed loops of every start state in one batch (and every β of ``beta``): (states, inputs)."""
     problem = swing_up()[0]
-    sim = br.simulate(problem, policy_for(samples, tuple(beta), backend), x0, None,
-                      torch.Generator().manual_seed(1), steps=steps)  # fmt: skip
+    sim = br.simulate(
+        problem, policy_for(samples, tuple(beta), backend), x0, None, torch.Generator().manual_seed(1), steps=steps
+    )
     return sim.states, sim.inputs
 
 
@@ -97,10 +98,16 @@ def mppi_run(x0, steps, samples, lam=1.0):
     for i, x in enumerate(x0):
         torch.manual_seed(100 + i)
         ctrl = MPPI(
-            dynamics, lambda s, a: running_cost(s, a), 2, torch.eye(1, dtype=torch.float64), num_samples=samples,
-            horizon=T, lambda_=lam, u_min=torch.tensor([-U_MAX], dtype=torch.float64),
+            dynamics,
+            lambda s, a: running_cost(s, a),
+            2,
+            torch.eye(1, dtype=torch.float64),
+            num_samples=samples,
+            horizon=T,
+            lambda_=lam,
+            u_min=torch.tensor([-U_MAX], dtype=torch.float64),
             u_max=torch.tensor([U_MAX], dtype=torch.float64),
-        )  # fmt: skip
+        )
         xs, us = [x], []
         for _ in range(steps):
             u = ctrl.command(xs[-1]).reshape(1)
@@ -119,8 +126,11 @@ def closed_loop_cost(states, inputs) -> torch.Tensor:
 def summarise(states, inputs) -> dict:
     cost = closed_loop_cost(states, inputs)
     upright = (angle_normalize(states[:, -20:, 0]).abs() < 0.3).all(-1)
-    return {"cost_mean": float(cost.mean()), "cost_se": float(cost.std() / math.sqrt(len(cost))),
-            "success_rate": float(upright.double().mean())}  # fmt: skip
+    return {
+        "cost_mean": float(cost.mean()),
+        "cost_se": float(cost.std() / math.sqrt(len(cost))),
+        "success_rate": float(upright.double().mean()),
+    }
 
 
 def ms_per_command(run, x0, steps, samples, repeats: int = 3) -> float:
@@ -162,8 +172,10 @@ def main(argv: list[str] | None = None) -> dict:
         row, costs[name] = summarise(states, inputs), closed_loop_cost(states, inputs)
         row["ms_per_command"] = ms_per_command(run, x0, min(args.steps, 50), args.samples)
         results["swing_up"][name] = row
-        print(f"{name:13s} cost {row['cost_mean']:9.1f} ± {row['cost_se']:6.1f}  upright {row['success_rate']:5.0%}  "
-              f"{row['ms_per_command']:7.2f} ms/command")  # fmt: skip
+        print(
+            f"{name:13s} cost {row['cost_mean']:9.1f} ± {row['cost_se']:6.1f}  upright {row['success_rate']:5.0%}  "
+            f"{row['ms_per_command']:7.2f} ms/command"
+        )
     if len(costs) == 2:  # paired by start state
         diff = costs["torchbr"] - costs["pytorch_mppi"]
         results["paired_difference"] = {"mean": float(diff.mean()), "se": float(diff.std() / math.sqrt(len(diff)))}
@@ -211,9 +223,17 @@ def mppi_batched_run(x0, steps, samples, lam=1.0):
     torch.manual_seed(100)
     bound = torch.tensor([U_MAX], dtype=torch.float64)
     ctrl = MPPI_Batched(
-        dynamics, running_cost, 2, torch.eye(1, dtype=torch.float64), len(x0), num_samples=samples, horizon=T,
-        lambda_=lam, u_min=-bound, u_max=bound,
-    )  # fmt: skip
+        dynamics,
+        running_cost,
+        2,
+        torch.eye(1, dtype=torch.float64),
+        len(x0),
+        num_samples=samples,
+        horizon=T,
+        lambda_=lam,
+        u_min=-bound,
+        u_max=bound,
+    )
     x = x0
     for _ in range(steps):
         x = dynamics(x, ctrl.command(x).reshape(len(x0), 1))

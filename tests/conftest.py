@@ -1,13 +1,11 @@
-import importlib.util
-import os
-import shutil
-
 import pytest
 import torch
 from hypothesis import settings
 
+from torchbr.extensions import has_compiler
+
 #: The native SV-MPC kernel is built on first use with the local C++ compiler and ninja.
-HAS_COMPILER = bool(shutil.which(os.environ.get("CXX", "c++")) and importlib.util.find_spec("ninja"))
+HAS_COMPILER = has_compiler()
 needs_compiler = pytest.mark.skipif(not HAS_COMPILER, reason="the native SV-MPC kernel needs a C++ compiler and ninja")
 
 torch.set_num_threads(1)

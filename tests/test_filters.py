@@ -51,8 +51,12 @@ def test_the_kalman_filter_equals_a_textbook_recursion():
     ys = sim.states[:, :-1] @ C.T + noise.transpose(0, 1) @ torch.linalg.cholesky(V).T
     np_ = lambda t: t.numpy()  # noqa: E731
     for i in range(4):
-        want = _textbook_kf(*map(np_, (problem.dynamics.A, problem.dynamics.B, C, V, W, x0.mean)),
-                            np_(x0.covariance_matrix), np_(ys[i]), np_(sim.inputs[i]))  # fmt: skip
+        want = _textbook_kf(
+            *map(np_, (problem.dynamics.A, problem.dynamics.B, C, V, W, x0.mean)),
+            np_(x0.covariance_matrix),
+            np_(ys[i]),
+            np_(sim.inputs[i]),
+        )
         np.testing.assert_allclose(np_(sim.estimates[i]), want, rtol=1e-10, atol=1e-12)
 
 
@@ -107,8 +111,9 @@ def test_one_extended_kalman_step_equals_a_hand_written_step_with_nonlinear_mode
     a = float(m_pred[0])  # H at the predicted mean
     px, py = math.sin(a) - 2.0, -math.cos(a)
     r2 = px**2 + py**2
-    H = torch.tensor([[2 * px * math.cos(a) + 2 * py * math.sin(a)], [(px * math.sin(a) - py * math.cos(a)) / r2]],
-                     dtype=F64)  # fmt: skip
+    H = torch.tensor(
+        [[2 * px * math.cos(a) + 2 * py * math.sin(a)], [(px * math.sin(a) - py * math.cos(a)) / r2]], dtype=F64
+    )
     H = torch.cat((H, torch.zeros(2, 1, dtype=F64)), 1)
     y = h(x_next) + torch.linalg.cholesky(V) @ xi
     S = H @ P_pred @ H.T + V
@@ -149,8 +154,9 @@ def test_exact_cost_on_a_kalman_estimate_matches_monte_carlo_over_beta_and_noise
     exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
     assert exact.shape == (3, 3)
     N = 100_000
-    sim = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(4), keep="costs",
-                      process_noise=W)  # fmt: skip
+    sim = br.simulate(
+        problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(4), keep="costs", process_noise=W
+    )
     cost = sim.total_cost
     z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
     assert bool((z.abs() < 4).all()), z
@@ -173,8 +179,10 @@ def test_lqr_on_a_kalman_estimate_has_the_lqg_cost():
     kf = br.KalmanFilter(problem.dynamics, C, V, W, x0=x0)
     got = br.expected_cost(problem, br.LQR(problem), x0, kf, process_noise=W)
     c, d = problem.cost, problem.dynamics
-    want = _lqg_cost(*(t.numpy() for t in (d.A, d.B, c.Q, c.R, c.Qf, W, x0.mean, x0.covariance_matrix)),
-                     kf.gains(problem.horizon)[1].numpy())  # fmt: skip
+    want = _lqg_cost(
+        *(t.numpy() for t in (d.A, d.B, c.Q, c.R, c.Qf, W, x0.mean, x0.covariance_matrix)),
+        kf.gains(problem.horizon)[1].numpy(),
+    )
     assert float(got) == pytest.approx(want, rel=1e-10)
 
 
@@ -275,8 +283,9 @@ def test_a_filter_with_its_own_model_and_prior_matches_monte_carlo():
     policy = br.LQBR(problem, br.lqr_input_prior(problem, x0, floor=1e-2), torch.tensor([[3.0], [math.inf]], dtype=F64))
     exact = br.expected_cost(problem, policy, x0, kf, process_noise=W)
     N = 100_000
-    cost = br.simulate(problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(8), keep="costs",
-                       process_noise=W).total_cost  # fmt: skip
+    cost = br.simulate(
+        problem, policy, x0.sample((N,)), kf, torch.Generator().manual_seed(8), keep="costs", process_noise=W
+    ).total_cost
     z = (cost.mean(-1) - exact) / (cost.std(-1) / math.sqrt(N))
     assert bool((z.abs() < 4).all()), z
     with pytest.raises(ValueError, match="batch shapes do not broadcast"):

@@ -29,7 +29,8 @@ def status(key):  # bytes, from /proc/self/status (VmHWM is this process's own p
 with open("/proc/self/clear_refs", "w") as f:
     f.write("5")  # reset the peak to the current resident set
 before = status("VmRSS")
-br.simulate(setup.problem, policy, x0, error, torch.Generator().manual_seed(1), keep=sys.argv[1], memory_budget=sys.argv[2])
+gen = torch.Generator().manual_seed(1)
+br.simulate(setup.problem, policy, x0, error, gen, keep=sys.argv[1], memory_budget=sys.argv[2])
 print(json.dumps({"rise": status("VmHWM") - before}))
 """
 

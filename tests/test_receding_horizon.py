@@ -28,8 +28,9 @@ class Pendulum(nn.Module):
 
 
 def _swing_up(T=15, sigma2=1.0):
-    cost = br.QuadraticCost(torch.diag(torch.tensor([1.0, 0.1], dtype=F64)), 0.001 * torch.eye(1, dtype=F64),
-                            1e-9 * torch.eye(2, dtype=F64))  # fmt: skip
+    cost = br.QuadraticCost(
+        torch.diag(torch.tensor([1.0, 0.1], dtype=F64)), 0.001 * torch.eye(1, dtype=F64), 1e-9 * torch.eye(2, dtype=F64)
+    )
     problem = br.Problem(Pendulum(), cost, T)
     prior = MultivariateNormal(torch.zeros(T, 1, dtype=F64), sigma2 * torch.eye(1, dtype=F64).expand(T, 1, 1))
     return problem, prior
@@ -70,8 +71,11 @@ def test_warm_started_importance_sampling_is_mppi():
 
 def test_receding_horizon_simulate_equals_a_hand_written_loop():
     problem, prior = _swing_up(T=6)
-    policy = br.LQR(br.Problem(br.linearize(problem.dynamics, torch.zeros(2, dtype=F64), torch.zeros(1, dtype=F64)),
-                               problem.cost, 6))  # fmt: skip
+    policy = br.LQR(
+        br.Problem(
+            br.linearize(problem.dynamics, torch.zeros(2, dtype=F64), torch.zeros(1, dtype=F64)), problem.cost, 6
+        )
+    )
     x0 = torch.tensor([[0.3, 0.0], [-0.2, 0.1]], dtype=F64)
     error = br.GaussianError(torch.tensor(0.01, dtype=F64), torch.ones(2, dtype=F64))
     sim = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(1), steps=20)
@@ -217,9 +221,13 @@ def test_input_bounds_hold_for_every_controller_and_the_closed_forms_refuse_them
         u = policy(x0, 0, torch.Generator().manual_seed(1))
         assert float(u.abs().max()) <= 2.0  # the controller's own output, not only the plant's
     assert float(policy_plan_max(bounded, prior, x0)) <= 2.0
-    lq = br.Problem(br.LinearSystem(torch.eye(2, dtype=F64), torch.ones(2, 1, dtype=F64)),
-                    br.QuadraticCost(torch.eye(2, dtype=F64), torch.eye(1, dtype=F64), torch.eye(2, dtype=F64)),
-                    3, u_min=-1.0, u_max=1.0)  # fmt: skip
+    lq = br.Problem(
+        br.LinearSystem(torch.eye(2, dtype=F64), torch.ones(2, 1, dtype=F64)),
+        br.QuadraticCost(torch.eye(2, dtype=F64), torch.eye(1, dtype=F64), torch.eye(2, dtype=F64)),
+        3,
+        u_min=-1.0,
+        u_max=1.0,
+    )
     with pytest.raises(ValueError, match="u_min/u_max make its closed form inexact"):
         br.LQR(lq)
     with pytest.raises(ValueError, match="u_min, u_max: expected u_min < u_max"):
@@ -278,7 +286,7 @@ def test_compiled_importance_sampling_gives_the_eager_numbers():
                 None,
                 torch.Generator().manual_seed(5),
                 steps=steps,
-            )  # fmt: skip
+            )
             for b in ("eager", "compiled")
         ]
         torch.testing.assert_close(runs[1].states, runs[0].states, rtol=1e-10, atol=1e-12)

@@ -261,8 +261,14 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
     """error=kalman on the linear system: Monte Carlo agrees with the exact cost on the filter's
     estimate within 4 s.e., β* = ∞ (LQG); error=ekf filters the nonlinear quadrotor for a sampler."""
     out = tmp_path / "kalman"
-    proc = run_cli("experiment=kalman_linear", f"hydra.run.dir={out}", "sweep.trials=400",
-                   "sweep.beta_logspace.num=3", "sweep.sigma2=[0.01,4.0]", "progress=false")  # fmt: skip
+    proc = run_cli(
+        "experiment=kalman_linear",
+        f"hydra.run.dir={out}",
+        "sweep.trials=400",
+        "sweep.beta_logspace.num=3",
+        "sweep.sigma2=[0.01,4.0]",
+        "progress=false",
+    )
     assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 8 and all(r["bound_method"] == "closed form" for r in rows)
@@ -271,9 +277,16 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
         assert abs(z) < 4, r
     assert json.loads((out / "summary.json").read_text())["beta_star"] == {"0.01": "inf", "4": "inf"}
     out = tmp_path / "ekf"
-    proc = run_cli("experiment=paper_quadrotor_quick", "error=ekf", "controller=importance_sampling",
-                   "controller.num_samples=64", "sweep.trials=8", "sweep.sigma2=[1.0]", f"hydra.run.dir={out}",
-                   "progress=false")  # fmt: skip
+    proc = run_cli(
+        "experiment=paper_quadrotor_quick",
+        "error=ekf",
+        "controller=importance_sampling",
+        "controller.num_samples=64",
+        "sweep.trials=8",
+        "sweep.sigma2=[1.0]",
+        f"hydra.run.dir={out}",
+        "progress=false",
+    )
     assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert rows and all(math.isfinite(float(r["cost_online"])) for r in rows)

@@ -21,8 +21,13 @@ def test_free_energy_gradient_converges_to_the_lqbr_value_functions():
     lq = random_lq(5, 2, 1, 3)
     beta = torch.tensor([0.5, 5.0], dtype=F64)[:, None]
     lqbr = br.LQBR(lq.problem, lq.prior, beta)
-    sim = br.simulate(lq.problem, lqbr, sample_mvn(lq.x0, 64, torch.Generator().manual_seed(0)), None,
-                      torch.Generator().manual_seed(1))  # fmt: skip
+    sim = br.simulate(
+        lq.problem,
+        lqbr,
+        sample_mvn(lq.x0, 64, torch.Generator().manual_seed(0)),
+        None,
+        torch.Generator().manual_seed(1),
+    )
     got = bounds.free_energy_lipschitz(
         lq.problem,
         lq.prior,
@@ -56,8 +61,9 @@ def test_a_sampling_controllers_bound_is_estimated_and_finite_up_to_beta_1e12():
     assert rec.method == "estimated" and rec.log10_bound.shape == (3, 2)
     assert bool(torch.isfinite(rec.log10_bound).all()) and bool((rec.kl_se[0] > 0).all())  # at β ≥ 1e6 KL = log K
     assert bool(torch.isnan(rec.delta_j).all())  # no closed form for a sampler's gap
-    closed = bounds.theorem_bound(lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.prior, lq.x0, error,
-                              num_trials=64)  # fmt: skip
+    closed = bounds.theorem_bound(
+        lq.problem, br.LQBR(lq.problem, lq.prior, beta), lq.prior, lq.x0, error, num_trials=64
+    )
     assert closed.method == "closed form" and bool((closed.kl_se == 0).all())
     with pytest.raises(ValueError, match="single-step statement"):
         bounds.theorem_bound(lq.problem, sampler, lq.prior, lq.x0, error, statement="single")

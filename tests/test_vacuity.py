@@ -19,8 +19,9 @@ def test_scaling_the_cost_by_c_is_the_bound_at_c_beta_times_c():
     cost = problem.cost
     scaled = Problem(problem.dynamics, QuadraticCost(c * cost.Q, c * cost.R, c * cost.Qf), 1)
     beta = torch.tensor([0.3, 3.0, 30.0], dtype=F64)
-    base = vacuity.case_rows("base", problem, prior, x0, scale, c * beta, [0.01, 1.0], 512, 0)
-    big = vacuity.case_rows("scaled", scaled, prior, x0, scale, beta, [0.01, 1.0], 512, 0)
+    kw = dict(scale=scale, sigma2=[0.01, 1.0], num_trials=512, seed=0)
+    base = vacuity.case_rows("base", problem, prior, x0, **kw, beta=c * beta)
+    big = vacuity.case_rows("scaled", scaled, prior, x0, **kw, beta=beta)
     for a, b in zip(base, big):
         assert math.isclose(b["log10_bound"], a["log10_bound"] + math.log10(c), rel_tol=1e-9, abs_tol=1e-9)
         assert math.isclose(b["excess"], a["excess"], rel_tol=1e-9, abs_tol=1e-9) and b["useful"] == a["useful"]

@@ -71,7 +71,9 @@ def exact_beta_star(
         return expected_cost(problem, LQBR(problem, prior, 10.0**log_beta), x0, error).expand(log_beta.shape)
 
     lo, hi = log10_range
-    log_beta, best = grid_then_golden(cost, lo, hi, batch, grid, iterations, dtype, problem.dynamics.A.device)
+    log_beta, best = grid_then_golden(
+        cost, lo, hi, batch, grid=grid, iterations=iterations, dtype=dtype, device=problem.dynamics.A.device
+    )
     beta = 10.0**log_beta
     for edge in edges:  # a finite β* must beat each edge by more than rounding (EXACT_TIE)
         edge_cost = expected_cost(problem, LQBR(problem, prior, edge), x0, error).expand(batch)

@@ -42,6 +42,7 @@ def grid_then_golden(
     lo: float,
     hi: float,
     shape: torch.Size,
+    *,
     grid: int = 101,
     iterations: int = 80,
     dtype=torch.float64,

@@ -137,6 +137,7 @@ def svmpc_closed_loop(
     setup,
     beta: torch.Tensor,
     s: torch.Tensor,
+    *,
     trials: int,
     particles: int,
     iterations: int,

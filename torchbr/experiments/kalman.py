@@ -136,10 +136,6 @@ def run(setup: Setup | None = None, sigma2=(1e-2, 1.0, 4.0, 9.0), betas: int = 2
     return KalmanStudy(beta, sigma2, costs["filtered"], costs["additive"], costs["matched"], stars, variance)
 
 
-#: The paper's nonlinear experiment's error scale v (noise std s·√v): the preset's error.scale.
-NONLINEAR_SCALE = (0.0625, 0.0625, 0.01, 0.0625, 0.0625, 0.01)
-
-
 def nonlinear(
     trials: int = 100,
     sigma2=(1.0, 4.0),
@@ -156,7 +152,7 @@ def nonlinear(
     generator seed for every run."""
     setup = paper_quadrotor()
     problem, dtype = setup.problem, setup.problem.cost.Q.dtype
-    scale = torch.tensor(NONLINEAR_SCALE, dtype=dtype)
+    scale = setup.error_scale.to(dtype) ** 2  # the nonlinear experiment's noise: std s·v, variance s²·v²
     s2 = torch.as_tensor(sigma2, dtype=dtype)
     models = {
         "ekf": measurement_filter(setup, s2, extended=True, scale=scale),
@@ -177,8 +173,8 @@ def nonlinear(
             cost = simulate(problem, policy, x0, model, torch.Generator().manual_seed(seed + 1)).total_cost
             out[cname][mname] = {"mean": cost.mean(-1).tolist(), "se": (cost.std(-1) / math.sqrt(trials)).tolist()}
     named = [b if math.isfinite(b) else "inf" for b in betas]  # JSON has no infinity
-    settings = dict(trials=trials, sigma2=list(sigma2), betas=named, samples=samples, particles=particles,
-                    iterations=iterations, seed=seed)  # fmt: skip
+    sizes = dict(samples=samples, particles=particles, iterations=iterations)
+    settings = dict(trials=trials, sigma2=list(sigma2), betas=named, **sizes, seed=seed)
     return {"settings": settings, "results": out}
 
 

@@ -27,6 +27,7 @@ DYNAMICS = ("linearized", "nonlinear")
 
 def quadrotor_setup(
     dynamics: str = "linearized",
+    *,
     dt: float = 0.3,
     mass: float = 0.03,
     gravity: float = 9.82,

@@ -143,6 +143,7 @@ def linearised_scene(t: int, noise_level: float = 2.0):
 
 
 def gibbs_comparison(
+    *,
     betas=(1e3, 1e4, 1e5),
     times=(0, 6),
     repeats: int = 8,

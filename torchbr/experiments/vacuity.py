@@ -43,7 +43,7 @@ def cases(horizons) -> dict:
     return out
 
 
-def case_rows(name, problem, prior, x0, scale, beta, sigma2, num_trials, seed) -> list[dict]:
+def case_rows(name, problem, prior, x0, *, scale, beta, sigma2, num_trials, seed) -> list[dict]:
     """One row per (β, σ²): the bound, the trivial bound, γ, the KL and error terms, in log10."""
     policy = LQBR(problem, prior, beta[:, None])
     error = GaussianError(torch.tensor(sigma2, dtype=F64), scale)
@@ -57,11 +57,20 @@ def case_rows(name, problem, prior, x0, scale, beta, sigma2, num_trials, seed) -
         for j, s in enumerate(sigma2):
             excess = float(rec.log10_bound[i, j] - trivial[i, 0])
             useful = bool(rec.gamma[i, j] < 1) and excess < 0
+            terms = {"log10_kl_term": float(kl10[i, j]), "log10_error_term": float(error10[i, j])}
+            bound = {"log10_bound": float(rec.log10_bound[i, j]), "log10_trivial": float(trivial[i, 0])}
             rows.append(
-                {"case": name, "beta": b, "sigma2": s, "log10_bound": float(rec.log10_bound[i, j]),
-                 "log10_trivial": float(trivial[i, 0]), "excess": excess, "gamma": float(rec.gamma[i, j]),
-                 "log10_kl_term": float(kl10[i, j]), "log10_error_term": float(error10[i, j]), "useful": useful}
-            )  # fmt: skip
+                {
+                    "case": name,
+                    "beta": b,
+                    "sigma2": s,
+                    **bound,
+                    "excess": excess,
+                    "gamma": float(rec.gamma[i, j]),
+                    **terms,
+                    "useful": useful,
+                }
+            )
     return rows
 
 
@@ -70,7 +79,9 @@ def study(horizons=(1, 2, 4, 8, 12), sigma2=(1e-4, 1e-2, 1.0, 4.0), beta=None, n
     beta = 10.0 ** torch.linspace(-2.0, 8.0, 21, dtype=F64) if beta is None else beta
     rows = []
     for name, (problem, prior, x0, scale) in cases(horizons).items():
-        rows += case_rows(name, problem, prior, x0, scale, beta, list(sigma2), num_trials, seed)
+        rows += case_rows(
+            name, problem, prior, x0, scale=scale, beta=beta, sigma2=list(sigma2), num_trials=num_trials, seed=seed
+        )
     return rows
 
 

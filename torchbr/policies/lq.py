@@ -10,7 +10,7 @@ from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, check_spd
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
-from torchbr.policies.riccati import soft_riccati
+from torchbr.policies.riccati import LQModel, soft_riccati
 from torchbr.problem import Problem
 
 
@@ -22,7 +22,9 @@ def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | Non
     mean = cov = None
     if prior is not None:
         mean, cov = prior.mean.to(dtype=dtype, device=device), prior.covariance_matrix.to(dtype=dtype, device=device)
-    return soft_riccati(*mats, problem.horizon, beta.to(dtype=dtype, device=device), mean, cov)
+    return soft_riccati(
+        LQModel(*mats, problem.horizon), beta.to(dtype=dtype, device=device), prior_mean=mean, prior_cov=cov
+    )
 
 
 def check_lqbr(problem: Problem, prior, who: str) -> None:

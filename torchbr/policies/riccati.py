@@ -41,16 +41,25 @@ def _quad(v: torch.Tensor, W: torch.Tensor) -> torch.Tensor:
     return (v[..., None, :] @ W @ v[..., None])[..., 0, 0]
 
 
+@dataclass(frozen=True)
+class LQModel:
+    """x' = Ax + Bu, c = ½(x−x_r)ᵀQ(x−x_r) + ½(u−u_r)ᵀR(u−u_r), c_T = ½(x−x_r)ᵀQ_f(x−x_r) over
+    ``horizon`` steps: A (n, n), B (n, m), Q and Qf (n, n), R (m, m), x_ref (n,), u_ref (m,)."""
+
+    A: torch.Tensor
+    B: torch.Tensor
+    Q: torch.Tensor
+    R: torch.Tensor
+    Qf: torch.Tensor
+    x_ref: torch.Tensor
+    u_ref: torch.Tensor
+    horizon: int
+
+
 def soft_riccati(
-    A,
-    B,
-    Q,
-    R,
-    Qf,
-    x_ref,
-    u_ref,
-    horizon: int,
+    model: LQModel,
     beta: torch.Tensor,
+    *,
     prior_mean: torch.Tensor | None = None,
     prior_cov: torch.Tensor | None = None,
 ) -> SoftRiccatiSolution:
@@ -59,7 +68,8 @@ def soft_riccati(
     ``beta`` (...) ≥ 0 with 0 and inf exact; ``prior_mean`` (..., T, m) and ``prior_cov``
     (..., T, m, m) positive definite. Without a prior, every β must be inf (plain LQR).
     """
-    T, m = horizon, B.shape[-1]
+    A, B, Q, R, Qf, x_ref, u_ref = model.A, model.B, model.Q, model.R, model.Qf, model.x_ref, model.u_ref
+    T, m = model.horizon, B.shape[-1]
     dtype, device = A.dtype, A.device
     eye_m = torch.eye(m, dtype=dtype, device=device)
     if prior_mean is None:
@@ -78,7 +88,7 @@ def soft_riccati(
         gibbs = gaussian_gibbs(M, g, mu, S, L, beta)
         K, eta, sigma, tril = -(gibbs.gain @ F), gibbs.mean, gibbs.cov, gibbs.scale_tril
         h0 = d + 0.5 * _quad(x_ref, Q) + 0.5 * _quad(u_ref, R)  # H_t(0, u) without its u terms
-        d = _free_energy_constant(h0, M, g, eta, sigma, tril, mu, L, beta)
+        d = _free_energy_constant(gibbs, h0=h0, M=M, g=g, prior_mean=mu, prior_tril=L, beta=beta)
         P = symmetrize(Q + A.mT @ P @ A + F.mT @ K)
         b = -(Q @ x_ref) + (A.mT @ b[..., None])[..., 0] + (F.mT @ eta[..., None])[..., 0]
         for lst, v in ((Ks, K), (means, eta), (covs, sigma), (trils, tril), (Ps, P), (bs, b), (ds, d)):
@@ -88,9 +98,11 @@ def soft_riccati(
     )
 
 
-def _free_energy_constant(h0, M, g, eta, sigma, tril, mu, L, beta) -> torch.Tensor:
-    """V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β for π(·|0) = N(η, Σ = tril trilᵀ), with
-    H_t(0, u) = h0 + ½uᵀMu + gᵀu; the KL term is 0 at β = 0 (π = p) and β = ∞ (no entropy price)."""
+def _free_energy_constant(gibbs, *, h0, M, g, prior_mean, prior_tril, beta) -> torch.Tensor:
+    """V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β for π(·|0) = N(η, Σ = tril trilᵀ) (``gibbs``'s
+    mean, cov and scale_tril), with H_t(0, u) = h0 + ½uᵀMu + gᵀu and p_t = N(prior_mean, L Lᵀ); the
+    KL term is 0 at β = 0 (π = p) and β = ∞ (no entropy price)."""
+    eta, sigma, tril, mu, L = gibbs.mean, gibbs.cov, gibbs.scale_tril, prior_mean, prior_tril
     expected_h = h0 + 0.5 * _quad(eta, M) + (eta * g).sum(-1) + 0.5 * (M * sigma).sum((-1, -2))
     finite_pos = (beta > 0) & ~torch.isinf(beta)
     kl = gaussian_kl(eta, torch.where(finite_pos[..., None, None], tril, L), mu, L)

@@ -78,7 +78,16 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         backend: str = "eager",
     ):
         super().__init__(problem, prior, beta)
-        _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay)
+        _check_svgd_settings(
+            variant=variant,
+            warm_start=warm_start,
+            bandwidth=bandwidth,
+            clip=clip,
+            clip_norm=clip_norm,
+            optimizer=optimizer,
+            lr=lr,
+            lr_decay=lr_decay,
+        )
         self.variant = variant
         self.num_particles = check_positive_int(num_particles, "num_particles")
         self.iterations = check_positive_int(iterations, "iterations")
@@ -95,7 +104,7 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         engine_prior = _paper_prior(self.prior) if paper else self.prior
         if paper:
             self.padded_prior = engine_prior  # a submodule, so that .to() moves it
-        request = Request(problem, optimizer, self.prior.mean.device, variant, self.iterations)
+        request = Request(problem, optimizer, self.prior.mean.device, self.iterations)
         make = lambda name: ENGINES[name](  # noqa: E731
             problem, engine_prior, step, self.iterations, optimizer, self.lr, self.lr_decay
         )
@@ -144,7 +153,7 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         return self.problem.saturate(first_input(U, idx, full))
 
 
-def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
+def _check_svgd_settings(*, variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
     """SVMPC's settings, each checked with a message naming it."""
     if variant not in VARIANTS:
         raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")

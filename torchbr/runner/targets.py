@@ -168,8 +168,8 @@ def arguments(node, group: str, provided: dict) -> tuple[Any, dict]:
     unknown = [k for k in keys if k not in params] if not takes_any else []
     droppable = preset_only(group) if unknown else None
     for key in [k for k in unknown if droppable is not None and droppable(k)]:
-        print(f"torchbr: note: {group}.{key} (set by the preset for another option) is not an argument of "
-              f"{target_name(node)}; left out")  # fmt: skip
+        note = f"{group}.{key} (set by the preset for another option) is not an argument of {target_name(node)}"
+        print(f"torchbr: note: {note}; left out")
         del keys[key]
         unknown.remove(key)
     if unknown:

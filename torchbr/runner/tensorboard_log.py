@@ -1,4 +1,6 @@
-"""TensorBoard runs and figures of a job: the only module of torchbr that imports TensorBoard.
+"""TensorBoard runs and figures of a job: the only module of torchbr that imports TensorBoard's
+writer (``tensorboard_view`` runs the ``tensorboard`` server as a process; the task runner imports
+this module only when a job logs).
 
 What ``tensorboard --logdir outputs`` shows without a click (its Time Series view), for a job in
 folder D:
@@ -58,10 +60,10 @@ def card_tag(key: str, scale: int) -> str:
 #: The cards where the references (β = ∞, β = 0, offline) are drawn as flat lines.
 WITH_REFERENCES = ("cost_online", "delta_j")
 #: What an HParams session records besides the config: these metrics where the job has them.
-HPARAM_METRICS = (
-    "cost_online", "cost_online_se", "cost_offline", "delta_j", "delta_j_se", "cost_online_ucb95", "delta_j_ucb95",
-    "cost_online_exact", "delta_j_exact", "log10_bound", "gamma", "vacuous", "kl", "kl_se", "kl_ess",
-)  # fmt: skip
+HPARAM_METRICS = tuple(
+    "cost_online cost_online_se cost_offline delta_j delta_j_se cost_online_ucb95 delta_j_ucb95 cost_online_exact "
+    "delta_j_exact log10_bound gamma vacuous kl kl_se kl_ess".split()
+)
 #: The config keys an HParams session carries (prefixes): those that set what a job computes.
 HPARAM_KEYS = ("name", "dtype", "setup.", "controller.", "error.", "sweep.trials", "sweep.seed", "sweep.steps")
 

@@ -17,12 +17,11 @@ from torchbr.problem import Problem
 @dataclass(frozen=True)
 class Request:
     """What decides which engine can run an SV-MPC: the problem, the optimiser (a name, class or
-    callable of :mod:`torchbr.policies.descent`), the device, the variant and the iterations per call."""
+    callable of :mod:`torchbr.policies.descent`), the device and the iterations per call."""
 
     problem: Problem
     optimizer: object = "adam"
     device: torch.device = torch.device("cpu")
-    variant: str = "standard"
     iterations: int | None = None
 
 
