@@ -55,11 +55,33 @@ def closed_loop_moments(
     error: AdditiveGaussian | LinearFilter | None = None,
     process_noise=None,
 ) -> Moments:
-    """State and input moments of the closed loop in which the policy sees x̂ = x + e, or the
-    mean of a Kalman filter (:func:`filtered_moments`), with process noise W (n, n) or None.
+    """State and input moments of the closed loop in which the policy sees x̂ = x + e or a filter's mean.
 
-    Batch dims broadcast the policy's, the error's and x₀'s batch shapes (right-aligned): β of
-    shape (B, 1) and σ² of shape (S,) give (B, S).
+    The estimate is x̂ = x + e, or the mean of a Kalman filter (:func:`filtered_moments`); the plant
+    has process noise W (n, n) or none. Batch dims broadcast the policy's, the error's and x₀'s batch
+    shapes (right-aligned): β of shape (B, 1) and σ² of shape (S,) give (B, S).
+
+    Args:
+        problem: an unbounded linear-quadratic problem (A (n, n), B (n, m) and a quadratic cost).
+        policy: a linear-Gaussian policy (LQR, LQBR; :class:`~torchbr.protocols.LinearGaussian`) of
+            the problem's horizon T.
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: None (the policy sees x), a ``GaussianError`` (x̂ = x + e, e ~ N(0, Σ_e)) or a
+            ``KalmanFilter`` (then :func:`filtered_moments`).
+        process_noise: W (n, n) or (..., n, n), positive semi-definite, of the plant's
+            w_t ~ N(0, W); None: none.
+
+    Returns:
+        :class:`~torchbr.policies.linear_gaussian.Moments`: ``state_mean`` (..., T+1, n),
+        ``state_cov`` (..., T+1, n, n), ``input_mean`` (..., T, m), ``input_cov`` (..., T, m, m) and
+        ``estimate_cov`` (..., T, n, n), (...) the broadcast batch.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, the policy not linear-Gaussian, ``x0`` not a
+            ``MultivariateNormal``, or ``error`` neither a ``GaussianError`` nor a Kalman filter.
+        ValueError: the problem has input bounds, the policy another horizon, ``x0`` another event
+            shape, the batch shapes do not broadcast, or ``process_noise`` is not a positive
+            semi-definite (..., n, n) matrix.
     """
     if is_linear_filter(error):
         return filtered_moments(problem, policy, x0, error, process_noise)
@@ -86,6 +108,26 @@ def filtered_moments(
     Â = A, B̂ = B: x̂' = LCAx + (A + BK − LCA)x̂ + Bη + LCw + Lv). x₀ is the true initial
     distribution (the filter's prior may differ). ``estimate_cov`` holds Cov[x̂_t].
     Differentiable in β (through the policy) and in the filter's V and W.
+
+    Args:
+        problem: an unbounded linear-quadratic problem: the plant's A (n, n), B (n, m) and the cost.
+        policy: a linear-Gaussian policy (LQR, LQBR) of the problem's horizon T.
+        x0: the true initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        kf: a Kalman filter (:class:`~torchbr.protocols.LinearFilter`: its model A, B, C (p, n),
+            V (..., p, p), its prior's mean m_0 and its gains).
+        process_noise: W (n, n) or (..., n, n), positive semi-definite, of the plant's
+            w_t ~ N(0, W); None: none.
+
+    Returns:
+        :class:`~torchbr.policies.linear_gaussian.Moments` as in :func:`closed_loop_moments`, with
+        ``estimate_cov`` (..., T, n, n) = Cov[x̂_t].
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, the policy not linear-Gaussian, or ``x0`` not
+            a ``MultivariateNormal``.
+        ValueError: the problem has input bounds, the policy another horizon, ``x0`` another event
+            shape, the policy's and the filter's batch shapes do not broadcast, or ``process_noise``
+            is not a positive semi-definite (..., n, n) matrix.
     """
     _check(problem, policy, x0, "filtered_moments")
     broadcast_batch(policy=policy.batch_shape, error=kf.batch_shape)
@@ -121,20 +163,38 @@ def filtered_moments(
 
 
 def _stack_rows(top: torch.Tensor, bottom: torch.Tensor) -> torch.Tensor:
-    """[top; bottom] along the rows, broadcasting the blocks' batch dims."""
+    """[top; bottom] along the rows, broadcasting the blocks' batch dims.
+
+    Returns:
+        The stacked matrix (*batch, k_top + k_bottom, j).
+    """
     batch = torch.broadcast_shapes(top.shape[:-2], bottom.shape[:-2])
     return torch.cat((top.expand(batch + top.shape[-2:]), bottom.expand(batch + bottom.shape[-2:])), -2)
 
 
 def _blocks(a, b, c, d) -> torch.Tensor:
-    """The block matrix [[a, b], [c, d]], broadcasting the blocks' batch dims."""
+    """The block matrix [[a, b], [c, d]], broadcasting the blocks' batch dims.
+
+    Returns:
+        The block matrix, shape (*batch, rows of a + rows of c, columns of a + columns of b).
+    """
     batch = torch.broadcast_shapes(*(m.shape[:-2] for m in (a, b, c, d)))
     a, b, c, d = (m.expand(batch + m.shape[-2:]) for m in (a, b, c, d))
     return torch.cat((torch.cat((a, b), -1), torch.cat((c, d), -1)), -2)
 
 
 def moments_cost(problem: Problem, moments: Moments) -> torch.Tensor:
-    """E[Σ_t c_t + c_T] from closed-loop moments: ½(m−x_r)ᵀQ(m−x_r) + ½tr(QC) per term."""
+    """E[Σ_t c_t + c_T] from closed-loop moments: ½(m−x_r)ᵀQ(m−x_r) + ½tr(QC) per term.
+
+    Args:
+        problem: a problem with a quadratic cost (Q, R, Qf, x_ref, u_ref).
+        moments: the closed loop's :class:`~torchbr.policies.linear_gaussian.Moments`: state means
+            (..., T+1, n) and covariances (..., T+1, n, n), input means (..., T, m) and covariances
+            (..., T, m, m).
+
+    Returns:
+        The expected total cost, shape (...).
+    """
     cost = problem.cost
     dtype = moments.state_mean.dtype
     Q, R, Qf = cost.Q.to(dtype), cost.R.to(dtype), cost.Qf.to(dtype)
@@ -157,6 +217,17 @@ def error_cost_weight(problem: Problem, policy: LinearGaussian) -> torch.Tensor:
     expected cost is affine in Σ_e. By the adjoint of the covariance recursion,
     G = Σ_t K_tᵀ(½R + BᵀV_{t+1}B)K_t with V_T = ½Q_f, V_t = ½Q + ½K_tᵀRK_t + Φ_tᵀV_{t+1}Φ_t,
     Φ_t = A + BK_t: one backward pass per β serves a whole σ² grid.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        policy: a linear-Gaussian policy with gains K (..., T, m, n).
+
+    Returns:
+        G, shape (*policy.batch_shape, n, n).
+
+    Raises:
+        TypeError: the problem is not linear-quadratic.
+        ValueError: the problem has input bounds.
     """
     problem.require_linear_quadratic("error_cost_weight")
     dtype = policy.K.dtype
@@ -180,14 +251,31 @@ def expected_cost(
     error: AdditiveGaussian | LinearFilter | None = None,
     process_noise=None,
 ) -> torch.Tensor:
-    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e, or on a Kalman
-    filter's estimate, with optional process noise W (n, n) in the plant.
+    """Exact E[Σ_t c_t(x_t, u_t) + c_T(x_T)] when the policy acts on x̂ = x + e or a Kalman filter's estimate.
 
-    Without ``error`` this is the offline cost J_off, from the closed loop's moments; with a
-    ``GaussianError`` the online cost J_on = J_off + tr(G Σ_e) (:func:`error_cost_weight`), so a
-    σ² grid costs one trace per point; with a ``KalmanFilter`` the moments of the loop in (x, x̂)
-    (:func:`filtered_moments`). Shape: the broadcast of the policy's, the error's and x₀'s batch
-    shapes.
+    The plant may have process noise W (n, n). Without ``error`` this is the offline cost J_off, from
+    the closed loop's moments; with a ``GaussianError`` the online cost J_on = J_off + tr(G Σ_e)
+    (:func:`error_cost_weight`), so a σ² grid costs one trace per point; with a ``KalmanFilter`` the
+    moments of the loop in (x, x̂) (:func:`filtered_moments`).
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        policy: a linear-Gaussian policy (LQR, LQBR) of the problem's horizon T.
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: None (the offline cost), a ``GaussianError`` (the online cost over its σ² grid) or a
+            ``KalmanFilter``.
+        process_noise: W (n, n) or (..., n, n), positive semi-definite, of the plant's
+            w_t ~ N(0, W); None: none.
+
+    Returns:
+        The expected cost, shape the broadcast of the policy's, the error's and x₀'s batch shapes.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, the policy not linear-Gaussian, ``x0`` not a
+            ``MultivariateNormal``, or ``error`` neither a ``GaussianError`` nor a Kalman filter.
+        ValueError: the problem has input bounds, the policy another horizon, ``x0`` another event
+            shape, ``error`` serves states of another size, the batch shapes do not broadcast, or
+            ``process_noise`` is not a positive semi-definite (..., n, n) matrix.
     """
     check_state_dim(error, problem.state_dim)
     if is_linear_filter(error):
@@ -208,12 +296,28 @@ def expected_kl(
     x0: MultivariateNormal,
     error: AdditiveGaussian | LinearFilter | None = None,
 ) -> torch.Tensor:
-    """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory
-    (``error`` a ``GaussianError``, a ``KalmanFilter`` or None).
+    """Σ_t E[KL(N(K_t x̂_t + η̄_t, Σ_t) ‖ p_t)], the trajectory KL to the prior's trajectory.
 
     The expectation is over the closed loop's x̂_t (x_t itself without ``error``); per step it is
     the Gaussian KL at the mean plus ½tr(S_t⁻¹K_t Cov[x̂_t] K_tᵀ). Infinite where Σ_t is singular
-    (β = ∞). Shape as in :func:`expected_cost`.
+    (β = ∞).
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        policy: a linear-Gaussian policy (LQR, LQBR) of the problem's horizon T.
+        prior: the per-step input prior p_t, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: a ``GaussianError``, a ``KalmanFilter`` or None (the policy sees x).
+
+    Returns:
+        The KL summed over the steps, shape as in :func:`expected_cost`.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, the policy not linear-Gaussian, ``x0`` not a
+            ``MultivariateNormal``, or ``error`` neither a ``GaussianError`` nor a Kalman filter.
+        ValueError: the problem has input bounds, the policy another horizon, ``x0`` another event
+            shape, or the batch shapes do not broadcast.
     """
     mom = closed_loop_moments(problem, policy, x0, error)
     dtype = policy.K.dtype

@@ -1,5 +1,6 @@
-"""β*, the inverse temperature that minimises the online cost (or the bound) for each σ²: one
-function per method, each saying which it is in the returned record's ``method``.
+"""β*, the inverse temperature that minimises the online cost (or the bound) for each σ².
+
+One function per method, each saying which it is in the returned record's ``method``.
 
 - :func:`exact_beta_star`: bounded one-dimensional optimisation in log10 β of the exact online
   cost of LQBR (a grid brackets the global minimum, golden section refines it), with β = 0 and
@@ -63,6 +64,26 @@ def exact_beta_star(
     The whole σ² batch is searched at once: a grid brackets the global minimum, golden section
     refines it (the exact cost is smooth in β). The β values in ``edges`` (default ∞ and 0) are
     compared as well; ``edges=(math.inf,)`` restricts the search to the range and LQR.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: the LQBR prior, a ``MultivariateNormal`` of batch shape (T,) and event shape (m,).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: a ``GaussianError`` (β* per cell of its σ² grid) or None (the offline cost: one β*).
+        log10_range: the searched interval (lo, hi) of log10 β.
+        grid: the number of grid points that bracket the minimum.
+        iterations: the golden-section iterations.
+        edges: the β values outside the range compared as well (a finite β* must beat each by more
+            than the relative margin :data:`EXACT_TIE`).
+
+    Returns:
+        A :class:`BetaStar` with ``beta`` and ``cost`` of the error's batch shape.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, or ``prior`` or ``x0`` is not a
+            ``MultivariateNormal``.
+        ValueError: the problem has input bounds, the prior has the wrong shapes or covariances that
+            are not positive definite, or ``error`` serves states of another size.
     """
     batch = torch.Size(() if error is None else error.batch_shape)
     dtype = problem.dynamics.A.dtype
@@ -91,7 +112,29 @@ def bound_beta_star(
     num_trials: int = 2048,
     seed: int = 0,
 ) -> BetaStar:
-    """argmin_β of log10 of the Theorem 2 bound per σ² (the value reported is the log10 bound)."""
+    """argmin_β of log10 of the Theorem 2 bound per σ² (the value reported is the log10 bound).
+
+    The same grid-then-golden search as :func:`exact_beta_star` (37 grid points, 40 iterations),
+    with one seed for every β (common random numbers).
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: the LQBR prior, a ``MultivariateNormal`` of batch shape (T,) and event shape (m,).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: a ``GaussianError`` (β* per cell of its σ² grid).
+        log10_range: the searched interval (lo, hi) of log10 β.
+        num_trials: the offline closed loops of each bound.
+        seed: the seed of every bound's generator.
+
+    Returns:
+        A :class:`BetaStar` with ``beta`` and ``cost`` (the log10 bound) of the error's batch shape.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, or ``prior`` or ``x0`` is not a
+            ``MultivariateNormal``.
+        ValueError: the problem has input bounds, or the prior has the wrong shapes or covariances
+            that are not positive definite.
+    """
     batch = torch.Size(error.batch_shape)
 
     def log_bound(log_beta: torch.Tensor) -> torch.Tensor:
@@ -128,7 +171,12 @@ def bound_beta_star(
 
 def _paired_ucb(a: torch.Tensor, b: torch.Tensor, level: float) -> torch.Tensor:
     """One-sided upper confidence bound on E[a − b] from paired trials (…, N): mean + z·s.e.
-    (NaN-free: fewer than two trials give +inf, which never counts as strictly better)."""
+
+    NaN-free: fewer than two trials give +inf, which never counts as strictly better.
+
+    Returns:
+        The bound, shape (…).
+    """
     d = a - b
     N = d.shape[-1]
     if N < 2:
@@ -138,13 +186,26 @@ def _paired_ucb(a: torch.Tensor, b: torch.Tensor, level: float) -> torch.Tensor:
 
 
 def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: float = TIE_LEVEL) -> BetaStar:
-    """β* per σ² from paired Monte Carlo totals (B, S, N) at ``betas`` (B,): the β of the lowest mean
-    online cost, except that a finite β > 0 is reported only if it is *strictly* better than
-    β = ∞ and β = 0 (those of them in the grid) beyond the Monte Carlo error: its paired difference
-    (the trials share their random numbers across β) must have a one-sided ``level`` upper
-    confidence bound below 0. Otherwise β* is the edge it does not beat (∞ if it beats neither and
-    ∞ costs less). The one rule every report of β* uses: the runner's ``summary.json``, its figures
-    and TensorBoard runs, and the β search."""
+    """β* per σ² from paired Monte Carlo totals (B, S, N) at ``betas`` (B,), with the tie rule.
+
+    The β of the lowest mean online cost, except that a finite β > 0 is reported only if it is
+    *strictly* better than β = ∞ and β = 0 (those of them in the grid) beyond the Monte Carlo error:
+    its paired difference (the trials share their random numbers across β) must have a one-sided
+    ``level`` upper confidence bound below 0. Otherwise β* is the edge it does not beat (∞ if it
+    beats neither and ∞ costs less). The one rule every report of β* uses: the runner's
+    ``summary.json``, its figures and TensorBoard runs, and the β search.
+
+    Args:
+        betas: the β grid (B,), which may hold ∞ and 0.
+        totals: per-trial totals (B, S, N), paired across β (common random numbers).
+        level: the one-sided confidence level of the tie rule.
+
+    Returns:
+        A :class:`BetaStar` with ``beta`` and ``cost`` (the mean cost there) of shape (S,).
+
+    Raises:
+        ValueError: ``totals`` and ``betas`` have different lengths along dim 0.
+    """
     if totals.shape[0] != betas.shape[0]:
         raise ValueError(
             f"totals: expected (B, ...) trials with betas of shape (B,), got totals {tuple(totals.shape)} and "
@@ -181,7 +242,18 @@ def _span(betas: torch.Tensor) -> tuple[float, float]:
 
 
 def grid_beta_star(betas: torch.Tensor, costs: torch.Tensor) -> BetaStar:
-    """The argmin over dim 0 of grid results ``costs`` (B, ...) at ``betas`` (B,)."""
+    """The argmin over dim 0 of grid results ``costs`` (B, ...) at ``betas`` (B,).
+
+    Args:
+        betas: the β grid (B,).
+        costs: the grid's results (B, ...), e.g. exact costs from :func:`~torchbr.cost_table`.
+
+    Returns:
+        A :class:`BetaStar` with ``beta`` and ``cost`` of shape (...).
+
+    Raises:
+        ValueError: ``costs`` and ``betas`` have different lengths along dim 0.
+    """
     if costs.shape[0] != betas.shape[0]:
         raise ValueError(
             f"costs: expected grid results of shape (B, ...) with betas of shape (B,), got costs "

@@ -32,6 +32,8 @@ class Trajectories:
         costs: (..., N, T+1) per step with the terminal cost last (T the number of steps
             simulated: the horizon, or ``steps`` of a receding horizon), or None.
         summary: a :class:`~torchbr.summary.CostSummary` of the totals per cell (...), or None.
+        per_trial: (..., N), the totals that ``keep="totals"`` sums during the run, or None (read
+            the totals as :attr:`total_cost`).
 
     Which are kept depends on ``simulate(keep=...)``; the per-trial totals are :attr:`total_cost`.
     """
@@ -45,7 +47,11 @@ class Trajectories:
 
     @property
     def total_cost(self) -> torch.Tensor:
-        """Σ_t c_t + c_T per trial, shape (..., N)."""
+        """Σ_t c_t + c_T per trial, shape (..., N).
+
+        Raises:
+            ValueError: the simulation kept only a summary (``keep="summary"``).
+        """
         if self.per_trial is not None:
             return self.per_trial
         if self.costs is None:
@@ -107,8 +113,10 @@ def simulate(
         the error's and the process noise's batch shapes.
 
     Raises:
-        ValueError: bad shapes, a non-finite ``x0``, an error model for another state size, a
-            bad ``keep``, ``steps`` or budget.
+        ValueError: bad shapes, a non-finite ``x0``, an error model for another state size (or
+            replayed errors too short or for another number of trials), a bad ``keep``, ``steps``,
+            budget or ``quantiles``, a ``process_noise`` that is not positive semi-definite, or
+            batch shapes (the policy's, the error's, the process noise's) that do not broadcast.
         TypeError: an ``error`` or ``generator`` of the wrong kind.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
@@ -128,8 +136,11 @@ def simulate(
 
 @dataclass(frozen=True)
 class _Request:
-    """What a caller of :func:`simulate` asked for, checked: ``keep`` (None: by the budget), the
-    memory budget in bytes, the receding horizon's steps and the plant's process noise."""
+    """What a caller of :func:`simulate` asked for, checked.
+
+    ``keep`` (None: by the budget), the memory budget in bytes, the receding horizon's steps and the
+    plant's process noise.
+    """
 
     keep: str | None
     budget: int
@@ -139,9 +150,12 @@ class _Request:
 
 @dataclass(frozen=True)
 class _Run:
-    """How :func:`_simulate` runs: what it keeps (one of :data:`KEEP`), the receding horizon's
-    steps (None: the shrinking horizon), the plant's process noise, the summary's quantile
-    levels, the number of batch dims and the memory budget."""
+    """How :func:`_simulate` runs.
+
+    What it keeps (one of :data:`KEEP`), the receding horizon's steps (None: the shrinking horizon),
+    the plant's process noise, the summary's quantile levels, the number of batch dims and the
+    memory budget.
+    """
 
     keep: str
     steps: int | None
@@ -153,8 +167,11 @@ class _Run:
 
 @dataclass(frozen=True)
 class _Loop:
-    """One simulation's parts: the problem, the policy (or a slice of it), x₀, the error model,
-    the generator, how it runs and the error's and the plant's draws (ξ, w)."""
+    """One simulation's parts.
+
+    The problem, the policy (or a slice of it), x₀, the error model, the generator, how it runs and
+    the error's and the plant's draws (ξ, w).
+    """
 
     problem: Problem
     policy: object
@@ -170,7 +187,11 @@ class _Loop:
 
 
 def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
-    """The linear-Gaussian fast path where it serves the request, else the stepped loop, sliced."""
+    """The linear-Gaussian fast path where it serves the request, else the stepped loop, sliced.
+
+    Returns:
+        The :class:`Trajectories` of the whole batch.
+    """
     run = loop.run
     if run.keep in ("totals", "summary") and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
         blocks = linear_blocks(loop, run.steps is not None)
@@ -186,8 +207,11 @@ def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
 
 
 def _draw(error, run: _Run, T: int, x0: torch.Tensor, generator) -> tuple:
-    """The error's and the plant's draws (ξ, w) of T steps, each (T, N, 1…, n) or None, made once
-    and shared by every slice."""
+    """The error's and the plant's draws (ξ, w) of T steps, made once and shared by every slice.
+
+    Returns:
+        (ξ, w), each (T, N, 1…, n) or None.
+    """
     N = x0.shape[0]
     xi = None if error is None else error.draw(T, N, run.batch_dims, x0, generator)
     return xi, run.noise.draw(T, N, run.batch_dims, x0, generator)
@@ -197,9 +221,15 @@ _UNSLICED_WARNED: set[type] = set()
 
 
 def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, list[slice]]:
-    """How to run: what to keep (None resolved against the budget), and the slices of the
-    policy's leading batch dim whose working memory fits the budget (one warning per policy
-    class that cannot be sliced and exceeds it)."""
+    """How to run: what to keep, and the slices of the policy's leading batch dim.
+
+    What to keep is ``keep``, None resolved against the budget; the slices of the policy's leading
+    batch dim are those whose working memory fits the budget (one warning per policy class that
+    cannot be sliced and exceeds it).
+
+    Returns:
+        (the :class:`_Run`, the list of slices).
+    """
     policy_batch = getattr(policy, "batch_shape", torch.Size())
     noise, budget, steps = request.noise, request.budget, request.steps
     batch = broadcast_batch(
@@ -223,27 +253,56 @@ def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, 
 
 
 def _states_numbers(problem: Problem, steps: int | None) -> int:
-    """Numbers per closed loop in the states, estimates, inputs and costs of ``keep="states"``."""
+    """Numbers per closed loop in the states, estimates, inputs and costs of ``keep="states"``.
+
+    Returns:
+        (T + 1)(2n + m + 1), T the number of steps simulated.
+    """
     T, n, m = steps or problem.horizon, problem.state_dim, problem.input_dim
     return (T + 1) * (2 * n + m + 1)
 
 
 def states_fit(problem: Problem, loops: int, element_size: int, budget: int, steps: int | None = None) -> bool:
-    """Whether what ``keep="states"`` returns for ``loops`` closed loops (trials × cells) of
-    ``element_size``-byte numbers fits in ``budget`` bytes: the rule of ``keep=None``."""
+    """Whether what ``keep="states"`` returns for ``loops`` closed loops fits in ``budget`` bytes.
+
+    The loops are trials × cells of ``element_size``-byte numbers: the rule of ``keep=None``.
+
+    Args:
+        problem: gives the horizon and the state and input sizes.
+        loops: the number of closed loops (trials × cells).
+        element_size: the bytes per number (8 for float64).
+        budget: the memory budget in bytes.
+        steps: the receding horizon's steps, or None (the problem's horizon).
+
+    Returns:
+        True when the states, estimates, inputs and costs fit in the budget.
+    """
     return element_size * _states_numbers(problem, steps) * loops <= budget
 
 
 def _per_loop(problem: Problem, keep: str, steps: int | None) -> int:
-    """Working numbers per closed loop while simulating with ``keep``: the kept outputs, and about
-    8n live temporaries per step (x, x̂, u, the cost and their intermediates) beside them."""
+    """Working numbers per closed loop while simulating with ``keep``.
+
+    The kept outputs, and about 8n live temporaries per step (x, x̂, u, the cost and their
+    intermediates) beside them.
+
+    Returns:
+        The number of working numbers per closed loop.
+    """
     T, n = steps or problem.horizon, problem.state_dim
     kept = {"states": _states_numbers(problem, steps), "costs": T + 1, "totals": 2, "summary": 4}[keep]
     return kept if keep == "states" else kept + 8 * n
 
 
 def _resolve_keep(keep, fit: bool) -> str:
-    """``keep`` checked; None is "states" when they ``fit`` in the budget, else "summary"."""
+    """``keep`` checked; None is "states" when they ``fit`` in the budget, else "summary".
+
+    Returns:
+        One of :data:`KEEP`.
+
+    Raises:
+        ValueError: ``keep`` is neither None nor one of :data:`KEEP`.
+    """
     if keep is None:
         return "states" if fit else "summary"
     if keep not in KEEP:
@@ -268,7 +327,11 @@ def _check_arguments(error, generator, steps) -> None:
 
 
 def _join(parts: list[Trajectories]) -> Trajectories:
-    """Trajectories of consecutive slices of the leading batch dim, joined along it."""
+    """Trajectories of consecutive slices of the leading batch dim, joined along it.
+
+    Returns:
+        The joined :class:`Trajectories`.
+    """
     if len(parts) == 1:
         return parts[0]
     joined = {}
@@ -280,7 +343,16 @@ def _join(parts: list[Trajectories]) -> Trajectories:
 
 
 class ProcessNoise:
-    """w ~ N(0, W) on every transition: W (n, n) or (*b, n, n) positive semi-definite, or None."""
+    """w ~ N(0, W) on every transition: W (n, n) or (*b, n, n) positive semi-definite, or None.
+
+    Args:
+        W: the covariance (n, n) or (*b, n, n), positive semi-definite, or None (no process noise).
+        state_dim: n, the size of a state.
+
+    Raises:
+        TypeError: ``W`` is neither a tensor nor convertible to one.
+        ValueError: ``W`` is not a positive semi-definite (..., n, n) matrix.
+    """
 
     def __init__(self, W, state_dim: int):
         self.factor = None
@@ -289,10 +361,22 @@ class ProcessNoise:
 
     @property
     def batch_shape(self) -> torch.Size:
+        """The covariance's batch shape (*b), empty without process noise."""
         return torch.Size() if self.factor is None else self.factor.shape[:-2]
 
     def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator) -> torch.Tensor | None:
-        """w_t (steps, trials, *batch, n) from standard-normal draws shared across the batch, or None."""
+        """w_t (steps, trials, *batch, n) from standard-normal draws shared across the batch, or None.
+
+        Args:
+            steps: the number of steps T to draw for.
+            trials: the number of closed loops N.
+            batch_dims: the number of batch dims between the trials and the state.
+            like: the states (..., n), whose dtype, device and size n the draws take.
+            generator: the ``torch.Generator`` of the draws, or None (torch's default).
+
+        Returns:
+            w = chol(W)ξ (steps, trials, *batch, n), or None without process noise.
+        """
         if self.factor is None:
             return None
         shape = (steps, trials) + (1,) * batch_dims + like.shape[-1:]
@@ -301,14 +385,22 @@ class ProcessNoise:
 
 
 def _lean(totals: torch.Tensor, run: _Run) -> Trajectories:
-    """Trajectories holding the totals (*batch, N), or only their summary."""
+    """Trajectories holding the totals (*batch, N), or only their summary.
+
+    Returns:
+        :class:`Trajectories` with ``per_trial`` (``keep="totals"``) or ``summary``.
+    """
     if run.keep == "totals":
         return Trajectories(per_trial=totals)
     return Trajectories(summary=CostSummary.of(totals, run.levels))
 
 
 def _simulate(loop: _Loop) -> Trajectories:
-    """One batch of :func:`simulate`, with the error's and the plant's draws (ξ, w) of ``loop``."""
+    """One batch of :func:`simulate`, with the error's and the plant's draws (ξ, w) of ``loop``.
+
+    Returns:
+        The batch's :class:`Trajectories`, with what ``loop.run.keep`` asks for.
+    """
     problem, policy, error, run = loop.problem, loop.policy, loop.error, loop.run
     T, N, keep_states = loop.steps, loop.x0.shape[0], run.keep == "states"
     batch = broadcast_batch(

@@ -17,9 +17,19 @@ from torchbr.checks import as_tensor, check_finite, check_shape
 
 
 def check_state_dim(error, n: int) -> None:
-    """A ``ValueError`` when ``error`` (an error model or estimator, or None) serves states of
+    """Check that ``error`` serves states of the problem's size n.
+
+    Raises a ``ValueError`` when ``error`` (an error model or estimator, or None) serves states of
     another size than the problem's n, naming the argument that set its size (the model's
-    ``size_argument``, e.g. ``scale`` of :class:`GaussianError`)."""
+    ``size_argument``, e.g. ``scale`` of :class:`GaussianError`).
+
+    Args:
+        error: an error model or estimator with an integer ``state_dim``, or None (nothing to check).
+        n: the problem's state dimension.
+
+    Raises:
+        ValueError: ``error.state_dim`` differs from ``n``.
+    """
     size = getattr(error, "state_dim", None)
     if error is not None and isinstance(size, int) and size != n:
         name = getattr(error, "size_argument", "error")
@@ -30,19 +40,43 @@ def check_state_dim(error, n: int) -> None:
 
 
 class MemorylessError(nn.Module):
-    """An error model as an estimator (:class:`torchbr.protocols.Estimator`) without memory:
-    x̂_t = perturb(x_t, draw_t) at every step, whatever came before."""
+    """An error model as an estimator (:class:`torchbr.protocols.Estimator`) without memory.
+
+    x̂_t = perturb(x_t, draw_t) at every step, whatever came before.
+    """
 
     def start(self, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, None]:
+        """The first estimate x̂_0 = perturb(x_0, draws); there is no belief.
+
+        Args:
+            x: the initial states (..., n).
+            draws: the error's draws for step 0 (one step of ``draw``'s output).
+
+        Returns:
+            (x̂_0 (..., n), None).
+        """
         return self.perturb(x, draws), None
 
     def step(self, belief, u: torch.Tensor, x: torch.Tensor, draws: torch.Tensor) -> tuple[torch.Tensor, None]:
+        """The next estimate x̂_{t+1} = perturb(x_{t+1}, draws), whatever came before.
+
+        Args:
+            belief: the previous step's belief (None; unused).
+            u: the applied inputs u_t (..., m) (unused).
+            x: the new states x_{t+1} (..., n).
+            draws: the error's draws for step t + 1.
+
+        Returns:
+            (x̂_{t+1} (..., n), None).
+        """
         return self.perturb(x, draws), None
 
 
 class _Perturbing(MemorylessError):
-    """A model with only ``draw`` and ``perturb`` (the :class:`~torchbr.protocols.ErrorModel` rules)
-    as a memoryless estimator."""
+    """A model with only ``draw`` and ``perturb`` as a memoryless estimator.
+
+    The model follows the :class:`~torchbr.protocols.ErrorModel` rules.
+    """
 
     def __init__(self, model):
         super().__init__()
@@ -53,8 +87,17 @@ class _Perturbing(MemorylessError):
 
 
 def as_estimator(error):
-    """``error`` with ``start``/``step``: itself if it has them (an estimator, or one of the error
-    models here), else a perturb-only model wrapped as a memoryless estimator; None stays None."""
+    """``error`` with ``start``/``step``, for the closed loop.
+
+    Itself if it has them (an estimator, or one of the error models here), else a perturb-only model
+    wrapped as a memoryless estimator; None stays None.
+
+    Args:
+        error: an estimator, an error model with ``draw`` and ``perturb``, or None.
+
+    Returns:
+        An estimator (:class:`torchbr.protocols.Estimator`), or None.
+    """
     return error if error is None or callable(getattr(error, "step", None)) else _Perturbing(error)
 
 
@@ -64,6 +107,14 @@ class GaussianError(MemorylessError):
     ``sigma2`` σ² is a non-negative float or a tensor whose shape is the batch shape (a σ² grid);
     ``scale`` v (n,) holds non-negative per-coordinate variances. Batch shapes broadcast with the
     state's leading dimensions like torch tensors (right-aligned).
+
+    Args:
+        sigma2: σ², a non-negative float or a tensor of them (the batch shape, e.g. (S,)).
+        scale: v (n,), the non-negative per-coordinate variance scale.
+
+    Raises:
+        TypeError: ``sigma2`` or ``scale`` is neither a tensor nor convertible to one.
+        ValueError: ``scale`` is not one-dimensional, or either has negative or non-finite entries.
     """
 
     size_argument = "scale"  # what sets the state size, for the errors of check_state_dim
@@ -82,10 +133,12 @@ class GaussianError(MemorylessError):
 
     @property
     def batch_shape(self) -> torch.Size:
+        """The shape of the σ² grid."""
         return self.sigma2.shape
 
     @property
     def state_dim(self) -> int:
+        """n, the size of the states it perturbs (``scale``'s length)."""
         return self.scale.shape[0]
 
     @property
@@ -99,19 +152,52 @@ class GaussianError(MemorylessError):
         return torch.diag_embed(self.sigma2[..., None] * self.scale)
 
     def perturb(self, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """x̂ = x + sqrt(σ² v)·ξ from standard-normal draws ξ; x, ξ broadcast to (..., n)."""
+        """x̂ = x + sqrt(σ² v)·ξ from standard-normal draws ξ; x, ξ broadcast to (..., n).
+
+        Args:
+            x: states (..., n).
+            noise: standard-normal ξ broadcasting with x, e.g. one step of :meth:`draw`.
+
+        Returns:
+            The estimates x̂, shape the broadcast of x, ξ and the σ² grid (right-aligned) + (n,).
+
+        Raises:
+            ValueError: ``x`` does not end in n entries.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         return x + self.std.to(x.dtype) * noise
 
     def draw(
         self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """Standard-normal ξ of shape (steps, trials, *(1,)·batch_dims, n), in like's dtype and device."""
+        """Standard-normal ξ of shape (steps, trials, *(1,)·batch_dims, n), in like's dtype and device.
+
+        Args:
+            steps: the number of steps T to draw for.
+            trials: the number of closed loops N.
+            batch_dims: the number of batch dims between the trials and the state, each drawn as 1.
+            like: a tensor whose dtype and device the draws take.
+            generator: the ``torch.Generator`` of the draws, or None (torch's default).
+
+        Returns:
+            ξ (steps, trials, *(1,)·batch_dims, n).
+        """
         shape = (steps, trials) + (1,) * batch_dims + (self.state_dim,)
         return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """A draw of x̂ for states x (..., n); one ξ of x's shape is shared across the σ² grid."""
+        """A draw of x̂ for states x (..., n); one ξ of x's shape is shared across the σ² grid.
+
+        Args:
+            x: states (..., n).
+            generator: the ``torch.Generator`` of ξ, or None.
+
+        Returns:
+            x̂, shape the broadcast of x and the σ² grid (right-aligned) + (n,).
+
+        Raises:
+            ValueError: ``x`` does not end in n entries.
+        """
         noise = torch.randn(x.shape, dtype=x.dtype, device=x.device, generator=generator)
         return self.perturb(x, noise)
 
@@ -124,6 +210,15 @@ class ReplayError(MemorylessError):
     ``gain`` g (a non-negative float, or a tensor whose shape is the batch shape, e.g. a grid of
     noise levels s) scales them; it broadcasts like ``GaussianError``'s σ².
     Replaying sqrt(σ² v)·ξ with the ξ that ``GaussianError`` would draw gives its closed loops.
+
+    Args:
+        errors: e, (T, n) shared by every trial or (N, T, n) one per trial, finite.
+        gain: g, a non-negative float or a tensor of them (the batch shape).
+
+    Raises:
+        TypeError: ``errors`` or ``gain`` is neither a tensor nor convertible to one.
+        ValueError: ``errors`` is not (T, n) or (N, T, n), either has non-finite entries, or ``gain``
+            has negative ones.
     """
 
     size_argument = "errors"
@@ -143,8 +238,22 @@ class ReplayError(MemorylessError):
 
     @classmethod
     def from_file(cls, file: str, sigma2=1.0) -> "ReplayError":
-        """The errors of a ``.pt`` file (one tensor) or a ``.npy`` array, (T, n) or (N, T, n), replayed
-        with gain σ = √σ² (``sigma2`` a float or a grid), so σ² = 1 replays them as they are."""
+        """The errors of a ``.pt`` file (one tensor) or a ``.npy`` array, (T, n) or (N, T, n), replayed.
+
+        The gain is σ = √σ² (``sigma2`` a float or a grid), so σ² = 1 replays them as they are.
+
+        Args:
+            file: the path of a ``.npy`` array or a ``.pt`` file holding one tensor.
+            sigma2: σ², a non-negative float or a tensor of them (the batch shape).
+
+        Returns:
+            The :class:`ReplayError` of the file's errors (as float64) with gain √σ².
+
+        Raises:
+            ValueError: ``file`` does not exist, cannot be read, holds no tensor, or holds errors of the
+                wrong shape or with non-finite entries; or ``sigma2`` has negative or non-finite entries.
+            TypeError: ``sigma2`` is neither a number nor a tensor.
+        """
         from pathlib import Path
 
         if file is None or not Path(file).is_file():
@@ -168,7 +277,8 @@ class ReplayError(MemorylessError):
 
     @classmethod
     def one_draw(cls, sigma2, scale, problem, *, steps: int | None = None, seed: int = 0) -> "ReplayError":
-        """One standard-normal sequence ξ (T, n), drawn from ``seed``, that every trial meets:
+        """One standard-normal sequence ξ (T, n), drawn from ``seed``, that every trial meets.
+
         x̂_t = x_t + √σ²·√v·ξ_t, each step with the variance of ``GaussianError(σ², v)`` but the
         same for every trial (the paper code's noise).
 
@@ -178,6 +288,14 @@ class ReplayError(MemorylessError):
             problem: gives T (its horizon) and n (its state dimension).
             steps: the sequence's length where it differs from the horizon (a receding horizon).
             seed: of the sequence.
+
+        Returns:
+            A :class:`ReplayError` of errors √v·ξ (T, n) and gain √σ².
+
+        Raises:
+            TypeError: ``sigma2`` or ``scale`` is neither a tensor nor convertible to one.
+            ValueError: ``scale`` is not of shape (n,), or ``sigma2`` or ``scale`` has negative or
+                non-finite entries.
         """
         scale = as_tensor(scale, "scale")
         check_shape(scale, "scale", (problem.state_dim,))
@@ -188,10 +306,12 @@ class ReplayError(MemorylessError):
 
     @property
     def batch_shape(self) -> torch.Size:
+        """The shape of the gain grid."""
         return self.gain.shape
 
     @property
     def state_dim(self) -> int:
+        """n, the size of the states it perturbs (the errors' last dim)."""
         return self.errors.shape[-1]
 
     @property
@@ -202,7 +322,23 @@ class ReplayError(MemorylessError):
     def draw(
         self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random."""
+        """The errors laid out as (steps, trials or 1, *(1,)·batch_dims, n); nothing is random.
+
+        Args:
+            steps: the number of steps T to draw for.
+            trials: the number of closed loops N.
+            batch_dims: the number of batch dims between the trials and the state, each drawn as 1.
+            like: a tensor whose dtype and device the draws take.
+            generator: unused (the errors are given).
+
+        Returns:
+            The first ``steps`` errors, (steps, N or 1, *(1,)·batch_dims, n): N for per-trial sequences,
+            1 for a shared one.
+
+        Raises:
+            ValueError: the errors do not serve ``trials`` loops of ``steps`` steps of states of like's
+                size (its last dim); see :meth:`check_draws`.
+        """
         self.check_draws(steps, trials, like.shape[-1])
         n = self.errors.shape[-1]
         e = self.errors[..., :steps, :].to(like)
@@ -210,8 +346,19 @@ class ReplayError(MemorylessError):
         return e.reshape(e.shape[:2] + (1,) * batch_dims + (n,))
 
     def check_draws(self, steps: int, trials: int, state_dim: int) -> None:
-        """A ``ValueError`` unless the errors serve ``trials`` closed loops of ``steps`` steps of
-        ``state_dim`` coordinates (what :meth:`draw` will be asked for)."""
+        """Check that the errors serve ``trials`` closed loops of ``steps`` steps of ``state_dim`` coordinates.
+
+        That is what :meth:`draw` will be asked for.
+
+        Args:
+            steps: the number of steps T.
+            trials: the number of closed loops N.
+            state_dim: the states' size n.
+
+        Raises:
+            ValueError: the errors have another size per step, fewer than ``steps`` steps, or (per-trial
+                errors (N, T, n)) another number of sequences than ``trials``.
+        """
         T, n = self.errors.shape[-2:]
         shape = tuple(self.errors.shape)
         if state_dim != n:
@@ -222,6 +369,17 @@ class ReplayError(MemorylessError):
             raise ValueError(f"errors: expected {trials} trial sequences (N, T, n) or one (T, n), got shape {shape}")
 
     def perturb(self, x: torch.Tensor, errors: torch.Tensor) -> torch.Tensor:
-        """x̂ = x + g·e for states x and errors e broadcasting to (..., n)."""
+        """x̂ = x + g·e for states x and errors e broadcasting to (..., n).
+
+        Args:
+            x: states (..., n).
+            errors: errors e broadcasting with x, e.g. one step of :meth:`draw`.
+
+        Returns:
+            The estimates x̂, shape the broadcast of x, e and the gain grid (right-aligned) + (n,).
+
+        Raises:
+            ValueError: ``x`` does not end in n entries.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         return x + self.gain.to(x)[..., None] * errors

@@ -38,6 +38,14 @@ def batch_jacobian(fn, x: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Ten
     One reverse pass on k copies of each row: copy i's gradient of output i is row i of the
     Jacobian (..., k, n). ``fn`` must not broadcast x's batch any wider (the gradient would sum
     over the new dims): expand x first. Gradients do not flow back into x.
+
+    Args:
+        fn: a function of x (..., n) → (..., k), row by row.
+        x: the points (..., n).
+        k: the size of fn's output.
+
+    Returns:
+        (fn(x) (..., k), the Jacobian (..., k, n)), both detached.
     """
     with torch.enable_grad():
         copies = x.detach()[..., None, :].expand(x.shape[:-1] + (k, x.shape[-1])).clone().requires_grad_(True)
@@ -53,8 +61,16 @@ def joseph_update(
     """The measurement update of N(m⁻, P⁻) by an innovation y − h(m⁻) with Jacobian H (..., p, n).
 
     S = HP⁻Hᵀ + V (Cholesky), gain L = P⁻HᵀS⁻¹, m = m⁻ + L(y − h(m⁻)), and the Joseph form
-    P = (I − LH)P⁻(I − LH)ᵀ + LVLᵀ, which stays symmetric positive semi-definite. Returns the
-    posterior and the gain L (..., n, p).
+    P = (I − LH)P⁻(I − LH)ᵀ + LVLᵀ, which stays symmetric positive semi-definite.
+
+    Args:
+        prior: the predicted belief N(m⁻, P⁻): mean (..., n), covariance (..., n, n).
+        innovation: y − h(m⁻) (..., p).
+        H: the measurement Jacobian (..., p, n) (C for a linear measurement).
+        V: the measurement-noise covariance (..., p, p), positive definite.
+
+    Returns:
+        (the posterior :class:`Belief` N(m, P), the gain L (..., n, p)).
     """
     P = prior.cov
     PHt = P @ H.mT
@@ -68,8 +84,26 @@ def joseph_update(
 
 
 class GaussianFilter(nn.Module):
-    """What the Kalman filters share: noise covariances, the prior, the noise draws and the loop
-    ``start``/``step`` over a subclass's ``_predict(belief, u)`` and ``_update(prior, x, ξ)``."""
+    """What the Kalman filters share: noise covariances, the prior, the noise draws and the loop.
+
+    The loop's ``start``/``step`` run over a subclass's ``_predict(belief, u)`` and
+    ``_update(prior, x, ξ)``.
+
+    Args:
+        state_dim: n, the size of a state.
+        V: the measurement-noise covariance (*batch, p, p), positive definite.
+        W: the process-noise covariance of the filter's model (*batch, n, n), positive semi-definite,
+            or None (zero).
+        x0: the filter's prior N(m_0, P_0) on the initial state, a ``MultivariateNormal`` of event
+            shape (n,).
+
+    Raises:
+        TypeError: ``x0`` is not a ``MultivariateNormal``, or ``V`` or ``W`` is neither a tensor nor
+            convertible to one.
+        ValueError: ``x0``'s event shape is not (n,), ``V`` is not a symmetric positive-definite
+            (..., p, p) matrix, ``W`` not a positive semi-definite (..., n, n) one, or the batch shapes
+            of V, W and x0 do not broadcast.
+    """
 
     size_argument = "x0"  # the filter's prior sets the state size
 
@@ -90,29 +124,70 @@ class GaussianFilter(nn.Module):
 
     @property
     def state_dim(self) -> int:
+        """n, the size of a state (the prior's event size)."""
         return self.m0.shape[-1]
 
     @property
     def measurement_dim(self) -> int:
+        """p, the size of a measurement (V's size)."""
         return self.V.shape[-1]
 
     def measurement_noise(self, noise: torch.Tensor) -> torch.Tensor:
-        """v = chol(V)ξ for standard-normal ξ (..., p)."""
+        """The measurement noise v = chol(V)ξ for standard-normal ξ (..., p).
+
+        Args:
+            noise: standard-normal ξ (..., p).
+
+        Returns:
+            v, shape the broadcast of ξ's and V's batch + (p,).
+        """
         return (self.V_tril.to(noise) @ noise[..., None])[..., 0]
 
     def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator=None) -> torch.Tensor:
-        """Standard-normal measurement noise ξ (steps, trials, *(1,)·batch_dims, p)."""
+        """Standard-normal measurement noise ξ (steps, trials, *(1,)·batch_dims, p).
+
+        Args:
+            steps: the number of steps T to draw for.
+            trials: the number of closed loops N.
+            batch_dims: the number of batch dims between the trials and the measurement, each drawn as 1.
+            like: a tensor whose dtype and device the draws take.
+            generator: the ``torch.Generator`` of the draws, or None (torch's default).
+
+        Returns:
+            ξ (steps, trials, *(1,)·batch_dims, p).
+        """
         shape = (steps, trials) + (1,) * batch_dims + (self.measurement_dim,)
         return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
 
     def start(self, x: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, Belief]:
-        """Measure x_0 (..., n) and update the prior: (x̂_0, belief)."""
+        """Measure x_0 (..., n) and update the prior: (x̂_0, belief).
+
+        Args:
+            x: the initial states x_0 (..., n).
+            noise: the standard-normal measurement noise ξ_0 (..., p) (step 0 of :meth:`draw`).
+
+        Returns:
+            (x̂_0 (..., n), the filtered :class:`Belief` N(x̂_0, P_0|0)).
+
+        Raises:
+            ValueError: ``x`` does not end in n entries.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         belief = self._update(Belief(self.m0.to(x), self.P0.to(x)), x, noise)
         return belief.mean, belief
 
     def step(self, belief: Belief, u: torch.Tensor, x: torch.Tensor, noise: torch.Tensor):
-        """Predict with the applied input u_t, measure x_{t+1} and update: (x̂_{t+1}, belief)."""
+        """Predict with the applied input u_t, measure x_{t+1} and update: (x̂_{t+1}, belief).
+
+        Args:
+            belief: the previous step's :class:`Belief`.
+            u: the applied inputs u_t (..., m).
+            x: the new states x_{t+1} (..., n).
+            noise: the standard-normal measurement noise ξ_{t+1} (..., p).
+
+        Returns:
+            (x̂_{t+1} (..., n), the filtered :class:`Belief`).
+        """
         belief = self._update(self._predict(belief, u), x, noise)
         return belief.mean, belief
 
@@ -126,6 +201,22 @@ class ExtendedKalmanFilter(GaussianFilter):
     in the filter's model; ``x0`` the filter's prior N(m_0, P_0) on the initial state (event (n,)).
     Prediction m⁻ = f(m, u), P⁻ = FPFᵀ + W with F = ∂f/∂x at (m, u); update as in
     :func:`joseph_update` with H = ∂h/∂x at m⁻. Jacobians come from autograd (:func:`batch_jacobian`).
+
+    Args:
+        dynamics: f, a module (…, n) × (…, m) → (…, n) with ``state_dim`` and ``input_dim``.
+        measurement: h, a callable (…, n) → (…, p) that broadcasts.
+        V: the measurement-noise covariance (*batch, p, p), positive definite.
+        W: the process-noise covariance of the filter's model (*batch, n, n), positive semi-definite,
+            or None (none).
+        x0: the filter's prior N(m_0, P_0) on the initial state, a ``MultivariateNormal`` of event
+            shape (n,).
+
+    Raises:
+        TypeError: ``measurement`` is not callable, ``x0`` is not a ``MultivariateNormal``, or ``V`` or
+            ``W`` is neither a tensor nor convertible to one.
+        ValueError: ``x0``'s event shape is not (n,), ``V`` is not a symmetric positive-definite
+            (..., p, p) matrix, ``W`` not a positive semi-definite (..., n, n) one, the batch shapes of
+            V, W and x0 do not broadcast, or h(m_0) does not end in p entries.
     """
 
     def __init__(self, dynamics, measurement, V, W=None, *, x0: MultivariateNormal):
@@ -161,6 +252,22 @@ class KalmanFilter(GaussianFilter):
     linear dynamics); ``C`` (p, n); ``V``, ``W`` and ``x0`` as in :class:`ExtendedKalmanFilter`.
     Its covariances and gains do not depend on the data: :meth:`gains` gives them for a horizon,
     which the exact analytics use.
+
+    Args:
+        system: linear dynamics with ``state_dim`` n, ``input_dim`` m and tensors A (n, n), B (n, m).
+        C: the measurement matrix (p, n).
+        V: the measurement-noise covariance (*batch, p, p), positive definite.
+        W: the process-noise covariance of the filter's model (*batch, n, n), positive semi-definite,
+            or None (none).
+        x0: the filter's prior N(m_0, P_0) on the initial state, a ``MultivariateNormal`` of event
+            shape (n,).
+
+    Raises:
+        TypeError: ``system`` does not declare A and B, ``x0`` is not a ``MultivariateNormal``, or
+            ``C``, ``V`` or ``W`` is neither a tensor nor convertible to one.
+        ValueError: ``C`` is not (p, n), ``x0``'s event shape is not (n,), ``V`` is not a symmetric
+            positive-definite (..., p, p) matrix, ``W`` not a positive semi-definite (..., n, n) one,
+            or the batch shapes of V, W and x0 do not broadcast.
     """
 
     def __init__(self, system, C, V, W=None, *, x0: MultivariateNormal):
@@ -188,8 +295,17 @@ class KalmanFilter(GaussianFilter):
         return joseph_update(prior, y - prior.mean @ C.mT, C, self.V.to(x))[0]
 
     def gains(self, steps: int, dtype: torch.dtype | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Kalman gains L_t (steps, *batch, n, p) and filtered covariances P_{t|t} (steps, *batch, n, n)
-        for t = 0 … steps − 1 (the first from the prior's update at y_0)."""
+        """Kalman gains L_t and filtered covariances P_{t|t} for t = 0 … steps − 1.
+
+        The first is from the prior's update at y_0; neither depends on the data.
+
+        Args:
+            steps: the number of steps.
+            dtype: the dtype to compute in; None: C's.
+
+        Returns:
+            (L (steps, *batch, n, p), P_{t|t} (steps, *batch, n, n)).
+        """
         dtype = dtype or self.C.dtype
         C, V = self.C.to(dtype), self.V.to(dtype)
         belief = Belief(self.m0.to(dtype), self.P0.to(dtype))

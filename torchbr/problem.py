@@ -26,6 +26,21 @@ class Problem(nn.Module):
     inputs: the plant saturates there, and every roll-out, controller and ``simulate`` applies it.
     Both modules are probed once here on a small batch, so a module that does not fit fails now,
     saying what is missing, not later inside a controller.
+
+    Args:
+        dynamics: f, a module (x (..., n), u (..., m)) → (..., n) with integer ``state_dim`` n and
+            ``input_dim`` m.
+        cost: a module with ``stage(x, u)`` → (...) and ``terminal(x)`` → (...).
+        horizon: T, the number of inputs, a positive integer.
+        u_min: the lower input bound, a number or an (m,) tensor, or None (unbounded below).
+        u_max: the upper input bound, a number or an (m,) tensor, or None (unbounded above).
+
+    Raises:
+        TypeError: ``dynamics`` lacks integer ``state_dim``/``input_dim`` or is not callable, ``cost``
+            lacks ``stage`` or ``terminal``, or a bound is neither a tensor nor convertible to one.
+        ValueError: ``horizon`` is not a positive integer; the cost's sizes differ from the dynamics'
+            or a module fails, updates its input in place or returns the wrong shape on the probe
+            batch; a bound is neither a number nor of shape (m,); or u_min ≥ u_max in some coordinate.
     """
 
     def __init__(self, dynamics: nn.Module, cost: nn.Module, horizon: int, u_min=None, u_max=None):
@@ -61,31 +76,59 @@ class Problem(nn.Module):
         u_min=None,
         u_max=None,
     ) -> "Problem":
-        """A problem from plain callables, as MPPI code writes them: ``dynamics(x, u)`` → x',
-        ``stage_cost(x, u)`` → (...) and optionally ``terminal_cost(x)`` → (...) (default 0), each
-        broadcasting x (..., n) against u (..., m) like torch ops; input bounds as for ``Problem``."""
+        """A problem from plain callables, as MPPI code writes them.
+
+        ``dynamics(x, u)`` → x', ``stage_cost(x, u)`` → (...) and optionally ``terminal_cost(x)`` →
+        (...) (default 0), each broadcasting x (..., n) against u (..., m) like torch ops; input bounds
+        as for ``Problem``.
+
+        Args:
+            dynamics: f(x, u) → x' (..., n).
+            stage_cost: c(x, u) → (...).
+            terminal_cost: c_T(x) → (...), or None (a zero terminal cost).
+            state_dim: n, the size of a state.
+            input_dim: m, the size of an input.
+            horizon: T, the number of inputs.
+            u_min: the lower input bound, a number or an (m,) tensor, or None.
+            u_max: the upper input bound, a number or an (m,) tensor, or None.
+
+        Returns:
+            The :class:`Problem` around the callables.
+
+        Raises:
+            TypeError: a function is not callable, or a bound is neither a tensor nor convertible to one.
+            ValueError: as for ``Problem``: a bad horizon or bound, or a function that fails or returns
+                the wrong shape on the probe batch.
+        """
         dynamics = FunctionDynamics(dynamics, state_dim, input_dim)
         return cls(dynamics, FunctionCost(stage_cost, terminal_cost), horizon, u_min, u_max)
 
     @property
     def state_dim(self) -> int:
+        """n, the size of a state (the dynamics')."""
         return self.dynamics.state_dim
 
     @property
     def input_dim(self) -> int:
+        """m, the size of an input (the dynamics')."""
         return self.dynamics.input_dim
 
     @property
     def is_linear_quadratic(self) -> bool:
-        """Whether the dynamics declare the linear form (A, B) and the cost the quadratic one
-        (Q, R, Qf, x_ref, u_ref); see :mod:`torchbr.protocols`."""
+        """Whether the dynamics declare the linear form (A, B) and the cost the quadratic one.
+
+        The quadratic form is Q, R, Qf, x_ref, u_ref; see :mod:`torchbr.protocols`.
+        """
         n, m = self.state_dim, self.input_dim
         return is_linear(self.dynamics, n, m) and is_quadratic(self.cost, n, m)
 
     @property
     def gradient_method(self) -> str:
-        """How :meth:`cost_and_grad` differentiates: "adjoint" (the dynamics' ``vjp`` and the cost's
-        gradients, a hand-fused sweep; unbounded inputs only) or "autograd"."""
+        """How :meth:`cost_and_grad` differentiates: "adjoint" or "autograd".
+
+        "adjoint": the dynamics' ``vjp`` and the cost's gradients, a hand-fused sweep (unbounded inputs
+        only); "autograd" otherwise.
+        """
         fused = all(
             callable(getattr(obj, name, None))
             for obj, name in ((self.dynamics, "vjp"), (self.cost, "stage_grad"), (self.cost, "terminal_grad"))
@@ -98,7 +141,14 @@ class Problem(nn.Module):
         return self.u_min is not None or self.u_max is not None
 
     def saturate(self, u: torch.Tensor) -> torch.Tensor:
-        """u clamped to [u_min, u_max] coordinatewise (unchanged without bounds), any shape (..., m)."""
+        """The inputs u clamped to [u_min, u_max] coordinatewise (unchanged without bounds), any shape (..., m).
+
+        Args:
+            u: inputs (..., m).
+
+        Returns:
+            The clamped inputs, shape of u.
+        """
         if not self.bounded:
             return u
         lo = None if self.u_min is None else self.u_min.to(u)
@@ -106,6 +156,15 @@ class Problem(nn.Module):
         return torch.clamp(u, lo, hi)
 
     def require_linear_quadratic(self, who: str) -> None:
+        """Check that the problem is linear-quadratic without input bounds, for an exact method.
+
+        Args:
+            who: the method's name, for the messages.
+
+        Raises:
+            ValueError: the inputs have bounds (the closed form would ignore them).
+            TypeError: the dynamics are not linear (A, B) or the cost not quadratic.
+        """
         if self.bounded:
             raise ValueError(
                 f"problem: {who} is exact only without input bounds; u_min/u_max make its closed form "
@@ -118,7 +177,22 @@ class Problem(nn.Module):
             )
 
     def rollout(self, x0: torch.Tensor, inputs: torch.Tensor, t0: int = 0) -> torch.Tensor:
-        """States (..., S+1, n) from x0 (..., n) under inputs (..., S, m) applied from step t0."""
+        """States (..., S+1, n) from x0 (..., n) under inputs (..., S, m) applied from step t0.
+
+        The inputs are saturated first.
+
+        Args:
+            x0: initial states (..., n).
+            inputs: input sequences (..., S, m), whose leading dims broadcast with x0's.
+            t0: the step of the first input (the dynamics are time-invariant: the states do not depend
+                on it).
+
+        Returns:
+            The states x_0 … x_S, shape (..., S+1, n).
+
+        Raises:
+            ValueError: ``x0`` does not end in n entries or ``inputs`` in (S, m).
+        """
         check_shape(x0, "x0", (self.state_dim,), batch=True)
         check_shape(inputs, "inputs", (None, self.input_dim), batch=True)
         return self._stacked_states(x0, self.saturate(inputs))
@@ -137,6 +211,17 @@ class Problem(nn.Module):
         is kept: memory traffic dominates there); up to it the states are stacked and each cost
         term is one call over all steps (per-call overhead dominates there). A cost with a
         ``sequence_cost(x, U)`` method evaluates whole sequences itself.
+
+        Args:
+            x0: states x (..., n).
+            inputs: the remaining inputs U (..., T−t, m), saturated first; leading dims broadcast with x's.
+
+        Returns:
+            C_t(x, U), shape the broadcast of the leading dims (...).
+
+        Raises:
+            ValueError: ``x0`` does not end in n entries, ``inputs`` not in (S, m), or the batch shapes
+                do not broadcast.
         """
         if callable(getattr(self.cost, "sequence_cost", None)):
             return self.cost.sequence_cost(x0, self.saturate(inputs))
@@ -153,10 +238,19 @@ class Problem(nn.Module):
         return total + self.cost.terminal(x)
 
     def masked_cost(self, x0: torch.Tensor, inputs, on: torch.Tensor) -> torch.Tensor:
-        """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, in order, the state held
-        through the others: the cost of the active inputs alone, for roll-outs of a fixed length
-        (one compiled graph for every step t, the steps already taken padded and masked out).
-        ``inputs`` is a sequence of the steps' inputs (..., m), ``on`` a bool tensor of its length."""
+        """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, in order, the state held through the others.
+
+        The cost of the active inputs alone, for roll-outs of a fixed length (one compiled graph for
+        every step t, the steps already taken padded and masked out).
+
+        Args:
+            x0: states (..., n).
+            inputs: a sequence of the steps' inputs (..., m), saturated first.
+            on: a bool tensor of the sequence's length: which steps are active.
+
+        Returns:
+            The cost, shape the broadcast of the leading dims (...).
+        """
         total = 0.0
         x = x0
         for s, u in enumerate(inputs):
@@ -173,6 +267,16 @@ class Problem(nn.Module):
         the quadratic cost) this is a hand-fused adjoint sweep: λ_S = ∇c_T(x_S),
         ∇_{u_s}C = ∇_u c(x_s, u_s) + (∂f/∂u)ᵀλ_{s+1}, λ_s = ∇_x c(x_s, u_s) + (∂f/∂x)ᵀλ_{s+1}.
         Otherwise it uses autograd; :attr:`gradient_method` says which.
+
+        Args:
+            x0: states x (..., n).
+            inputs: input sequences U (..., S, m).
+
+        Returns:
+            (C_t(x, U) (...), ∇_U C (..., S, m)), both detached.
+
+        Raises:
+            ValueError: ``x0`` does not end in n entries or ``inputs`` in (S, m).
         """
         if self.gradient_method == "autograd":
             with torch.enable_grad():
@@ -196,7 +300,16 @@ class Problem(nn.Module):
 
 
 class FunctionDynamics(nn.Module):
-    """A dynamics module around a callable ``f(x, u)`` with the given dimensions."""
+    """A dynamics module around a callable ``f(x, u)`` with the given dimensions.
+
+    Args:
+        fn: f(x, u) → x', broadcasting x (..., n) against u (..., m).
+        state_dim: n, the size of a state.
+        input_dim: m, the size of an input.
+
+    Raises:
+        TypeError: ``fn`` is not callable.
+    """
 
     def __init__(self, fn, state_dim: int, input_dim: int):
         super().__init__()
@@ -205,14 +318,40 @@ class FunctionDynamics(nn.Module):
         self.fn, self.state_dim, self.input_dim = fn, int(state_dim), int(input_dim)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """f(x, u).
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m).
+
+        Returns:
+            The next states, as ``fn`` returns them.
+        """
         return self.fn(x, u)
 
     def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:  # the function itself: no hooks to run
+        """f(x, u), the function itself: no module hooks to run.
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m).
+
+        Returns:
+            The next states, as ``fn`` returns them.
+        """
         return self.fn(x, u)
 
 
 class FunctionCost(nn.Module):
-    """A cost module around callables ``stage(x, u)`` and ``terminal(x)`` (None: a zero terminal cost)."""
+    """A cost module around callables ``stage(x, u)`` and ``terminal(x)`` (None: a zero terminal cost).
+
+    Args:
+        stage: c(x, u) → (...).
+        terminal: c_T(x) → (...), or None (zero).
+
+    Raises:
+        TypeError: ``stage`` or ``terminal`` (when given) is not callable.
+    """
 
     def __init__(self, stage, terminal=None):
         super().__init__()
@@ -222,7 +361,24 @@ class FunctionCost(nn.Module):
         self.stage_fn, self.terminal_fn = stage, terminal
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """c(x, u).
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m).
+
+        Returns:
+            The stage cost, as ``stage`` returns it.
+        """
         return self.stage_fn(x, u)
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
+        """c_T(x), or zeros (...) without a terminal cost.
+
+        Args:
+            x: states (..., n).
+
+        Returns:
+            The terminal cost, shape (...).
+        """
         return x.new_zeros(x.shape[:-1]) if self.terminal_fn is None else self.terminal_fn(x)

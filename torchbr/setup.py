@@ -30,7 +30,11 @@ def _gaussian(dist, name: str, event: int, batch: tuple[int, ...] | None = None)
 
 
 def _moved(dist: MultivariateNormal | None, dtype, device) -> MultivariateNormal | None:
-    """A ``MultivariateNormal`` in another dtype or device (its factor moved, so a zero-spread x₀ stays one)."""
+    """A ``MultivariateNormal`` in another dtype or device (its factor moved, so a zero-spread x₀ stays one).
+
+    Returns:
+        The moved distribution (``validate_args=False``), or None for None.
+    """
     if dist is None:
         return None
     move = lambda t: t.to(dtype=dtype or t.dtype, device=device or t.device)  # noqa: E731
@@ -66,7 +70,13 @@ class Setup:
             it is skipped when they exceed the memory budget.
 
     Raises:
-        TypeError, ValueError: an argument of the wrong kind or shape, named.
+        TypeError: an argument of the wrong kind, named: ``problem`` not a :class:`~torchbr.Problem`,
+            ``x0``, ``prior`` or ``linear_prior`` not a ``MultivariateNormal``, ``linear_problem``
+            not a linear-quadratic problem, ``name`` not a string, ``metrics`` or ``figure`` not
+            callable, or a tensor argument not convertible to a tensor.
+        ValueError: an argument of the wrong shape or value, named: a law's batch or event shape,
+            ``error_scale`` not (n,) finite and non-negative, ``linear_problem`` of other sizes
+            or horizon, or ``process_noise`` not a positive semi-definite (..., n, n) matrix.
     """
 
     problem: Problem
@@ -125,8 +135,17 @@ class Setup:
         return self.prior if self.linear_prior is None else self.linear_prior
 
     def to(self, dtype: torch.dtype | None = None, device=None) -> "Setup":
-        """This set-up in another dtype and/or on another device: a new ``Setup`` whose problems
-        are copies (the originals stay as they are)."""
+        """This set-up in another dtype and/or on another device.
+
+        A new ``Setup`` whose problems are copies (the originals stay as they are).
+
+        Args:
+            dtype: the floating dtype to move to; None: each tensor keeps its own.
+            device: the device to move to; None: each tensor stays where it is.
+
+        Returns:
+            The moved :class:`Setup`.
+        """
 
         def move(t):
             return None if t is None else t.to(dtype=dtype or t.dtype, device=device or t.device)

@@ -18,6 +18,14 @@ class CostSummary:
     ``mean``, ``se`` (the standard error std/√N, Bessel-corrected) and ``std`` (...);
     ``quantiles`` (..., Q) at ``levels`` (linear interpolation between order statistics, as
     ``torch.quantile``); ``count`` = N.
+
+    Attributes:
+        count: N, the trials per cell.
+        mean: the mean total per cell (...).
+        std: the Bessel-corrected standard deviation (...), NaN for N = 1.
+        se: the standard error std/√N (...).
+        levels: the quantile levels, Q floats in [0, 1].
+        quantiles: the quantiles (..., Q) at ``levels``.
     """
 
     count: int
@@ -29,7 +37,18 @@ class CostSummary:
 
     @classmethod
     def of(cls, totals: torch.Tensor, levels=DEFAULT_QUANTILES) -> "CostSummary":
-        """The summary of ``totals`` (..., N) over its last dim."""
+        """The summary of ``totals`` (..., N) over its last dim.
+
+        Args:
+            totals: per-trial totals (..., N).
+            levels: the quantile levels, a number or a sequence in [0, 1].
+
+        Returns:
+            The :class:`CostSummary` per cell (...); ``std`` and ``se`` are NaN for N = 1.
+
+        Raises:
+            ValueError: ``levels`` is empty or has a level outside [0, 1].
+        """
         levels = check_levels(levels)
         N = totals.shape[-1]
         std = totals.std(-1) if N > 1 else torch.full_like(totals[..., 0], math.nan)
@@ -37,15 +56,32 @@ class CostSummary:
 
     @classmethod
     def cat(cls, parts: list["CostSummary"]) -> "CostSummary":
-        """Summaries of disjoint slices of the leading batch dim, joined along it."""
+        """Summaries of disjoint slices of the leading batch dim, joined along it.
+
+        Args:
+            parts: the slices' summaries, in order, with the same count and levels.
+
+        Returns:
+            The joined :class:`CostSummary`.
+        """
         first = parts[0]
         fields = (torch.cat([getattr(p, f) for p in parts]) for f in ("mean", "std", "se"))
         return cls(first.count, *fields, first.levels, torch.cat([p.quantiles for p in parts]))
 
 
 def check_levels(levels) -> tuple[float, ...]:
-    """Quantile levels (a number or a sequence) as a tuple of floats in [0, 1], or a ``ValueError``
-    naming ``quantiles``."""
+    """Quantile levels (a number or a sequence) as a tuple of floats in [0, 1].
+
+    Args:
+        levels: a number or a sequence of numbers.
+
+    Returns:
+        The levels as a tuple of floats.
+
+    Raises:
+        ValueError: naming ``quantiles``, when ``levels`` is empty, not numbers, or has a level
+            outside [0, 1].
+    """
     if isinstance(levels, (int, float)):
         levels = (levels,)
     try:
@@ -58,9 +94,18 @@ def check_levels(levels) -> tuple[float, ...]:
 
 
 def order_quantiles(values: torch.Tensor, levels: tuple[float, ...]) -> torch.Tensor:
-    """Quantiles (..., Q) of ``values`` (..., N) over the last dim by one sort: at position
-    q(N − 1), interpolated linearly between its two order statistics (``torch.quantile``'s
-    default, without its size limit)."""
+    """Quantiles (..., Q) of ``values`` (..., N) over the last dim by one sort.
+
+    At position q(N − 1), interpolated linearly between its two order statistics
+    (``torch.quantile``'s default, without its size limit).
+
+    Args:
+        values: samples (..., N).
+        levels: the Q quantile levels in [0, 1].
+
+    Returns:
+        The quantiles, shape (..., Q).
+    """
     ordered = values.sort(-1).values
     pos = torch.tensor(levels, dtype=torch.float64) * (values.shape[-1] - 1)
     lo, hi = pos.floor().long(), pos.ceil().long()

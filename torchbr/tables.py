@@ -37,6 +37,14 @@ class NativeTable(backends.Engine):
 
     @classmethod
     def unsupported(cls, request: Request) -> str | None:
+        """Why the C++ table cannot serve ``request``, or None (:func:`native_unsupported`).
+
+        Args:
+            request: the table to compute.
+
+        Returns:
+            The reason in words, or None where the engine serves it.
+        """
         return native_unsupported(request.problem, request.prior, request.beta, request.x0, request.error)
 
 
@@ -48,6 +56,14 @@ class TorchTable(backends.Engine):
 
     @classmethod
     def unsupported(cls, request: Request) -> str | None:
+        """None: the torch table serves every request.
+
+        Args:
+            request: the table to compute.
+
+        Returns:
+            None.
+        """
         return None
 
 
@@ -59,15 +75,39 @@ BACKENDS = backends.names(ENGINES)
 def cost_table(
     problem: Problem, prior: MultivariateNormal, beta, x0: MultivariateNormal, error=None, backend: str = "auto"
 ) -> torch.Tensor:
-    """E[Σ_t c_t + c_T] of ``LQBR(problem, prior, β)`` for every β of ``beta`` (B,) and every cell
-    of a ``GaussianError``'s grid: shape (B, *error.batch_shape), or (B,) offline (no error).
+    """E[Σ_t c_t + c_T] of ``LQBR(problem, prior, β)`` for every β of ``beta`` and every error cell.
 
-    J_on(β, Σ_e) = J_off(β) + tr(G(β)Σ_e) (:func:`torchbr.analytic.error_cost_weight`).
+    The cells are those of a ``GaussianError``'s grid: shape (B, *error.batch_shape), or (B,)
+    offline (no error). J_on(β, Σ_e) = J_off(β) + tr(G(β)Σ_e)
+    (:func:`torchbr.analytic.error_cost_weight`).
     ``backend``: ``"torch"`` (:func:`~torchbr.analytic.expected_cost`; differentiable, any device
     and dtype), ``"native"`` (one C++ call over the grid, float64 on the CPU, no gradients; built
     on first use, about 25 s, and then cached) or ``"auto"`` (native where it serves, else torch;
     torch with one warning if the kernel does not build). Both give the same numbers to rounding,
     in the problem's dtype.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,).
+        beta: the β grid (B,), non-negative (0 and inf allowed).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: a ``GaussianError`` (its σ² grid gives the trailing dims) or None (offline costs).
+        backend: ``"torch"``, ``"native"`` or ``"auto"``.
+
+    Returns:
+        The expected costs, shape (B, *error.batch_shape), or (B,) without error.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, ``prior`` or ``x0`` is not a
+            ``MultivariateNormal``, ``error`` is not a ``GaussianError`` or None, or ``beta`` is
+            neither a number nor a tensor.
+        ValueError: the problem has input bounds, the prior has the wrong shapes or covariances that
+            are not positive definite, ``beta`` is not a 1-D grid of non-negative values, ``backend``
+            is unknown or does not serve the request, or the native recursion meets a matrix that is
+            not positive definite.
+        KernelBuildError: ``backend="native"`` and the C++ kernel does not build
+            (:class:`torchbr.extensions.KernelBuildError`, a ``RuntimeError``).
     """
     check_lqbr(problem, prior, "cost_table")
     beta = as_beta(beta)
@@ -92,7 +132,19 @@ def cost_table(
 
 
 def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -> str | None:
-    """Why the C++ table cannot serve these inputs, or None."""
+    """Why the C++ table cannot serve these inputs, or None.
+
+    Args:
+        problem: the problem of the table.
+        prior: its input prior (the kernel takes one of batch shape (T,)).
+        beta: the β grid (B,).
+        x0: the initial-state law.
+        error: a ``GaussianError`` or None.
+
+    Returns:
+        The reason in words (a tensor off the CPU or requiring grad, a batched prior, no compiler),
+        or None where the kernel serves them.
+    """
     tensors = [problem.dynamics.A, problem.dynamics.B, prior.mean, prior.covariance_matrix, beta, x0.mean]
     tensors += list(problem.cost.parameters()) + list(problem.cost.buffers())
     tensors += [] if error is None else [error.sigma2, error.scale]
@@ -108,7 +160,14 @@ def native_unsupported(problem: Problem, prior, beta: torch.Tensor, x0, error) -
 
 
 def kernel():
-    """The C++ table kernel ``lq_table`` (built on first use, then cached)."""
+    """The C++ table kernel ``lq_table`` (built on first use, then cached).
+
+    Returns:
+        The kernel function.
+
+    Raises:
+        KernelBuildError: the kernel does not build (:class:`torchbr.extensions.KernelBuildError`).
+    """
     return extension("lq_table", "backend='native'", "backend='torch' runs without it").lq_table
 
 

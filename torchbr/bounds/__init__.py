@@ -1,5 +1,6 @@
-"""The paper's theorem: its terms, their sampled estimates, the bound, and a certificate on mean
-costs (β* is in :mod:`torchbr.beta_star`).
+"""The paper's theorem: its terms, their sampled estimates, the bound and a certificate on mean costs.
+
+β* is in :mod:`torchbr.beta_star`.
 
 Theorem 2 (multi-step; Theorem 1 is its single-step case): with probability ≥ 1 − γ,
 

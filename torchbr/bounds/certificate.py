@@ -18,14 +18,26 @@ def mean_upper_bound(
     generator: torch.Generator | None = None,
     max_elements: int = 1 << 24,
 ) -> torch.Tensor:
-    """A one-sided ``level`` upper confidence bound on the mean of i.i.d. samples (…, N), shape (…),
-    by the studentised (bootstrap-t) bootstrap: mean − q·s/√N with q the (1 − level) quantile of
+    """A one-sided ``level`` upper confidence bound on the mean of i.i.d. samples (…, N), shape (…).
+
+    By the studentised (bootstrap-t) bootstrap: mean − q·s/√N with q the (1 − level) quantile of
     t* = (mean* − mean)/(s*/√N) over ``resamples`` resamples. Its assumption: the trials are i.i.d.
     and N is large enough for the bootstrap's second-order accuracy (skewed closed-loop costs: a
     few hundred trials; tested for coverage on LQ problems); below ``MIN_CERTIFICATE_TRIALS`` it
     is NaN. Every row uses the same resamples of the trial indices (common random numbers), so
     equal samples get equal bounds; zero-variance samples give their mean, and a resample without
-    spread counts as t* = ±10⁶ (conservative). Rows go in chunks of at most ``max_elements``."""
+    spread counts as t* = ±10⁶ (conservative). Rows go in chunks of at most ``max_elements``.
+
+    Args:
+        samples: i.i.d. samples (…, N) over the last dim, e.g. per-trial costs.
+        level: the confidence level, in (0, 1).
+        resamples: the number of bootstrap resamples.
+        generator: the ``torch.Generator`` of the resampled indices, or None.
+        max_elements: the most elements (rows × resamples × N) a chunk holds.
+
+    Returns:
+        The upper bound, shape (…); NaN everywhere when N < ``MIN_CERTIFICATE_TRIALS``.
+    """
     N = samples.shape[-1]
     flat = samples.reshape(-1, N)
     if N < MIN_CERTIFICATE_TRIALS:

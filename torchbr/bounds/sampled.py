@@ -1,6 +1,7 @@
-"""The theorem's terms estimated for any problem and sampling controller: free-energy Lipschitz
-constants, the importance-sampling trajectory KL, and the offline closed loops with their
-estimates X̂_t.
+"""The theorem's terms estimated for any problem and sampling controller.
+
+Free-energy Lipschitz constants, the importance-sampling trajectory KL, and the offline closed
+loops with their estimates X̂_t.
 """
 
 from __future__ import annotations
@@ -39,6 +40,23 @@ def free_energy_lipschitz(
     ``states`` (…, T+1, n) and ``inputs`` (…, T, m) of offline closed loops; β broadcasts against
     their leading dims. This is a *local* constant: it bounds |H_t(x̂, u) − H_t(x, u)| ≤ l·ρ(x, x̂)
     to first order near x, since ρ ≥ ‖x − x̂‖₂.
+
+    Args:
+        problem: the problem (any dynamics and cost).
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,).
+        beta: β (a tensor), broadcasting against the closed loops' leading dims (…).
+        states: the offline closed loops' states (…, T+1, n).
+        inputs: their inputs (…, T, m).
+        num_samples: K, the prior sequences per estimate of V̂.
+        generator: the ``torch.Generator`` of the prior sequences, or None.
+
+    Returns:
+        l_t(U_t), shape (…, T).
+
+    Raises:
+        TypeError: ``prior`` is not a ``MultivariateNormal``.
+        ValueError: the prior has the wrong shapes or covariances that are not positive definite.
     """
     seq = SequencePrior(prior, problem.horizon, problem.input_dim)
     T = problem.horizon
@@ -71,13 +89,34 @@ def sampled_trajectory_kl(
     num_samples: int = 4096,
     generator: torch.Generator | None = None,
 ) -> Estimate:
-    """E_{x₀}[KL(T^β ‖ T̄)] for a controller that targets the sequence Gibbs measure
-    p(U)e^{−βC(x₀,U)} (importance sampling, SV-MPC; deterministic dynamics make it the trajectory
-    law), by importance sampling: KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over ``num_samples``
-    prior sequences, averaged over ``num_states`` draws of x₀, with its standard error over x₀ (the
-    estimator's own bias, O(1/ESS), is not included; where the mean ESS is below 2 the weights have
-    collapsed, the estimate is only a lower bound, and its s.e. is reported as ∞). At β = ∞ the
-    estimate is log K, a lower bound of the infinite KL."""
+    """E_{x₀}[KL(T^β ‖ T̄)] for a controller that targets the sequence Gibbs measure p(U)e^{−βC(x₀,U)}.
+
+    Such controllers are importance sampling and SV-MPC; deterministic dynamics make the measure the
+    trajectory law. By importance sampling: KL ≈ −β Σ_i w_i C_i − log mean_i exp(−βC_i) over
+    ``num_samples`` prior sequences, averaged over ``num_states`` draws of x₀, with its standard
+    error over x₀ (the estimator's own bias, O(1/ESS), is not included; where the mean ESS is below
+    2 the weights have collapsed, the estimate is only a lower bound, and its s.e. is reported as
+    ∞). At β = ∞ the estimate is log K, a lower bound of the infinite KL.
+
+    Args:
+        problem: the problem (any dynamics and cost).
+        policy: a Gibbs sampler with a tensor ``beta`` (``ImportanceSampling``, ``SVMPC``;
+            :func:`torchbr.protocols.is_gibbs_sampler`).
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        num_states: the draws of x₀.
+        num_samples: K, the prior sequences per draw.
+        generator: the ``torch.Generator`` of the draws, or None.
+
+    Returns:
+        An :class:`~torchbr.bounds.Estimate` of shape β's: ``value``, ``se`` (∞ where the weights
+        collapsed), ``method`` and the mean ``ess``.
+
+    Raises:
+        TypeError: ``policy`` is not a Gibbs sampler, or ``prior`` is not a ``MultivariateNormal``.
+        ValueError: the prior has the wrong shapes or covariances that are not positive definite.
+    """
     if not is_gibbs_sampler(policy):
         raise TypeError(
             f"policy: expected a Gibbs sampler with beta (ImportanceSampling, SVMPC), got {type(policy).__name__}"
@@ -113,8 +152,25 @@ def offline_error_samples(
 ):
     """Offline closed loops and estimates of their states: the theorem's (X_t, U_t, X̂_t).
 
-    Returns states (…, N, T+1, n), inputs (…, N, T, m), estimates (…, N, T, n) and ρ(X_t, X̂_t)
-    (…, N, T): the policy acts on the true X_t; X̂_t = X_t + e_t (:func:`estimation_samples`).
+    The policy acts on the true X_t; X̂_t = X_t + e_t (:func:`estimation_samples`).
+
+    Args:
+        problem: the problem the policy controls.
+        policy: the policy (any that :func:`~torchbr.simulate` runs).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+        error: a ``GaussianError`` or None (X̂_t = X_t); any other error model (a filter, say) needs
+            the loops' inputs, so it is refused here (:func:`estimation_samples` takes them).
+        num_trials: N, the closed loops.
+        generator: the ``torch.Generator`` of every draw, or None.
+
+    Returns:
+        (states (…, N, T+1, n), inputs (…, N, T, m), estimates (…, N, T, n), ρ(X_t, X̂_t)
+        (…, N, T)).
+
+    Raises:
+        ValueError: ``error`` is neither None nor additive Gaussian (a filter, say), or as
+            :func:`~torchbr.simulate` raises for the loops.
+        TypeError: as :func:`~torchbr.simulate` raises for the loops.
     """
     xs = sample_mvn(x0, num_trials, generator)
     sim = simulate(problem, policy, xs, None, generator=generator)
@@ -124,13 +180,27 @@ def offline_error_samples(
 def estimation_samples(
     states: torch.Tensor, error, generator: torch.Generator | None, inputs: torch.Tensor | None = None
 ):
-    """Estimates X̂_t of offline states (…, N, T+1, n) at steps t < T and ρ(X_t, X̂_t) (…, N, T);
-    the error's batch goes right-aligned over the states' leading dims.
+    """Estimates X̂_t of offline states (…, N, T+1, n) at steps t < T and ρ(X_t, X̂_t) (…, N, T).
 
+    The error's batch goes right-aligned over the states' leading dims.
     A ``GaussianError``: X̂_t = X_t + e_t with e_t drawn independently (one standard-normal draw
     shared across β and σ²). A filter (an estimator with ``start``/``step``, e.g.
     ``KalmanFilter``): its estimates along the loops, measuring X_t and told the applied
     ``inputs`` (…, N, T, m) (:func:`filtered_estimates`); that error depends on the past.
+
+    Args:
+        states: offline closed loops' states (…, N, T+1, n).
+        error: a ``GaussianError``, an estimator with ``start``/``step`` (a filter), or None
+            (X̂_t = X_t, ρ = 0).
+        generator: the ``torch.Generator`` of the error's draws, or None.
+        inputs: the loops' inputs (…, N, T, m); needed for a filter.
+
+    Returns:
+        (X̂_t (…, N, T, n), ρ(X_t, X̂_t) (…, N, T)), the leading dims broadcast with the error's
+        batch.
+
+    Raises:
+        ValueError: ``error`` is not additive Gaussian (a filter, say) and ``inputs`` is None.
     """
     if error is not None and not is_additive_gaussian(error):
         if inputs is None:
@@ -153,10 +223,21 @@ def estimation_samples(
 
 
 def filtered_estimates(states: torch.Tensor, inputs: torch.Tensor, estimator, generator) -> torch.Tensor:
-    """A filter's estimates x̂_t (…, N, T, n) along closed loops, states (…, N, T+1, n) and inputs
-    (…, N, T, m): it measures x_t (its noise drawn up front, shared across β) and is told u_t.
-    Trials lead while it runs, as in :func:`torchbr.closed_loop`, so its grid broadcasts right-aligned
-    over the states' leading dims."""
+    """A filter's estimates x̂_t (…, N, T, n) along closed loops.
+
+    The loops are states (…, N, T+1, n) and inputs (…, N, T, m): the filter measures x_t (its noise
+    drawn up front, shared across β) and is told u_t. Trials lead while it runs, as in
+    :func:`torchbr.closed_loop`, so its grid broadcasts right-aligned over the states' leading dims.
+
+    Args:
+        states: the loops' states (…, N, T+1, n).
+        inputs: the loops' inputs (…, N, T, m).
+        estimator: a filter with ``draw``, ``start`` and ``step`` (:class:`torchbr.protocols.Estimator`).
+        generator: the ``torch.Generator`` of the measurement noise, or None.
+
+    Returns:
+        x̂_t for t < T, shape (…, N, T, n) (the leading dims broadcast with the filter's batch).
+    """
     xs, us = states.movedim(-3, 0), inputs.movedim(-3, 0)  # (N, …, T+1, n), (N, …, T, m)
     T, N = us.shape[-2], xs.shape[0]
     xi = estimator.draw(T, N, xs.dim() - 3, xs, generator)

@@ -1,5 +1,6 @@
-"""The theorem's terms in closed form: the DP metric ρ, the Lipschitz constants l_t, the trajectory
-KL of a linear-Gaussian policy, and γ.
+"""The theorem's terms in closed form.
+
+The DP metric ρ, the Lipschitz constants l_t, the trajectory KL of a linear-Gaussian policy, and γ.
 """
 
 from __future__ import annotations
@@ -21,6 +22,16 @@ def rho(x: torch.Tensor, x_hat: torch.Tensor) -> torch.Tensor:
 
     With d = x − x̂ and s = x + x̂, xxᵀ − x̂x̂ᵀ = ½(dsᵀ + sdᵀ), so ‖xxᵀ − x̂x̂ᵀ‖_F² =
     ½(‖d‖²‖s‖² + (dᵀs)²): no n × n matrices and no cancellation when x̂ is close to x.
+
+    Args:
+        x: states (..., n).
+        x_hat: estimates (..., n), broadcasting with x.
+
+    Returns:
+        ρ(x, x̂), shape the broadcast of the leading dims (...).
+
+    Raises:
+        ValueError: ``x`` is a scalar, or ``x_hat`` does not end in x's n entries.
     """
     check_shape(x, "x", (None,), batch=True)
     check_shape(x_hat, "x_hat", (x.shape[-1],), batch=True)
@@ -41,14 +52,26 @@ def _value_function(policy, t: int):
 
 
 def lipschitz(problem: Problem, policy, u: torch.Tensor, t: int | None = None) -> torch.Tensor:
-    """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ, in closed form for an
-    LQ problem with an LQR/LQBR policy (its value function P, b).
+    """l_t(u), the Lipschitz constant of x ↦ H_t(x, u) with respect to ρ, in closed form.
 
+    For an LQ problem with an LQR/LQBR policy (its value function P, b).
     H_t = c_t + V_{t+1}(Ax + Bu) is ½xᵀ(Q + AᵀP_{t+1}A)x + xᵀg + const with
     g = AᵀP_{t+1}Bu + Aᵀb_{t+1} − Qx_r, so l_t(u) = max(‖Q + AᵀP_{t+1}A‖_F, ‖g‖₂). ``u`` (..., m) at
     step ``t``, or (..., T, m) for every step with ``t=None``; u's leading dims broadcast with the
     policy's batch (right-aligned, so trial dims go in front, as for policy calls). Other problems:
     :func:`local_lipschitz`.
+
+    Args:
+        problem: a linear-quadratic problem.
+        policy: an LQR or LQBR policy (its value function P, b).
+        u: inputs (..., m) at step ``t``, or (..., T, m) for every step.
+        t: the step, or None for every step.
+
+    Returns:
+        l_t(u), shape (...) at one step, or (..., T) with ``t=None``.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, or the policy has no value function (P, b).
     """
     if not (problem.is_linear_quadratic and hasattr(policy, "P")):
         raise TypeError(
@@ -71,9 +94,20 @@ def lipschitz(problem: Problem, policy, u: torch.Tensor, t: int | None = None) -
 
 
 def local_lipschitz(problem: Problem, U: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """A *local estimate* ‖∇ₓC_t(x, U)‖₂ of the Lipschitz constant of the open-loop cost of the
-    remaining sequence U (..., T−t, m) at the states x (..., n), by autograd, shape (...). Since
-    ρ ≥ ‖x − x̂‖ it bounds |ΔC| ≤ l·ρ to first order near x; it is not a global constant."""
+    """A *local estimate* ‖∇ₓC_t(x, U)‖₂ of the Lipschitz constant of the remaining sequence's cost.
+
+    The open-loop cost of the remaining sequence U (..., T−t, m) at the states x (..., n), by
+    autograd, shape (...). Since ρ ≥ ‖x − x̂‖ it bounds |ΔC| ≤ l·ρ to first order near x; it is not
+    a global constant.
+
+    Args:
+        problem: the problem (any dynamics and cost).
+        U: the remaining sequences (..., T−t, m).
+        x: the states (..., n).
+
+    Returns:
+        ‖∇ₓC_t(x, U)‖₂, shape the broadcast of the leading dims (...).
+    """
     with torch.enable_grad():
         xs = x.detach().requires_grad_(True)
         (grad,) = torch.autograd.grad(problem.sequence_cost(xs, U.detach()).sum(), xs)
@@ -82,9 +116,18 @@ def local_lipschitz(problem: Problem, U: torch.Tensor, x: torch.Tensor) -> torch
 
 @dataclass
 class Estimate:
-    """A value with its Monte-Carlo standard error (0 for closed forms), how it was computed, and
-    for importance sampling the mean effective sample size (∞ for closed forms): near 1 the
-    weights have collapsed onto one sample and a KL estimate saturates at log K, a lower bound."""
+    """A value with its Monte-Carlo standard error, how it was computed, and an effective sample size.
+
+    The standard error is 0 for closed forms. For importance sampling the mean effective sample size
+    (∞ for closed forms): near 1 the weights have collapsed onto one sample and a KL estimate
+    saturates at log K, a lower bound.
+
+    Attributes:
+        value: the estimate.
+        se: its standard error (0 for closed forms).
+        method: how it was computed, in words.
+        ess: the mean effective sample size (∞ for closed forms), or None.
+    """
 
     value: torch.Tensor
     se: torch.Tensor
@@ -93,9 +136,28 @@ class Estimate:
 
 
 def trajectory_kl(problem: Problem, policy, prior: MultivariateNormal, x0: MultivariateNormal) -> Estimate:
-    """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's, in closed form
-    for a linear-Gaussian policy on an LQ problem: Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under the offline
-    state distribution (:func:`torchbr.expected_kl`). Sampling controllers: :func:`sampled_trajectory_kl`."""
+    """E_{x₀}[KL(T^β ‖ T̄)], the KL of the closed-loop trajectory law to the prior's, in closed form.
+
+    For a linear-Gaussian policy on an LQ problem: Σ_t E[KL(π_t(·|X_t) ‖ p_t)] under the offline
+    state distribution (:func:`torchbr.expected_kl`). Sampling controllers:
+    :func:`sampled_trajectory_kl`.
+
+    Args:
+        problem: a linear-quadratic problem.
+        policy: a linear-Gaussian policy (LQR, LQBR).
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,).
+        x0: the initial-state law, a ``MultivariateNormal`` of event shape (n,).
+
+    Returns:
+        An :class:`Estimate` of the policy's batch shape, with ``se`` 0 and ``ess`` ∞.
+
+    Raises:
+        TypeError: the policy is not linear-Gaussian, the problem not linear-quadratic, or ``x0`` not
+            a ``MultivariateNormal``.
+        ValueError: the problem has input bounds, the policy another horizon, or ``x0`` another event
+            shape.
+    """
     if not (is_linear_gaussian(policy) and problem.is_linear_quadratic):
         raise TypeError(
             f"policy: the closed-form KL needs a linear-Gaussian policy on an LQ problem, got "
@@ -110,6 +172,15 @@ def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: t
     """γ_t(l) = 1 − E[1{l_t(U_t) < l_t} exp(−2β l_t ρ_t)] per step, averaging over the trial dim −2.
 
     l_u (…, N, T) sampled constants l_t(U_t), l (…, T) the chosen l_t, ρ_t (…, N, T); β (…).
+
+    Args:
+        l_u: the sampled constants l_t(U_t) (…, N, T).
+        l: the chosen levels l_t (…, T).
+        beta: β (…).
+        rho_t: ρ(X_t, X̂_t) (…, N, T).
+
+    Returns:
+        γ_t, shape (…, T).
     """
     b = beta[..., None, None]
     inside = (l_u < l[..., None, :]).to(rho_t.dtype)

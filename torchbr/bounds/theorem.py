@@ -67,8 +67,11 @@ class BoundRecord:
 
 @dataclass
 class _Inputs:
-    """What the bound's terms are computed from: the problem and policy, the prior and x₀ law, the
-    error, and the offline closed loops (states (…, N, T+1, n), inputs (…, N, T, m))."""
+    """What the bound's terms are computed from.
+
+    The problem and policy, the prior and x₀ law, the error, and the offline closed loops (states
+    (…, N, T+1, n), inputs (…, N, T, m)).
+    """
 
     problem: Problem
     policy: object
@@ -134,11 +137,12 @@ def theorem_bound(
         A :class:`BoundRecord` batched over the policy's β and the error's σ².
 
     Raises:
-        TypeError: the policy is neither linear-Gaussian nor a Gibbs sampler, or the error is
-            neither additive Gaussian nor a filter.
+        TypeError: the policy is neither linear-Gaussian nor a Gibbs sampler, the error is
+            neither additive Gaussian nor a filter, or an LQ policy is on a problem that is not
+            linear-quadratic.
         ValueError: an unknown ``statement``, ``l_quantile`` outside (0, 1], a single-step
             statement on a longer horizon or for a sampling controller, or an LQ policy on a
-            problem that is not LQ.
+            problem with input bounds.
     """
     _check_statement(problem, policy, error, statement, l_quantile)
     if offline is None:
@@ -175,8 +179,14 @@ def theorem_bound(
 
 
 def _log10_bound(given: _Inputs, *, exponent, kl, beta, single: bool) -> torch.Tensor:
-    """log10 of (1/β)E[exp(Σ 2βl_tρ_t)]·exp(KL) (Theorem 2) or of (1/β)E[exp(Σ 2βl_tρ_t + KL_x)]
-    (Theorem 1, the per-state KL inside), from the exponents (…, N); +inf at β = 0 or ∞."""
+    """log10 of the bound of Theorem 2 or Theorem 1 from the exponents (…, N); +inf at β = 0 or ∞.
+
+    Theorem 2: (1/β)E[exp(Σ 2βl_tρ_t)]·exp(KL); Theorem 1: (1/β)E[exp(Σ 2βl_tρ_t + KL_x)], the
+    per-state KL inside.
+
+    Returns:
+        log10 of the bound, shape (…).
+    """
     finite = (beta > 0) & torch.isfinite(beta)
     inside = exponent + _per_state_kl(given.policy, given.prior, given.states[..., 0, :]) if single else exponent
     log_bound = torch.logsumexp(inside, -1) - math.log(exponent.shape[-1]) - torch.log(torch.where(finite, beta, 1.0))
@@ -185,8 +195,13 @@ def _log10_bound(given: _Inputs, *, exponent, kl, beta, single: bool) -> torch.T
 
 
 def _aligned_terms(given: _Inputs, *, l, l_quantile: float, num_samples: int, generator):
-    """ρ_t (…, N, T), l_t(U_t) (…, N, T), the levels l_t (…, T) and the KL estimate, over one
-    batch: the broadcast of the policy's β, the error's σ² and the loops' leading dims."""
+    """ρ_t (…, N, T), l_t(U_t) (…, N, T), the levels l_t (…, T) and the KL estimate, over one batch.
+
+    The batch is the broadcast of the policy's β, the error's σ² and the loops' leading dims.
+
+    Returns:
+        (ρ_t, l_t(U_t), l_t, the KL :class:`Estimate`).
+    """
     rho_t = estimation_samples(given.states, given.error, generator, given.inputs)[1]
     l_u, kl = _lipschitz_and_kl(given, num_samples=num_samples, generator=generator)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], given.beta.shape, given.error.batch_shape)
@@ -195,8 +210,14 @@ def _aligned_terms(given: _Inputs, *, l, l_quantile: float, num_samples: int, ge
 
 
 def _levels(l_u: torch.Tensor, l, l_quantile: float) -> torch.Tensor:
-    """l_t (…, T): ``l`` broadcast, or the next float above the ``l_quantile`` quantile of l_t(U_t)
-    (…, N, T) over the samples, since U_t(l) needs l_t(U_t) < l strictly."""
+    """l_t (…, T): ``l`` broadcast, or the next float above the ``l_quantile`` quantile of l_t(U_t).
+
+    The quantile of l_t(U_t) (…, N, T) is over the samples, since U_t(l) needs l_t(U_t) < l
+    strictly.
+
+    Returns:
+        l_t, shape (…, T).
+    """
     if l is not None:
         return torch.as_tensor(l, dtype=l_u.dtype, device=l_u.device).expand(l_u.shape[:-2] + l_u.shape[-1:])
     q = torch.quantile(l_u, l_quantile, dim=-2)
@@ -204,8 +225,13 @@ def _levels(l_u: torch.Tensor, l, l_quantile: float) -> torch.Tensor:
 
 
 def _lipschitz_and_kl(given: _Inputs, *, num_samples: int, generator) -> tuple[torch.Tensor, Estimate]:
-    """l_t(U_t) (…, N, T) along the offline closed loops and the trajectory KL: closed forms for an
-    LQ policy, else the free-energy and importance-sampling estimates."""
+    """l_t(U_t) (…, N, T) along the offline closed loops and the trajectory KL.
+
+    Closed forms for an LQ policy, else the free-energy and importance-sampling estimates.
+
+    Returns:
+        (l_t(U_t), the KL :class:`Estimate`).
+    """
     problem, policy, prior = given.problem, given.policy, given.prior
     if given.closed:
         l_u = lipschitz(problem, policy, given.inputs.movedim(-3, 0)).movedim(0, -2)
@@ -222,8 +248,13 @@ def _lipschitz_and_kl(given: _Inputs, *, num_samples: int, generator) -> tuple[t
 
 
 def _exact_gap(given: _Inputs, batch: torch.Size) -> tuple[torch.Tensor, torch.Tensor]:
-    """ΔJ = J(π; error) − J(π), exact, expanded to ``batch``, and its log10 (−∞ where ΔJ ≤ 0); NaN
-    where no closed form exists (a sampling controller, or a filter other than a Kalman filter)."""
+    """ΔJ = J(π; error) − J(π), exact, expanded to ``batch``, and its log10 (−∞ where ΔJ ≤ 0).
+
+    NaN where no closed form exists (a sampling controller, or a filter other than a Kalman filter).
+
+    Returns:
+        (ΔJ, log10 ΔJ), each of shape ``batch``.
+    """
     problem, policy, x0, error = given.problem, given.policy, given.x0, given.error
     if not (given.closed and (is_additive_gaussian(error) or is_linear_filter(error))):
         nan = torch.full(batch, math.nan, dtype=x0.mean.dtype, device=x0.mean.device)
@@ -254,7 +285,11 @@ def _check_statement(problem: Problem, policy, error, statement: str, l_quantile
 
 
 def _per_state_kl(policy: LinearGaussian, prior: MultivariateNormal, x: torch.Tensor) -> torch.Tensor:
-    """KL(N(K_0x + η̄_0, Σ_0) ‖ p_0) at states x (…, N, n), shape (…, N); inf where Σ_0 is singular."""
+    """KL(N(K_0x + η̄_0, Σ_0) ‖ p_0) at states x (…, N, n), shape (…, N); inf where Σ_0 is singular.
+
+    Returns:
+        The KL per state, shape (…, N).
+    """
     mean = (policy.K[..., None, 0, :, :] @ x[..., None])[..., 0] + policy.eta_mean[..., None, 0, :]
     prior_tril = torch.linalg.cholesky(prior.covariance_matrix[0].to(x))
     return gaussian_kl(mean, policy.eta_scale_tril[..., None, 0, :, :], prior.mean[0].to(x), prior_tril)

@@ -15,6 +15,19 @@ class QuadraticCost(nn.Module):
     Plain numbers and lists become float64; all tensors are promoted to one dtype and kept as
     buffers (a tensor that requires grad keeps its graph, so costs are differentiable in Q and R),
     except ``nn.Parameter`` weights, which stay parameters of the cost (learnable Q, R).
+
+    Args:
+        Q: the stage state weight (n, n), symmetric positive definite.
+        R: the stage input weight (m, m), symmetric positive definite.
+        Qf: the terminal state weight (n, n), symmetric positive definite.
+        x_ref: the reference state x_r (n,), finite; None: 0.
+        u_ref: the reference input u_r (m,), finite; None: 0.
+
+    Raises:
+        TypeError: an argument is neither a tensor nor convertible to one.
+        ValueError: a weight has the wrong shape or is not symmetric positive definite, a reference
+            has the wrong shape or non-finite entries, or an ``nn.Parameter`` argument has another
+            dtype or device than the cost's.
     """
 
     def __init__(self, Q, R, Qf, x_ref=None, u_ref=None):
@@ -53,34 +66,76 @@ class QuadraticCost(nn.Module):
 
     @property
     def state_dim(self) -> int:
+        """n, the size of a state."""
         return self.Q.shape[0]
 
     @property
     def input_dim(self) -> int:
+        """m, the size of an input."""
         return self.R.shape[0]
 
     def _half_quad(self, d: torch.Tensor, name: str) -> torch.Tensor:
-        """½ dᵀWd for the weight ``name`` (Q, R or Qf), d (..., k) → (...)."""
+        """½ dᵀWd for the weight ``name`` (Q, R or Qf), d (..., k) → (...).
+
+        Returns:
+            ½ dᵀWd, shape (...).
+        """
         W = getattr(self, name).to(dtype=d.dtype, device=d.device)
         if self._diagonal[name] and not W.requires_grad:
             return 0.5 * (d.square() @ W.diagonal())
         return 0.5 * ((d @ W) * d).sum(-1)
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """c_t(x, u), shape broadcast(x, u)[:-1]."""
+        """c_t(x, u), shape broadcast(x, u)[:-1].
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m), broadcasting with x's leading dims.
+
+        Returns:
+            The stage cost, shape broadcast(x, u)[:-1].
+
+        Raises:
+            ValueError: ``x`` does not end in n entries or ``u`` in m.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
         return self._half_quad(x - self.x_ref.to(x), "Q") + self._half_quad(u - self.u_ref.to(u), "R")
 
     def terminal(self, x: torch.Tensor) -> torch.Tensor:
-        """c_T(x), shape x.shape[:-1]."""
+        """c_T(x), shape x.shape[:-1].
+
+        Args:
+            x: states (..., n).
+
+        Returns:
+            The terminal cost, shape x.shape[:-1].
+
+        Raises:
+            ValueError: ``x`` does not end in n entries.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         return self._half_quad(x - self.x_ref.to(x), "Qf")
 
     def stage_grad(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(∂c/∂x, ∂c/∂u) = (Q(x−x_r), R(u−u_r)), shapes of x and u."""
+        """(∂c/∂x, ∂c/∂u) = (Q(x−x_r), R(u−u_r)), shapes of x and u.
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m).
+
+        Returns:
+            (∂c/∂x (..., n), ∂c/∂u (..., m)).
+        """
         return (x - self.x_ref.to(x)) @ self.Q.to(x), (u - self.u_ref.to(u)) @ self.R.to(u)
 
     def terminal_grad(self, x: torch.Tensor) -> torch.Tensor:
-        """∂c_T/∂x = Q_f(x−x_r)."""
+        """∂c_T/∂x = Q_f(x−x_r).
+
+        Args:
+            x: states (..., n).
+
+        Returns:
+            ∂c_T/∂x, shape of x.
+        """
         return (x - self.x_ref.to(x)) @ self.Qf.to(x)

@@ -15,7 +15,15 @@ def open_loop_quadratic(problem: Problem, x: torch.Tensor, t: int = 0):
     """C_t(x, U) = ½UᵀHU + h(x)ᵀU + const over the flattened remaining sequence U ((T−t)·m,).
 
     Stacking x_t … x_T = Φx + ΓU, H = ΓᵀQ̄Γ + R̄ and h = ΓᵀQ̄(Φx − X_r) − R̄U_r with
-    Q̄ = diag(Q, …, Q, Q_f). Returns H ((T−t)m, (T−t)m) and h (..., (T−t)m) for x (..., n).
+    Q̄ = diag(Q, …, Q, Q_f).
+
+    Args:
+        problem: a linear-quadratic problem (A, B; Q, R, Qf, x_ref, u_ref).
+        x: the states x (..., n) at step t.
+        t: the step; the sequence U holds u_t … u_{T−1}.
+
+    Returns:
+        (H ((T−t)m, (T−t)m), h (..., (T−t)m)) for x (..., n).
     """
     dyn, cost = problem.dynamics, problem.cost
     A, B = dyn.A.to(x), dyn.B.to(x)
@@ -56,6 +64,26 @@ def gibbs_sequence(problem: Problem, prior: MultivariateNormal, beta, x, t: int 
     ignore the feedback that LQBR applies; with process noise the measures differ too. At horizon
     1 every reading coincides. At β = ∞ the covariance is zero and the distribution is returned
     with ``validate_args=False``.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,) with positive-definite covariances.
+        beta: β, a non-negative float (0 and inf allowed) or a tensor of them.
+        x: the states x (..., n) at step t (converted to the dynamics' dtype).
+        t: the step, an integer in [0, T).
+
+    Returns:
+        The Gibbs measure, a ``MultivariateNormal`` of batch shape broadcast(β's shape, x's leading
+        dims) and event shape ((T−t)·m,).
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, ``prior`` is not a ``MultivariateNormal``, or
+            ``x`` or ``beta`` is neither a tensor nor convertible to one.
+        ValueError: the problem has input bounds, ``t`` is not a step in [0, T), the prior has the
+            wrong shapes or covariances that are not positive definite, ``x`` does not end in n
+            entries, or ``beta`` has negative or NaN entries.
+        RuntimeError: β's shape and x's leading dims do not broadcast.
     """
     problem.require_linear_quadratic("gibbs_sequence")
     t = check_time(t, problem.horizon)

@@ -16,6 +16,20 @@ class GradientMPC(nn.Module):
 
     ``init`` (T, m) is the initial full sequence (its steps t … T−1 are used at step t); default
     the cost's u_ref repeated (the hover input for a quadrotor cost about hover). Deterministic.
+
+    Args:
+        problem: the problem whose open-loop cost is minimised.
+        iterations: the optimiser steps per call, a positive integer.
+        lr: the learning rate, positive.
+        optimizer: a ``torch.optim`` name (adam, adamw, sgd, rmsprop, adagrad), class, or callable
+            ``(params, lr) -> Optimizer``.
+        init: the initial sequence (T, m); None: the cost's ``u_ref`` repeated, or zeros without one.
+
+    Raises:
+        ValueError: ``iterations`` is not a positive integer, ``lr`` is not positive, the optimiser
+            name is unknown, or ``init`` is not of shape (T, m).
+        TypeError: ``optimizer`` is neither a name, a ``torch.optim`` class nor a callable, or
+            ``init`` is neither a tensor nor convertible to one.
     """
 
     batch_shape = torch.Size()
@@ -36,9 +50,23 @@ class GradientMPC(nn.Module):
 
     @property
     def horizon(self) -> int:
+        """T, the problem's horizon."""
         return self.problem.horizon
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The first input of the descended remaining sequence for estimates x̂ (..., n) at step t.
+
+        Args:
+            x_hat: the estimates x̂ (..., n).
+            t: the step, an integer in [0, T).
+            generator: unused (the controller is deterministic); accepted as every policy takes it.
+
+        Returns:
+            u_t (..., m), saturated to the problem's bounds.
+
+        Raises:
+            ValueError: ``t`` is not a step in [0, T), or ``x_hat`` does not end in n entries.
+        """
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
         x = x_hat.detach()

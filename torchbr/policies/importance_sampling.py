@@ -47,6 +47,27 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
     one ``torch.compile`` graph per batch shape for a whole closed loop; the same numbers to
     rounding, several times faster on large batches once built, seconds on the first call) or
     ``"auto"`` (compiled where it serves, else eager; eager with one warning if the compile fails).
+
+    Args:
+        problem: the problem whose sequence-level Gibbs measure is sampled.
+        prior: the per-step input prior p_t, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,) with positive-definite covariances.
+        beta: β, a non-negative float (0 and inf allowed) or a tensor of them (the batch shape).
+        num_samples: K, the sequences per call, a positive integer.
+        mode: ``"sample"`` (a resampled first input) or ``"mean"`` (the weighted mean, MPPI).
+        proposal: None (the prior proposes), a ``MultivariateNormal`` q of the prior's shape, or
+            proposal means (…, T, m).
+        warm_start: propose around the last call's plan (not with ``proposal``).
+        backend: ``"eager"``, ``"compiled"`` or ``"auto"``.
+
+    Raises:
+        TypeError: ``prior`` (or a non-tensor ``proposal``) is not a ``MultivariateNormal``, or
+            ``beta`` is neither a number nor a tensor.
+        ValueError: the prior (or proposal) has the wrong shapes or covariances that are not
+            positive definite, ``beta`` has negative or NaN entries, ``num_samples`` is not a
+            positive integer, ``mode`` is unknown, both ``proposal`` and ``warm_start`` are given,
+            proposal means do not end in (T, m), or ``backend`` is unknown or does not serve the
+            problem and device.
     """
 
     #: Targets the sequence-level Gibbs measure p(U)·exp(−βC): the theorem's terms are estimated for it.
@@ -91,6 +112,23 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         return None if self.log_weights is None else effective_sample_size(self.log_weights)
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The input u_t for estimates x̂ (..., n) at step t: a resampled first input or the weighted mean.
+
+        Sets ``plan``, ``log_weights`` (and so ``ess``) for the call's batch.
+
+        Args:
+            x_hat: the estimates x̂ (..., n).
+            t: the step, an integer in [0, T).
+            generator: the ``torch.Generator`` of the samples and the resampling, or None.
+
+        Returns:
+            u_t, shape broadcast(x̂'s leading dims, β's shape) + (m,); NaN where the estimate is NaN.
+
+        Raises:
+            ValueError: ``t`` is not a step in [0, T), ``x_hat`` does not end in n entries or its leading
+                dims do not broadcast with β's shape, or (``backend="compiled"``) the problem's modules
+                fail under torch.compile (:class:`torchbr.backends.CompileError`).
+        """
         t, lead, full, beta = self._start(x_hat, t)
         center, xi, drift = self._draw(t, lead, full, generator, x_hat)
         U, log_w, plan = self._run_engine(
@@ -103,9 +141,15 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         return torch.where(torch.isnan(log_w[..., :1]), torch.full_like(u, float("nan")), u)  # NaN in, NaN out
 
     def _draw(self, t, lead, full, generator, like):
-        """The K sequences' centre (…, T−t, m), their standard normals ξ (*lead, K, T−t, m) (from
-        uniforms by :func:`torchbr.distributions.box_muller`), and S⁻¹(centre − μ) per step when
-        they are drawn around a mean (the shifted plan or the given means), else None."""
+        """The K sequences' centre, their standard normals and the drift of a proposal mean.
+
+        The centre is (…, T−t, m); the standard normals ξ (*lead, K, T−t, m) come from uniforms by
+        :func:`torchbr.distributions.box_muller`; the drift S⁻¹(centre − μ) per step is there when
+        they are drawn around a mean (the shifted plan or the given means), else None.
+
+        Returns:
+            (centre, ξ, drift or None).
+        """
         shape = lead + (self.num_samples, self.horizon - t, self.problem.input_dim)
         xi = box_muller(uniform_pairs(shape, generator, like), shape)
         mean = self._shifted_plan(t, full)
@@ -119,7 +163,11 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         return mean, xi, drift
 
     def _shifted_plan(self, t: int, full) -> torch.Tensor | None:
-        """The last plan shifted by one step to the T − t steps needed now, or None (no warm start)."""
+        """The last plan shifted by one step to the T − t steps needed now, or None (no warm start).
+
+        Returns:
+            The shifted plan (…, T−t, m), or None.
+        """
         plan, r = self.plan, self.horizon - t
         if not self.warm_start or plan is None or plan.shape[:-2] != full or plan.shape[-2] not in (r, r + 1):
             return None

@@ -28,7 +28,18 @@ class Moments:
 
     @classmethod
     def from_steps(cls, state_means, state_covs, input_means, input_covs, estimate_covs) -> "Moments":
-        """The moments from per-step lists (each entry broadcast to a common shape, then stacked)."""
+        """The moments from per-step lists (each entry broadcast to a common shape, then stacked).
+
+        Args:
+            state_means: T + 1 state means (..., n).
+            state_covs: T + 1 state covariances (..., n, n).
+            input_means: T input means (..., m).
+            input_covs: T input covariances (..., m, m).
+            estimate_covs: T covariances (..., n, n) of the estimates x̂_t.
+
+        Returns:
+            The :class:`Moments`, each list stacked along a new step dim before its event dims.
+        """
         lists = ((state_means, 1), (state_covs, 2), (input_means, 1), (input_covs, 2), (estimate_covs, 2))
         return cls(*(broadcast_stack(v, -d - 1) for v, d in lists))
 
@@ -38,6 +49,14 @@ def noise_shape(x_hat: torch.Tensor, batch_shape: torch.Size, event: int) -> tup
 
     The draw is shared across the policy's batch (common random numbers over β) and independent
     over the dimensions of x̂ to the left of it (trials, samples).
+
+    Args:
+        x_hat: the estimates (..., n) the policy is called on.
+        batch_shape: the policy's batch shape.
+        event: the size of one draw (m).
+
+    Returns:
+        x̂'s dims left of the batch, then 1 for each batch dim x̂ covers, then ``event``.
     """
     lead = max(x_hat.dim() - 1 - len(batch_shape), 0)
     return tuple(x_hat.shape[:lead]) + (1,) * (x_hat.dim() - 1 - lead) + (event,)
@@ -49,6 +68,19 @@ class LinearGaussianPolicy(nn.Module):
     ``K`` (..., T, m, n), ``eta_mean`` (..., T, m), ``eta_cov`` (..., T, m, m) positive
     semi-definite; the leading dims are the policy's ``batch_shape`` and broadcast against the
     leading dims of x̂ like torch tensors (right-aligned), so trial or sample dims go in front.
+
+    Args:
+        K: the feedback gains (..., T, m, n).
+        eta_mean: the feed-forward means η̄_t (..., T, m).
+        eta_cov: the covariances Σ_t (..., T, m, m), each positive definite or all zero; None: zero
+            (a deterministic policy).
+        eta_scale_tril: lower Cholesky factors of ``eta_cov`` (..., T, m, m), where already known;
+            None: computed (:func:`psd_sqrt`).
+
+    Raises:
+        ValueError: a tensor has the wrong shape, or a covariance of ``eta_cov`` is neither positive
+            definite nor all zero (when ``eta_scale_tril`` is None).
+        RuntimeError: the batch shapes of ``K``, ``eta_mean`` and ``eta_cov`` do not broadcast.
     """
 
     def __init__(
@@ -76,20 +108,45 @@ class LinearGaussianPolicy(nn.Module):
 
     @property
     def batch_shape(self) -> torch.Size:
+        """The policy's batch shape (the leading dims of K)."""
         return self.K.shape[:-3]
 
     @property
     def horizon(self) -> int:
+        """T, the number of steps."""
         return self.K.shape[-3]
 
     def batch_slice(self, index: slice) -> "LinearGaussianPolicy":
-        """The policy restricted to ``index`` of its leading batch dim (for memory-bounded sweeps)."""
+        """The policy restricted to ``index`` of its leading batch dim (for memory-bounded sweeps).
+
+        Args:
+            index: a slice of the leading batch dim.
+
+        Returns:
+            A :class:`LinearGaussianPolicy` of the sliced gains and noise.
+        """
         return LinearGaussianPolicy(
             self.K[index], self.eta_mean[index], self.eta_cov[index], self.eta_scale_tril[index]
         )
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t."""
+        """Inputs (broadcast(x̂ dims, batch_shape), m) for estimates x̂ (..., n) at step t.
+
+        The noise draw is shared across the batch and independent over x̂'s dims to its left
+        (:func:`noise_shape`).
+
+        Args:
+            x_hat: the estimates x̂ (..., n), on the policy's device.
+            t: the step, an integer in [0, T).
+            generator: the ``torch.Generator`` of η's draw, or None.
+
+        Returns:
+            u_t, shape broadcast(x̂'s leading dims, batch_shape) + (m,), in x̂'s dtype.
+
+        Raises:
+            ValueError: ``t`` is not a step in [0, T), ``x_hat`` does not end in n entries, its leading
+                dims do not broadcast with the batch shape, or it is on another device.
+        """
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.K.shape[-1],), batch=True)
         broadcast_batch(x_hat=x_hat.shape[:-1], policy=self.batch_shape)
@@ -119,6 +176,17 @@ class LinearGaussianPolicy(nn.Module):
         ū = K m + η̄, C_u = K(C + Σ_e)Kᵀ + Σ_η, m' = (A+BK)m + Bη̄,
         C' = (A+BK)C(A+BK)ᵀ + BKΣ_eKᵀBᵀ + BΣ_ηBᵀ + W. ``error_cov`` Σ_e (..., n, n) or None;
         ``process_cov`` W (..., n, n) of w_t ~ N(0, W) or None.
+
+        Args:
+            A: the state matrix (n, n).
+            B: the input matrix (n, m).
+            x0_mean: m₀ (..., n).
+            x0_cov: C₀ (..., n, n).
+            error_cov: Σ_e (..., n, n) of the estimation error e_t ~ N(0, Σ_e), or None (x̂ = x).
+            process_cov: W (..., n, n) of w_t ~ N(0, W), or None.
+
+        Returns:
+            The :class:`Moments` (batch: the broadcast of the policy's and the arguments' batch dims).
         """
         means, covs, u_means, u_covs, e_covs = [x0_mean], [x0_cov], [], [], []
         for t in range(self.horizon):
@@ -137,7 +205,18 @@ class LinearGaussianPolicy(nn.Module):
 
 
 def psd_sqrt(cov: torch.Tensor, name: str) -> torch.Tensor:
-    """A lower factor L with LLᵀ = cov for positive semi-definite cov (..., k, k), zero where cov = 0."""
+    """A lower factor L with LLᵀ = cov for positive semi-definite cov (..., k, k), zero where cov = 0.
+
+    Args:
+        cov: covariances (..., k, k), each positive definite or all zero.
+        name: the argument's name, for the message.
+
+    Returns:
+        L (..., k, k): the Cholesky factor, or zeros where cov is all zero.
+
+    Raises:
+        ValueError: a covariance is neither positive definite nor all zero.
+    """
     zero = (cov == 0).all(-1).all(-1)
     eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
     tril, info = torch.linalg.cholesky_ex(torch.where(zero[..., None, None], eye, cov))

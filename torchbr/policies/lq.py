@@ -26,8 +26,20 @@ def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | Non
 
 
 def check_lqbr(problem: Problem, prior, who: str) -> None:
-    """An unbounded LQ problem and a ``MultivariateNormal`` prior of batch shape (..., T) and event
-    shape (m,) with positive-definite covariances, or an error naming what is wrong."""
+    """Check for an unbounded LQ problem and a ``MultivariateNormal`` prior of batch (..., T), event (m,).
+
+    The prior's covariances must be positive definite; otherwise an error names what is wrong.
+
+    Args:
+        problem: the problem, which must be linear-quadratic without input bounds.
+        prior: the per-step input prior, batch shape (..., T) and event shape (m,).
+        who: the caller's name, for the messages.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, or ``prior`` is not a ``MultivariateNormal``.
+        ValueError: the problem has input bounds, the prior has the wrong batch or event shape, or its
+            covariances are not positive definite.
+    """
     problem.require_linear_quadratic(who)
     if not isinstance(prior, MultivariateNormal):
         raise TypeError(f"prior: expected a torch.distributions.MultivariateNormal, got {type(prior).__name__}")
@@ -45,6 +57,13 @@ class LQR(LinearGaussianPolicy):
 
     P_T = Q_f, K_t = −(R + BᵀPB)⁻¹BᵀPA, P ← Q + AᵀPA + AᵀPBK (reference offsets give k_t);
     ``eta_cov`` is zero. ``P``, ``b``, ``d`` give the cost-to-go ½xᵀP_t x + b_tᵀx + d_t.
+
+    Args:
+        problem: an unbounded linear-quadratic problem (linear dynamics A, B and a quadratic cost).
+
+    Raises:
+        TypeError: the problem is not linear-quadratic.
+        ValueError: the problem has input bounds.
     """
 
     #: Built from, and exact on, a linear-quadratic problem (the runner hands it the set-up's).
@@ -74,6 +93,19 @@ class LQBR(LinearGaussianPolicy):
     (..., T, m, n), ``eta_mean`` (..., T, m), ``eta_cov`` (..., T, m, m). ``P``, ``b``, ``d`` give
     the free energy V_t(x) = ½xᵀP_t x + b_tᵀx + d_t, the optimal objective from x at step t.
     A tensor β that requires grad (or an ``nn.Parameter``) keeps the gains differentiable in β.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: the per-step input prior, a ``MultivariateNormal`` of batch shape (..., T) and event
+            shape (m,) with positive-definite covariances.
+        beta: β, a non-negative float (0 and ``math.inf`` allowed) or a tensor of them (the batch
+            shape); an ``nn.Parameter`` stays a parameter of the policy.
+
+    Raises:
+        TypeError: the problem is not linear-quadratic, ``prior`` is not a ``MultivariateNormal``, or
+            ``beta`` is neither a number nor a tensor.
+        ValueError: the problem has input bounds, the prior has the wrong shapes or covariances that
+            are not positive definite, or ``beta`` has negative or NaN entries.
     """
 
     #: Built from, and exact on, a linear-quadratic problem (the runner hands it the set-up's).
@@ -94,6 +126,14 @@ class LQBR(LinearGaussianPolicy):
         self.register_buffer("d", sol.d)
 
     def free_energy(self, x: torch.Tensor, t: int = 0) -> torch.Tensor:
-        """V_t(x) = ½xᵀP_t x + b_tᵀx + d_t for x (..., n), batch dims broadcast."""
+        """V_t(x) = ½xᵀP_t x + b_tᵀx + d_t for x (..., n), batch dims broadcast.
+
+        Args:
+            x: states (..., n), whose leading dims broadcast with the policy's batch.
+            t: the step, 0 … T (T: the terminal cost).
+
+        Returns:
+            V_t(x), shape the broadcast of x's leading dims and the batch shape.
+        """
         P, b, d = self.P[..., t, :, :], self.b[..., t, :], self.d[..., t]
         return 0.5 * ((x[..., None, :] @ P @ x[..., None])[..., 0, 0]) + (b * x).sum(-1) + d

@@ -30,6 +30,24 @@ def lqr_input_prior(
     - ``floor=None`` (the minimal prior): ε_t = ``jitter``·tr(K_t C_t K_tᵀ)/m with ``jitter``
       defaulting to the dtype's machine epsilon, multiplied by 10 (only at the steps that need it,
       at most ``max_tries`` times) until the Cholesky factorisation succeeds.
+
+    Args:
+        problem: an unbounded linear-quadratic problem (its LQR solution is projected).
+        x0: the initial-state law N(m₀, C₀), a ``MultivariateNormal`` of event shape (n,).
+        floor: ε_t, a non-negative float or a tensor broadcasting to (T,); None: the minimal prior.
+        jitter: the minimal prior's first relative level (None: the dtype's machine epsilon); only
+            with ``floor=None``.
+        max_tries: how many times the minimal prior's jitter may grow tenfold.
+
+    Returns:
+        The prior, a ``MultivariateNormal`` of batch shape (T,) and event shape (m,).
+
+    Raises:
+        TypeError: ``x0`` is not a ``MultivariateNormal``, the problem is not linear-quadratic, or
+            ``floor`` is neither a number nor a tensor.
+        ValueError: both ``floor`` and ``jitter`` are given, the problem has input bounds, ``floor``
+            is negative, non-finite, does not broadcast to (T,) or leaves a covariance singular, or
+            the minimal prior's covariances stay singular after ``max_tries`` tries.
     """
     if not isinstance(x0, MultivariateNormal):
         raise TypeError(f"x0: expected a torch.distributions.MultivariateNormal, got {type(x0).__name__}")
@@ -58,8 +76,17 @@ def lqr_input_prior(
 
 
 def _floor(floor, T: int, cov: torch.Tensor) -> torch.Tensor:
-    """``floor`` checked (finite, ≥ 0, broadcasting to (T,)) and broadcast to (T,); the floored
-    covariances must factorise."""
+    """``floor`` checked (finite, ≥ 0, broadcasting to (T,)) and broadcast to (T,).
+
+    The floored covariances must factorise.
+
+    Returns:
+        The floor, shape (T,), in cov's dtype and device.
+
+    Raises:
+        ValueError: the floor is non-finite, negative, does not broadcast to (T,), or leaves an input
+            covariance singular.
+    """
     value = as_tensor(floor, "floor", dtype=cov.dtype, device=cov.device)
     check_finite(value, "floor")
     try:

@@ -54,6 +54,34 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
     (g ← c·g/‖g‖∞ when ‖g‖∞ ≥ c); the median bandwidth is numpy's median over all P² distances,
     the diagonal's zeros included, squared, over log P; β = ∞ uses −∇C/P; β = 0 runs SVGD on the
     prior alone. Particles are redrawn at every step (no ``warm_start``).
+
+    Args:
+        problem: the problem whose sequence-level Gibbs measure is sampled.
+        prior: the per-step input prior p_t, a ``MultivariateNormal`` of batch shape (T,) and event
+            shape (m,) with positive-definite covariances.
+        beta: β, a non-negative float (0 and inf allowed) or a tensor of them (the batch shape).
+        num_particles: P, a positive integer.
+        iterations: the Stein steps per call, a positive integer.
+        lr: the optimiser's learning rate, positive.
+        optimizer: a ``torch.optim`` name (adam, adamw, sgd, rmsprop, adagrad), class, or callable
+            ``(params, lr) -> Optimizer``.
+        bandwidth: the RBF kernel's bandwidth, a positive number or ``"median"``.
+        clip: the radius each particle's direction is projected onto, or None (no clip).
+        warm_start: start from the previous step's particles shifted by one step (not with
+            ``variant="paper"``).
+        clip_norm: the clip's norm, ``"inf"`` or ``"2"``.
+        variant: ``"standard"`` or ``"paper"`` (exactly the paper code's SV-MPC).
+        lr_decay: the last iteration's learning rate over the first's, in (0, 1].
+        backend: ``"eager"``, ``"compiled"``, ``"native"`` or ``"auto"``.
+
+    Raises:
+        TypeError: ``prior`` is not a ``MultivariateNormal``, ``beta`` is neither a number nor a
+            tensor, or ``optimizer`` is neither a name, a ``torch.optim`` class nor a callable.
+        ValueError: the prior has the wrong shapes or covariances that are not positive definite,
+            ``beta`` has negative or NaN entries, ``num_particles`` or ``iterations`` is not a
+            positive integer, a setting is out of range (``variant``, ``bandwidth``, ``clip``,
+            ``clip_norm``, ``lr``, an optimiser name, ``lr_decay``), ``warm_start`` is given with
+            the paper variant, or ``backend`` is unknown or does not serve the problem and device.
     """
 
     #: Targets the sequence-level Gibbs measure p(U)·exp(−βC): the theorem's terms are estimated for it.
@@ -121,6 +149,26 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         )
 
     def forward(self, x_hat: torch.Tensor, t: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The input u_t for estimates x̂ (..., n) at step t: the first input of a particle.
+
+        A particle picked uniformly at random (the lowest-cost one at β = ∞), after the Stein
+        iterations; ``particles`` keeps them.
+
+        Args:
+            x_hat: the estimates x̂ (..., n).
+            t: the step, an integer in [0, T).
+            generator: the ``torch.Generator`` of the initial particles and the pick, or None.
+
+        Returns:
+            u_t, shape broadcast(x̂'s leading dims, β's shape) + (m,), saturated to the problem's bounds.
+
+        Raises:
+            ValueError: ``t`` is not a step in [0, T), ``x_hat`` does not end in n entries or its leading
+                dims do not broadcast with β's shape, or (``backend="compiled"``) the problem's modules
+                fail under torch.compile (:class:`torchbr.backends.CompileError`).
+            KernelBuildError: ``backend="native"`` and the C++ kernel does not build
+                (:class:`torchbr.extensions.KernelBuildError`, a ``RuntimeError``).
+        """
         t, lead, full, beta = self._start(x_hat, t)
         x = x_hat.detach()[..., None, :]
         if self.variant == "paper":  # particles on the padded full horizon, the cost on the remaining steps
@@ -134,7 +182,11 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         return self._output(x, U, lead, full, beta, generator, x_hat)
 
     def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
-        """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞."""
+        """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞.
+
+        Returns:
+            u_t (*full, m), saturated to the problem's bounds.
+        """
         self.particles = U
         costs = self.problem.sequence_cost(x, U).expand(full + (self.num_particles,))
         pick = (
@@ -145,7 +197,14 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
 
 
 def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimizer, lr, lr_decay) -> None:
-    """SVMPC's settings, each checked with a message naming it."""
+    """SVMPC's settings, each checked with a message naming it.
+
+    Raises:
+        ValueError: an unknown ``variant``, ``warm_start`` with the paper variant, a bandwidth that is
+            neither positive nor ``"median"``, a non-positive ``clip``, an unknown ``clip_norm``, a
+            non-positive ``lr`` or unknown optimiser name, or ``lr_decay`` outside (0, 1].
+        TypeError: ``optimizer`` is neither a name, a ``torch.optim`` class nor a callable.
+    """
     if variant not in VARIANTS:
         raise ValueError(f"variant: expected one of {VARIANTS}, got {variant!r}")
     if variant == "paper" and warm_start:
@@ -167,8 +226,14 @@ def _check_svgd_settings(variant, warm_start, bandwidth, clip, clip_norm, optimi
 
 
 def _paper_prior(prior: SequencePrior) -> SequencePrior:
-    """The paper code's padded prior, horizon 2T: the T steps' priors with +1e-12 on their
-    covariances, then T padding steps N(0, 1e-12 I); the window t … t+T−1 is the step-t prior."""
+    """The paper code's padded prior, horizon 2T.
+
+    The T steps' priors with +1e-12 on their covariances, then T padding steps N(0, 1e-12 I); the
+    window t … t+T−1 is the step-t prior.
+
+    Returns:
+        The padded :class:`~torchbr.policies.sequence_prior.SequencePrior` of horizon 2T.
+    """
     cov, mean = prior.cov, prior.mean
     eye = torch.eye(cov.shape[-1], dtype=cov.dtype, device=cov.device)
     covs = torch.cat((cov + PAPER_PRIOR_JITTER * eye, (PAPER_PADDING_VAR * eye).expand_as(cov)))

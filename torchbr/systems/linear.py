@@ -13,6 +13,14 @@ class LinearSystem(nn.Module):
 
     Plain numbers, lists and arrays become float64; tensors keep their (promoted) dtype.
     ``A`` and ``B`` are buffers, so ``.to(device, dtype)`` moves them.
+
+    Args:
+        A: the state matrix (n, n), finite.
+        B: the input matrix (n, m), finite.
+
+    Raises:
+        TypeError: ``A`` or ``B`` is neither a tensor nor convertible to one.
+        ValueError: ``A`` is not square, ``B`` does not have n rows, or either has non-finite entries.
     """
 
     def __init__(self, A, B):
@@ -31,14 +39,27 @@ class LinearSystem(nn.Module):
 
     @property
     def state_dim(self) -> int:
+        """n, the size of a state."""
         return self.A.shape[0]
 
     @property
     def input_dim(self) -> int:
+        """m, the size of an input."""
         return self.B.shape[1]
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """A x + B u, shape broadcast(x, u)[:-1] + (n,)."""
+        """A x + B u, shape broadcast(x, u)[:-1] + (n,).
+
+        Args:
+            x: states (..., n).
+            u: inputs (..., m), broadcasting with x's leading dims.
+
+        Returns:
+            The next states, shape broadcast(x, u)[:-1] + (n,), in the promoted dtype of x and u.
+
+        Raises:
+            ValueError: ``x`` or ``u`` does not end in n or m entries.
+        """
         check_shape(x, "x", (self.state_dim,), batch=True)
         check_shape(u, "u", (self.input_dim,), batch=True)
         dtype = torch.promote_types(x.dtype, u.dtype)
@@ -48,7 +69,16 @@ class LinearSystem(nn.Module):
         )
 
     def vjp(self, x: torch.Tensor, u: torch.Tensor, adjoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(Aᵀλ, Bᵀλ) for λ = ``adjoint`` (..., n)."""
+        """(Aᵀλ, Bᵀλ) for λ = ``adjoint`` (..., n).
+
+        Args:
+            x: the states (..., n) of the linearisation point (unused: the Jacobians are constant).
+            u: the inputs (..., m) (unused, as ``x``).
+            adjoint: λ (..., n).
+
+        Returns:
+            (Aᵀλ (..., n), Bᵀλ (..., m)), the vector-Jacobian products with ∂f/∂x and ∂f/∂u.
+        """
         return adjoint @ self.A.to(adjoint), adjoint @ self.B.to(adjoint)
 
 
@@ -58,6 +88,18 @@ def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
     The result acts on deviations: δx_{t+1} ≈ A δx_t + B δu_t with δx = x − x*, δu = u − u*,
     exact to first order when (x*, u*) is an equilibrium (f(x*, u*) = x*), such as hover.
     ``x`` (n,) and ``u`` (m,) are single points; their dtype (float64 for non-tensors) is used.
+
+    Args:
+        dynamics: f(x, u) → x', a module or callable on states (n,) and inputs (m,).
+        x: the state x* (n,) to linearise at.
+        u: the input u* (m,) to linearise at.
+
+    Returns:
+        The :class:`LinearSystem` with A (n, n) and B (n, m).
+
+    Raises:
+        TypeError: ``x`` or ``u`` is neither a tensor nor convertible to one.
+        ValueError: ``x`` or ``u`` is not one-dimensional, or a Jacobian has non-finite entries.
     """
     x = as_tensor(x, "x")
     u = as_tensor(u, "u")

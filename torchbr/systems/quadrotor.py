@@ -15,6 +15,16 @@ class PlanarQuadrotor(nn.Module):
     leading dimensions broadcast. The continuous dynamics are
     ÿ = −F sin θ / mass, z̈ = F cos θ / mass − gravity, θ̈ = M / inertia.
     The defaults are the Crazyflie 2.0 of the paper (SI units).
+
+    Args:
+        dt: the Euler step in seconds, positive.
+        mass: in kg, positive.
+        gravity: the gravitational acceleration in m/s².
+        inertia: the moment of inertia about the axis normal to the Y-Z plane in kg·m², positive.
+
+    Raises:
+        ValueError: ``dt``, ``mass`` or ``inertia`` is not a positive number.
+        TypeError: a parameter is of a type that ``float()`` does not take (None, say).
     """
 
     state_dim = 6
@@ -31,7 +41,18 @@ class PlanarQuadrotor(nn.Module):
         self.inertia = float(inertia)
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """ẋ(x, u), shape broadcast(x, u)[:-1] + (6,)."""
+        """ẋ(x, u), shape broadcast(x, u)[:-1] + (6,).
+
+        Args:
+            x: states (..., 6).
+            u: inputs (..., 2), broadcasting with x's leading dims.
+
+        Returns:
+            ẋ = (ẏ, ż, θ̇, ÿ, z̈, θ̈), shape broadcast(x, u)[:-1] + (6,).
+
+        Raises:
+            ValueError: ``x`` does not end in 6 entries or ``u`` in 2.
+        """
         check_shape(x, "x", (6,), batch=True)
         check_shape(u, "u", (2,), batch=True)
         batch = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
@@ -49,12 +70,32 @@ class PlanarQuadrotor(nn.Module):
         return torch.cat((vel, acc), dim=-1)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """Next state x + dt·ẋ(x, u), shape broadcast(x, u)[:-1] + (6,)."""
+        """Next state x + dt·ẋ(x, u), shape broadcast(x, u)[:-1] + (6,).
+
+        Args:
+            x: states (..., 6).
+            u: inputs (..., 2), broadcasting with x's leading dims.
+
+        Returns:
+            The next states, shape broadcast(x, u)[:-1] + (6,).
+
+        Raises:
+            ValueError: ``x`` does not end in 6 entries or ``u`` in 2.
+        """
         dx = self.derivative(x, u)
         return x + self.dt * dx
 
     def vjp(self, x: torch.Tensor, u: torch.Tensor, adjoint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(∂f/∂x)ᵀλ and (∂f/∂u)ᵀλ at (x, u) for λ = ``adjoint`` (..., 6), by hand (no autograd)."""
+        """(∂f/∂x)ᵀλ and (∂f/∂u)ᵀλ at (x, u) for λ = ``adjoint`` (..., 6), by hand (no autograd).
+
+        Args:
+            x: states (..., 6).
+            u: inputs (..., 2).
+            adjoint: λ (..., 6), broadcasting with x and u.
+
+        Returns:
+            ((∂f/∂x)ᵀλ (..., 6), (∂f/∂u)ᵀλ (..., 2)).
+        """
         theta, thrust = x[..., 2], u[..., 0]
         s, c = torch.sin(theta), torch.cos(theta)
         l_y, l_z, l_th, l_vy, l_vz, l_w = adjoint.unbind(-1)
@@ -74,8 +115,21 @@ class PlanarQuadrotor(nn.Module):
         return grad_x, grad_u
 
     def hover_input(self, dtype: torch.dtype = torch.float64, device=None) -> torch.Tensor:
-        """The input (mass·gravity, 0) that holds any level state still, shape (2,)."""
+        """The input (mass·gravity, 0) that holds any level state still, shape (2,).
+
+        Args:
+            dtype: the result's dtype.
+            device: the result's device; None: the default device.
+
+        Returns:
+            (mass·gravity, 0), shape (2,).
+        """
         return torch.tensor([self.mass * self.gravity, 0.0], dtype=dtype, device=device)
 
     def extra_repr(self) -> str:
+        """The physical constants, for the module's repr.
+
+        Returns:
+            ``"dt=…, mass=…, gravity=…, inertia=…"``.
+        """
         return f"dt={self.dt}, mass={self.mass}, gravity={self.gravity}, inertia={self.inertia}"
