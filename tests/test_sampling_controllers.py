@@ -271,3 +271,23 @@ def test_sequence_prior_log_prob_and_gradient_match_torch_distributions():
     torch.testing.assert_close(prior.log_prob(U, 2), exact)
     (grad,) = torch.autograd.grad(exact.sum(), U)
     torch.testing.assert_close(prior.grad_log_prob(U.detach(), 2), grad)
+
+
+def test_an_ess_target_keeps_that_fraction_of_the_samples_at_most_beta(paper):
+    """ess_target=f: each call's temperature keeps ESS = f·K (bisection to rounding), unless β caps it."""
+    problem, prior = paper.problem, paper.prior
+    beta = torch.tensor([math.inf, 1e-3], dtype=torch.float64)[:, None]
+    x_hat = paper.x0.mean.expand(4, 6)
+    for f in (0.1, 0.5):
+        policy = br.ImportanceSampling(problem, prior, beta, num_samples=200, mode="mean", ess_target=f)
+        assert not policy.targets_gibbs
+        policy(x_hat, 0, generator=torch.Generator().manual_seed(0))
+        free, capped = policy.ess[0], policy.ess[1]  # (4,) each
+        assert torch.allclose(free, torch.full_like(free, f * 200), rtol=1e-6)
+        fixed = br.ImportanceSampling(problem, prior, beta[1:], num_samples=200, mode="mean")
+        fixed(x_hat, 0, generator=torch.Generator().manual_seed(0))
+        assert (capped > f * 200).all() and torch.allclose(capped, fixed.ess[0])  # β = 1e-3 keeps more
+    with pytest.raises(ValueError, match="ess_target: expected None or a fraction"):
+        br.ImportanceSampling(problem, prior, beta, num_samples=8, ess_target=1.5)
+    with pytest.raises(ValueError, match="adaptive temperature"):
+        br.ImportanceSampling(problem, prior, beta, num_samples=8, ess_target=0.3, backend="compiled")

@@ -37,6 +37,8 @@ _EXPORTS = {
     "simulate": "torchbr.closed_loop",
     "Trajectories": "torchbr.closed_loop",
     "CostSummary": "torchbr.summary",
+    "tune_beta": "torchbr.tune",
+    "Tuning": "torchbr.tune",
 }
 __all__ = list(_EXPORTS)
 

@@ -188,17 +188,18 @@ def _paired_ucb(a: torch.Tensor, b: torch.Tensor, level: float) -> torch.Tensor:
 
 
 def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: float = TIE_LEVEL) -> BetaStar:
-    """β* per σ² from paired Monte Carlo totals (B, S, N) at ``betas`` (B,), with the tie rule.
+    """β* per σ² from paired Monte Carlo totals (B, S, N) at ``betas``, with the tie rule.
 
     The β of the lowest mean online cost, except that a finite β > 0 is reported only if it is
     *strictly* better than β = ∞ and β = 0 (those of them in the grid) beyond the Monte Carlo error:
     its paired difference (the trials share their random numbers across β) must have a one-sided
     ``level`` upper confidence bound below 0. Otherwise β* is the edge it does not beat (∞ if it
     beats neither and ∞ costs less). The one rule every report of β* uses: the runner's
-    ``summary.json``, its figures and TensorBoard runs, and the β search.
+    ``summary.json``, its figures and TensorBoard runs, and :func:`torchbr.tune_beta`.
 
     Args:
-        betas: the β grid (B,), which may hold ∞ and 0.
+        betas: the β grid (B,), which may hold ∞ and 0; or (B, S), a grid per σ² level whose
+            β = ∞ and β = 0 rows, if any, are the same in every column.
         totals: per-trial totals (B, S, N), paired across β (common random numbers).
         level: the one-sided confidence level of the tie rule.
 
@@ -216,13 +217,14 @@ def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: floa
     mean = totals.mean(-1)  # (B, S)
     idx = mean.argmin(0)  # (S,)
     best = totals.gather(0, idx[None, :, None].expand((1,) + totals.shape[1:]))[0]  # (S, N)
-    beta = betas[idx].clone()
+    grid = betas[:, None].expand(mean.shape) if betas.dim() == 1 else betas  # (B, S)
+    beta = grid.gather(0, idx[None])[0].clone()
     cost = mean.gather(0, idx[None])[0].clone()
     finite = (beta > 0) & torch.isfinite(beta)
     # Each edge in the grid: its mean cost, and where the best finite β does not beat it strictly.
     edges = {}
     for edge in (math.inf, 0.0):
-        where = (betas == edge).nonzero().flatten()
+        where = (grid == edge).all(-1).nonzero().flatten()
         if where.numel():
             edge_totals = totals[where[0]]
             edges[edge] = (edge_totals.mean(-1), finite & (_paired_ucb(best, edge_totals, level) >= 0))
@@ -233,7 +235,7 @@ def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: floa
     for edge, (edge_cost, wins) in edges.items():
         beta = torch.where(wins, torch.full_like(beta, edge), beta)
         cost = torch.where(wins, edge_cost, cost)
-    span = _span(betas)
+    span = _span(grid.flatten())
     method = f"argmin over the grid; β = ∞ (or 0) unless beaten beyond the one-sided {level:.0%} paired MC bound"
     return BetaStar(beta, cost, span, method)
 

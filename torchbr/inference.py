@@ -50,6 +50,36 @@ def log_weights(
     return torch.where(nan, torch.full_like(out, math.nan), out)
 
 
+def ess_temperature(
+    costs: torch.Tensor,
+    fraction: float,
+    beta_max: torch.Tensor,
+    *,
+    log_ratio: torch.Tensor | None = None,
+    iterations: int = 60,
+) -> torch.Tensor:
+    """The β (…) at which the weights of costs (…, K) keep an effective sample size of ``fraction``·K.
+
+    An adaptive temperature (a heuristic of the MPPI literature): bisection in log β over twelve
+    decades either side of 1/std(C), since the ESS falls as β grows; at most ``beta_max``
+    (broadcasting to (…)), which is returned where even it keeps the ESS above the target.
+    """
+    finite = torch.isfinite(costs)
+    safe = torch.where(finite, costs, torch.zeros_like(costs))
+    count = finite.sum(-1).clamp_min(1)
+    mean = safe.sum(-1, keepdim=True) / count[..., None]
+    spread = ((torch.where(finite, safe - mean, 0.0) ** 2).sum(-1) / count).sqrt()
+    scale = torch.where(spread > 0, spread, torch.ones_like(spread)).log10()
+    lo, hi = -12.0 - scale, 12.0 - scale  # log10 β
+    target = fraction * costs.shape[-1]
+    for _ in range(iterations):
+        mid = (lo + hi) / 2
+        high = effective_sample_size(log_weights(costs, 10.0**mid, log_ratio=log_ratio)) >= target
+        lo, hi = torch.where(high, mid, lo), torch.where(high, hi, mid)
+    beta_max = torch.as_tensor(beta_max, dtype=costs.dtype, device=costs.device).expand(lo.shape)
+    return torch.minimum(10.0**lo, beta_max)
+
+
 def effective_sample_size(log_w: torch.Tensor, dim: int = -1) -> torch.Tensor:
     """ESS = 1 / Σ w_i² of normalised log-weights along ``dim``."""
     return torch.exp(-torch.logsumexp(2 * log_w, dim))

@@ -115,6 +115,54 @@ def exact_cost_figure(title: str, results: dict):
     return fig
 
 
+def tuning_figure(title: str, found, sigma2: list[float]):
+    """A β search (:class:`torchbr.Tuning`), a panel per σ²: each round's evaluated points (cost
+    ± s.e. against β, darker for later rounds), the fresh evaluation of the answer with its 95%
+    interval (★ at β*), and the fresh β = ∞ (dashed) and β = 0 (dotted) costs as lines."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(sigma2), figsize=(4.5 * len(sigma2), 4), dpi=110, squeeze=False)
+    rounds = max(h["round"] for h in found.history) + 1
+    for j, (ax, s) in enumerate(zip(axes[0], sigma2)):
+        level = [h for h in found.history if h["sigma2_index"] == j]
+        final = [h for h in level if h["final"]]
+        for r in range(rounds):
+            pts = [h for h in level if h["round"] == r and not h["final"] and 0 < h["beta"] < math.inf]
+            if pts:
+                shade = plt.cm.Blues(0.35 + 0.65 * r / max(rounds - 1, 1))
+                x, y, e = zip(*((h["beta"], h["cost"], h["se"]) for h in pts))
+                ax.errorbar(
+                    x, y, yerr=e, fmt="o", ms=3, color=shade, label=f"round {r}" if r in (0, rounds - 2) else None
+                )
+        for h in final:
+            if h["beta"] in (0.0, math.inf):
+                name, ls = ("β = ∞", "--") if h["beta"] == math.inf else ("β = 0", ":")
+                ax.axhline(h["cost"], color="0.3", ls=ls, lw=1, label=f"{name} (fresh draws)")
+        b_star, cost = float(found.beta[j]), found.cost
+        candidate = float(found.candidate[j])
+        low, high = float(cost.low[j]), float(cost.high[j])
+        where = candidate if not (0 < b_star < math.inf) else b_star
+        ax.errorbar(
+            [where],
+            [float(cost.mean[j])],
+            yerr=[[float(cost.mean[j]) - low], [high - float(cost.mean[j])]],
+            fmt="*",
+            ms=14,
+            color="C3",
+            mec="k",
+            capsize=4,
+            label=f"β* = {b_star:.3g} (95% interval)",
+        )
+        ax.set_xscale("log")
+        if all(h["cost"] > 0 for h in level):
+            ax.set_yscale("log")
+        ax.set(xlabel="β", title=f"σ² = {s:g}")
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("online cost (mean ± s.e.)")
+    fig.suptitle(f"{title} ({found.closed_loops} closed loops)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def _mark_star(ax, finite_beta: torch.Tensor, b_star: float, cost: float, color) -> bool:
     """★ at (β*, its cost) when β* is a finite β > 0 inside the swept grid; False when β* is
     finite but outside it (an exact optimum off the grid, for the figure to note)."""

@@ -58,6 +58,9 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         proposal: None (the prior proposes), a ``MultivariateNormal`` q of the prior's shape, or
             proposal means (…, T, m).
         warm_start: propose around the last call's plan (not with ``proposal``).
+        ess_target: None, or a fraction f in (0, 1): each call's temperature is then the one whose
+            weights keep an effective sample size of f·K, at most β (an adaptive-temperature
+            heuristic; β = ∞ leaves it free). Such a controller targets no fixed Gibbs measure.
         backend: ``"eager"``, ``"compiled"`` or ``"auto"``.
 
     Raises:
@@ -66,6 +69,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         ValueError: the prior (or proposal) has the wrong shapes or covariances that are not
             positive definite, ``beta`` has negative or NaN entries, ``num_samples`` is not a
             positive integer, ``mode`` is unknown, both ``proposal`` and ``warm_start`` are given,
+            ``ess_target`` is not a fraction in (0, 1),
             proposal means do not end in (T, m), or ``backend`` is unknown or does not serve the
             problem and device.
     """
@@ -83,9 +87,15 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         mode: str = "sample",
         proposal: MultivariateNormal | torch.Tensor | None = None,
         warm_start: bool = False,
+        ess_target: float | None = None,
         backend: str = "eager",
     ):
         super().__init__(problem, prior, beta)
+        if ess_target is not None and not (isinstance(ess_target, (int, float)) and 0 < ess_target < 1):
+            raise ValueError(f"ess_target: expected None or a fraction of the samples in (0, 1), got {ess_target!r}")
+        self.ess_target = None if ess_target is None else float(ess_target)
+        if self.ess_target is not None:
+            self.targets_gibbs = False  # the temperature changes with every call: no fixed Gibbs measure
         self.num_samples = check_positive_int(num_samples, "num_samples")
         if mode not in MODES:
             raise ValueError(f"mode: expected 'sample' or 'mean', got {mode!r}")
@@ -98,8 +108,9 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
             self.proposal_means = proposal
         elif proposal is not None:
             self.proposal = SequencePrior(proposal, problem.horizon, problem.input_dim)
-        request = Request(problem, self.prior.mean.device)
-        self._choose_engine(ENGINES, backend, request, lambda name: ENGINES[name](problem, self.prior, self.proposal))
+        request = Request(problem, self.prior.mean.device, self.ess_target is not None)
+        make = lambda name: ENGINES[name](problem, self.prior, self.proposal, self.ess_target)  # noqa: E731
+        self._choose_engine(ENGINES, backend, request, make)
         self.reset()
 
     def reset(self) -> None:

@@ -33,7 +33,8 @@ class SweepConfig:
     ``conf/sweep`` give the paper's grids). ``chunks``/``chunk`` split the β grid across jobs of a multirun;
     ``memory_budget`` (bytes or "512MiB", "4GiB") bounds a job's working memory by slicing β.
     ``steps`` runs N receding-horizon steps (each replanning over the full horizon) instead of the
-    shrinking horizon; the closed forms and the bound, which are for the latter, are then left out."""
+    shrinking horizon; the closed forms and the bound, which are for the latter, are then left out.
+    ``tune`` searches β* within ``tune_budget`` closed loops instead (``tuning.json``)."""
 
     beta: list[float] = field(default_factory=list)
     beta_logspace: Optional[LogSpace] = None
@@ -46,6 +47,8 @@ class SweepConfig:
     chunk: int = 0
     memory_budget: str = "4GiB"
     steps: Optional[int] = None  # null: the shrinking horizon; N: N receding-horizon steps
+    tune: bool = False  # true: search β* (torchbr.tune_beta) instead of sweeping the β grid
+    tune_budget: int = 100_000  # the search's closed loops, over every β and σ²
 
 
 @dataclass

@@ -121,7 +121,12 @@ def run_job(cfg, out_dir: Path) -> dict:
     (out_dir / JOB).unlink(missing_ok=True)
     fresh_log_dir(out_dir)
     torch.set_num_threads(1)
-    if cfg.task is None:
+    if cfg.task is None and cfg.sweep.tune:
+        from torchbr.runner.control import dtype_device
+        from torchbr.runner.tuning import tune_job
+
+        rows = tune_job(cfg, out_dir, controller_option(cfg), *dtype_device(cfg))
+    elif cfg.task is None:
         from torchbr.runner.control import control_job
 
         rows = control_job(cfg, out_dir, controller_option(cfg))

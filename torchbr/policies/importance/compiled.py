@@ -22,8 +22,8 @@ class CompiledSampling(Engine):
     name = "compiled"
     serves = "any system whose cost has stage and terminal terms, any device, where torch.compile runs"
 
-    def __init__(self, problem, prior, proposal):
-        super().__init__(problem, prior, proposal)
+    def __init__(self, problem, prior, proposal, ess_target=None):
+        super().__init__(problem, prior, proposal, ess_target)
         from torchbr.policies.svgd.scalarize import SplitStackedStates  # imports inductor: only when chosen
 
         self._step = torch.compile(
@@ -33,6 +33,8 @@ class CompiledSampling(Engine):
 
     @classmethod
     def unsupported(cls, request) -> str | None:
+        if request.adaptive:
+            return "the adaptive temperature (ess_target) runs on the eager engine"
         return compile_unsupported(request.problem, request.device)
 
     def score(self, x_hat, center, xi, drift, t: int, beta, full):

@@ -27,5 +27,5 @@ class EagerSampling(Engine):
         else:
             ratio = None
         costs = self.problem.sequence_cost(x_hat[..., None, :], U)
-        log_w, plan = weigh(U, costs.expand(full + costs.shape[-1:]), ratio, beta)
+        log_w, plan = weigh(U, costs.expand(full + costs.shape[-1:]), ratio, beta, self.ess_target)
         return U, log_w, plan

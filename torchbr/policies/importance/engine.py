@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from torchbr import backends
-from torchbr.inference import log_weights
+from torchbr.inference import ess_temperature, log_weights
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.problem import Problem
 
@@ -20,11 +20,16 @@ class Request:
 
     problem: Problem
     device: torch.device = torch.device("cpu")
+    adaptive: bool = False  # an adaptive temperature (ess_target)
 
 
-def weigh(U: torch.Tensor, costs: torch.Tensor, ratio, beta: torch.Tensor):
+def weigh(U: torch.Tensor, costs: torch.Tensor, ratio, beta: torch.Tensor, ess_target: float | None = None):
     """Normalised log-weights (…, K) of costs (…, K) and the weighted-mean plan Σ_k w_k U_k (…, S, m)
-    of the samples U (…, K, S, m); ``ratio`` log p/q (…, K) of proposal samples, or None."""
+    of the samples U (…, K, S, m); ``ratio`` log p/q (…, K) of proposal samples, or None; with
+    ``ess_target`` f the temperature of each batch element is the one keeping an effective sample
+    size of f·K, at most β (:func:`torchbr.inference.ess_temperature`)."""
+    if ess_target is not None:
+        beta = ess_temperature(costs, ess_target, beta, log_ratio=ratio)
     log_w = log_weights(costs, beta, dim=-1, log_ratio=ratio)
     return log_w, (log_w.exp()[..., None, None] * U).sum(-3)
 
@@ -39,8 +44,10 @@ class Engine(backends.Engine):
     Subclasses implement :meth:`score`.
     """
 
-    def __init__(self, problem: Problem, prior: SequencePrior, proposal: SequencePrior | None):
-        self.problem, self.prior, self.proposal = problem, prior, proposal
+    def __init__(
+        self, problem: Problem, prior: SequencePrior, proposal: SequencePrior | None, ess_target: float | None = None
+    ):
+        self.problem, self.prior, self.proposal, self.ess_target = problem, prior, proposal, ess_target
 
     @abc.abstractmethod
     def score(self, x_hat, center, xi, drift, t: int, beta, full):
