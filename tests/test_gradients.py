@@ -1,9 +1,20 @@
-"""expected_cost is differentiable in β, Q and R: autograd against central finite differences."""
+"""Gradients against central finite differences: expected_cost in β, Q and R; a quadrotor whose
+mass is an nn.Parameter through linearize and the exact cost; importance sampling's command
+(mode "mean", both engines) in a cost weight and in β with the same draws; and the Monte Carlo
+closed-loop gradient of LQBR in β, a cost weight and the mass against the exact gradient."""
 
+import math
+
+import pytest
 import torch
 from lq_random import random_lq
+from torch import nn
+from torch.distributions import MultivariateNormal
 
 import torchbr as br
+from torchbr.distributions import sample_mvn
+
+F64 = torch.float64
 
 
 def _online_cost(paper, beta, Q=None, R=None):
@@ -52,3 +63,125 @@ def test_gradient_in_q_and_r_entries_matches_central_differences():
                 fd = (plus - minus) / (2 * h)
                 analytic = grad[i, j] + grad[j, i] if i != j else grad[i, i]
                 torch.testing.assert_close(analytic, fd, rtol=1e-5, atol=1e-8)
+
+
+def test_physical_parameters_given_as_nn_parameters_are_learned_and_others_are_buffers():
+    mass = nn.Parameter(torch.tensor(0.03, dtype=F64))
+    quad = br.PlanarQuadrotor(mass=mass)
+    assert [n for n, _ in quad.named_parameters()] == ["mass"] and quad.mass is mass
+    assert {n for n, _ in quad.named_buffers()} == {"dt", "gravity", "inertia"}
+    assert set(quad.state_dict()) == {"dt", "mass", "gravity", "inertia"}
+    assert quad.to(torch.float32).inertia.dtype == torch.float32
+    A = nn.Parameter(torch.eye(2, dtype=F64))
+    system = br.LinearSystem(A, torch.ones(2, 1, dtype=F64))
+    assert [n for n, _ in system.named_parameters()] == ["A"] and [n for n, _ in system.named_buffers()] == ["B"]
+    with pytest.raises(ValueError, match="mass: expected a positive number"):
+        br.PlanarQuadrotor(mass=nn.Parameter(torch.tensor(-1.0, dtype=F64)))
+
+
+def _linearised(mass):
+    quad = br.PlanarQuadrotor(mass=mass)
+    system = br.linearize(quad, torch.zeros(6, dtype=F64), quad.hover_input())  # hover depends on the mass
+    eye = torch.eye(6, dtype=F64)
+    return br.Problem(system, br.QuadraticCost(0.1 * eye, 0.01 * torch.eye(2, dtype=F64), 10 * eye), horizon=12)
+
+
+X0 = MultivariateNormal(torch.tensor([1.0, -1, 0, 0, 0, 0], dtype=F64), 1e-2 * torch.eye(6, dtype=F64))
+ERROR = br.GaussianError(torch.tensor([1.0], dtype=F64), torch.full((6,), 0.1, dtype=F64))
+
+
+def _exact_in_mass(mass, beta=100.0):
+    problem = _linearised(mass)
+    prior = br.lqr_input_prior(problem, X0, floor=1e-4)
+    return br.expected_cost(problem, br.LQBR(problem, prior, torch.as_tensor(beta, dtype=F64)), X0, ERROR).sum()
+
+
+def test_the_mass_of_a_quadrotor_learns_through_linearize_and_the_exact_cost():
+    mass = nn.Parameter(torch.tensor(0.03, dtype=F64))
+    (grad,) = torch.autograd.grad(_exact_in_mass(mass), mass)
+    h = 1e-7
+    with torch.no_grad():
+        fd = (_exact_in_mass(torch.tensor(0.03 + h, dtype=F64)) - _exact_in_mass(torch.tensor(0.03 - h, dtype=F64))) / (
+            2 * h
+        )
+    torch.testing.assert_close(grad, fd, rtol=1e-6, atol=0.0)
+    assert not br.linearize(br.PlanarQuadrotor(), torch.zeros(6, dtype=F64), torch.zeros(2, dtype=F64)).A.requires_grad
+
+
+def _command(paper, q, beta, backend):
+    cost = paper.problem.cost
+    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
+    policy = br.ImportanceSampling(problem, paper.prior, beta, num_samples=64, mode="mean", backend=backend)
+    x_hat = paper.x0.mean + 0.05 * torch.arange(18, dtype=F64).reshape(3, 6).cos()
+    return policy(x_hat, 2, generator=torch.Generator().manual_seed(0))
+
+
+@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=pytest.mark.integration)])
+def test_importance_samplings_command_differentiates_in_a_cost_weight_and_beta(paper, backend):
+    """The exact gradient of the estimator given the draws: the same generator on every side."""
+    q = torch.tensor(0.1, dtype=F64, requires_grad=True)
+    beta = torch.tensor(0.05, dtype=F64, requires_grad=True)  # a temperature where the weights are spread
+    u = _command(paper, q, beta, backend)
+    weights = torch.tensor([1.0, -2.0], dtype=F64)  # a scalar of the (3, 2) command
+    grad_q, grad_beta = torch.autograd.grad((u * weights).sum(), (q, beta))
+    with torch.no_grad():
+        for value, grad, h, which in ((0.1, grad_q, 1e-6, "q"), (0.05, grad_beta, 1e-6, "beta")):
+            at = (
+                (lambda v: _command(paper, torch.tensor(v, dtype=F64), 0.05, backend))
+                if which == "q"
+                else (lambda v: _command(paper, torch.tensor(0.1, dtype=F64), torch.tensor(v, dtype=F64), backend))
+            )
+            fd = ((at(value + h) - at(value - h)) * weights).sum() / (2 * h)
+            torch.testing.assert_close(grad, fd, rtol=1e-5, atol=1e-12)
+    assert not _command(paper, 0.1, 0.05, backend).requires_grad  # nothing recorded when nothing requires grad
+
+
+def _monte_carlo_in(beta, q, mass, trials, seed):
+    problem = _linearised(mass)
+    cost = problem.cost
+    problem = br.Problem(problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
+    prior = br.lqr_input_prior(problem, X0, floor=1e-4)
+    gen = torch.Generator().manual_seed(seed)
+    sim = br.simulate(problem, br.LQBR(problem, prior, beta), sample_mvn(X0, trials, gen), ERROR, gen, keep="costs")
+    return sim.total_cost.mean(), problem, prior
+
+
+def test_the_monte_carlo_closed_loop_gradient_agrees_with_the_exact_one():
+    """Pathwise gradients of simulate (common random numbers) in β, a cost weight and the mass: ten
+    independent batches against the exact gradient of expected_cost, within 4 standard errors."""
+    params = lambda: (  # noqa: E731
+        torch.tensor(100.0, dtype=F64, requires_grad=True),
+        torch.tensor(0.1, dtype=F64, requires_grad=True),
+        nn.Parameter(torch.tensor(0.03, dtype=F64)),
+    )
+    samples = []
+    for seed in range(10):
+        p = params()
+        mean, _, _ = _monte_carlo_in(*p, trials=2000, seed=seed)
+        samples.append(torch.stack(torch.autograd.grad(mean, p)))
+    samples = torch.stack(samples)
+    p = params()
+    _, problem, prior = _monte_carlo_in(*p, trials=2, seed=0)
+    exact = br.expected_cost(problem, br.LQBR(problem, prior, p[0]), X0, ERROR).sum()
+    exact = torch.stack(torch.autograd.grad(exact, p))
+    se = samples.std(0) / math.sqrt(len(samples))
+    assert ((samples.mean(0) - exact).abs() <= 4 * se).all(), (samples.mean(0), exact, se)
+    assert (se < 0.1 * exact.abs()).all()  # the test has power: the gradients are resolved
+
+
+def test_sv_mpc_says_once_that_its_command_is_detached(paper):
+    """Asked for a gradient it cannot give (a cost weight that requires grad), SV-MPC says so."""
+    import warnings
+
+    from torchbr.policies import sampler
+
+    sampler._DETACHED_WARNED.discard("SVMPC")
+    q = torch.tensor(0.1, dtype=F64, requires_grad=True)
+    cost = paper.problem.cost
+    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
+    policy = br.SVMPC(problem, paper.prior, 10.0, num_particles=2, iterations=2, lr=0.1)
+    with pytest.warns(UserWarning, match="SVMPC returns a detached command"):
+        policy(paper.x0.mean, 0, generator=torch.Generator().manual_seed(0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy(paper.x0.mean, 0, generator=torch.Generator().manual_seed(0))  # once

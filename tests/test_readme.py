@@ -35,6 +35,7 @@ def test_the_api_guide_runs():
     assert namespace["loops"].total_cost.shape == (3, 2, 16)
     assert namespace["J_on"].shape == (50, 4) and namespace["u"].shape == (3, 8, 2)
     assert namespace["swung"].total_cost.shape == (3, 1, 4)
+    assert namespace["mass"].grad is not None and torch.isfinite(namespace["mass"].grad)
     tuned = namespace["tuned"]
     assert tuned.beta.shape == (4,) and torch.isinf(tuned.beta[0]) and tuned.closed_loops <= 20_000  # σ² = 0: LQR
 

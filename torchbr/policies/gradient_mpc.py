@@ -7,7 +7,7 @@ from torch import nn
 
 from torchbr.checks import as_tensor, check_shape, check_time
 from torchbr.policies.descent import check_optimizer, descend
-from torchbr.policies.sampler import check_positive_int
+from torchbr.policies.sampler import check_positive_int, warn_if_detached
 from torchbr.problem import Problem
 
 
@@ -69,6 +69,7 @@ class GradientMPC(nn.Module):
         """
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
+        warn_if_detached("GradientMPC", self.problem, x_hat, self.init)
         x = x_hat.detach()
         U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
         U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)

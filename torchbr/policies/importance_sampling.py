@@ -42,6 +42,13 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
     sample size, with the call's batch (…) = x̂'s leading dims broadcast with β's (inside
     ``simulate``: trials first); :meth:`reset` forgets the plan, and ``simulate`` calls it first.
 
+    Gradients: with ``mode="mean"`` the command is differentiable (the exact gradient of the
+    estimator given the draws) with respect to the estimate, β, the cost's and the dynamics'
+    tensors and the prior's mean and covariance, on both engines; with ``mode="sample"`` it is the
+    pathwise gradient of the selected sample (through the prior's mean and scale and a warm
+    start's plan), the selection itself having none, so β and the cost get no gradient. Nothing is
+    recorded when nothing requires grad.
+
     ``backend`` picks the engine (:mod:`torchbr.policies.importance`): ``"eager"`` (the default:
     plain torch, any system), ``"compiled"`` (the samples, p/q, the roll-out and the weights as
     one ``torch.compile`` graph per batch shape for a whole closed loop; the same numbers to
@@ -145,9 +152,10 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         U, log_w, plan = self._run_engine(
             "ImportanceSampling", lambda engine: engine.score(x_hat, center, xi, drift, t, beta, full)
         )
-        self.plan, self.log_weights = plan.detach(), log_w.detach()
+        # The plan keeps its graph for the next call's warm start (exact gradients through it).
+        self.plan, self.log_weights = plan, log_w.detach()
         if self.mode == "mean":
-            return self.plan[..., 0, :]
+            return plan[..., 0, :]
         u = first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
         return torch.where(torch.isnan(log_w[..., :1]), torch.full_like(u, float("nan")), u)  # NaN in, NaN out
 

@@ -12,6 +12,7 @@ only Python loops. A NaN estimate gives NaN inputs (NaN in, NaN out), never a pr
 from __future__ import annotations
 
 import copy
+import warnings
 
 import torch
 from torch import nn
@@ -21,6 +22,7 @@ from torchbr.checks import as_beta, broadcast_batch, check_shape, check_time
 from torchbr.policies.linear_gaussian import noise_shape
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.problem import Problem
+from torchbr.systems.parameters import requires_grad
 
 
 def check_positive_int(value, name: str) -> int:
@@ -65,3 +67,25 @@ class SequenceSampler(nn.Module):
         lead = noise_shape(x_hat, self.batch_shape, 1)[:-1]
         full = broadcast_batch(x_hat=x_hat.shape[:-1], beta=self.batch_shape)
         return t, lead, full, self.beta.to(x_hat)
+
+
+_DETACHED_WARNED: set[str] = set()
+
+
+def warn_if_detached(who: str, problem: Problem, *tensors) -> None:
+    """Warn once per controller class when a gradient is asked of a command that does not carry one.
+
+    SV-MPC and gradient MPC return detached commands; a user whose estimate, β, prior or problem
+    requires grad is told so (once), instead of getting zero gradients without a word.
+    """
+    if who in _DETACHED_WARNED or not torch.is_grad_enabled():
+        return
+    asked = any(isinstance(t, torch.Tensor) and t.requires_grad for t in tensors)
+    asked = asked or requires_grad(problem.dynamics) or requires_grad(problem.cost)
+    if asked:
+        _DETACHED_WARNED.add(who)
+        warnings.warn(
+            f"{who} returns a detached command: gradients do not flow through it (through its estimate, β, prior, "
+            "cost or dynamics); ImportanceSampling(mode='mean'), LQR and LQBR differentiate",
+            stacklevel=3,
+        )

@@ -8,7 +8,7 @@ from torch.distributions import MultivariateNormal
 from torchbr import backends
 from torchbr.inference import draw_uniform
 from torchbr.policies.descent import check_optimizer
-from torchbr.policies.sampler import SequenceSampler, check_positive_int, first_input
+from torchbr.policies.sampler import SequenceSampler, check_positive_int, first_input, warn_if_detached
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd import ENGINES, Request, SteinStep
 from torchbr.problem import Problem
@@ -179,6 +179,7 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
                 (:class:`torchbr.extensions.KernelBuildError`, a ``RuntimeError``).
         """
         t, lead, full, beta = self._start(x_hat, t)
+        warn_if_detached("SVMPC", self.problem, x_hat, beta, self.prior.mean, self.prior.scale_tril)
         x = x_hat.detach()[..., None, :]
         if self.variant == "paper":  # particles on the padded full horizon, the cost on the remaining steps
             T, remaining = self.horizon, self.horizon - t

@@ -12,6 +12,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import check_shape
+from torchbr.systems.parameters import register
 
 LINKS = (0.4, 0.3, 0.2)
 
@@ -34,13 +35,17 @@ def planar_arm_urdf(lengths=LINKS) -> bytes:
 
 
 class PlanarArm(nn.Module):
-    """q' = q + dt·u for a planar arm with link ``lengths``; FK by pytorch-kinematics."""
+    """q' = q + dt·u for a planar arm with link ``lengths``; FK by pytorch-kinematics.
+
+    ``dt`` is a buffer, or a parameter of the module when given as an ``nn.Parameter``; the link
+    lengths are the chain's geometry (fixed numbers)."""
 
     def __init__(self, dt: float = 0.1, lengths=LINKS):
         super().__init__()
         import pytorch_kinematics as pk
 
-        self.dt, self.lengths = float(dt), tuple(float(v) for v in lengths)
+        register(self, "dt", dt, positive=True)  # an nn.Parameter is learned; the lengths shape the chain
+        self.lengths = tuple(float(v) for v in lengths)
         self.chain = pk.build_serial_chain_from_urdf(planar_arm_urdf(self.lengths), "ee")
         self.frames = [f"link{i}" for i in range(1, len(self.lengths))] + ["ee"]  # each link's tip
         self.state_dim = self.input_dim = len(self.lengths)

@@ -6,13 +6,15 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, check_finite, check_shape, common_dtype
+from torchbr.systems.parameters import register, requires_grad
 
 
 class LinearSystem(nn.Module):
     """x_{t+1} = A x_t + B u_t with A (n, n) and B (n, m); states (..., n), inputs (..., m).
 
-    Plain numbers, lists and arrays become float64; tensors keep their (promoted) dtype.
-    ``A`` and ``B`` are buffers, so ``.to(device, dtype)`` moves them.
+    Plain numbers, lists and arrays become float64; tensors keep their (promoted) dtype. ``A`` and
+    ``B`` are buffers, so ``.to(device, dtype)`` moves them; one given as an ``nn.Parameter`` is a
+    parameter instead (learned by autograd through every differentiable path).
 
     Args:
         A: the state matrix (n, n), finite.
@@ -34,8 +36,10 @@ class LinearSystem(nn.Module):
         check_finite(A, "A")
         check_finite(B, "B")
         dtype = common_dtype(A, B)
-        self.register_buffer("A", A.to(dtype))
-        self.register_buffer("B", B.to(dtype=dtype, device=A.device))
+        for name, value in (("A", A), ("B", B)):
+            if not isinstance(value, nn.Parameter):
+                value = value.to(dtype=dtype, device=A.device)
+            register(self, name, value)
 
     @property
     def state_dim(self) -> int:
@@ -88,6 +92,8 @@ def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
     The result acts on deviations: δx_{t+1} ≈ A δx_t + B δu_t with δx = x − x*, δu = u − u*,
     exact to first order when (x*, u*) is an equilibrium (f(x*, u*) = x*), such as hover.
     ``x`` (n,) and ``u`` (m,) are single points; their dtype (float64 for non-tensors) is used.
+    When the module's parameters, ``x`` or ``u`` require grad, A and B keep the graph
+    (``create_graph``): the linearisation is differentiable with respect to all three.
 
     Args:
         dynamics: f(x, u) → x', a module or callable on states (n,) and inputs (m,).
@@ -106,5 +112,7 @@ def linearize(dynamics: nn.Module, x, u) -> LinearSystem:
     check_shape(x, "x", (None,))
     check_shape(u, "u", (None,))
     dtype = common_dtype(x, u)
-    A, B = torch.autograd.functional.jacobian(lambda a, b: dynamics(a, b), (x.detach().to(dtype), u.detach().to(dtype)))
+    graph = x.requires_grad or u.requires_grad or requires_grad(dynamics)
+    point = (x.to(dtype), u.to(dtype)) if graph else (x.detach().to(dtype), u.detach().to(dtype))
+    A, B = torch.autograd.functional.jacobian(lambda a, b: dynamics(a, b), point, create_graph=graph)
     return LinearSystem(A, B)

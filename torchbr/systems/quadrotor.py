@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import check_shape
+from torchbr.systems.parameters import register
 
 
 class PlanarQuadrotor(nn.Module):
@@ -14,7 +15,9 @@ class PlanarQuadrotor(nn.Module):
     State x = (y, z, θ, ẏ, ż, θ̇), shape (..., 6); input u = (thrust F, moment M), shape (..., 2);
     leading dimensions broadcast. The continuous dynamics are
     ÿ = −F sin θ / mass, z̈ = F cos θ / mass − gravity, θ̈ = M / inertia.
-    The defaults are the Crazyflie 2.0 of the paper (SI units).
+    The defaults are the Crazyflie 2.0 of the paper (SI units). Each parameter is a number or a
+    0-dim tensor; one given as an ``nn.Parameter`` is a parameter of the module (learned through
+    the dynamics, ``linearize`` and every differentiable controller), any other a buffer.
 
     Args:
         dt: the Euler step in seconds, positive.
@@ -23,8 +26,8 @@ class PlanarQuadrotor(nn.Module):
         inertia: the moment of inertia about the axis normal to the Y-Z plane in kg·m², positive.
 
     Raises:
-        ValueError: ``dt``, ``mass`` or ``inertia`` is not a positive number.
-        TypeError: a parameter is of a type that ``float()`` does not take (None, say).
+        ValueError: ``dt``, ``mass`` or ``inertia`` is not positive.
+        TypeError: a parameter is neither a number nor a tensor (None, say).
     """
 
     state_dim = 6
@@ -32,13 +35,8 @@ class PlanarQuadrotor(nn.Module):
 
     def __init__(self, dt: float = 0.3, mass: float = 0.03, gravity: float = 9.82, inertia: float = 1.43e-5):
         super().__init__()
-        for name, value in (("dt", dt), ("mass", mass), ("inertia", inertia)):
-            if not float(value) > 0:
-                raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        self.dt = float(dt)
-        self.mass = float(mass)
-        self.gravity = float(gravity)
-        self.inertia = float(inertia)
+        for name, value in (("dt", dt), ("mass", mass), ("gravity", gravity), ("inertia", inertia)):
+            register(self, name, value, positive=name != "gravity")
 
     def derivative(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """ẋ(x, u), shape broadcast(x, u)[:-1] + (6,).
@@ -124,7 +122,8 @@ class PlanarQuadrotor(nn.Module):
         Returns:
             (mass·gravity, 0), shape (2,).
         """
-        return torch.tensor([self.mass * self.gravity, 0.0], dtype=dtype, device=device)
+        weight = (self.mass * self.gravity).to(dtype=dtype, device=device)
+        return torch.stack((weight, torch.zeros_like(weight)))
 
     def extra_repr(self) -> str:
         """The physical constants, for the module's repr.
@@ -132,4 +131,4 @@ class PlanarQuadrotor(nn.Module):
         Returns:
             ``"dt=…, mass=…, gravity=…, inertia=…"``.
         """
-        return f"dt={self.dt}, mass={self.mass}, gravity={self.gravity}, inertia={self.inertia}"
+        return ", ".join(f"{k}={float(getattr(self, k).detach()):g}" for k in ("dt", "mass", "gravity", "inertia"))

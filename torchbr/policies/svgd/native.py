@@ -33,7 +33,7 @@ def extension():
 def quadrotor_constants(problem) -> tuple[list[float], list[list[float]]]:
     """The kernel's constants: [dt, dt/mass, gravity, dt/inertia] and the flattened Q, R, Qf, x_ref, u_ref."""
     quad, cost = problem.dynamics, problem.cost
-    dynamics = [quad.dt, quad.dt / quad.mass, quad.gravity, quad.dt / quad.inertia]
+    dynamics = [float(quad.dt), float(quad.dt / quad.mass), float(quad.gravity), float(quad.dt / quad.inertia)]
     as_list = lambda name: getattr(cost, name).detach().cpu().double().flatten().tolist()  # noqa: E731
     return dynamics, [as_list(name) for name in ("Q", "R", "Qf", "x_ref", "u_ref")]
 
