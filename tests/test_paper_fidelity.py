@@ -170,7 +170,9 @@ def test_paper_variant_direction_has_each_of_the_paper_codes_details(beta):
 
 @pytest.mark.integration
 @needs_compiler
-@pytest.mark.parametrize("backend, particles", [("native", 16), ("native", 5), ("compiled", 5)])
+@pytest.mark.parametrize(
+    "backend, particles", [("native", 16), ("native", 5), pytest.param("compiled", 5, marks=pytest.mark.slow)]
+)
 def test_paper_variant_engines_equal_eager(backend, particles):
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=F64)[:, None]
@@ -262,6 +264,7 @@ def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_o
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_runner_replays_a_file_of_errors(tmp_path):
     from torchbr.files import read_csv
 
@@ -297,6 +300,7 @@ def test_runner_replays_a_file_of_errors(tmp_path):
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
     from torchbr.experiments import svmpc_variants
 

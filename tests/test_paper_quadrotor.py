@@ -43,6 +43,7 @@ def test_the_quadrotors_hand_adjoint_matches_autograd():
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_compiled_svmpc_equals_the_eager_path():
     setup = paper_quadrotor()
     beta = torch.tensor([0.0, 1e4, math.inf], dtype=torch.float64)

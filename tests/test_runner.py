@@ -198,7 +198,7 @@ def test_rerun_skips_finished_and_force_reruns(linear_run):
     assert (out / "metrics.csv").stat().st_mtime_ns != stamp
 
 
-@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+@pytest.mark.parametrize("launcher", ["joblib", pytest.param("submitit_local", marks=pytest.mark.slow)])
 def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     args = [

@@ -35,6 +35,7 @@ def cli(*args, env=None, cwd=None, exe=(sys.executable, "-m", "torchbr.runner.ap
     return subprocess.run([*exe, *args], capture_output=True, text=True, timeout=600, env=full, cwd=cwd)
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_a_changed_yaml_reruns_the_job_and_the_same_config_skips(tmp_path):
     conf = tmp_path / "conf"
     shutil.copytree(config_dir(), conf)
@@ -68,6 +69,7 @@ def test_keys_the_schema_lacks_are_errors_even_with_plus(tmp_path):
     assert not (tmp_path / "job" / "metrics.csv").exists()
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_a_sweep_gathers_only_its_own_jobs_across_experiments(tmp_path):
     sweep = tmp_path / "sweep"
     first = cli("-m", "controller=lqr,lqbr", f"hydra.sweep.dir={sweep}", *TINY, *QUIET)
@@ -97,7 +99,7 @@ def test_a_sweep_gathers_only_its_own_jobs_across_experiments(tmp_path):
     assert {r["controller"] for r in rows} == {"lqbr", "svmpc"}
 
 
-@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+@pytest.mark.parametrize("launcher", [pytest.param("basic", marks=pytest.mark.slow), "joblib"])
 def test_one_bad_point_fails_alone_and_the_sweep_says_which(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     proc = cli("-m", "error.sigma2=-1,0,4", f"hydra/launcher={launcher}", f"hydra.sweep.dir={sweep}", *TINY, *QUIET)

@@ -110,6 +110,7 @@ def test_a_bad_point_on_slurm_fails_alone(cluster, tmp_path):
     assert len(read_csv(tmp_path / "bad" / "sweep_metrics.csv")) == 3
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_a_users_own_set_up_runs_on_slurm(cluster, tmp_path):
     """The CLI guide's cart-pole (a module in the user's folder, not in the package) as a Slurm array:
     the workers import it too, and the sweep equals the basic launcher's."""

@@ -112,6 +112,7 @@ def test_the_default_view_renders_the_cost_card_in_a_real_browser(logdirs, tmp_p
         assert view.screenshot(base + "/#hparams", tmp_path / "hparams.png").stat().st_size > 20_000
 
 
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_a_chunked_sweep_reports_the_global_beta_star_of_its_whole_grid(tmp_path):
     from torchbr.beta_star import monte_carlo_beta_star
 
