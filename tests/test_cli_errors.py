@@ -70,7 +70,14 @@ def test_an_unwritable_run_folder_is_one_line(tmp_path):
         assert message.startswith(f"hydra.run.dir: cannot write the output folder {folder}"), message
 
 
-@pytest.mark.parametrize("content", ["{not json", "[1, 2]", '{"config": {}}'])
+@pytest.mark.parametrize(
+    "content",
+    [
+        "{not json",
+        pytest.param("[1, 2]", marks=pytest.mark.slow),
+        pytest.param('{"config": {}}', marks=pytest.mark.slow),
+    ],
+)
 def test_a_corrupted_or_foreign_job_record_is_named_and_force_reruns_it(tmp_path, content):
     out = tmp_path / "job"
     out.mkdir()

@@ -245,6 +245,7 @@ def _runner(*args):
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_runner_paper_linear_uses_the_paper_floor_and_the_minimal_prior_is_one_override_away(tmp_path):
     from torchbr.files import read_csv
 
@@ -325,6 +326,7 @@ def test_svmpc_variants_study_runs_quick_and_resumes(tmp_path, capsys):
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # the fast tier keeps a cheaper check of the same path
 def test_runner_quadrotor_preset_takes_the_paper_variant(tmp_path):
     from torchbr.files import read_csv
 
