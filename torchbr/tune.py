@@ -144,10 +144,11 @@ def tune_beta(
     A coarse round evaluates β = 0, β = ∞ and ``coarse`` values of log10 β evenly over
     ``log10_range`` for every σ² level at once. Each later round evaluates β = 0, β = ∞ and
     ``refine`` points spaced h apart around each level's best finite β (common random numbers
-    within the round): where that best is separated from both neighbours (paired one-sided
-    ``confidence``) h halves, else the round's trials double. The search stops at h <
-    ``resolution`` decades or when its share of the budget is spent; the rest evaluates the best
-    β, β = ∞ and β = 0 on fresh draws, and the tie rule decides β*.
+    within the round), the best being the vertex of the parabola through the round's lowest point
+    and its neighbours: where that point is interior (the minimum bracketed) h halves and the next
+    round's trials double; where it is at the grid's edge the grid moves there. The search stops
+    at h < ``resolution`` decades or when its share of the budget is spent; the rest evaluates the
+    best β, β = ∞ and β = 0 on fresh draws, and the tie rule (one-sided ``confidence``) decides β*.
 
     Args:
         problem: the plant and cost the closed loops run on.

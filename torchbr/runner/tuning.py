@@ -71,7 +71,8 @@ def tune_job(cfg, out_dir: Path, controller_option: str, dtype: torch.dtype, dev
         _figure_and_run(cfg, out_dir, found, sigma2, f"{cfg.name}: tuning {controller_option} on {job.name}")
     atomic_write_csv(out_dir / "metrics.csv", rows)
     for s, b in zip(sigma2, found.beta.tolist()):
-        print(f"torchbr: sigma2={s:g}: tuned beta*={b:.4g} ({found.closed_loops} closed loops)")
+        print(f"torchbr: sigma2={s:g}: tuned beta*={b:.4g}")
+    print(f"torchbr: {found.closed_loops} closed loops; results in {out_dir} (tuning.json, tuning.png)")
     return rows
 
 
