@@ -185,3 +185,31 @@ def test_sv_mpc_says_once_that_its_command_is_detached(paper):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         policy(paper.x0.mean, 0, generator=torch.Generator().manual_seed(0))  # once
+
+
+def _gradient_mpc(paper, q, x_hat):
+    cost = paper.problem.cost
+    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
+    return br.GradientMPC(problem, iterations=30, lr=0.05)(x_hat, 3)
+
+
+def test_gradient_mpc_unrolls_its_steps_when_a_gradient_is_asked(paper):
+    """The same command as the detached path, and its gradient in a cost weight and in the
+    estimate against central differences (second derivatives of the cost through 30 Adam steps)."""
+    x0 = paper.x0.mean + 0.05 * torch.arange(12, dtype=F64).reshape(2, 6).cos()
+    q = torch.tensor(0.1, dtype=F64, requires_grad=True)
+    x_hat = x0.clone().requires_grad_(True)
+    u = _gradient_mpc(paper, q, x_hat)
+    weights = torch.tensor([1.0, -2.0], dtype=F64)
+    grad_q, grad_x = torch.autograd.grad((u * weights).sum(), (q, x_hat))
+    with torch.no_grad():
+        plain = _gradient_mpc(paper, torch.tensor(0.1, dtype=F64), x0)
+        torch.testing.assert_close(u.detach(), plain, rtol=0.0, atol=1e-12)
+        h = 1e-6
+        fd_q = ((_gradient_mpc(paper, 0.1 + h, x0) - _gradient_mpc(paper, 0.1 - h, x0)) * weights).sum() / (2 * h)
+        e = torch.zeros_like(x0)
+        e[1, 2] = h
+        fd_x = ((_gradient_mpc(paper, 0.1, x0 + e) - _gradient_mpc(paper, 0.1, x0 - e)) * weights).sum() / (2 * h)
+    torch.testing.assert_close(grad_q, fd_q, rtol=1e-6, atol=1e-12)
+    torch.testing.assert_close(grad_x[1, 2], fd_x, rtol=1e-6, atol=1e-12)
+    assert not plain.requires_grad

@@ -70,6 +70,43 @@ def descend(
     return U.detach()
 
 
+def descend_unrolled(
+    U: torch.Tensor, cost: Callable[[torch.Tensor], torch.Tensor], iterations: int, optimizer, lr: float
+) -> torch.Tensor:
+    """``iterations`` steps of Adam (or SGD) on U along −∇_U cost(U), written in torch ops so that
+    the result is differentiable through every step (second derivatives of the cost included):
+    the same numbers as :func:`descend` to rounding, with a graph to whatever the cost and U0
+    depend on.
+
+    Args:
+        U: the initial sequences (..., S, m).
+        cost: U (..., S, m) → the costs (...).
+        iterations: the number of steps.
+        optimizer: ``"adam"`` (or ``torch.optim.Adam``) or ``"sgd"`` (or ``torch.optim.SGD``).
+        lr: the learning rate.
+
+    Returns:
+        The descended sequences (..., S, m), with their graph.
+
+    Raises:
+        ValueError: ``optimizer`` is neither Adam nor SGD.
+    """
+    sgd = optimizer is torch.optim.SGD or (isinstance(optimizer, str) and optimizer.lower() == "sgd")
+    if not (sgd or is_adam(optimizer)):
+        raise ValueError(f"optimizer: a differentiable descent runs Adam or SGD, got {optimizer!r}")
+    schedule = adam_schedule(iterations, lr, 1.0, U)
+    m, v = torch.zeros_like(U), torch.zeros_like(U)
+    U = U if U.requires_grad else U.detach().requires_grad_(True)
+    with torch.enable_grad():
+        for k in range(iterations):
+            (grad,) = torch.autograd.grad(cost(U).sum(), U, create_graph=True)
+            if sgd:
+                U = U - lr * grad
+            else:
+                U, m, v = adam_update(U, m, v, grad, schedule[k])
+    return U
+
+
 def adam_schedule(iterations: int, lr: float, lr_decay: float, like: torch.Tensor) -> torch.Tensor:
     """Per iteration k = 1 … K, Adam's step size lr_k/(1 − β₁ᵏ) and √(1 − β₂ᵏ): (K, 2), dtype and
     device of ``like``, so that :func:`adam_update` reproduces ``torch.optim.Adam``."""

@@ -6,9 +6,10 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, check_shape, check_time
-from torchbr.policies.descent import check_optimizer, descend
+from torchbr.policies.descent import check_optimizer, descend, descend_unrolled, is_adam
 from torchbr.policies.sampler import check_positive_int, warn_if_detached
 from torchbr.problem import Problem
+from torchbr.systems.parameters import requires_grad
 
 
 class GradientMPC(nn.Module):
@@ -16,6 +17,9 @@ class GradientMPC(nn.Module):
 
     ``init`` (T, m) is the initial full sequence (its steps t … T−1 are used at step t); default
     the cost's u_ref repeated (the hover input for a quadrotor cost about hover). Deterministic.
+    When a gradient is asked (the estimate, ``init``, the cost or the dynamics requiring grad) and
+    the optimiser is Adam or SGD, the steps are unrolled with their graph: the command's exact
+    gradient, second derivatives of the cost included; otherwise the command is detached.
 
     Args:
         problem: the problem whose open-loop cost is minimised.
@@ -69,8 +73,27 @@ class GradientMPC(nn.Module):
         """
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
+        U0 = self.init[t:].to(x_hat).expand(x_hat.shape[:-1] + self.init[t:].shape)
+        if self._differentiable(x_hat):  # unrolled through the steps, the graph kept
+            U = descend_unrolled(
+                U0, lambda U: self.problem.sequence_cost(x_hat, U), self.iterations, self.optimizer, self.lr
+            )
+            return self.problem.saturate(U[..., 0, :])
         warn_if_detached("GradientMPC", self.problem, x_hat, self.init)
         x = x_hat.detach()
-        U0 = self.init[t:].to(x).expand(x.shape[:-1] + self.init[t:].shape)
         U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)
         return self.problem.saturate(U[..., 0, :])
+
+    def _differentiable(self, x_hat: torch.Tensor) -> bool:
+        """Whether the command is to carry its graph.
+
+        A gradient is asked (grad mode on and the estimate, ``init``, the cost or the dynamics
+        requiring grad) and the optimiser is one the unrolled descent runs (Adam, SGD).
+
+        Returns:
+            True where the command is to carry its graph.
+        """
+        if not torch.is_grad_enabled() or not (self.optimizer in ("adam", "sgd") or is_adam(self.optimizer)):
+            return False
+        asked = x_hat.requires_grad or self.init.requires_grad
+        return asked or requires_grad(self.problem.dynamics) or requires_grad(self.problem.cost)
