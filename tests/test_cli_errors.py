@@ -9,6 +9,7 @@ import sys
 import time
 
 import pytest
+from torchbr_cli import run_cli
 
 from torchbr.files import read_csv
 
@@ -26,10 +27,7 @@ FAST = [
 ]
 
 
-def cli(*args, cwd=None):
-    env = dict(os.environ, HYDRA_FULL_ERROR="0")
-    cmd = [sys.executable, "-m", "torchbr.runner.app", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=cwd, env=env)
+cli = run_cli
 
 
 def one_line(proc) -> str:

@@ -2,9 +2,6 @@
 
 import json
 import math
-import os
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -12,6 +9,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
+from torchbr_cli import run_cli
 
 import torchbr as br
 from torchbr.files import atomic_write_text, read_csv
@@ -28,18 +26,6 @@ TINY = [
     "bound_trials=64",
     "progress=false",
 ]
-
-
-def run_cli(*args, cwd=None):
-    env = dict(os.environ, HYDRA_FULL_ERROR="0")
-    return subprocess.run(
-        [sys.executable, "-m", "torchbr.runner.app", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=cwd,
-        env=env,
-    )
 
 
 def test_compose_presets_and_schema_errors():

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
+from torchbr_cli import run_cli
 
 from torchbr.files import read_csv
 from torchbr.runner.app import config_dir
@@ -30,9 +31,7 @@ TINY = [
 QUIET = ["tensorboard=false", "figures=false"]
 
 
-def cli(*args, env=None, cwd=None, exe=(sys.executable, "-m", "torchbr.runner.app")):
-    full = dict(os.environ, HYDRA_FULL_ERROR="0", **(env or {}))
-    return subprocess.run([*exe, *args], capture_output=True, text=True, timeout=600, env=full, cwd=cwd)
+cli = run_cli
 
 
 @pytest.mark.slow  # the fast tier keeps a cheaper check of the same path

@@ -8,10 +8,10 @@ installs them); skipped where they are missing.
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from torchbr_cli import run_cli
 
 from torchbr.files import read_csv
 
@@ -52,9 +52,7 @@ def cluster(tmp_path_factory):
 
 
 def run(*args, env):
-    return subprocess.run(
-        [sys.executable, "-m", "torchbr.runner.app", *args], capture_output=True, text=True, timeout=600, env=env
-    )
+    return run_cli(*args, env=env)
 
 
 def test_slurm_multirun_equals_the_basic_launcher(cluster, tmp_path):
@@ -126,8 +124,7 @@ def test_a_users_own_set_up_runs_on_slurm(cluster, tmp_path):
     for launcher in ("basic", "slurm"):
         extra = ["hydra/launcher=slurm", "hydra.launcher.partition=debug", "hydra.launcher.mem_gb=1"]
         args = [*sweep, f"hydra.sweep.dir={tmp_path / launcher}", *quiet, *(extra if launcher == "slurm" else [])]
-        command = [sys.executable, "-m", "torchbr.runner.app", *args]
-        proc = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
+        proc = run_cli(*args, env=env, cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr[-3000:]
         outs[launcher] = read_csv(tmp_path / launcher / "sweep_metrics.csv")
     assert len(outs["slurm"]) == 2 * 4 * 2 and outs["slurm"] == outs["basic"]

@@ -6,14 +6,12 @@ sweep-level summary of a chunked multirun (its global β* is the unchunked job's
 
 import json
 import math
-import os
-import subprocess
-import sys
 import urllib.parse
 from pathlib import Path
 
 import pytest
 import torch
+from torchbr_cli import run_cli
 
 from torchbr.files import read_csv
 from torchbr.runner import tensorboard_view as view
@@ -30,15 +28,7 @@ CARD = "1 cost · step = 100·log10 β/online"
 
 
 def cli(cwd: Path, *args):
-    env = dict(os.environ, HYDRA_FULL_ERROR="0")
-    return subprocess.run(
-        [sys.executable, "-m", "torchbr.runner.app", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=cwd,
-        env=env,
-    )
+    return run_cli(*args, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
