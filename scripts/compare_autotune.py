@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 import torch
-from compare_mppi import U_MAX, T, closed_loop_cost, dynamics, mppi_run, running_cost, swing_up, torchbr_run
+from compare_mppi import U_MAX, T, closed_loop_cost, dynamics, mean_se, mppi_run, running_cost, swing_up, torchbr_run
 
 import torchbr as br
 from torchbr.experiments.benchmarking import machine, report
@@ -108,7 +108,7 @@ def fresh_costs(temperature: dict, fresh: torch.Tensor, args) -> dict:
             runs["pytorch_mppi"] = lambda: mppi_run(fresh, args.steps, args.samples, lam)
         for impl, run in runs.items():
             cost = closed_loop_cost(*run())
-            out[f"{name} via {impl}"] = {"mean": float(cost.mean()), "se": float(cost.std() / math.sqrt(len(cost)))}
+            out[f"{name} via {impl}"] = mean_se(cost)
     return out
 
 

@@ -123,14 +123,15 @@ def closed_loop_cost(states, inputs) -> torch.Tensor:
     return running_cost(states[:, :-1], inputs).sum(-1)
 
 
+def mean_se(values: torch.Tensor) -> dict:
+    """The mean of ``values`` (N,) and its standard error, as floats."""
+    return {"mean": float(values.mean()), "se": float(values.std() / math.sqrt(len(values)))}
+
+
 def summarise(states, inputs) -> dict:
-    cost = closed_loop_cost(states, inputs)
+    cost = mean_se(closed_loop_cost(states, inputs))
     upright = (angle_normalize(states[:, -20:, 0]).abs() < 0.3).all(-1)
-    return {
-        "cost_mean": float(cost.mean()),
-        "cost_se": float(cost.std() / math.sqrt(len(cost))),
-        "success_rate": float(upright.double().mean()),
-    }
+    return {"cost_mean": cost["mean"], "cost_se": cost["se"], "success_rate": float(upright.double().mean())}
 
 
 def ms_per_command(run, x0, steps, samples, repeats: int = 3) -> float:
@@ -178,8 +179,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
     if len(costs) == 2:  # paired by start state
         diff = costs["torchbr"] - costs["pytorch_mppi"]
-        results["paired_difference"] = {"mean": float(diff.mean()), "se": float(diff.std() / math.sqrt(len(diff)))}
-        print(f"paired difference (torchbr − pytorch_mppi) {diff.mean():.1f} ± {diff.std() / math.sqrt(len(diff)):.1f}")
+        paired = results["paired_difference"] = mean_se(diff)
+        print(f"paired difference (torchbr − pytorch_mppi) {paired['mean']:.1f} ± {paired['se']:.1f}")
     results["batched"] = batched(runs, args.samples, 3 if args.quick else 100, 3 if args.quick else 20)
     report(results, args.json)
     return results

@@ -16,7 +16,7 @@ import math
 
 import torch
 from compare_autotune import starts
-from compare_mppi import closed_loop_cost, swing_up, torchbr_run
+from compare_mppi import closed_loop_cost, mean_se, swing_up, torchbr_run
 from tune_coverage import mean_costs
 
 import torchbr as br
@@ -60,7 +60,7 @@ def pendulum(trials: int, budget: int, steps: int = 100, samples: int = 500) -> 
     for f in FRACTIONS:
         sim = br.simulate(problem, controller(math.inf, f), fresh, None, torch.Generator().manual_seed(1), steps=steps)
         costs[f"ess_target = {f}"] = closed_loop_cost(sim.states, sim.inputs)
-    summary = {k: {"mean": float(v.mean()), "se": float(v.std() / math.sqrt(len(v)))} for k, v in costs.items()}
+    summary = {k: mean_se(v) for k, v in costs.items()}
     return {"problem": f"pendulum swing-up, {steps} steps, {samples} samples", "cost": summary}
 
 

@@ -211,8 +211,8 @@ def monte_carlo_beta_star(betas: torch.Tensor, totals: torch.Tensor, level: floa
     """
     if totals.shape[0] != betas.shape[0]:
         raise ValueError(
-            f"totals: expected (B, ...) trials with betas of shape (B,), got totals {tuple(totals.shape)} and "
-            f"betas {tuple(betas.shape)}"
+            f"totals: expected (B, ...) trials with betas of shape (B,) or (B, S), got totals "
+            f"{tuple(totals.shape)} and betas {tuple(betas.shape)}"
         )
     mean = totals.mean(-1)  # (B, S)
     idx = mean.argmin(0)  # (S,)
