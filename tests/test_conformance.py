@@ -123,9 +123,8 @@ def test_every_error_model_and_estimator_follows_its_protocol(name):
     draws = error.draw(T, N, len(error.batch_shape), x, torch.Generator().manual_seed(0))
     again = error.draw(T, N, len(error.batch_shape), x, torch.Generator().manual_seed(0))
     assert torch.equal(draws, again) and draws.shape[:2] in ((T, N), (T, 1)) and draws.dtype == torch.float64
-    estimator = protocols.Estimator
     if hasattr(error, "start"):
-        assert isinstance(error, estimator)
+        assert isinstance(error, protocols.Estimator)
         x_hat, belief = error.start(x, draws[0])
         u = torch.zeros(2, **F64)
         x_hat, belief = error.step(belief, u, PROBLEM.dynamics(x, u), draws[1])
@@ -133,10 +132,6 @@ def test_every_error_model_and_estimator_follows_its_protocol(name):
         x_hat = error.perturb(x, draws[0])
     full = torch.broadcast_shapes(x.shape, (N,) + error.batch_shape + (6,))
     assert x_hat.shape == full and torch.isfinite(x_hat).all()
-
-
-def svgd_request(**kw):
-    return svgd.Request(PROBLEM, **kw)
 
 
 @pytest.mark.parametrize(
