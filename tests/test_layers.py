@@ -14,7 +14,10 @@ LAYERS = {  # the first name under torchbr/ → its layer (1 lowest); a new modu
     **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions"), 1),
     "problem": 2,
     **dict.fromkeys(("policies", "inference", "optimize"), 3),
-    **dict.fromkeys(("linear_loops", "closed_loop", "analytic", "tables", "bounds", "beta_star", "setup", "tune"), 4),
+    **dict.fromkeys(
+        ("linear_loops", "closed_loop", "process_noise", "analytic", "tables", "bounds", "beta_star", "setup", "tune"),
+        4,
+    ),
     **dict.fromkeys(("experiments", "plots", "runner", "__init__"), 5),  # __init__: torchbr's own namespace
 }
 UPPER = ("hydra", "omegaconf", "tensorboard", "torch.utils.tensorboard", "matplotlib")  # layer 5's libraries

@@ -8,12 +8,12 @@ from dataclasses import dataclass, field, replace
 
 import torch
 
-from torchbr.checks import as_covariance, broadcast_batch, check_finite, check_shape
+from torchbr.checks import broadcast_batch, check_finite, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.estimation import as_estimator, check_state_dim
 from torchbr.linear_loops import linear_blocks, serves
-from torchbr.policies.linear_gaussian import psd_sqrt
 from torchbr.problem import Problem
+from torchbr.process_noise import ProcessNoise
 from torchbr.protocols import Sliceable
 from torchbr.summary import DEFAULT_QUANTILES, CostSummary, check_levels
 
@@ -145,7 +145,7 @@ class _Request:
     keep: str | None
     budget: int
     steps: int | None
-    noise: "ProcessNoise"
+    noise: ProcessNoise
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ class _Run:
 
     keep: str
     steps: int | None
-    noise: "ProcessNoise"
+    noise: ProcessNoise
     levels: tuple[float, ...]
     batch_dims: int
     budget: int
@@ -340,48 +340,6 @@ def _join(parts: list[Trajectories]) -> Trajectories:
         joined[name] = None if pieces[0] is None else torch.cat(pieces)
     summary = None if parts[0].summary is None else CostSummary.cat([p.summary for p in parts])
     return Trajectories(**joined, summary=summary)
-
-
-class ProcessNoise:
-    """w ~ N(0, W) on every transition: W (n, n) or (*b, n, n) positive semi-definite, or None.
-
-    Args:
-        W: the covariance (n, n) or (*b, n, n), positive semi-definite, or None (no process noise).
-        state_dim: n, the size of a state.
-
-    Raises:
-        TypeError: ``W`` is neither a tensor nor convertible to one.
-        ValueError: ``W`` is not a positive semi-definite (..., n, n) matrix.
-    """
-
-    def __init__(self, W, state_dim: int):
-        self.factor = None
-        if W is not None:
-            self.factor = psd_sqrt(as_covariance(W, "process_noise", state_dim), "process_noise")
-
-    @property
-    def batch_shape(self) -> torch.Size:
-        """The covariance's batch shape (*b), empty without process noise."""
-        return torch.Size() if self.factor is None else self.factor.shape[:-2]
-
-    def draw(self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator) -> torch.Tensor | None:
-        """w_t (steps, trials, *batch, n) from standard-normal draws shared across the batch, or None.
-
-        Args:
-            steps: the number of steps T to draw for.
-            trials: the number of closed loops N.
-            batch_dims: the number of batch dims between the trials and the state.
-            like: the states (..., n), whose dtype, device and size n the draws take.
-            generator: the ``torch.Generator`` of the draws, or None (torch's default).
-
-        Returns:
-            w = chol(W)ξ (steps, trials, *batch, n), or None without process noise.
-        """
-        if self.factor is None:
-            return None
-        shape = (steps, trials) + (1,) * batch_dims + like.shape[-1:]
-        xi = torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
-        return (self.factor.to(like) @ xi[..., None])[..., 0]
 
 
 def _lean(totals: torch.Tensor, run: _Run) -> Trajectories:

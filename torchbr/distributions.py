@@ -65,6 +65,16 @@ def standard_normal(shape, generator: torch.Generator | None, like: torch.Tensor
     return box_muller(uniform_pairs(shape, generator, like), tuple(shape))
 
 
+def step_draws(
+    steps: int, trials: int, batch_dims: int, size: int, like: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """Standard normals ξ (steps, trials, *(1,)·batch_dims, size), in like's dtype and device: the
+    draws of an error model, a filter's measurement noise or the plant's process noise, made up
+    front for a closed loop and shared across the batch dims."""
+    shape = (steps, trials) + (1,) * batch_dims + (size,)
+    return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+
+
 def broadcast_stack(tensors: list[torch.Tensor], dim: int) -> torch.Tensor:
     """``torch.stack`` along ``dim`` after broadcasting the tensors to one shape (a ``ValueError``
     naming the shapes if they do not broadcast)."""

@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, check_finite, check_shape
+from torchbr.distributions import step_draws
 
 
 def check_state_dim(error, n: int) -> None:
@@ -182,8 +183,7 @@ class GaussianError(MemorylessError):
         Returns:
             ξ (steps, trials, *(1,)·batch_dims, n).
         """
-        shape = (steps, trials) + (1,) * batch_dims + (self.state_dim,)
-        return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+        return step_draws(steps, trials, batch_dims, self.state_dim, like, generator)
 
     def forward(self, x: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """A draw of x̂ for states x (..., n); one ξ of x's shape is shared across the σ² grid.

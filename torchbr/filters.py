@@ -21,7 +21,7 @@ from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_covariance, as_tensor, broadcast_batch, check_shape, check_spd
-from torchbr.distributions import broadcast_stack, symmetrize
+from torchbr.distributions import broadcast_stack, step_draws, symmetrize
 from torchbr.protocols import is_linear
 
 
@@ -156,8 +156,7 @@ class GaussianFilter(nn.Module):
         Returns:
             ξ (steps, trials, *(1,)·batch_dims, p).
         """
-        shape = (steps, trials) + (1,) * batch_dims + (self.measurement_dim,)
-        return torch.randn(shape, dtype=like.dtype, device=like.device, generator=generator)
+        return step_draws(steps, trials, batch_dims, self.measurement_dim, like, generator)
 
     def start(self, x: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, Belief]:
         """Measure x_0 (..., n) and update the prior: (x̂_0, belief).
