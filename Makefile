@@ -7,8 +7,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-# Two test processes (one torch thread each) on the two cores; a file's tests stay in one process.
-PARALLEL := -n 2 --dist loadfile
+# Two test processes (one torch thread each) on the two cores, tests dealt out one by one; the tests
+# of a file that share a module fixture are one xdist_group and stay in one process.
+PARALLEL := -n 2 --dist loadgroup
 
 .PHONY: run test test-fast test-all lint bench clean
 

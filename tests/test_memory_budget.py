@@ -42,12 +42,15 @@ def _peak_rise(keep: str, budget: int) -> int:
 
 @pytest.mark.integration
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="measures the peak through Linux's /proc")
-def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outputs():
+@pytest.mark.parametrize(
+    "keep, within",
+    [("summary", True), pytest.param("totals", True, marks=pytest.mark.slow), ("costs", False)],
+)
+def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outputs(keep, within):
+    """Summary and totals stay within the budget plus the draws and outputs; per-step costs (13
+    numbers per loop: 208 MB at this size) go over it, so the bound is one the test can fail."""
     budget = 96 * MiB
     draws = 12 * 20_000 * (6 + 2) * 4  # the estimation error's and the policy's normals
     outputs = 50 * 4 * 20_000 * 4  # per-trial totals (the summary is far smaller)
     allowance = 32 * MiB  # the allocator's slack
-    assert _peak_rise("summary", budget) <= budget + draws + outputs + allowance
-    assert _peak_rise("totals", budget) <= budget + draws + outputs + allowance
-    # Per-step costs are 13 numbers per loop: 208 MB at this size, over the bound.
-    assert _peak_rise("costs", budget) > budget + draws + outputs + allowance
+    assert (_peak_rise(keep, budget) <= budget + draws + outputs + allowance) == within

@@ -63,7 +63,7 @@ def test_collision_penalty_and_opening_height():
 
 
 @pytest.mark.integration
-def test_the_runner_preset_with_both_controllers_reports_routes_and_draws_the_arm(tmp_path):
+def test_the_runner_preset_with_both_controllers_reports_routes_and_draws_the_arm(tmp_path, capsys):
     from torchbr.runner import run
 
     tiny = ("sweep.beta=[1.0]", "sweep.sigma2=[0.0,0.01]", "sweep.trials=2", "progress=false", "tensorboard=false")
@@ -78,3 +78,8 @@ def test_the_runner_preset_with_both_controllers_reports_routes_and_draws_the_ar
             value = job.column(name)
             assert bool(torch.isclose(value * 2, (value * 2).round()).all())  # fractions of the 2 trials
         assert (tmp_path / controller / "planar_arm.png").stat().st_size > 10_000
+        for key in ("success", "collision", "narrow", "wide", "success_se"):  # the set-up's own per-trial metrics
+            assert 0 <= float(job.rows[0][key]) <= 1, key
+        assert "cost_online_ucb95" in job.rows[0]  # NaN below 20 trials
+    # The preset sets controller.num_samples for importance sampling; SV-MPC is told, not refused.
+    assert "controller.num_samples (set by the preset for another option) is not an argument" in capsys.readouterr().out

@@ -9,14 +9,14 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
-from torchbr_cli import run_cli
+from torchbr_cli import run_cli, run_here
 
 import torchbr as br
 from torchbr.files import atomic_write_text, read_csv
 from torchbr.runner.app import cli_overrides, config_dir
 from torchbr.runner.config import register
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("test_runner")]  # one module fixture
 
 TINY = [
     "sweep.trials=40",
@@ -166,8 +166,7 @@ def test_tensorboard_scalars_and_hparams_read_back(linear_run):
 def test_a_job_sliced_to_a_small_memory_budget_gives_the_same_metrics(linear_run, tmp_path):
     out, _ = linear_run
     sliced = tmp_path / "sliced"
-    proc = run_cli(f"hydra.run.dir={sliced}", *TINY, "sweep.memory_budget=16KiB")
-    assert proc.returncode == 0, proc.stderr
+    run_here(f"hydra.run.dir={sliced}", *TINY, "sweep.memory_budget=16KiB")
     for whole, part in zip(read_csv(out / "metrics.csv"), read_csv(sliced / "metrics.csv")):
         for key in ("cost_online", "cost_offline", "cost_online_exact"):
             assert float(part[key]) == pytest.approx(float(whole[key]), rel=1e-12), key
@@ -176,11 +175,9 @@ def test_a_job_sliced_to_a_small_memory_budget_gives_the_same_metrics(linear_run
 def test_rerun_skips_finished_and_force_reruns(linear_run):
     out, _ = linear_run
     stamp = (out / "metrics.csv").stat().st_mtime_ns
-    again = run_cli(f"hydra.run.dir={out}", *TINY)
-    assert again.returncode == 0 and "skipping" in again.stdout
+    assert run_here(f"hydra.run.dir={out}", *TINY).skipped
     assert (out / "metrics.csv").stat().st_mtime_ns == stamp
-    forced = run_cli(f"hydra.run.dir={out}", *TINY, "force=true")
-    assert forced.returncode == 0 and "skipping" not in forced.stdout
+    assert not run_here(f"hydra.run.dir={out}", *TINY, "force=true").skipped
     assert (out / "metrics.csv").stat().st_mtime_ns != stamp
 
 
@@ -215,7 +212,7 @@ def test_multirun_with_launchers_aggregates_and_resumes(tmp_path, launcher):
 
 def test_sampling_controller_preset_runs(tmp_path):
     out = tmp_path / "quad"
-    proc = run_cli(
+    run_here(
         "experiment=paper_quadrotor_quick",
         f"hydra.run.dir={out}",
         "sweep.trials=20",
@@ -223,7 +220,6 @@ def test_sampling_controller_preset_runs(tmp_path):
         "controller.backend=native",
         "progress=false",
     )
-    assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert {float(r["beta"]) for r in rows} == {0.0, 1e3, 1e6, math.inf} and "cost_online_exact" not in rows[0]
     # Every row carries the certificate; every finite β > 0 row the estimated theorem terms.
@@ -247,15 +243,16 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
     """error=kalman on the linear system: Monte Carlo agrees with the exact cost on the filter's
     estimate within 4 s.e., β* = ∞ (LQG); error=ekf filters the nonlinear quadrotor for a sampler."""
     out = tmp_path / "kalman"
-    proc = run_cli(
+    run_here(
         "experiment=kalman_linear",
         f"hydra.run.dir={out}",
         "sweep.trials=400",
         "sweep.beta_logspace.num=3",
         "sweep.sigma2=[0.01,4.0]",
         "progress=false",
+        "tensorboard=false",
+        "figures=false",
     )
-    assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 8 and all(r["bound_method"] == "closed form" for r in rows)
     for r in rows:
@@ -263,7 +260,7 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
         assert abs(z) < 4, r
     assert json.loads((out / "summary.json").read_text())["beta_star"] == {"0.01": "inf", "4": "inf"}
     out = tmp_path / "ekf"
-    proc = run_cli(
+    run_here(
         "experiment=paper_quadrotor_quick",
         "error=ekf",
         "controller=importance_sampling",
@@ -272,8 +269,9 @@ def test_kalman_and_ekf_estimators_run_through_the_runner(tmp_path):
         "sweep.sigma2=[1.0]",
         f"hydra.run.dir={out}",
         "progress=false",
+        "tensorboard=false",
+        "figures=false",
     )
-    assert proc.returncode == 0, proc.stderr
     rows = read_csv(out / "metrics.csv")
     assert rows and all(math.isfinite(float(r["cost_online"])) for r in rows)
 
@@ -340,7 +338,7 @@ def test_slurm_launcher_config_composes():
     assert cfg.hydra.launcher.partition == "gpu" and cfg.hydra.launcher.cpus_per_task == 1
 
 
-def test_double_slit_and_planar_arm_presets(tmp_path):
+def test_the_double_slit_preset(tmp_path):
     out = tmp_path / "slit"
     proc = run_cli(
         "experiment=double_slit_closed_loop",
@@ -364,24 +362,3 @@ def test_double_slit_and_planar_arm_presets(tmp_path):
     assert [e.value for e in ea.Scalars("double_slit/p_wide_slit")] == pytest.approx(
         [float(r["p_wide_slit"]) for r in rows], rel=1e-6
     )
-    arm = tmp_path / "arm"
-    proc = run_cli(
-        "experiment=planar_arm",
-        f"hydra.run.dir={arm}",
-        "sweep.trials=2",
-        "controller=svmpc",
-        "controller.iterations=2",
-        "controller.num_particles=2",
-        "sweep.beta=[1.0]",
-        "sweep.sigma2=[0.0]",
-        "bounds=false",
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "controller.num_samples (set by the preset for another option) is not an argument" in proc.stdout
-    rows = read_csv(arm / "metrics.csv")
-    assert {r["controller"] for r in rows} == {"svmpc"} and {r["setup"] for r in rows} == {"planar_arm"}
-    for key in ("success", "collision", "narrow", "wide", "success_se"):  # the set-up's own per-trial metrics
-        assert 0 <= float(rows[0][key]) <= 1, key
-    assert "cost_online_ucb95" in rows[0]  # NaN below 20 trials
-    bad = run_cli("experiment=planar_arm", f"hydra.run.dir={tmp_path / 'bad'}", "sweep.beta=[-1.0]")
-    assert bad.returncode == 2 and "sweep.beta" in bad.stderr

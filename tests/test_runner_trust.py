@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
-from torchbr_cli import run_cli
+from torchbr_cli import run_cli, run_here
 
 from torchbr.files import read_csv
 from torchbr.runner.app import config_dir
@@ -114,8 +114,7 @@ def test_exact_columns_are_float64_in_a_float32_job(tmp_path):
     rows = {}
     for dtype in ("float32", "float64"):
         out = tmp_path / dtype
-        proc = cli(f"hydra.run.dir={out}", *TINY, *QUIET, f"dtype={dtype}", "bounds=false")
-        assert proc.returncode == 0, proc.stderr
+        run_here(f"hydra.run.dir={out}", *TINY, *QUIET, f"dtype={dtype}", "bounds=false")
         rows[dtype] = read_csv(out / "metrics.csv")
     for a, b in zip(rows["float32"], rows["float64"]):
         assert float(a["cost_online_exact"]) == pytest.approx(float(b["cost_online_exact"]), rel=1e-12)
@@ -126,8 +125,7 @@ def test_exact_columns_are_float64_in_a_float32_job(tmp_path):
 def test_delta_j_is_paired_and_exactly_zero_without_error(tmp_path):
     for preset, extra in (("paper_linear", TINY), ("paper_quadrotor_quick", ["sweep.trials=3", "progress=false"])):
         out = tmp_path / preset
-        proc = cli(f"hydra.run.dir={out}", f"experiment={preset}", *extra, *QUIET, "bounds=false")
-        assert proc.returncode == 0, proc.stderr
+        run_here(f"hydra.run.dir={out}", f"experiment={preset}", *extra, *QUIET, "bounds=false")
         rows = read_csv(out / "metrics.csv")
         zero = [r for r in rows if float(r["sigma2"]) == 0]
         assert zero and all(float(r["delta_j"]) == 0 and float(r["delta_j_se"]) == 0 for r in zero)
@@ -149,7 +147,7 @@ def test_tensorboard_is_clean_after_a_forced_rerun_and_keeps_beta_infinity(tmp_p
 
     out = tmp_path / "job"
     for extra in ([], ["force=true"]):
-        assert cli(f"hydra.run.dir={out}", *TINY, *extra).returncode == 0
+        assert not run_here(f"hydra.run.dir={out}", *TINY, *extra).skipped
     runs = sorted(p.name for p in out.iterdir() if p.is_dir() and list(p.glob("events.out.tfevents.*")))
     assert runs == ["offline", "σ²=0 · β*=∞", "σ²=0 · β=∞", "σ²=1 · β*=189", "σ²=1 · β=∞"]  # exact β* 188.5
     assert all(len(list((out / r).glob("events.out.tfevents.*"))) == 1 for r in runs)  # the rerun replaced them
@@ -175,7 +173,7 @@ def test_figures_sort_beta_and_show_beta_zero(tmp_path):
     import torch
 
     out = tmp_path / "job"
-    proc = cli(
+    run_here(
         f"hydra.run.dir={out}",
         "sweep.beta=[0.0,300.0,3.0]",
         "sweep.beta_logspace={start:1.0,stop:2.0,num:3}",
@@ -185,7 +183,6 @@ def test_figures_sort_beta_and_show_beta_zero(tmp_path):
         "tensorboard=false",
         "bounds=false",
     )
-    assert proc.returncode == 0, proc.stderr
     results = torch.load(out / "results.pt")
     from torchbr.plots import runner_figures
 
@@ -252,7 +249,7 @@ def test_an_installed_wheel_runs_from_any_folder(tmp_path):
 
 def test_metrics_rows_hold_only_per_point_metrics_even_with_fewer_trials_than_sigma2(tmp_path):
     out = tmp_path / "job"
-    proc = cli(
+    run_here(
         f"hydra.run.dir={out}",
         "sweep.trials=2",
         "sweep.beta=[10.0]",
@@ -262,7 +259,6 @@ def test_metrics_rows_hold_only_per_point_metrics_even_with_fewer_trials_than_si
         *QUIET,
         "bounds=false",
     )
-    assert proc.returncode == 0, proc.stderr[-2000:]
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 2 * 4 and not any(k.startswith("total_cost") for k in rows[0])
     import torch

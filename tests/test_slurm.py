@@ -30,6 +30,7 @@ SWEEP = ["-m", "controller=lqr,lqbr", "error.sigma2=0,4"]
 
 pytestmark = [
     pytest.mark.integration,
+    pytest.mark.xdist_group("test_slurm"),  # one cluster
     pytest.mark.skipif(
         os.geteuid() != 0
         or not all(shutil.which(d) for d in ("slurmctld", "slurmd", "slurmdbd", "munged", "mariadbd")),
@@ -55,6 +56,7 @@ def run(*args, env):
     return run_cli(*args, env=env)
 
 
+@pytest.mark.slow  # launchers launch in the fast tier through joblib (tests/test_runner.py)
 def test_slurm_multirun_equals_the_basic_launcher(cluster, tmp_path):
     basic = run(*SWEEP, f"hydra.sweep.dir={tmp_path / 'basic'}", *TINY, env=cluster)
     assert basic.returncode == 0, basic.stderr[-2000:]

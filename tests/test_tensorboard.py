@@ -16,7 +16,7 @@ from torchbr_cli import run_cli
 from torchbr.files import read_csv
 from torchbr.runner import tensorboard_view as view
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("test_tensorboard")]  # one module fixture
 
 SMALL = [
     "sweep.trials=60",

@@ -16,7 +16,7 @@ import torch
 
 from torchbr.files import read_csv
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("test_user_problem")]  # one module fixture
 
 GUIDE = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
 TORCHBR = Path(sys.executable).with_name("torchbr")
@@ -81,10 +81,39 @@ def test_the_guides_cart_pole_runs_as_written(user_folder):
     assert "pole_mass: 0.2" in (jobs[1] / "config.yaml").read_text()
     again = run(user_folder, *commands[0][1:], "progress=false")
     assert again.returncode == 0 and "skipping" in again.stdout
-    # An edited module is not a finished job: the hash covers the source of the user's targets.
+
+
+def test_a_jobs_hash_covers_the_source_of_the_users_module(user_folder, monkeypatch):
+    """What the job record hashes besides the config: the user's module, by path (not the package's)."""
+    from omegaconf import OmegaConf
+
+    from torchbr.runner import targets
+
+    monkeypatch.syspath_prepend(str(user_folder))
+    cfg = OmegaConf.create({"setup": {"_target_": "cartpole.make_setup"}, "controller": {"_target_": "torchbr.LQBR"}})
+    before = targets.sources(cfg)
+    assert list(before) == [str((user_folder / "cartpole.py").resolve())]
     module = user_folder / "cartpole.py"
-    module.write_text(module.read_text() + "\n# an edit\n")
-    edited = run(user_folder, *commands[0][1:], "progress=false")
+    text = module.read_text()
+    module.write_text(text + "\n# an edit\n")
+    try:
+        assert targets.sources(cfg) != before
+    finally:
+        module.write_text(text)
+
+
+@pytest.mark.slow  # the fast tier checks the hash itself (above)
+def test_an_edited_user_module_reruns_its_job(user_folder):
+    """An edited module is not a finished job: the rerun says which file changed."""
+    command = guide_commands()[0]
+    assert run(user_folder, *command[1:], "progress=false").returncode == 0
+    module = user_folder / "cartpole.py"
+    text = module.read_text()
+    module.write_text(text + "\n# an edit\n")
+    try:
+        edited = run(user_folder, *command[1:], "progress=false")
+    finally:
+        module.write_text(text)
     assert edited.returncode == 0 and "rerunning" in edited.stdout and "edited: cartpole.py" in edited.stdout
 
 
@@ -128,7 +157,8 @@ def test_a_controller_and_an_error_model_of_the_users_own(user_folder):
     (user_folder / "conf" / "controller" / "damped.yaml").write_text("_target_: mine.Damped\ngain: 3.0\n")
     (user_folder / "conf" / "error").mkdir(exist_ok=True)
     (user_folder / "conf" / "error" / "biased.yaml").write_text("_target_: mine.biased\nbias: 0.05\n")
-    base = ["--config-dir", "conf", "experiment=cartpole", "progress=false", "sweep.trials=20"]
+    base = ["--config-dir", "conf", "experiment=cartpole", "progress=false", "sweep.trials=20", "figures=false"]
+    base += ["tensorboard=false"]
     proc = run(user_folder, *base, "controller=damped", "error=biased", "hydra.run.dir=outputs/damped")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(user_folder / "outputs" / "damped" / "metrics.csv")

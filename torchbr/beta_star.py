@@ -56,7 +56,7 @@ def exact_beta_star(
     *,
     log10_range: tuple[float, float] = (-6.0, 12.0),
     grid: int = 181,
-    iterations: int = 80,
+    iterations: int = 45,
     edges=(math.inf, 0.0),
 ) -> BetaStar:
     """argmin_β J_on(β) per σ² by bounded one-dimensional optimisation in log10 β.
@@ -72,7 +72,8 @@ def exact_beta_star(
         error: a ``GaussianError`` (β* per cell of its σ² grid) or None (the offline cost: one β*).
         log10_range: the searched interval (lo, hi) of log10 β.
         grid: the number of grid points that bracket the minimum.
-        iterations: the golden-section iterations.
+        iterations: the golden-section iterations: 45 shrink the bracket (two grid cells) to about
+            1e-10 in log10 β, past where the flat minimum's cost differences are rounding.
         edges: the β values outside the range compared as well (a finite β* must beat each by more
             than the relative margin :data:`EXACT_TIE`).
 

@@ -119,15 +119,29 @@ def log_job(cfg, out_dir: Path, rows: list[dict], results: dict, summary: dict, 
             figures[summary["setup"]] = setup_figure(results)
         else:
             print("torchbr: the set-up's figure skipped: the states exceed sweep.memory_budget")
-    for name, fig in figures.items():
-        fig.savefig(out_dir / f"{name}.png")
-    if cfg.tensorboard:
-        _views(out_dir, rows, results, summary, figures)
-        _sessions(cfg, out_dir, rows, summary)
+    images = {name: _render(fig, out_dir / f"{name}.png") for name, fig in figures.items()}
     _close(figures)
+    if cfg.tensorboard:
+        _views(out_dir, rows, results, summary, images)
+        _sessions(cfg, out_dir, rows, summary)
 
 
-def _views(out_dir: Path, rows: list[dict], results: dict, summary: dict, figures: dict) -> None:
+def _render(fig, path: Path):
+    """Draw ``fig`` once: write it to ``path`` as a PNG and return its pixels (H, W, 3), uint8."""
+    import io
+
+    import numpy as np
+
+    from torchbr.plots import pyplot
+
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    path.write_bytes(png.getvalue())
+    png.seek(0)
+    return (pyplot().imread(png, format="png")[..., :3] * 255).round().astype(np.uint8)
+
+
+def _views(out_dir: Path, rows: list[dict], results: dict, summary: dict, images: dict) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
     beta, sigma2 = results["beta"].tolist(), results["sigma2"].tolist()
@@ -145,8 +159,8 @@ def _views(out_dir: Path, rows: list[dict], results: dict, summary: dict, figure
                     if (b, s) in at and _finite(at[(b, s)][key]):
                         writer.add_scalar(tag(key), float(at[(b, s)][key]), step)
             if j == 0:
-                for fig_name, fig in figures.items():
-                    writer.add_figure(f"{FIGURES}/{fig_name}", fig, 0, close=False)
+                for name, image in images.items():
+                    writer.add_image(f"{FIGURES}/{name}", image, 0, dataformats="HWC")
                 writer.add_text("β*", _beta_star_table(summary), 0)
         for edge in (math.inf, 0.0):  # flat references across the grid
             if (edge, s) in at:
