@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from torchbr.files import read_csv
+from torchbr.runner import run as br_run
 
 pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("test_user_problem")]  # one module fixture
 
@@ -151,34 +152,36 @@ def biased(sigma2, scale, bias: float = 0.0):
 '''
 
 
-def test_a_controller_and_an_error_model_of_the_users_own(user_folder):
+def test_a_controller_and_an_error_model_of_the_users_own(user_folder, monkeypatch):
     (user_folder / "mine.py").write_text(MINE)
     (user_folder / "conf" / "controller").mkdir(exist_ok=True)
     (user_folder / "conf" / "controller" / "damped.yaml").write_text("_target_: mine.Damped\ngain: 3.0\n")
     (user_folder / "conf" / "error").mkdir(exist_ok=True)
     (user_folder / "conf" / "error" / "biased.yaml").write_text("_target_: mine.biased\nbias: 0.05\n")
-    base = ["--config-dir", "conf", "experiment=cartpole", "progress=false", "sweep.trials=20", "figures=false"]
-    base += ["tensorboard=false"]
+    quiet = ["progress=false", "sweep.trials=20", "figures=false", "tensorboard=false"]
+    base = ["--config-dir", "conf", "experiment=cartpole", *quiet]
     proc = run(user_folder, *base, "controller=damped", "error=biased", "hydra.run.dir=outputs/damped")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = read_csv(user_folder / "outputs" / "damped" / "metrics.csv")
     assert {r["controller"] for r in rows} == {"damped"} and len(rows) == 4 * 2
     assert all(float(r["delta_j"]) == 0 for r in rows if float(r["sigma2"]) == 0)  # offline: the model at σ² = 0
-    plain = run(user_folder, *base, "controller=damped", "hydra.run.dir=outputs/plain")
-    assert plain.returncode == 0, plain.stderr[-3000:]
-    unbiased = read_csv(user_folder / "outputs" / "plain" / "metrics.csv")
-    assert all(float(a["cost_offline"]) != float(b["cost_offline"]) for a, b in zip(rows, unbiased))  # the bias
     results = torch.load(user_folder / "outputs" / "damped" / "results.pt")
     assert results["total_cost_online"].shape == (4, 2, 20)
     message = one_line(run(user_folder, *base, "controller=damped", "controller.gian=2"))
     assert message == "torchbr: error: controller.gian: unknown argument of mine.Damped (it takes gain)"
+    # The rest in this process (torchbr.runner.run, the same job and checks; each CLI start costs seconds).
+    monkeypatch.chdir(user_folder)
+    here = lambda *args, out_dir=None: br_run("cartpole", *quiet, *args, out_dir=out_dir, config_dir="conf")  # noqa: E731
+    here("controller=damped", out_dir="outputs/plain")
+    unbiased = read_csv(user_folder / "outputs" / "plain" / "metrics.csv")
+    assert all(float(a["cost_offline"]) != float(b["cost_offline"]) for a, b in zip(rows, unbiased))  # the bias
     (user_folder / "conf" / "controller" / "typo.yaml").write_text("_target_: mine.Damped\ngian: 3.0\n")
-    message = one_line(run(user_folder, *base, "controller=typo"))
-    assert message == "torchbr: error: controller.gian: unknown argument of mine.Damped (it takes gain)"
-    message = one_line(run(user_folder, *base, "setup.pole_mas=0.2"))
-    assert message == (
-        "torchbr: error: setup.pole_mas: unknown argument of cartpole.make_setup (it takes horizon, pole_mass)"
-    )
-    message = one_line(run(user_folder, *base, "setup._target_=cartpole.make_setupp"))
-    assert message == "torchbr: error: setup._target_: cartpole has no 'make_setupp'"
+    with pytest.raises(ValueError, match=r"^controller.gian: unknown argument of mine.Damped \(it takes gain\)$"):
+        here("controller=typo")
+    with pytest.raises(
+        ValueError, match=r"^setup.pole_mas: unknown argument of cartpole.make_setup \(it takes horizon, pole_mass\)$"
+    ):
+        here("setup.pole_mas=0.2")
+    with pytest.raises(ValueError, match=r"^setup._target_: cartpole has no 'make_setupp'$"):
+        here("setup._target_=cartpole.make_setupp")
     assert not (user_folder / "outputs" / "cartpole-sweep.trials=20,setup.pole_mas=0.2" / "metrics.csv").exists()
