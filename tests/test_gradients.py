@@ -13,6 +13,8 @@ from torch.distributions import MultivariateNormal
 
 import torchbr as br
 from torchbr.distributions import sample_mvn
+from torchbr.experiments.paper_setups import paper_quadrotor
+from torchbr.policies.svgd import ENGINES, Request
 
 F64 = torch.float64
 
@@ -169,22 +171,67 @@ def test_the_monte_carlo_closed_loop_gradient_agrees_with_the_exact_one():
     assert (se < 0.1 * exact.abs()).all()  # the test has power: the gradients are resolved
 
 
-def test_sv_mpc_says_once_that_its_command_is_detached(paper):
-    """Asked for a gradient it cannot give (a cost weight that requires grad), SV-MPC says so."""
+def _svmpc(q, beta=10.0, *, backend="eager", x_hat=None, **settings):
+    """SV-MPC's command on the nonlinear quadrotor whose state weight is q·I, at step 2 of 6."""
+    setup = paper_quadrotor(horizon=6)
+    cost = setup.problem.cost
+    qc = br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf, x_ref=cost.x_ref, u_ref=cost.u_ref)
+    problem = br.Problem(setup.problem.dynamics, qc, 6)
+    settings = {"num_particles": 4, "iterations": 5, "lr": 0.05} | settings
+    policy = br.SVMPC(problem, setup.prior, beta, backend=backend, **settings)
+    x_hat = setup.x0.mean + 0.05 * torch.arange(12, dtype=F64).reshape(2, 6).cos() if x_hat is None else x_hat
+    return policy(x_hat, 2, generator=torch.Generator().manual_seed(0)), policy
+
+
+@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=pytest.mark.integration)])
+def test_sv_mpcs_command_differentiates_in_a_cost_weight_and_beta(backend):
+    """Unrolled through the Stein iterations: against central differences with the same draws, the
+    same command as the detached path, and with grad_iterations=2 the gradient of the last two only."""
+    q = torch.tensor(0.7, dtype=F64, requires_grad=True)
+    beta = torch.tensor(10.0, dtype=F64, requires_grad=True)
+    u, _ = _svmpc(q, beta, backend=backend)
+    weights = torch.tensor([1.0, -2.0], dtype=F64)  # a scalar of the (2, 2) command
+    grad_q, grad_beta = torch.autograd.grad((u * weights).sum(), (q, beta))
+    with torch.no_grad():
+        plain, _ = _svmpc(torch.tensor(0.7, dtype=F64), 10.0, backend=backend)
+        torch.testing.assert_close(u.detach(), plain, rtol=0.0, atol=1e-10)
+        h = 1e-6
+        fd_q = ((_svmpc(0.7 + h, backend=backend)[0] - _svmpc(0.7 - h, backend=backend)[0]) * weights).sum() / (2 * h)
+        fd_beta = ((_svmpc(0.7, 10.0 + h)[0] - _svmpc(0.7, 10.0 - h)[0]) * weights).sum() / (2 * h)
+    torch.testing.assert_close(grad_q, fd_q, rtol=1e-5, atol=1e-10)
+    torch.testing.assert_close(grad_beta, fd_beta, rtol=1e-5, atol=1e-10)
+    assert grad_q.abs() > 1e-6 and not plain.requires_grad
+    truncated, _ = _svmpc(q, beta, backend=backend, grad_iterations=2)
+    (grad_last,) = torch.autograd.grad((truncated * weights).sum(), q)
+    torch.testing.assert_close(truncated.detach(), plain, rtol=0.0, atol=1e-10)
+    assert (grad_last - grad_q).abs() > 1e-9  # a different (truncated) gradient of the same command
+
+
+def test_sv_mpc_refuses_a_gradient_on_the_native_kernel_and_auto_unrolls():
+    q = torch.tensor(0.7, dtype=F64, requires_grad=True)
+    if "native" in ENGINES and ENGINES["native"].unsupported(Request(_svmpc(0.7)[1].problem)) is None:
+        with pytest.raises(ValueError, match="backend: the native kernel does not differentiate.*'eager'"):
+            _svmpc(q, backend="native")
+    u, policy = _svmpc(q, backend="auto")
+    (grad,) = torch.autograd.grad(u.sum(), q)
+    (expected,) = torch.autograd.grad(_svmpc(q)[0].sum(), q)
+    torch.testing.assert_close(grad, expected, rtol=1e-9, atol=1e-12)
+
+
+def test_a_command_that_cannot_unroll_says_once_that_it_is_detached():
+    """Asked for a gradient with an optimiser the unrolled descent does not run, SV-MPC says so once."""
     import warnings
 
     from torchbr.policies import sampler
 
     sampler._DETACHED_WARNED.discard("SVMPC")
-    q = torch.tensor(0.1, dtype=F64, requires_grad=True)
-    cost = paper.problem.cost
-    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
-    policy = br.SVMPC(problem, paper.prior, 10.0, num_particles=2, iterations=2, lr=0.1)
-    with pytest.warns(UserWarning, match="SVMPC returns a detached command"):
-        policy(paper.x0.mean, 0, generator=torch.Generator().manual_seed(0))
+    q = torch.tensor(0.7, dtype=F64, requires_grad=True)
+    with pytest.warns(UserWarning, match="SVMPC returns a detached command.*optimizer='rmsprop'"):
+        u, _ = _svmpc(q, optimizer="rmsprop")
+    assert not u.requires_grad
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        policy(paper.x0.mean, 0, generator=torch.Generator().manual_seed(0))  # once
+        _svmpc(q, optimizer="rmsprop")  # once
 
 
 def _gradient_mpc(paper, q, x_hat):

@@ -29,8 +29,29 @@ def test_non_positive_definite_cost_matrices_are_rejected(name):
     k = mats[name].shape[0]
     bad = -_eye(k) if k == 1 else torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=F64)
     mats[name] = bad
-    with pytest.raises(ValueError, match=rf"^{name}: expected a symmetric positive definite"):
+    kind = "definite" if name == "R" else "semi-definite"  # a state weight may be singular, R not
+    with pytest.raises(ValueError, match=rf"^{name}: expected a symmetric positive {kind}"):
         br.QuadraticCost(**mats)
+
+
+def test_lqr_with_zero_terminal_and_singular_state_weights_is_the_open_loop_optimum():
+    """Q = diag(1, 0) and Qf = 0 are accepted; LQR's inputs from x₀ (deterministic) equal the
+    minimiser of the open-loop cost, solved independently as one linear least-squares system."""
+    A = torch.tensor([[1.0, 0.1], [0.0, 1.0]], dtype=F64)
+    B = torch.tensor([[0.0], [0.1]], dtype=F64)
+    Q, R, T = torch.diag(torch.tensor([1.0, 0.0], dtype=F64)), 0.5 * _eye(1), 8
+    problem = br.Problem(br.LinearSystem(A, B), br.QuadraticCost(Q, R, torch.zeros(2, 2, dtype=F64)), T)
+    x0 = torch.tensor([1.0, -0.5], dtype=F64)
+    # x_t = A^t x0 + Σ_{s<t} A^{t−1−s} B u_s: the stacked states are G U + h; the cost is ½|Q½(GU+h)|² + ½|R½U|².
+    G = torch.zeros(T * 2, T, dtype=F64)
+    h = torch.stack([torch.linalg.matrix_power(A, t + 1) @ x0 for t in range(T)]).reshape(-1)
+    for t in range(T):
+        for s in range(t + 1):
+            G[2 * t : 2 * t + 2, s] = (torch.linalg.matrix_power(A, t - s) @ B)[:, 0]
+    W = torch.block_diag(*[Q] * (T - 1), torch.zeros(2, 2, dtype=F64))  # x_1 … x_{T−1} by Q, x_T by Qf = 0
+    U = torch.linalg.solve(G.T @ W @ G + 0.5 * torch.eye(T, dtype=F64), -G.T @ W @ h)
+    sim = br.simulate(problem, br.LQR(problem), x0[None], keep="states")
+    torch.testing.assert_close(sim.inputs[0, :, 0], U, rtol=1e-10, atol=1e-12)
 
 
 def test_asymmetric_and_misshaped_matrices_are_rejected():

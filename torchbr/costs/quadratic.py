@@ -11,21 +11,23 @@ from torchbr.checks import as_tensor, check_finite, check_shape, check_spd, comm
 class QuadraticCost(nn.Module):
     """c_t(x, u) = ½(x−x_r)ᵀQ(x−x_r) + ½(u−u_r)ᵀR(u−u_r), c_T(x) = ½(x−x_r)ᵀQ_f(x−x_r).
 
-    Q, Qf (n, n) and R (m, m) symmetric positive definite; x_ref (n,) and u_ref (m,) default to 0.
+    Q, Qf (n, n) symmetric positive semi-definite (a zero terminal weight is allowed), R (m, m)
+    symmetric positive definite; x_ref (n,) and u_ref (m,) default to 0.
     Plain numbers and lists become float64; all tensors are promoted to one dtype and kept as
     buffers (a tensor that requires grad keeps its graph, so costs are differentiable in Q and R),
     except ``nn.Parameter`` weights, which stay parameters of the cost (learnable Q, R).
 
     Args:
-        Q: the stage state weight (n, n), symmetric positive definite.
+        Q: the stage state weight (n, n), symmetric positive semi-definite.
         R: the stage input weight (m, m), symmetric positive definite.
-        Qf: the terminal state weight (n, n), symmetric positive definite.
+        Qf: the terminal state weight (n, n), symmetric positive semi-definite.
         x_ref: the reference state x_r (n,), finite; None: 0.
         u_ref: the reference input u_r (m,), finite; None: 0.
 
     Raises:
         TypeError: an argument is neither a tensor nor convertible to one.
-        ValueError: a weight has the wrong shape or is not symmetric positive definite, a reference
+        ValueError: a weight has the wrong shape or is not symmetric positive semi-definite (Q, Qf)
+            or definite (R), a reference
             has the wrong shape or non-finite entries, or an ``nn.Parameter`` argument has another
             dtype or device than the cost's.
     """
@@ -41,7 +43,7 @@ class QuadraticCost(nn.Module):
         m = R.shape[0]
         check_shape(R, "R", (m, m))
         for name, mat in (("Q", Q), ("R", R), ("Qf", Qf)):
-            check_spd(mat, name)
+            check_spd(mat, name, semi=name != "R")
         x_ref = torch.zeros(n, dtype=Q.dtype, device=Q.device) if x_ref is None else as_tensor(x_ref, "x_ref")
         u_ref = torch.zeros(m, dtype=R.dtype, device=Q.device) if u_ref is None else as_tensor(u_ref, "u_ref")
         check_shape(x_ref, "x_ref", (n,))

@@ -43,6 +43,15 @@ def is_adam(optimizer) -> bool:
     return optimizer is torch.optim.Adam or (isinstance(optimizer, str) and optimizer.lower() == "adam")
 
 
+def unrolls(optimizer) -> bool:
+    """Whether :func:`descend_unrolled` runs ``optimizer`` (Adam or SGD, by name or class)."""
+    return (
+        is_adam(optimizer)
+        or optimizer is torch.optim.SGD
+        or (isinstance(optimizer, str) and optimizer.lower() == "sgd")
+    )
+
+
 def lr_gamma(iterations: int, lr_decay: float) -> float:
     """The per-iteration factor γ of a learning rate that falls geometrically by ``lr_decay`` over
     ``iterations`` steps: step k (from 0) runs at lr·γ^k, the last one at lr·lr_decay."""
@@ -71,19 +80,29 @@ def descend(
 
 
 def descend_unrolled(
-    U: torch.Tensor, cost: Callable[[torch.Tensor], torch.Tensor], iterations: int, optimizer, lr: float
+    U: torch.Tensor,
+    direction: Callable[[torch.Tensor, bool], torch.Tensor],
+    iterations: int,
+    optimizer,
+    lr: float,
+    lr_decay: float = 1.0,
+    last: int | None = None,
 ) -> torch.Tensor:
-    """``iterations`` steps of Adam (or SGD) on U along −∇_U cost(U), written in torch ops so that
-    the result is differentiable through every step (second derivatives of the cost included):
-    the same numbers as :func:`descend` to rounding, with a graph to whatever the cost and U0
-    depend on.
+    """``iterations`` steps of Adam (or SGD) on U along ``direction(U, graph)`` (an ascent
+    direction), written in torch ops so that the result is differentiable through every step: the
+    same numbers as :func:`descend` to rounding, with a graph to whatever the direction and U0
+    depend on (second derivatives of a cost included, :func:`cost_gradient`).
 
     Args:
         U: the initial sequences (..., S, m).
-        cost: U (..., S, m) → the costs (...).
+        direction: (U, graph) → the ascent direction, U's shape; with ``graph`` False it may drop
+            its graph (a truncated step).
         iterations: the number of steps.
         optimizer: ``"adam"`` (or ``torch.optim.Adam``) or ``"sgd"`` (or ``torch.optim.SGD``).
-        lr: the learning rate.
+        lr: the learning rate of the first step.
+        lr_decay: the last step's learning rate over the first's (a geometric schedule).
+        last: keep the graph of the last ``last`` steps only (truncated back-propagation: the
+            earlier steps, and U0's dependence, are detached); None: every step.
 
     Returns:
         The descended sequences (..., S, m), with their graph.
@@ -91,20 +110,41 @@ def descend_unrolled(
     Raises:
         ValueError: ``optimizer`` is neither Adam nor SGD.
     """
-    sgd = optimizer is torch.optim.SGD or (isinstance(optimizer, str) and optimizer.lower() == "sgd")
-    if not (sgd or is_adam(optimizer)):
+    sgd = not is_adam(optimizer)
+    if not unrolls(optimizer):
         raise ValueError(f"optimizer: a differentiable descent runs Adam or SGD, got {optimizer!r}")
-    schedule = adam_schedule(iterations, lr, 1.0, U)
+    schedule, gamma = adam_schedule(iterations, lr, lr_decay, U), lr_gamma(iterations, lr_decay)
+    first = 0 if last is None else max(iterations - last, 0)
     m, v = torch.zeros_like(U), torch.zeros_like(U)
-    U = U if U.requires_grad else U.detach().requires_grad_(True)
-    with torch.enable_grad():
-        for k in range(iterations):
-            (grad,) = torch.autograd.grad(cost(U).sum(), U, create_graph=True)
-            if sgd:
-                U = U - lr * grad
-            else:
-                U, m, v = adam_update(U, m, v, grad, schedule[k])
+    U = U.detach() if first else U
+    for k in range(iterations):
+        graph = k >= first
+        grad = -direction(U, graph)
+        if sgd:
+            U = U - lr * gamma**k * grad
+        else:
+            U, m, v = adam_update(U, m, v, grad, schedule[k])
+        if not graph:
+            U, m, v = U.detach(), m.detach(), v.detach()
     return U
+
+
+def cost_gradient(cost: Callable[[torch.Tensor], torch.Tensor], U: torch.Tensor, graph: bool) -> torch.Tensor:
+    """∇_U Σ cost(U) (U's shape) by autograd, with its own graph (``create_graph``) when ``graph``
+    (then differentiable in U and in whatever the cost depends on), else detached.
+
+    Args:
+        cost: U (..., S, m) → the costs (...).
+        U: the sequences (..., S, m).
+        graph: whether the gradient keeps a graph.
+
+    Returns:
+        The gradient, U's shape.
+    """
+    with torch.enable_grad():
+        V = U if graph and U.requires_grad else U.detach().requires_grad_(True)
+        (grad,) = torch.autograd.grad(cost(V).sum(), V, create_graph=graph)
+    return grad
 
 
 def adam_schedule(iterations: int, lr: float, lr_decay: float, like: torch.Tensor) -> torch.Tensor:

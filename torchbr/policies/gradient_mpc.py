@@ -6,10 +6,9 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, check_shape, check_time
-from torchbr.policies.descent import check_optimizer, descend, descend_unrolled, is_adam
-from torchbr.policies.sampler import check_positive_int, warn_if_detached
+from torchbr.policies.descent import check_optimizer, cost_gradient, descend, descend_unrolled, unrolls
+from torchbr.policies.sampler import check_positive_int, gradient_asked, warn_detached
 from torchbr.problem import Problem
-from torchbr.systems.parameters import requires_grad
 
 
 class GradientMPC(nn.Module):
@@ -74,26 +73,13 @@ class GradientMPC(nn.Module):
         t = check_time(t, self.horizon)
         check_shape(x_hat, "x_hat", (self.problem.state_dim,), batch=True)
         U0 = self.init[t:].to(x_hat).expand(x_hat.shape[:-1] + self.init[t:].shape)
-        if self._differentiable(x_hat):  # unrolled through the steps, the graph kept
-            U = descend_unrolled(
-                U0, lambda U: self.problem.sequence_cost(x_hat, U), self.iterations, self.optimizer, self.lr
-            )
-            return self.problem.saturate(U[..., 0, :])
-        warn_if_detached("GradientMPC", self.problem, x_hat, self.init)
+        if gradient_asked(self.problem, x_hat, self.init):
+            if unrolls(self.optimizer):  # unrolled through the steps, the graph kept
+                cost = lambda U: self.problem.sequence_cost(x_hat, U)  # noqa: E731
+                direction = lambda U, graph: -cost_gradient(cost, U, graph)  # noqa: E731
+                U = descend_unrolled(U0, direction, self.iterations, self.optimizer, self.lr)
+                return self.problem.saturate(U[..., 0, :])
+            warn_detached("GradientMPC", f"optimizer={self.optimizer!r}")
         x = x_hat.detach()
         U = descend(U0, lambda U: -self.problem.cost_and_grad(x, U)[1], self.iterations, self.optimizer, self.lr)
         return self.problem.saturate(U[..., 0, :])
-
-    def _differentiable(self, x_hat: torch.Tensor) -> bool:
-        """Whether the command is to carry its graph.
-
-        A gradient is asked (grad mode on and the estimate, ``init``, the cost or the dynamics
-        requiring grad) and the optimiser is one the unrolled descent runs (Adam, SGD).
-
-        Returns:
-            True where the command is to carry its graph.
-        """
-        if not torch.is_grad_enabled() or not (self.optimizer in ("adam", "sgd") or is_adam(self.optimizer)):
-            return False
-        asked = x_hat.requires_grad or self.init.requires_grad
-        return asked or requires_grad(self.problem.dynamics) or requires_grad(self.problem.cost)

@@ -72,20 +72,22 @@ class SequenceSampler(nn.Module):
 _DETACHED_WARNED: set[str] = set()
 
 
-def warn_if_detached(who: str, problem: Problem, *tensors) -> None:
-    """Warn once per controller class when a gradient is asked of a command that does not carry one.
-
-    SV-MPC and gradient MPC return detached commands; a user whose estimate, β, prior or problem
-    requires grad is told so (once), instead of getting zero gradients without a word.
-    """
-    if who in _DETACHED_WARNED or not torch.is_grad_enabled():
-        return
+def gradient_asked(problem: Problem, *tensors) -> bool:
+    """Whether a command is to carry a graph: grad mode on and one of ``tensors`` (the estimate,
+    β, the prior's), the cost or the dynamics requiring grad."""
+    if not torch.is_grad_enabled():
+        return False
     asked = any(isinstance(t, torch.Tensor) and t.requires_grad for t in tensors)
-    asked = asked or requires_grad(problem.dynamics) or requires_grad(problem.cost)
-    if asked:
+    return asked or requires_grad(problem.dynamics) or requires_grad(problem.cost)
+
+
+def warn_detached(who: str, why: str) -> None:
+    """Warn once per controller class that a command asked for a gradient is detached, and ``why``
+    (instead of zero gradients without a word)."""
+    if who not in _DETACHED_WARNED:
         _DETACHED_WARNED.add(who)
         warnings.warn(
-            f"{who} returns a detached command: gradients do not flow through it (through its estimate, β, prior, "
-            "cost or dynamics); ImportanceSampling(mode='mean'), LQR and LQBR differentiate",
+            f"{who} returns a detached command: gradients do not flow through it with {why}; "
+            "Adam or SGD unroll its steps with their graph",
             stacklevel=3,
         )

@@ -7,8 +7,8 @@ from torch.distributions import MultivariateNormal
 
 from torchbr import backends
 from torchbr.inference import draw_uniform
-from torchbr.policies.descent import check_optimizer
-from torchbr.policies.sampler import SequenceSampler, check_positive_int, first_input, warn_if_detached
+from torchbr.policies.descent import check_optimizer, unrolls
+from torchbr.policies.sampler import SequenceSampler, check_positive_int, first_input, gradient_asked, warn_detached
 from torchbr.policies.sequence_prior import SequencePrior
 from torchbr.policies.svgd import ENGINES, Request, SteinStep
 from torchbr.problem import Problem
@@ -43,8 +43,17 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
     sampler's approximation of the Gibbs measure, so this is an approximate Gibbs draw). β = 0:
     the particles stay at their prior draws, so the output is an exact prior sample. β = ∞: the
     particles run independent clipped descent on C (no prior, no kernel) and the one of lowest
-    cost is used. Gradients do not flow back through the sampler. ``particles`` holds the final
-    particles of the last call, (..., P, T−t, m).
+    cost is used. ``particles`` holds the final particles of the last call, (..., P, T−t, m).
+
+    Gradients: when the estimate, β, the prior or the problem requires grad (and grad mode is on)
+    and the optimiser is Adam or SGD, the iterations are unrolled with their graph (the cost's
+    gradient by autograd, with its own graph): the command is then differentiable, exactly for
+    the iterations computed given the draws, with respect to all of these (through the chosen
+    particle; the pick itself has no gradient). ``grad_iterations=k`` keeps the graph of the last
+    k iterations only (truncated back-propagation: cheaper, the earlier iterations held fixed).
+    The eager and compiled engines then run the same recipe in torch ops; the native kernel
+    refuses (``backend="auto"`` runs it on such calls). Other optimisers return a detached
+    command with one warning. Nothing is recorded when nothing requires grad.
 
     ``variant="paper"`` runs exactly what the paper's code runs, on every engine: at every step t
     the particles hold the whole horizon's T·m inputs, the entries past the remaining T − t steps
@@ -73,6 +82,8 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         variant: ``"standard"`` or ``"paper"`` (exactly the paper code's SV-MPC).
         lr_decay: the last iteration's learning rate over the first's, in (0, 1].
         backend: ``"eager"``, ``"compiled"``, ``"native"`` or ``"auto"``.
+        grad_iterations: when a gradient is asked, how many of the last iterations keep their
+            graph, a positive integer; None: all.
 
     Raises:
         TypeError: ``prior`` is not a ``MultivariateNormal``, ``beta`` is neither a number nor a
@@ -81,7 +92,8 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
             ``beta`` has negative or NaN entries, ``num_particles`` or ``iterations`` is not a
             positive integer, a setting is out of range (``variant``, ``bandwidth``, ``clip``,
             ``clip_norm``, ``lr``, an optimiser name, ``lr_decay``), ``warm_start`` is given with
-            the paper variant, or ``backend`` is unknown or does not serve the problem and device.
+            the paper variant, ``backend`` is unknown or does not serve the problem and device, or
+            ``grad_iterations`` is not None or a positive integer.
     """
 
     #: Targets the sequence-level Gibbs measure p(U)·exp(−βC): the theorem's terms are estimated for it.
@@ -104,21 +116,17 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
         variant: str = "standard",
         lr_decay: float = 1.0,
         backend: str = "eager",
+        grad_iterations: int | None = None,
     ):
         super().__init__(problem, prior, beta)
-        _check_svgd_settings(
-            variant=variant,
-            warm_start=warm_start,
-            bandwidth=bandwidth,
-            clip=clip,
-            clip_norm=clip_norm,
-            optimizer=optimizer,
-            lr=lr,
-            lr_decay=lr_decay,
-        )
+        settings = dict(variant=variant, warm_start=warm_start, bandwidth=bandwidth, clip=clip, clip_norm=clip_norm)
+        _check_svgd_settings(**settings, optimizer=optimizer, lr=lr, lr_decay=lr_decay)
         self.variant = variant
         self.num_particles = check_positive_int(num_particles, "num_particles")
         self.iterations = check_positive_int(iterations, "iterations")
+        self.grad_iterations = (
+            None if grad_iterations is None else check_positive_int(grad_iterations, "grad_iterations")
+        )
         self.lr, self.optimizer, self.bandwidth, self.lr_decay = float(lr), optimizer, bandwidth, float(lr_decay)
         self.clip, self.clip_norm, self.warm_start = clip, clip_norm, bool(warm_start)
         self.particles = None
@@ -179,17 +187,40 @@ class SVMPC(SequenceSampler, backends.EngineChoice):
                 (:class:`torchbr.extensions.KernelBuildError`, a ``RuntimeError``).
         """
         t, lead, full, beta = self._start(x_hat, t)
-        warn_if_detached("SVMPC", self.problem, x_hat, beta, self.prior.mean, self.prior.scale_tril)
+        run = self._runner(x_hat, beta, t)
         x = x_hat.detach()[..., None, :]
         if self.variant == "paper":  # particles on the padded full horizon, the cost on the remaining steps
             T, remaining = self.horizon, self.horizon - t
             U = self.engine.prior.sample(lead + (self.num_particles,), t, generator, x_hat, steps=T)
-            U = U.expand(full + U.shape[-3:])
-            U = self._run_engine("SVMPC", lambda engine: engine.run(U, x_hat, beta, t, remaining))[..., :remaining, :]
+            U = run(U.expand(full + U.shape[-3:]), remaining)[..., :remaining, :]
         else:
-            U0 = self._initial(lead, full, t, generator, x_hat)
-            U = self._run_engine("SVMPC", lambda engine: engine.run(U0, x_hat, beta, t))
+            U = run(self._initial(lead, full, t, generator, x_hat), None)
         return self._output(x, U, lead, full, beta, generator, x_hat)
+
+    def _runner(self, x_hat: torch.Tensor, beta: torch.Tensor, t: int):
+        """The particles' run for this call: the engine's, or its unrolled recipe with the graph.
+
+        The unrolled recipe where a gradient is asked and the optimiser unrolls (Adam, SGD).
+
+        Returns:
+            The function ``run(U0, remaining)``.
+
+        Raises:
+            ValueError: a gradient is asked of the native engine chosen by name.
+        """
+        if gradient_asked(self.problem, x_hat, beta, self.prior.mean, self.prior.scale_tril):
+            if unrolls(self.optimizer):
+                if self.backend == "native" and not self._auto:
+                    raise ValueError(
+                        "backend: the native kernel does not differentiate, and the estimate, β, the prior or "
+                        "the problem requires grad; use backend='eager' or 'compiled' (or 'auto', which "
+                        "unrolls such calls)"
+                    )
+                return lambda U0, remaining: self.engine.run_unrolled(
+                    U0, x_hat, beta, t, remaining, self.grad_iterations
+                )
+            warn_detached("SVMPC", f"optimizer={self.optimizer!r}")
+        return lambda U0, remaining: self._run_engine("SVMPC", lambda e: e.run(U0, x_hat, beta, t, remaining))
 
     def _output(self, x, U, lead, full, beta, generator, like) -> torch.Tensor:
         """Keep the particles U (..., P, T−t, m); the first input of a uniform pick, or the best at β = ∞.

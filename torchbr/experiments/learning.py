@@ -1,0 +1,188 @@
+"""Learning through the controller: gradients of what a torchbr controller does, in the system's
+parameters and in β.
+
+``python scripts/learn_through_controller.py [--quick] [--mpc-python PATH]``:
+
+- **imitation** (:func:`imitate`), mpc.pytorch's LQR set-up: learn A and B of a linear system
+  (n 6, m 2, horizon 12, batch 8, cost ½(xᵀx + uᵀu) per step and no terminal cost, float64) from an
+  expert's LQR inputs by Adam (lr 1e-2, 200 steps) through torchbr's LQR, or through LQBR at a
+  finite β; the expert, the initial guess and the start states are one small file
+  (:data:`IMITATION_DATA`) that mpc.pytorch's side (``scripts/mpc_pytorch_imitation.py``) loads too;
+- **β by gradient** (:func:`beta_by_gradient`): the exact online cost of LQBR on the paper's linear
+  problem minimised over log10 β by autograd and L-BFGS, beside :func:`~torchbr.beta_star.exact_beta_star`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from torchbr.analytic import expected_cost
+from torchbr.closed_loop import simulate
+from torchbr.costs import QuadraticCost
+from torchbr.estimation import GaussianError
+from torchbr.policies.linear_gaussian import LinearGaussianPolicy
+from torchbr.policies.lq import LQBR, LQR
+from torchbr.problem import Problem
+from torchbr.systems import LinearSystem
+
+#: The imitation problem's expert (A, B), initial guess (A0, B0) and start states x0 (8, 6), float64.
+IMITATION_DATA = Path(__file__).resolve().parent / "data" / "imitation_lqr.pt"
+#: Its sizes: state, input, horizon, batch.
+N_STATE, N_INPUT, HORIZON, BATCH = 6, 2, 12, 8
+
+
+def make_imitation_data(seed: int = 0) -> dict[str, torch.Tensor]:
+    """The expert A = I + 0.1·N(0, 1), B = 0.5·N(0, 1), a guess 0.1·N(0, 1) away from each, and
+    x0 ~ N(0, I) (8, 6): what :data:`IMITATION_DATA` holds (written once by the script).
+
+    Args:
+        seed: the generator's seed.
+
+    Returns:
+        {"A", "B", "A0", "B0", "x0"}, float64.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    randn = lambda *shape: torch.randn(*shape, generator=gen, dtype=torch.float64)  # noqa: E731
+    A = torch.eye(N_STATE, dtype=torch.float64) + 0.1 * randn(N_STATE, N_STATE)
+    B = 0.5 * randn(N_STATE, N_INPUT)
+    return {
+        "A": A,
+        "B": B,
+        "A0": A + 0.1 * randn(N_STATE, N_STATE),
+        "B0": B + 0.1 * randn(N_STATE, N_INPUT),
+        "x0": randn(BATCH, N_STATE),
+    }
+
+
+def imitation_cost() -> QuadraticCost:
+    """½(xᵀx + uᵀu) per step, no terminal cost (mpc.pytorch's C = I on τ = (x, u), c = 0).
+
+    Returns:
+        The cost.
+    """
+    f64 = dict(dtype=torch.float64)
+    return QuadraticCost(torch.eye(N_STATE, **f64), torch.eye(N_INPUT, **f64), torch.zeros(N_STATE, N_STATE, **f64))
+
+
+def inputs(A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, beta=None) -> torch.Tensor:
+    """The inputs (N, T, m) of LQR (``beta`` None), or the mean inputs of LQBR at ``beta`` (its
+    prior N(0, I)), on x' = Ax + Bu from each start state x0 (N, n): differentiable in A and B.
+
+    Args:
+        A: the state matrix (n, n).
+        B: the input matrix (n, m).
+        x0: start states (N, n).
+        beta: None (LQR) or LQBR's β.
+
+    Returns:
+        The inputs (N, T, m).
+    """
+    problem = Problem(LinearSystem(A, B), imitation_cost(), HORIZON)
+    if beta is None:
+        policy = LQR(problem)
+    else:
+        f64 = dict(dtype=torch.float64)
+        prior = torch.distributions.MultivariateNormal(
+            torch.zeros(HORIZON, N_INPUT, **f64), torch.eye(N_INPUT, **f64).expand(HORIZON, N_INPUT, N_INPUT)
+        )
+        lqbr = LQBR(problem, prior, beta)
+        policy = LinearGaussianPolicy(lqbr.K, lqbr.eta_mean)  # its mean input u = Kx + η̄
+    return simulate(problem, policy, x0, keep="states").inputs
+
+
+@dataclass
+class Imitation:
+    """The loss (mean squared input error) before each Adam step (steps,), the learned A and B, and
+    the median ms per gradient step (forward, backward and update)."""
+
+    losses: list[float]
+    A: torch.Tensor
+    B: torch.Tensor
+    ms_per_step: float
+
+
+def imitate(data: dict, *, steps: int = 200, lr: float = 1e-2, beta=None) -> Imitation:
+    """Adam on (A, B) from the guess (A0, B0) to the expert's inputs: the loss is the mean over the
+    batch, steps and inputs of (u(A, B) − u(A*, B*))², through LQR (``beta`` None) or LQBR.
+
+    Args:
+        data: :func:`make_imitation_data`'s tensors.
+        steps: the Adam steps.
+        lr: Adam's learning rate.
+        beta: None (LQR) or LQBR's β.
+
+    Returns:
+        The :class:`Imitation`.
+    """
+    with torch.no_grad():
+        expert = inputs(data["A"], data["B"], data["x0"], beta)
+    A, B = (data[k].clone().requires_grad_(True) for k in ("A0", "B0"))
+    opt = torch.optim.Adam([A, B], lr=lr)
+    losses, times = [], []
+    for _ in range(steps):
+        start = time.perf_counter()
+        opt.zero_grad()
+        loss = (inputs(A, B, data["x0"], beta) - expert).pow(2).mean()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - start)
+        losses.append(loss.item())
+    return Imitation(losses, A.detach(), B.detach(), 1e3 * sorted(times)[len(times) // 2])
+
+
+@dataclass
+class GradientBetaStar:
+    """Per σ² (S,): log10 β at the L-BFGS answer, the exact online cost there, and its gradient."""
+
+    log10_beta: torch.Tensor
+    cost: torch.Tensor
+    grad: torch.Tensor
+
+
+def beta_by_gradient(
+    problem, prior, x0, sigma2: torch.Tensor, scale: torch.Tensor, *, start: float = 1.0, newton: int = 3
+):
+    """argmin over log10 β of LQBR's exact online cost per σ², by autograd: L-BFGS (strong Wolfe
+    line search) from log10 β = ``start``, then ``newton`` Newton steps on the gradient (its
+    derivative by double back-propagation), which is not flat where the cost is.
+
+    Args:
+        problem: an unbounded linear-quadratic problem.
+        prior: LQBR's prior.
+        x0: the initial-state law.
+        sigma2: the error levels (S,).
+        scale: the error's per-coordinate scale (n,).
+        start: log10 β where every search starts.
+        newton: the Newton steps after L-BFGS.
+
+    Returns:
+        The :class:`GradientBetaStar`.
+    """
+    error = GaussianError(sigma2, scale)
+    z = torch.full(sigma2.shape, float(start), dtype=sigma2.dtype, requires_grad=True)
+    cost = lambda z: expected_cost(problem, LQBR(problem, prior, 10.0**z), x0, error)  # noqa: E731
+    opt = torch.optim.LBFGS(
+        [z], lr=1.0, max_iter=200, tolerance_grad=1e-14, tolerance_change=1e-16, line_search_fn="strong_wolfe"
+    )
+
+    def closure():
+        opt.zero_grad()
+        total = cost(z).sum()  # the σ² terms are independent: one search each
+        total.backward()
+        return total
+
+    opt.step(closure)  # stops where the flat minimum's cost no longer changes; then Newton on the gradient
+    z = z.detach()
+    for _ in range(newton):
+        z.requires_grad_(True)
+        (g,) = torch.autograd.grad(cost(z).sum(), z, create_graph=True)
+        (h,) = torch.autograd.grad(g.sum(), z)
+        z = (z - g / h).detach()
+    z.requires_grad_(True)
+    value = cost(z)
+    (grad,) = torch.autograd.grad(value.sum(), z)
+    return GradientBetaStar(z.detach(), value.detach(), grad)
