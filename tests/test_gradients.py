@@ -1,7 +1,9 @@
 """Gradients against central finite differences: expected_cost in β, Q and R; a quadrotor whose
 mass is an nn.Parameter through linearize and the exact cost; importance sampling's command
-(mode "mean", both engines) in a cost weight and in β with the same draws; and the Monte Carlo
-closed-loop gradient of LQBR in β, a cost weight and the mass against the exact gradient."""
+(mode "mean", both engines) and SV-MPC's (unrolled, both engines, truncated) in a cost weight and
+in β with the same draws; the Monte Carlo closed-loop gradient of LQBR in β, a cost weight and the
+mass against the exact gradient; and torch.func (grad, vmap, functional_call) on LQBR and importance
+sampling."""
 
 import math
 
@@ -260,3 +262,41 @@ def test_gradient_mpc_unrolls_its_steps_when_a_gradient_is_asked(paper):
     torch.testing.assert_close(grad_q, fd_q, rtol=1e-6, atol=1e-12)
     torch.testing.assert_close(grad_x[1, 2], fd_x, rtol=1e-6, atol=1e-12)
     assert not plain.requires_grad
+
+
+def test_torch_func_grad_vmap_and_functional_call_on_lqbr_and_importance_sampling(paper):
+    """torch.func on the exact LQBR cost (grad in β, vmap over β) and on importance sampling without
+    warm start (vmap over estimates with randomness="same" and a generator: common random numbers;
+    "different": independent draws; functional_call with another cost weight, and grad through it)."""
+    error = br.GaussianError(torch.tensor([1.0], dtype=F64), paper.error_scale)
+    cost = lambda b: br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, b), paper.x0, error).sum()  # noqa: E731
+    beta = torch.tensor([10.0, 190.0, 3e3], dtype=F64)
+    batched = br.expected_cost(paper.problem, br.LQBR(paper.problem, paper.prior, beta[:, None]), paper.x0, error)
+    torch.testing.assert_close(torch.vmap(cost)(beta), batched[:, 0], rtol=1e-12, atol=0.0)
+    b = beta[1].clone().requires_grad_(True)
+    (expected,) = torch.autograd.grad(cost(b), b)
+    torch.testing.assert_close(torch.func.grad(cost)(beta[1]), expected, rtol=1e-12, atol=0.0)
+
+    c = paper.problem.cost
+    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(nn.Parameter(c.Q.clone()), c.R, c.Qf), 12)
+    policy = br.ImportanceSampling(problem, paper.prior, 0.5, num_samples=64, mode="mean")
+    x_hat = paper.x0.mean + 0.05 * torch.arange(18, dtype=F64).reshape(3, 6).cos()
+    command = lambda x: policy(x, 3, torch.Generator().manual_seed(0))  # noqa: E731
+    with torch.no_grad():
+        same = torch.vmap(command, randomness="same")(x_hat)
+        torch.testing.assert_close(same, torch.stack([command(x) for x in x_hat]), rtol=1e-12, atol=0.0)
+        twice = torch.vmap(lambda x: policy(x, 3), randomness="different")(x_hat[:1].expand(2, 6))
+        assert not torch.equal(twice[0], twice[1])  # the same estimate, independent draws
+
+        def swapped(Q):
+            return torch.func.functional_call(
+                policy, {"problem.cost.Q": Q}, (x_hat[0], 3, torch.Generator().manual_seed(0))
+            )
+
+        other = br.Problem(paper.problem.dynamics, br.QuadraticCost(3 * c.Q, c.R, c.Qf), 12)
+        rebuilt = br.ImportanceSampling(other, paper.prior, 0.5, num_samples=64, mode="mean")
+        torch.testing.assert_close(
+            swapped(3 * c.Q), rebuilt(x_hat[0], 3, torch.Generator().manual_seed(0)), rtol=1e-12, atol=0.0
+        )
+    (autograd,) = torch.autograd.grad(command(x_hat[0]).sum(), problem.cost.Q)
+    torch.testing.assert_close(torch.func.grad(lambda Q: swapped(Q).sum())(c.Q), autograd, rtol=1e-10, atol=1e-15)

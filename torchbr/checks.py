@@ -85,12 +85,18 @@ def check_spd(t: torch.Tensor, name: str, semi: bool = False) -> None:
         )
 
 
+def batched(*tensors) -> bool:
+    """Whether any of ``tensors`` is batched by ``torch.func.vmap``, where Python cannot branch on a
+    tensor's values: the value checks are then skipped (the shape checks still run)."""
+    return any(isinstance(t, torch.Tensor) and torch._C._functorch.is_batchedtensor(t) for t in tensors)
+
+
 def as_beta(beta: Tensorish, name: str = "beta") -> torch.Tensor:
     """β as a float64 (or given floating dtype) tensor; 0 and inf allowed, negative or NaN not."""
     if isinstance(beta, float) and math.isnan(beta):
         raise ValueError(f"{name}: expected a non-negative inverse temperature (0 and inf allowed), got nan")
     b = as_tensor(beta, name)
-    if bool(torch.isnan(b).any()) or bool((b < 0).any()):
+    if not batched(b) and (bool(torch.isnan(b).any()) or bool((b < 0).any())):
         raise ValueError(
             f"{name}: expected non-negative inverse temperatures (0 and inf allowed), "
             f"got {b.detach().cpu().tolist() if b.numel() < 10 else 'negative or NaN entries'}"

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import torch
 from torch.distributions import MultivariateNormal
 
+from torchbr.checks import batched
+
 
 def log_weights(
     costs: torch.Tensor, beta: torch.Tensor, dim: int = -1, log_ratio: torch.Tensor | None = None
@@ -29,8 +31,9 @@ def log_weights(
     beta = torch.as_tensor(beta, dtype=costs.dtype, device=costs.device)
     beta = beta.reshape(beta.shape + (1,) * (costs.dim() - dim))
     # Every cost and β finite (their sums' product is; an overflow only takes the general path):
-    # the common case, in a few kernels.
-    if not torch.compiler.is_compiling() and bool(torch.isfinite(costs.sum() * beta.sum())):
+    # the common case, in a few kernels (compiled or under vmap: the general path, branch-free).
+    fast = not (torch.compiler.is_compiling() or batched(costs, beta))
+    if fast and bool(torch.isfinite(costs.sum() * beta.sum())):
         logits = -beta * (costs - costs.amin(dim, keepdim=True))
         logits = logits if log_ratio is None else logits + log_ratio.to(logits)
         return logits - torch.logsumexp(logits, dim, keepdim=True)

@@ -47,7 +47,9 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
     tensors and the prior's mean and covariance, on both engines; with ``mode="sample"`` it is the
     pathwise gradient of the selected sample (through the prior's mean and scale and a warm
     start's plan), the selection itself having none, so β and the cost get no gradient. Nothing is
-    recorded when nothing requires grad.
+    recorded when nothing requires grad. Without warm start it runs under ``torch.func`` (grad,
+    ``vmap`` with ``randomness="same"``, a generator allowed, or ``"different"``, and
+    ``functional_call``).
 
     ``backend`` picks the engine (:mod:`torchbr.policies.importance`): ``"eager"`` (the default:
     plain torch, any system), ``"compiled"`` (the samples, p/q, the roll-out and the weights as

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from torchbr.checks import broadcast_batch, check_shape, check_time, input_dtype
+from torchbr.checks import batched, broadcast_batch, check_shape, check_time, input_dtype
 from torchbr.distributions import broadcast_stack, symmetrize
 
 
@@ -104,7 +104,7 @@ class LinearGaussianPolicy(nn.Module):
         self.register_buffer("eta_mean", eta_mean.expand(batch + eta_mean.shape[-2:]))
         self.register_buffer("eta_cov", eta_cov.expand(batch + eta_cov.shape[-3:]))
         self.register_buffer("eta_scale_tril", eta_scale_tril.expand(batch + eta_cov.shape[-3:]))
-        self.stochastic = bool((eta_cov != 0).any())
+        self.stochastic = batched(eta_cov) or bool((eta_cov != 0).any())  # under vmap: assume so
 
     @property
     def batch_shape(self) -> torch.Size:
