@@ -300,3 +300,34 @@ def test_torch_func_grad_vmap_and_functional_call_on_lqbr_and_importance_samplin
         )
     (autograd,) = torch.autograd.grad(command(x_hat[0]).sum(), problem.cost.Q)
     torch.testing.assert_close(torch.func.grad(lambda Q: swapped(Q).sum())(c.Q), autograd, rtol=1e-10, atol=1e-15)
+
+
+def test_recomputed_steps_give_the_same_closed_loop_gradient_in_far_less_memory(paper):
+    """simulate(recompute=True): each step's controller call runs again during back-propagation with
+    its draws replayed, so the pathwise gradient is the one without recomputation; what autograd keeps
+    (counted by a saved-tensors hook) shrinks to the loop's own tensors. A warm start is refused."""
+    q = torch.tensor(0.1, dtype=F64, requires_grad=True)
+    cost = paper.problem.cost
+    weighted = lambda: br.Problem(  # noqa: E731  (a fresh graph from q per run)
+        paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12
+    )
+    x0 = sample_mvn(paper.x0, 16, torch.Generator().manual_seed(0))
+    error = br.GaussianError(torch.tensor([0.0, 1.0], dtype=F64), paper.error_scale)
+
+    def gradient(recompute):
+        problem = weighted()
+        policy = br.ImportanceSampling(problem, paper.prior, 50.0, num_samples=256, mode="mean")
+        saved = []
+        with torch.autograd.graph.saved_tensors_hooks(lambda t: saved.append(t.nbytes) or t, lambda t: t):
+            sim = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(1), recompute=recompute)
+            (grad,) = torch.autograd.grad(sim.total_cost.mean(), q)
+        return grad, sum(saved)
+
+    plain, plain_bytes = gradient(False)
+    again, recomputed_bytes = gradient(True)
+    torch.testing.assert_close(again, plain, rtol=1e-12, atol=0.0)
+    assert plain.abs() > 0 and recomputed_bytes < plain_bytes / 20, (recomputed_bytes, plain_bytes)
+    problem = weighted()
+    warm = br.ImportanceSampling(problem, paper.prior, 50.0, num_samples=16, mode="mean", warm_start=True)
+    with pytest.raises(ValueError, match="recompute: a warm-started policy"):
+        br.simulate(problem, warm, x0, error, torch.Generator().manual_seed(1), recompute=True, steps=3)

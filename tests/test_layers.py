@@ -11,11 +11,12 @@ LAYERS = {  # the first name under torchbr/ → its layer (1 lowest); a new modu
     **dict.fromkeys(
         ("protocols", "checks", "systems", "costs", "distributions", "threefry", "estimation", "filters"), 1
     ),
-    **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions"), 1),
+    **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions", "recompute"), 1),
     "problem": 2,
     **dict.fromkeys(("policies", "inference", "optimize"), 3),
     **dict.fromkeys(
-        ("linear_loops", "closed_loop", "process_noise", "analytic", "tables", "bounds", "beta_star", "setup", "tune"),
+        ("linear_loops", "closed_loop", "loop_memory", "process_noise", "analytic", "tables", "bounds", "beta_star")
+        + ("setup", "tune"),
         4,
     ),
     **dict.fromkeys(("experiments", "plots", "runner", "__init__"), 5),  # __init__: torchbr's own namespace

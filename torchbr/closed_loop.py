@@ -12,9 +12,11 @@ from torchbr.checks import broadcast_batch, check_finite, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.estimation import as_estimator, check_state_dim
 from torchbr.linear_loops import linear_blocks, serves
+from torchbr.loop_memory import per_loop, states_fit
 from torchbr.problem import Problem
 from torchbr.process_noise import ProcessNoise
 from torchbr.protocols import Sliceable
+from torchbr.recompute import recomputed
 from torchbr.summary import DEFAULT_QUANTILES, CostSummary, check_levels
 
 #: What :func:`simulate` can keep, from the most to the least.
@@ -74,6 +76,7 @@ def simulate(
     steps: int | None = None,
     process_noise=None,
     quantiles=DEFAULT_QUANTILES,
+    recompute: bool = False,
 ) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t) + w_t, u_t = policy(x̂_t, t), x̂_t from ``error``.
 
@@ -107,6 +110,10 @@ def simulate(
         process_noise: W (n, n) or (*b, n, n), positive semi-definite: w_t ~ N(0, W), drawn after
             the error's draws and shared likewise; None: w = 0.
         quantiles: the quantile levels of ``keep="summary"``.
+        recompute: for gradients of long loops: each step's controller call keeps nothing for
+            back-propagation and runs again, its draws replayed, when the gradient reaches it
+            (:mod:`torchbr.recompute`); the same gradient in the memory of the states. Not with
+            a warm-started policy (its state moves on from step to step).
 
     Returns:
         :class:`Trajectories` with what ``keep`` asks for; (...) the broadcast of the policy's,
@@ -122,6 +129,8 @@ def simulate(
     check_shape(x0, "x0", (None, problem.state_dim))
     check_finite(x0, "x0")
     _check_arguments(error, generator, steps)
+    if recompute and getattr(policy, "warm_start", False):
+        raise ValueError("recompute: a warm-started policy's state moves on from step to step; use warm_start=False")
     check_state_dim(error, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch
@@ -130,7 +139,7 @@ def simulate(
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
     draws = _draw(error, run, steps or problem.horizon, x0, generator)
-    loop = _Loop(problem, policy, x0, error, generator, run, draws)
+    loop = _Loop(problem, policy, x0, error, generator, run, draws, bool(recompute))
     return _dispatch(loop, slices)
 
 
@@ -180,6 +189,7 @@ class _Loop:
     generator: torch.Generator | None
     run: _Run
     draws: tuple
+    recompute: bool = False
 
     @property
     def steps(self) -> int:
@@ -237,7 +247,7 @@ def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, 
     )
     loops = x0.shape[0] * math.prod(batch)
     keep = _resolve_keep(request.keep, states_fit(problem, loops, x0.element_size(), budget, steps))
-    total = x0.element_size() * _per_loop(problem, keep, steps) * loops
+    total = x0.element_size() * per_loop(problem, keep, steps) * loops
     sliceable = isinstance(policy, Sliceable) and len(policy_batch) == len(batch) and len(batch) > 0
     slices = chunk_slices(batch[0], total, budget) if sliceable else [slice(None)]
     if not sliceable and total > budget and type(policy) not in _UNSLICED_WARNED:
@@ -250,48 +260,6 @@ def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, 
             stacklevel=3,
         )
     return _Run(keep, steps, noise, levels, len(batch), budget), slices
-
-
-def _states_numbers(problem: Problem, steps: int | None) -> int:
-    """Numbers per closed loop in the states, estimates, inputs and costs of ``keep="states"``.
-
-    Returns:
-        (T + 1)(2n + m + 1), T the number of steps simulated.
-    """
-    T, n, m = steps or problem.horizon, problem.state_dim, problem.input_dim
-    return (T + 1) * (2 * n + m + 1)
-
-
-def states_fit(problem: Problem, loops: int, element_size: int, budget: int, steps: int | None = None) -> bool:
-    """Whether what ``keep="states"`` returns for ``loops`` closed loops fits in ``budget`` bytes.
-
-    The loops are trials × cells of ``element_size``-byte numbers: the rule of ``keep=None``.
-
-    Args:
-        problem: gives the horizon and the state and input sizes.
-        loops: the number of closed loops (trials × cells).
-        element_size: the bytes per number (8 for float64).
-        budget: the memory budget in bytes.
-        steps: the receding horizon's steps, or None (the problem's horizon).
-
-    Returns:
-        True when the states, estimates, inputs and costs fit in the budget.
-    """
-    return element_size * _states_numbers(problem, steps) * loops <= budget
-
-
-def _per_loop(problem: Problem, keep: str, steps: int | None) -> int:
-    """Working numbers per closed loop while simulating with ``keep``.
-
-    The kept outputs, and about 8n live temporaries per step (x, x̂, u, the cost and their
-    intermediates) beside them.
-
-    Returns:
-        The number of working numbers per closed loop.
-    """
-    T, n = steps or problem.horizon, problem.state_dim
-    kept = {"states": _states_numbers(problem, steps), "costs": T + 1, "totals": 2, "summary": 4}[keep]
-    return kept if keep == "states" else kept + 8 * n
 
 
 def _resolve_keep(keep, fit: bool) -> str:
@@ -372,8 +340,9 @@ def _simulate(loop: _Loop) -> Trajectories:
     x_hat, belief = (x, None) if estimator is None else estimator.start(x, xi[0])
     states, estimates, inputs, costs = [x], [], [], []
     accumulate = run.keep in ("totals", "summary")  # a running total instead of the per-step costs
+    act = lambda x_hat, t: problem.saturate(policy(x_hat, t, generator=loop.generator))  # noqa: E731  (the bounds)
     for t in range(T):
-        u = problem.saturate(policy(x_hat, 0 if run.steps else t, generator=loop.generator))  # the plant's bounds
+        u = (recomputed(act, loop.generator) if loop.recompute else act)(x_hat, 0 if run.steps else t)
         stage = problem.cost.stage(x, u)
         costs = [costs[0] + stage] if accumulate and costs else costs + [stage]
         x = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]

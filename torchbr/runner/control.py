@@ -17,9 +17,10 @@ from torchbr.analytic import expected_cost
 from torchbr.beta_star import exact_beta_star, monte_carlo_beta_star
 from torchbr.bounds import mean_upper_bound, theorem_bound
 from torchbr.chunking import parse_budget
-from torchbr.closed_loop import simulate, states_fit
+from torchbr.closed_loop import simulate
 from torchbr.distributions import sample_mvn
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, json_text
+from torchbr.loop_memory import states_fit
 from torchbr.policies.lq import LQBR
 from torchbr.protocols import is_additive_gaussian, is_gibbs_sampler, is_linear_filter
 from torchbr.runner import build
