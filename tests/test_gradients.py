@@ -331,3 +331,40 @@ def test_recomputed_steps_give_the_same_closed_loop_gradient_in_far_less_memory(
     warm = br.ImportanceSampling(problem, paper.prior, 50.0, num_samples=16, mode="mean", warm_start=True)
     with pytest.raises(ValueError, match="recompute: a warm-started policy"):
         br.simulate(problem, warm, x0, error, torch.Generator().manual_seed(1), recompute=True, steps=3)
+
+
+def _closed_loop_mean(paper, q, beta):
+    """Importance sampling's mean closed-loop cost (recomputed steps) in the weight q and β."""
+    cost = paper.problem.cost
+    problem = br.Problem(paper.problem.dynamics, br.QuadraticCost(q * torch.eye(6, dtype=F64), cost.R, cost.Qf), 12)
+    policy = br.ImportanceSampling(problem, paper.prior, beta, num_samples=16, mode="mean")
+    x0 = sample_mvn(paper.x0, 4, torch.Generator().manual_seed(0))
+    error = br.GaussianError(torch.tensor([1.0], dtype=F64), paper.error_scale)
+    sim = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(1), recompute=True)
+    return sim.total_cost.mean()
+
+
+@pytest.mark.parametrize(
+    "path",
+    ["lqbr exact cost", "importance sampling", "sv-mpc", "gradient mpc", "closed loop, recomputed", "imitation"],
+)
+def test_gradcheck_on_every_differentiable_path(paper, path):
+    """torch.autograd.gradcheck (float64, small sizes, the draws fixed by the generator's seed)."""
+    q, beta = torch.tensor(0.7, dtype=F64, requires_grad=True), torch.tensor(5.0, dtype=F64, requires_grad=True)
+    x_hat = (paper.x0.mean + 0.05 * torch.arange(6, dtype=F64).cos()).requires_grad_(True)
+    functions = {
+        "lqbr exact cost": (lambda b: _online_cost(paper, b[None]).sum(), (beta,)),
+        "importance sampling": (lambda q, b: _command(paper, q, b, "eager"), (q, beta)),
+        "sv-mpc": (lambda q, b: _svmpc(q, b, iterations=3)[0], (q, beta)),
+        "gradient mpc": (lambda x: _gradient_mpc(paper, 0.1, x), (x_hat,)),
+        "closed loop, recomputed": (lambda q, b: _closed_loop_mean(paper, q, b), (q, beta)),
+    }
+    if path == "imitation":
+        from torchbr.experiments import learning
+
+        data = torch.load(learning.IMITATION_DATA)
+        B = data["B0"][:2].clone().requires_grad_(True)  # two rows of B, the rest fixed
+        f = lambda rows: learning.inputs(data["A0"], torch.cat((rows, data["B0"][2:])), data["x0"][:2]).sum()  # noqa: E731
+        functions[path] = (f, (B,))
+    f, inputs = functions[path]
+    assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-6, rtol=1e-5)
