@@ -6,7 +6,8 @@
   200 steps, float64) through torchbr's LQR and, with ``--mpc-python``, through mpc.pytorch in that
   environment (``python -m venv .venv-mpc && .venv-mpc/bin/pip install -c constraints.txt mpc==0.0.6``),
   one thread, in one run: both loss curves and the ms per gradient step; the same through LQBR at β = 10;
-- β by gradient on the paper's linear problem beside ``exact_beta_star``.
+- β by gradient on the paper's linear problem beside ``exact_beta_star``;
+- the nonlinear quadrotor's mass from closed loops with estimation error, through importance sampling.
 
 Writes ``learning.json`` and ``imitation.png`` to ``--out``; ``--quick`` runs 20 Adam steps.
 """
@@ -75,6 +76,15 @@ def main(argv=None) -> dict:
         "exact_beta_star": exact.beta.tolist(),
         "exact_cost": exact.cost.tolist(),
     }
+    fit = learning.mass_from_closed_loops(trials=4 if args.quick else 8)
+    report["mass_from_closed_loops"] = {
+        "mass": fit.mass,
+        "start": fit.start,
+        "true_mass": fit.true_mass,
+        "losses": list(fit.losses),
+        **fit.sizes,
+    }
+    print(f"mass: {fit.start} -> {fit.mass:.6f} (true {fit.true_mass})")
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "learning.json", json.dumps(report, indent=1))
     plt = pyplot()

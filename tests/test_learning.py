@@ -1,6 +1,7 @@
 """Learning through the controller: the imitation loss's gradient in (A, B) through LQR and LQBR
 against central differences, its Adam curve against mpc.pytorch's where an environment with it is
-named (``TORCHBR_MPC_PYTHON``), β by gradient against ``exact_beta_star``, and the script's quick run."""
+named (``TORCHBR_MPC_PYTHON``), β by gradient against ``exact_beta_star``, the quadrotor's mass
+through importance sampling, and the script's quick run."""
 
 import json
 import os
@@ -87,6 +88,15 @@ def test_beta_by_gradient_finds_the_exact_beta_star():
     assert (found.grad.abs() <= 1e-10 * found.cost).all(), found.grad
     torch.testing.assert_close(found.cost, exact.cost, rtol=1e-9, atol=0.0)
     torch.testing.assert_close(10.0**found.log10_beta, exact.beta, rtol=1e-6, atol=0.0)
+
+
+def test_the_quadrotors_mass_is_recovered_through_importance_sampling():
+    """From closed loops with estimation error (σ² = 1), through the commands of importance sampling
+    planning with a model quadrotor: 1% of the true mass from a guess 30% off."""
+    fit = learning.mass_from_closed_loops(trials=4, samples=256, start=1.3)
+    assert abs(fit.start - fit.true_mass) >= 0.3 * fit.true_mass
+    assert abs(fit.mass - fit.true_mass) <= 0.01 * fit.true_mass, fit
+    assert fit.losses[1] < 1e-3 * fit.losses[0]
 
 
 @pytest.mark.integration

@@ -9,7 +9,9 @@ parameters and in β.
   finite β; the expert, the initial guess and the start states are one small file
   (:data:`IMITATION_DATA`) that mpc.pytorch's side (``scripts/mpc_pytorch_imitation.py``) loads too;
 - **β by gradient** (:func:`beta_by_gradient`): the exact online cost of LQBR on the paper's linear
-  problem minimised over log10 β by autograd and L-BFGS, beside :func:`~torchbr.beta_star.exact_beta_star`.
+  problem minimised over log10 β by autograd and L-BFGS, beside :func:`~torchbr.beta_star.exact_beta_star`;
+- **a mass through importance sampling** (:func:`mass_from_closed_loops`): the nonlinear quadrotor's
+  mass recovered from closed loops with estimation error through the controller's commands.
 """
 
 from __future__ import annotations
@@ -186,3 +188,83 @@ def beta_by_gradient(
     value = cost(z)
     (grad,) = torch.autograd.grad(value.sum(), z)
     return GradientBetaStar(z.detach(), value.detach(), grad)
+
+
+@dataclass
+class MassFit:
+    """The mass learned from closed loops (and its start and the true mass), the loss at the start
+    and at the answer, and the sizes: σ², β, samples, trials and steps."""
+
+    mass: float
+    start: float
+    true_mass: float
+    losses: tuple[float, float]
+    sizes: dict
+
+
+def mass_from_closed_loops(
+    *, sigma2: float = 1.0, beta: float = 0.1, samples: int = 256, trials: int = 8, start: float = 1.3
+) -> MassFit:
+    """Recover the nonlinear quadrotor's mass through importance sampling's commands.
+
+    The data: ``trials`` closed loops of the paper's nonlinear quadrotor (mass 1) under importance
+    sampling (mode "mean", β, ``samples``) with estimation error x̂ = x + N(0, σ² diag(v)), and at
+    each step t the commands of that controller at the recorded estimates, each step's draws from
+    a generator seeded with t. The loss: the mean squared difference between those commands and
+    the commands of the same controller planning with a model quadrotor of mass m (the same
+    draws), minimised over log m by L-BFGS from m = ``start``.
+
+    Args:
+        sigma2: the estimation error's level σ².
+        beta: importance sampling's β (0.1 keeps about 40 of 256 samples effective here: a larger β
+            puts the weight on one sample, whose first input does not move with m).
+        samples: its number of samples K.
+        trials: the closed loops of the data.
+        start: the model mass where the search starts (the true mass is 1).
+
+    Returns:
+        The :class:`MassFit`.
+    """
+    from torchbr.distributions import sample_mvn
+    from torchbr.experiments.paper_setups import paper_quadrotor
+    from torchbr.policies.importance_sampling import ImportanceSampling
+    from torchbr.systems import PlanarQuadrotor
+
+    setup = paper_quadrotor()
+    T = setup.problem.horizon
+    error = GaussianError(torch.tensor([sigma2], dtype=torch.float64), setup.error_scale)
+    gen = torch.Generator().manual_seed(0)
+    truth = ImportanceSampling(setup.problem, setup.prior, beta, num_samples=samples, mode="mean")
+    loops = simulate(setup.problem, truth, sample_mvn(setup.x0, trials, gen), error, gen, keep="states")
+    estimates = loops.estimates[:, 0]  # (trials, T, n)
+
+    def commands(policy):
+        return torch.stack([policy(estimates[:, t], t, torch.Generator().manual_seed(t)) for t in range(T)], 1)
+
+    with torch.no_grad():
+        expert = commands(truth)
+    log_mass = torch.tensor(float(start), dtype=torch.float64).log().requires_grad_(True)
+
+    def loss():
+        model = PlanarQuadrotor(dt=0.3, mass=log_mass.exp(), gravity=9.82, inertia=1.0)
+        problem = Problem(model, setup.problem.cost, T)
+        policy = ImportanceSampling(problem, setup.prior, beta, num_samples=samples, mode="mean")
+        return (commands(policy) - expert).pow(2).mean()
+
+    with torch.no_grad():
+        first = loss().item()
+    opt = torch.optim.LBFGS(
+        [log_mass], lr=1.0, max_iter=50, tolerance_grad=1e-12, tolerance_change=1e-14, line_search_fn="strong_wolfe"
+    )
+
+    def closure():
+        opt.zero_grad()
+        value = loss() / first  # relative to the start, so that the tolerances mean the same at any scale
+        value.backward()
+        return value
+
+    opt.step(closure)
+    sizes = {"sigma2": sigma2, "beta": beta, "samples": samples, "trials": trials, "steps": T}
+    with torch.no_grad():
+        last = loss().item()
+    return MassFit(log_mass.exp().item(), start, 1.0, (first, last), sizes)
