@@ -368,3 +368,22 @@ def test_gradcheck_on_every_differentiable_path(paper, path):
         functions[path] = (f, (B,))
     f, inputs = functions[path]
     assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def test_the_workspace_boxes_learn_and_the_path_length_differentiates_in_the_goal():
+    """BoxWorkspace(obstacles=nn.Parameter, goal=nn.Parameter): both are parameters; a step that
+    enters the goal is charged its length up to the goal's edge, differentiable in that edge."""
+    from torchbr.systems.workspace import BoxWorkspace
+
+    obstacles = nn.Parameter(torch.tensor([[0.4, 0.0, 0.45, 0.3]], dtype=F64))
+    goal = nn.Parameter(torch.tensor([0.8, 0.4, 0.9, 0.6], dtype=F64))
+    world = BoxWorkspace(obstacles, goal)
+    assert {n for n, _ in world.named_parameters()} == {"obstacles", "goal"}
+    x, u = torch.tensor([0.6, 0.5, 0.0], dtype=F64), torch.tensor([0.3, 0.05], dtype=F64)
+    (grad,) = torch.autograd.grad(world.step(x, u)[1], goal)
+    with torch.no_grad():
+        h, e = 1e-6, torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=F64)
+        length = lambda g: BoxWorkspace(obstacles, g).step(x, u)[1]  # noqa: E731
+        fd = (length(goal + h * e) - length(goal - h * e)) / (2 * h)
+    torch.testing.assert_close(grad[0], fd, rtol=1e-6, atol=1e-12)
+    assert grad[0] > 0 and torch.equal(grad[1:], torch.zeros(3, dtype=F64))  # the entered edge only

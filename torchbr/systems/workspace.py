@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from torchbr.checks import as_tensor, check_shape
+from torchbr.systems.parameters import register
 
 MOVING, GOAL, CRASHED = 0.0, 1.0, 2.0
 
@@ -72,6 +73,9 @@ class BoxWorkspace(nn.Module):
     obstacle, and charges it the length up to the goal's boundary. ``goal_rule="endpoint"`` is the
     paper code's: a step arrives only when its end point p + u lies in the goal (a segment that
     crosses the goal and ends outside it moves on), and the arriving step is charged nothing.
+
+    ``obstacles`` and ``goal`` given as ``nn.Parameter`` are parameters of the module (the path
+    length is differentiable in the boxes' edges where a step ends on one), else buffers.
     """
 
     state_dim = 3
@@ -82,15 +86,15 @@ class BoxWorkspace(nn.Module):
         if goal_rule not in GOAL_RULES:
             raise ValueError(f"goal_rule: expected one of {GOAL_RULES}, got {goal_rule!r}")
         self.goal_rule = goal_rule
-        obstacles = as_tensor(obstacles, "obstacles")
-        goal = as_tensor(goal, "goal")
+        obstacles = obstacles if isinstance(obstacles, nn.Parameter) else as_tensor(obstacles, "obstacles")
+        goal = goal if isinstance(goal, nn.Parameter) else as_tensor(goal, "goal").to(obstacles)
         check_shape(obstacles, "obstacles", (None, 4))
         check_shape(goal, "goal", (4,))
         for name, b in (("obstacles", obstacles), ("goal", goal[None])):
-            if bool((b[:, 2:] < b[:, :2]).any()):
+            if bool((b[:, 2:] < b[:, :2]).detach().any()):
                 raise ValueError(f"{name}: expected boxes (x_lo, y_lo, x_hi, y_hi) with lo <= hi")
-        self.register_buffer("obstacles", obstacles)
-        self.register_buffer("goal", goal.to(obstacles))
+        register(self, "obstacles", obstacles)  # an nn.Parameter is learnable (a box's position)
+        register(self, "goal", goal)
         self.bounds = (float(bounds[0]), float(bounds[1]))
 
     def step(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
