@@ -120,7 +120,11 @@ def _command(paper, q, beta, backend):
     return policy(x_hat, 2, generator=torch.Generator().manual_seed(0))
 
 
-@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=pytest.mark.integration)])
+# The compiled engine's gradients in the slow tier: on a machine without inductor's cache their
+# graphs (forward and backward) take a minute to build; the fast tier checks its numbers elsewhere.
+@pytest.mark.parametrize(
+    "backend", ["eager", pytest.param("compiled", marks=[pytest.mark.integration, pytest.mark.slow])]
+)
 def test_importance_samplings_command_differentiates_in_a_cost_weight_and_beta(paper, backend):
     """The exact gradient of the estimator given the draws: the same generator on every side."""
     q = torch.tensor(0.1, dtype=F64, requires_grad=True)
@@ -185,7 +189,11 @@ def _svmpc(q, beta=10.0, *, backend="eager", x_hat=None, **settings):
     return policy(x_hat, 2, generator=torch.Generator().manual_seed(0)), policy
 
 
-@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=pytest.mark.integration)])
+# The compiled engine's gradients in the slow tier: on a machine without inductor's cache their
+# graphs (forward and backward) take a minute to build; the fast tier checks its numbers elsewhere.
+@pytest.mark.parametrize(
+    "backend", ["eager", pytest.param("compiled", marks=[pytest.mark.integration, pytest.mark.slow])]
+)
 def test_sv_mpcs_command_differentiates_in_a_cost_weight_and_beta(backend):
     """Unrolled through the Stein iterations: against central differences with the same draws, the
     same command as the detached path, and with grad_iterations=2 the gradient of the last two only."""

@@ -93,7 +93,11 @@ def inputs(A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, beta=None) -> tor
         )
         lqbr = LQBR(problem, prior, beta)
         policy = LinearGaussianPolicy(lqbr.K, lqbr.eta_mean)  # its mean input u = Kx + η̄
-    return simulate(problem, policy, x0, keep="states").inputs
+    K, k, x, us = policy.K, policy.eta_mean, x0, []
+    for t in range(HORIZON):  # the closed loop without error, u_t = K_t x_t + k_t: no costs, no checks per step
+        us.append((K[t] @ x[..., None])[..., 0] + k[t])
+        x = (A @ x[..., None])[..., 0] + (B @ us[-1][..., None])[..., 0]
+    return torch.stack(us, 1)
 
 
 @dataclass

@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, check_spd
 from torchbr.policies.linear_gaussian import LinearGaussianPolicy
-from torchbr.policies.riccati import LQModel, soft_riccati
+from torchbr.policies.riccati import LQModel, lqr_riccati, soft_riccati
 from torchbr.problem import Problem
 
 
-def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | None):
+def _solve(problem: Problem, beta: torch.Tensor | None, prior: MultivariateNormal | None):
+    """The soft Riccati solution at ``beta`` with ``prior``, in the problem's promoted dtype.
+
+    Returns:
+        The :class:`~torchbr.policies.riccati.SoftRiccatiSolution`; β None: plain LQR's (the same
+        bits as β = ∞ without a prior).
+    """
     dyn, cost = problem.dynamics, problem.cost
     dtype = torch.promote_types(dyn.A.dtype, cost.Q.dtype)
     device = dyn.A.device
@@ -22,6 +26,8 @@ def _solve(problem: Problem, beta: torch.Tensor, prior: MultivariateNormal | Non
     mean = cov = None
     if prior is not None:
         mean, cov = prior.mean.to(dtype=dtype, device=device), prior.covariance_matrix.to(dtype=dtype, device=device)
+    if beta is None:
+        return lqr_riccati(LQModel(*mats, problem.horizon))
     return soft_riccati(
         LQModel(*mats, problem.horizon), beta.to(dtype=dtype, device=device), prior_mean=mean, prior_cov=cov
     )
@@ -73,8 +79,8 @@ class LQR(LinearGaussianPolicy):
 
     def __init__(self, problem: Problem):
         problem.require_linear_quadratic("LQR")
-        sol = _solve(problem, torch.tensor(math.inf, dtype=problem.dynamics.A.dtype), None)
-        super().__init__(sol.K, sol.eta_mean, torch.zeros_like(sol.eta_cov), torch.zeros_like(sol.eta_cov))
+        sol = _solve(problem, None, None)
+        super().__init__(sol.K, sol.eta_mean, sol.eta_cov, sol.eta_scale_tril)
         self.register_buffer("P", sol.P)
         self.register_buffer("b", sol.b)
         self.register_buffer("d", sol.d)

@@ -98,6 +98,42 @@ def soft_riccati(
     )
 
 
+def lqr_riccati(model: LQModel) -> SoftRiccatiSolution:
+    """The plain Riccati recursion: :func:`soft_riccati` at β = ∞ without a prior, bit for bit, in a
+    third of its operations (the terms that β = ∞ multiplies by zero are not formed).
+
+    M = R + BᵀPB, F = BᵀPA, g = Bᵀb − Ru_r, G = M⁻¹ (symmetrised), K = −GF, k = −Gg;
+    P ← Q + AᵀPA + FᵀK, b ← −Qx_r + Aᵀb + Fᵀk, d ← d + ½x_rᵀQx_r + ½u_rᵀRu_r + ½kᵀMk + gᵀk.
+
+    Args:
+        model: the linear-quadratic model.
+
+    Returns:
+        The :class:`SoftRiccatiSolution`, ``eta_cov`` and ``eta_scale_tril`` zero.
+    """
+    A, B, Q, R, Qf, x_ref, u_ref = model.A, model.B, model.Q, model.R, model.Qf, model.x_ref, model.u_ref
+    m = B.shape[-1]
+    eye = torch.eye(m, dtype=A.dtype, device=A.device)
+    At, Bt, Qx, Ru = A.mT, B.mT, Q @ x_ref, R @ u_ref  # the loop's constants, formed once
+    hx, hu = 0.5 * _quad(x_ref, Q), 0.5 * _quad(u_ref, R)
+    P, b, d = Qf, -(Qf @ x_ref), 0.5 * _quad(x_ref, Qf)
+    Ks, ks, Ps, bs, ds = [], [], [P], [b], [d]
+    for _ in range(model.horizon):
+        M = symmetrize(R + Bt @ P @ B)
+        F = Bt @ P @ A
+        g = (Bt @ b[..., None])[..., 0] - Ru
+        G = symmetrize(torch.cholesky_solve(eye.expand(M.shape), torch.linalg.cholesky(M)))
+        K, k = -(G @ F), -(G @ g[..., None])[..., 0]
+        d = d + hx + hu + 0.5 * _quad(k, M) + (k * g).sum(-1)
+        P = symmetrize(Q + At @ P @ A + F.mT @ K)
+        b = -Qx + (At @ b[..., None])[..., 0] + (F.mT @ k[..., None])[..., 0]
+        for lst, v in ((Ks, K), (ks, k), (Ps, P), (bs, b), (ds, d)):
+            lst.append(v)
+    K, k = _stack_reversed(Ks, 2), _stack_reversed(ks, 1)
+    zero = torch.zeros(k.shape + (m,), dtype=k.dtype, device=k.device)
+    return SoftRiccatiSolution(K, k, zero, zero, _stack_reversed(Ps, 2), _stack_reversed(bs, 1), _stack_reversed(ds, 0))
+
+
 def _free_energy_constant(gibbs, *, h0, M, g, prior_mean, prior_tril, beta) -> torch.Tensor:
     """V_t(0) = E_π[H_t(0, u)] + KL(π(·|0) ‖ p_t)/β for π(·|0) = N(η, Σ = tril trilᵀ) (``gibbs``'s
     mean, cov and scale_tril), with H_t(0, u) = h0 + ½uᵀMu + gᵀu and p_t = N(prior_mean, L Lᵀ); the
