@@ -90,6 +90,7 @@ def test_beta_by_gradient_finds_the_exact_beta_star():
     torch.testing.assert_close(10.0**found.log10_beta, exact.beta, rtol=1e-6, atol=0.0)
 
 
+@pytest.mark.integration  # a study: closed loops and an L-BFGS fit through the sampler
 def test_the_quadrotors_mass_is_recovered_through_importance_sampling():
     """From closed loops with estimation error (σ² = 1), through the commands of importance sampling
     planning with a model quadrotor: 1% of the true mass from a guess 30% off."""
