@@ -11,7 +11,7 @@ LAYERS = {  # the first name under torchbr/ → its layer (1 lowest); a new modu
     **dict.fromkeys(
         ("protocols", "checks", "systems", "costs", "distributions", "threefry", "estimation", "filters"), 1
     ),
-    **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions", "recompute"), 1),
+    **dict.fromkeys(("summary", "chunking", "files", "backends", "extensions", "recompute", "functions"), 1),
     "problem": 2,
     **dict.fromkeys(("policies", "inference", "optimize"), 3),
     **dict.fromkeys(

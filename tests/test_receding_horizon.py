@@ -328,3 +328,41 @@ def test_one_sided_bounds_and_bad_bound_shapes():
     assert upper.saturate(u).tolist() == [[-5.0], [2.0]]
     with pytest.raises(ValueError, match=r"u_min: expected a number or shape \(1,\), got \(3,\)"):
         br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=4, u_min=torch.zeros(3))
+
+
+def _flat_pendulum_functions():
+    """The pendulum of :func:`_pendulum_functions` in pytorch_mppi's style: one flat batch (K, 2),
+    columns taken with ``view(-1, 1)`` and joined with ``torch.cat(..., dim=1)``."""
+
+    def dynamics(state, action):
+        th, thdot = state[:, 0].view(-1, 1), state[:, 1].view(-1, 1)
+        thdot = thdot + (3 * 10.0 / 2 * torch.sin(th) + 3.0 * action) * 0.05
+        return torch.cat((th + thdot * 0.05, thdot), dim=1)
+
+    def running_cost(state, action):
+        return 0.5 * (state[:, 0] ** 2 + 0.1 * state[:, 1] ** 2 + 0.001 * action[:, 0] ** 2)
+
+    return dynamics, running_cost
+
+
+@pytest.mark.parametrize("backend", ["eager", pytest.param("compiled", marks=pytest.mark.integration)])
+def test_pytorch_mppi_style_functions_run_through_from_callables_flat(backend):
+    """Functions of one flat batch fail the broadcast probe as they are, and with flat=True give the
+    broadcasting problem's closed loops exactly, over a β × trial batch (a receding horizon)."""
+    flat_dynamics, flat_cost = _flat_pendulum_functions()
+    with pytest.raises((ValueError, IndexError, RuntimeError)):
+        br.Problem.from_callables(flat_dynamics, flat_cost, state_dim=2, input_dim=1, horizon=10)
+    flat = br.Problem.from_callables(flat_dynamics, flat_cost, state_dim=2, input_dim=1, horizon=10, flat=True)
+    plain = br.Problem.from_functions(*_pendulum_functions(), state_dim=2, input_dim=1, horizon=10)
+    prior = MultivariateNormal(torch.zeros(10, 1, dtype=F64), torch.eye(1, dtype=F64).expand(10, 1, 1))
+    beta = torch.tensor([0.3, 3.0], dtype=F64)
+    x0 = torch.tensor([[math.pi, 0.0], [2.5, 1.0], [1.0, -0.5]], dtype=F64)
+    runs = []
+    for problem in (plain, flat):
+        policy = br.ImportanceSampling(
+            problem, prior, beta, num_samples=64, mode="mean", warm_start=True, backend=backend
+        )
+        runs.append(br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(2), steps=6, keep="states"))
+    assert runs[1].inputs.shape == (2, 3, 6, 1)  # β × trials × steps × input
+    torch.testing.assert_close(runs[1].total_cost, runs[0].total_cost, rtol=1e-12, atol=0.0)
+    torch.testing.assert_close(runs[1].inputs, runs[0].inputs, rtol=1e-12, atol=0.0)

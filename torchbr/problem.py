@@ -9,6 +9,7 @@ from torch import nn
 
 from torchbr.checks import as_tensor, broadcast_batch, check_shape
 from torchbr.distributions import broadcast_stack
+from torchbr.functions import FunctionCost, FunctionDynamics, on_a_flat_batch
 from torchbr.protocols import check_system, is_linear, is_quadratic
 
 #: Sequences per step (the batch of x0 broadcast with the inputs') up to which
@@ -73,14 +74,18 @@ class Problem(nn.Module):
         state_dim: int,
         input_dim: int,
         horizon: int,
+        flat: bool = False,
         u_min=None,
         u_max=None,
     ) -> "Problem":
-        """A problem from plain callables, as MPPI code writes them.
+        """A problem from plain callables, as MPPI code writes them (also :meth:`from_callables`).
 
         ``dynamics(x, u)`` → x', ``stage_cost(x, u)`` → (...) and optionally ``terminal_cost(x)`` →
         (...) (default 0), each broadcasting x (..., n) against u (..., m) like torch ops; input bounds
-        as for ``Problem``.
+        as for ``Problem``. ``flat=True`` takes functions of one flat batch, as pytorch_mppi's are
+        written (x (K, n), u (K, m) → (K, n) or (K,), with ``x[:, 0].view(-1, 1)`` and
+        ``torch.cat(..., dim=1)``): each call's arguments are broadcast, their leading dims flattened
+        to K and restored on the result, on every engine.
 
         Args:
             dynamics: f(x, u) → x' (..., n).
@@ -89,6 +94,7 @@ class Problem(nn.Module):
             state_dim: n, the size of a state.
             input_dim: m, the size of an input.
             horizon: T, the number of inputs.
+            flat: the functions take one flat batch dim (pytorch_mppi's form).
             u_min: the lower input bound, a number or an (m,) tensor, or None.
             u_max: the upper input bound, a number or an (m,) tensor, or None.
 
@@ -100,8 +106,13 @@ class Problem(nn.Module):
             ValueError: as for ``Problem``: a bad horizon or bound, or a function that fails or returns
                 the wrong shape on the probe batch.
         """
+        if flat:
+            dynamics, stage_cost = on_a_flat_batch(dynamics, "dynamics"), on_a_flat_batch(stage_cost, "stage_cost")
+            terminal_cost = None if terminal_cost is None else on_a_flat_batch(terminal_cost, "terminal_cost")
         dynamics = FunctionDynamics(dynamics, state_dim, input_dim)
         return cls(dynamics, FunctionCost(stage_cost, terminal_cost), horizon, u_min, u_max)
+
+    from_callables = from_functions
 
     @property
     def state_dim(self) -> int:
@@ -297,88 +308,3 @@ class Problem(nn.Module):
             grads[s] = grad_u[..., s, :] + back_u
             adjoint = grad_x[..., s, :] + back_x
         return total, torch.stack(grads, dim=-2)
-
-
-class FunctionDynamics(nn.Module):
-    """A dynamics module around a callable ``f(x, u)`` with the given dimensions.
-
-    Args:
-        fn: f(x, u) → x', broadcasting x (..., n) against u (..., m).
-        state_dim: n, the size of a state.
-        input_dim: m, the size of an input.
-
-    Raises:
-        TypeError: ``fn`` is not callable.
-    """
-
-    def __init__(self, fn, state_dim: int, input_dim: int):
-        super().__init__()
-        if not callable(fn):
-            raise TypeError(f"dynamics: expected a callable f(x, u), got {type(fn).__name__}")
-        self.fn, self.state_dim, self.input_dim = fn, int(state_dim), int(input_dim)
-
-    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """f(x, u).
-
-        Args:
-            x: states (..., n).
-            u: inputs (..., m).
-
-        Returns:
-            The next states, as ``fn`` returns them.
-        """
-        return self.fn(x, u)
-
-    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:  # the function itself: no hooks to run
-        """f(x, u), the function itself: no module hooks to run.
-
-        Args:
-            x: states (..., n).
-            u: inputs (..., m).
-
-        Returns:
-            The next states, as ``fn`` returns them.
-        """
-        return self.fn(x, u)
-
-
-class FunctionCost(nn.Module):
-    """A cost module around callables ``stage(x, u)`` and ``terminal(x)`` (None: a zero terminal cost).
-
-    Args:
-        stage: c(x, u) → (...).
-        terminal: c_T(x) → (...), or None (zero).
-
-    Raises:
-        TypeError: ``stage`` or ``terminal`` (when given) is not callable.
-    """
-
-    def __init__(self, stage, terminal=None):
-        super().__init__()
-        for name, fn in (("stage_cost", stage), ("terminal_cost", terminal)):
-            if fn is not None and not callable(fn):
-                raise TypeError(f"{name}: expected a callable, got {type(fn).__name__}")
-        self.stage_fn, self.terminal_fn = stage, terminal
-
-    def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """c(x, u).
-
-        Args:
-            x: states (..., n).
-            u: inputs (..., m).
-
-        Returns:
-            The stage cost, as ``stage`` returns it.
-        """
-        return self.stage_fn(x, u)
-
-    def terminal(self, x: torch.Tensor) -> torch.Tensor:
-        """c_T(x), or zeros (...) without a terminal cost.
-
-        Args:
-            x: states (..., n).
-
-        Returns:
-            The terminal cost, shape (...).
-        """
-        return x.new_zeros(x.shape[:-1]) if self.terminal_fn is None else self.terminal_fn(x)
