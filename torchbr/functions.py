@@ -10,23 +10,17 @@ import torch
 from torch import nn
 
 
-def on_a_flat_batch(fn, name: str):
+def on_a_flat_batch(fn):
     """``fn`` of one flat batch dim (arguments (K, k) → (K, …)) as a function that broadcasts.
 
     Its arguments' leading dims are broadcast and flattened to K for the call, the result's restored.
 
     Args:
         fn: the function of flat batches.
-        name: its name, for the error.
 
     Returns:
         The broadcasting function.
-
-    Raises:
-        TypeError: ``fn`` is not callable.
     """
-    if not callable(fn):
-        raise TypeError(f"{name}: expected a callable, got {type(fn).__name__}")
 
     def broadcasting(*args):
         lead = torch.broadcast_shapes(*(a.shape[:-1] for a in args))
@@ -43,16 +37,17 @@ class FunctionDynamics(nn.Module):
         fn: f(x, u) → x', broadcasting x (..., n) against u (..., m).
         state_dim: n, the size of a state.
         input_dim: m, the size of an input.
+        flat: ``fn`` takes one flat batch dim instead (:func:`on_a_flat_batch`).
 
     Raises:
         TypeError: ``fn`` is not callable.
     """
 
-    def __init__(self, fn, state_dim: int, input_dim: int):
+    def __init__(self, fn, state_dim: int, input_dim: int, flat: bool = False):
         super().__init__()
         if not callable(fn):
             raise TypeError(f"dynamics: expected a callable f(x, u), got {type(fn).__name__}")
-        self.fn, self.state_dim, self.input_dim = fn, int(state_dim), int(input_dim)
+        self.fn, self.state_dim, self.input_dim = on_a_flat_batch(fn) if flat else fn, int(state_dim), int(input_dim)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """f(x, u).
@@ -66,17 +61,7 @@ class FunctionDynamics(nn.Module):
         """
         return self.fn(x, u)
 
-    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:  # the function itself: no hooks to run
-        """f(x, u), the function itself: no module hooks to run.
-
-        Args:
-            x: states (..., n).
-            u: inputs (..., m).
-
-        Returns:
-            The next states, as ``fn`` returns them.
-        """
-        return self.fn(x, u)
+    __call__ = forward  # the function itself: no module hooks to run
 
 
 class FunctionCost(nn.Module):
@@ -85,17 +70,19 @@ class FunctionCost(nn.Module):
     Args:
         stage: c(x, u) → (...).
         terminal: c_T(x) → (...), or None (zero).
+        flat: the callables take one flat batch dim instead (:func:`on_a_flat_batch`).
 
     Raises:
         TypeError: ``stage`` or ``terminal`` (when given) is not callable.
     """
 
-    def __init__(self, stage, terminal=None):
+    def __init__(self, stage, terminal=None, flat: bool = False):
         super().__init__()
         for name, fn in (("stage_cost", stage), ("terminal_cost", terminal)):
             if fn is not None and not callable(fn):
                 raise TypeError(f"{name}: expected a callable, got {type(fn).__name__}")
-        self.stage_fn, self.terminal_fn = stage, terminal
+        wrap = on_a_flat_batch if flat else (lambda fn: fn)
+        self.stage_fn, self.terminal_fn = wrap(stage), None if terminal is None else wrap(terminal)
 
     def stage(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """c(x, u).

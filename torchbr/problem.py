@@ -9,7 +9,7 @@ from torch import nn
 
 from torchbr.checks import as_tensor, broadcast_batch, check_shape
 from torchbr.distributions import broadcast_stack
-from torchbr.functions import FunctionCost, FunctionDynamics, on_a_flat_batch
+from torchbr.functions import FunctionCost, FunctionDynamics
 from torchbr.protocols import check_system, is_linear, is_quadratic
 
 #: Sequences per step (the batch of x0 broadcast with the inputs') up to which
@@ -106,11 +106,8 @@ class Problem(nn.Module):
             ValueError: as for ``Problem``: a bad horizon or bound, or a function that fails or returns
                 the wrong shape on the probe batch.
         """
-        if flat:
-            dynamics, stage_cost = on_a_flat_batch(dynamics, "dynamics"), on_a_flat_batch(stage_cost, "stage_cost")
-            terminal_cost = None if terminal_cost is None else on_a_flat_batch(terminal_cost, "terminal_cost")
-        dynamics = FunctionDynamics(dynamics, state_dim, input_dim)
-        return cls(dynamics, FunctionCost(stage_cost, terminal_cost), horizon, u_min, u_max)
+        dynamics = FunctionDynamics(dynamics, state_dim, input_dim, flat)
+        return cls(dynamics, FunctionCost(stage_cost, terminal_cost, flat), horizon, u_min, u_max)
 
     from_callables = from_functions
 
