@@ -16,6 +16,7 @@ parameters and in β.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +27,6 @@ from torchbr.analytic import expected_cost
 from torchbr.closed_loop import simulate
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
-from torchbr.policies.linear_gaussian import LinearGaussianPolicy
 from torchbr.policies.lq import LQBR, LQR
 from torchbr.problem import Problem
 from torchbr.systems import LinearSystem
@@ -60,14 +60,30 @@ def make_imitation_data(seed: int = 0) -> dict[str, torch.Tensor]:
     }
 
 
+@functools.cache
 def imitation_cost() -> QuadraticCost:
-    """½(xᵀx + uᵀu) per step, no terminal cost (mpc.pytorch's C = I on τ = (x, u), c = 0).
+    """½(xᵀx + uᵀu) per step, no terminal cost (mpc.pytorch's C = I on τ = (x, u), c = 0), built
+    (and checked) once: every gradient step reuses it.
 
     Returns:
         The cost.
     """
     f64 = dict(dtype=torch.float64)
     return QuadraticCost(torch.eye(N_STATE, **f64), torch.eye(N_INPUT, **f64), torch.zeros(N_STATE, N_STATE, **f64))
+
+
+@functools.cache
+def _imitation_prior() -> torch.distributions.MultivariateNormal:
+    """LQBR's prior in the imitation, N(0, I) at every step (built once).
+
+    Returns:
+        The prior, batch shape (T,), event shape (m,).
+    """
+    f64 = dict(dtype=torch.float64)
+    eye = torch.eye(N_INPUT, **f64)
+    return torch.distributions.MultivariateNormal(
+        torch.zeros(HORIZON, N_INPUT, **f64), eye.expand(HORIZON, N_INPUT, N_INPUT)
+    )
 
 
 def inputs(A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, beta=None) -> torch.Tensor:
@@ -84,15 +100,7 @@ def inputs(A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, beta=None) -> tor
         The inputs (N, T, m).
     """
     problem = Problem(LinearSystem(A, B), imitation_cost(), HORIZON)
-    if beta is None:
-        policy = LQR(problem)
-    else:
-        f64 = dict(dtype=torch.float64)
-        prior = torch.distributions.MultivariateNormal(
-            torch.zeros(HORIZON, N_INPUT, **f64), torch.eye(N_INPUT, **f64).expand(HORIZON, N_INPUT, N_INPUT)
-        )
-        lqbr = LQBR(problem, prior, beta)
-        policy = LinearGaussianPolicy(lqbr.K, lqbr.eta_mean)  # its mean input u = Kx + η̄
+    policy = LQR(problem) if beta is None else LQBR(problem, _imitation_prior(), beta)  # LQBR's mean input
     K, k, x, us = policy.K, policy.eta_mean, x0, []
     for t in range(HORIZON):  # the closed loop without error, u_t = K_t x_t + k_t: no costs, no checks per step
         us.append((K[t] @ x[..., None])[..., 0] + k[t])
@@ -140,6 +148,25 @@ def imitate(data: dict, *, steps: int = 200, lr: float = 1e-2, beta=None) -> Imi
     return Imitation(losses, A.detach(), B.detach(), 1e3 * sorted(times)[len(times) // 2])
 
 
+def _lbfgs(param: torch.Tensor, objective, **tolerances) -> None:
+    """Minimise ``objective()`` over ``param`` in place: L-BFGS with a strong Wolfe line search.
+
+    Args:
+        param: the tensor searched (requires grad).
+        objective: () → the scalar to minimise.
+        **tolerances: ``max_iter``, ``tolerance_grad``, ``tolerance_change`` of ``torch.optim.LBFGS``.
+    """
+    opt = torch.optim.LBFGS([param], lr=1.0, line_search_fn="strong_wolfe", **tolerances)
+
+    def closure():
+        opt.zero_grad()
+        value = objective()
+        value.backward()
+        return value
+
+    opt.step(closure)
+
+
 @dataclass
 class GradientBetaStar:
     """Per σ² (S,): log10 β at the L-BFGS answer, the exact online cost there, and its gradient."""
@@ -171,17 +198,10 @@ def beta_by_gradient(
     error = GaussianError(sigma2, scale)
     z = torch.full(sigma2.shape, float(start), dtype=sigma2.dtype, requires_grad=True)
     cost = lambda z: expected_cost(problem, LQBR(problem, prior, 10.0**z), x0, error)  # noqa: E731
-    opt = torch.optim.LBFGS(
-        [z], lr=1.0, max_iter=200, tolerance_grad=1e-14, tolerance_change=1e-16, line_search_fn="strong_wolfe"
-    )
-
-    def closure():
-        opt.zero_grad()
-        total = cost(z).sum()  # the σ² terms are independent: one search each
-        total.backward()
-        return total
-
-    opt.step(closure)  # stops where the flat minimum's cost no longer changes; then Newton on the gradient
+    # the σ² terms are independent: one search each
+    _lbfgs(
+        z, lambda: cost(z).sum(), max_iter=200, tolerance_grad=1e-14, tolerance_change=1e-16
+    )  # stops where the flat minimum's cost no longer changes; then Newton on the gradient
     z = z.detach()
     for _ in range(newton):
         z.requires_grad_(True)
@@ -257,17 +277,8 @@ def mass_from_closed_loops(
 
     with torch.no_grad():
         first = loss().item()
-    opt = torch.optim.LBFGS(
-        [log_mass], lr=1.0, max_iter=50, tolerance_grad=1e-12, tolerance_change=1e-14, line_search_fn="strong_wolfe"
-    )
-
-    def closure():
-        opt.zero_grad()
-        value = loss() / first  # relative to the start, so that the tolerances mean the same at any scale
-        value.backward()
-        return value
-
-    opt.step(closure)
+    # the loss relative to the start, so that the tolerances mean the same at any scale
+    _lbfgs(log_mass, lambda: loss() / first, max_iter=50, tolerance_grad=1e-12, tolerance_change=1e-14)
     sizes = {"sigma2": sigma2, "beta": beta, "samples": samples, "trials": trials, "steps": T}
     with torch.no_grad():
         last = loss().item()
