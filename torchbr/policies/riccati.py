@@ -68,9 +68,9 @@ def soft_riccati(
     ``beta`` (...) ≥ 0 with 0 and inf exact; ``prior_mean`` (..., T, m) and ``prior_cov``
     (..., T, m, m) positive definite. Without a prior, every β must be inf (plain LQR).
     """
-    A, B, Q, R, Qf, x_ref, u_ref = model.A, model.B, model.Q, model.R, model.Qf, model.x_ref, model.u_ref
-    T, m = model.horizon, B.shape[-1]
-    dtype, device = A.dtype, A.device
+    Q, R, x_ref, u_ref = model.Q, model.R, model.x_ref, model.u_ref
+    T, m = model.horizon, model.B.shape[-1]
+    dtype, device = model.A.dtype, model.A.device
     eye_m = torch.eye(m, dtype=dtype, device=device)
     if prior_mean is None:
         prior_mean = torch.zeros(T, m, dtype=dtype, device=device)
@@ -78,19 +78,16 @@ def soft_riccati(
     beta = beta.to(dtype=dtype, device=device)
     prior_tril = torch.linalg.cholesky(prior_cov)
 
-    P, b, d = Qf, -(Qf @ x_ref), 0.5 * _quad(x_ref, Qf)
+    P, b, d = _terminal_value(model)
     Ks, means, covs, trils, Ps, bs, ds = [], [], [], [], [P], [b], [d]
     for t in reversed(range(T)):
         mu, S, L = prior_mean[..., t, :], prior_cov[..., t, :, :], prior_tril[..., t, :, :]
-        M = symmetrize(R + B.mT @ P @ B)
-        F = B.mT @ P @ A
-        g = (B.mT @ b[..., None])[..., 0] - R @ u_ref
+        M, F, g = _stage_terms(model, P, b)
         gibbs = gaussian_gibbs(M, g, mu, S, L, beta)
         K, eta, sigma, tril = -(gibbs.gain @ F), gibbs.mean, gibbs.cov, gibbs.scale_tril
         h0 = d + 0.5 * _quad(x_ref, Q) + 0.5 * _quad(u_ref, R)  # H_t(0, u) without its u terms
         d = _free_energy_constant(gibbs, h0=h0, M=M, g=g, prior_mean=mu, prior_tril=L, beta=beta)
-        P = symmetrize(Q + A.mT @ P @ A + F.mT @ K)
-        b = -(Q @ x_ref) + (A.mT @ b[..., None])[..., 0] + (F.mT @ eta[..., None])[..., 0]
+        P, b = _backup(model, P, b, F, K, eta)
         for lst, v in ((Ks, K), (means, eta), (covs, sigma), (trils, tril), (Ps, P), (bs, b), (ds, d)):
             lst.append(v)
     return SoftRiccatiSolution(
@@ -111,27 +108,54 @@ def lqr_riccati(model: LQModel) -> SoftRiccatiSolution:
     Returns:
         The :class:`SoftRiccatiSolution`, ``eta_cov`` and ``eta_scale_tril`` zero.
     """
-    A, B, Q, R, Qf, x_ref, u_ref = model.A, model.B, model.Q, model.R, model.Qf, model.x_ref, model.u_ref
-    m = B.shape[-1]
-    eye = torch.eye(m, dtype=A.dtype, device=A.device)
-    At, Bt, Qx, Ru = A.mT, B.mT, Q @ x_ref, R @ u_ref  # the loop's constants, formed once
-    hx, hu = 0.5 * _quad(x_ref, Q), 0.5 * _quad(u_ref, R)
-    P, b, d = Qf, -(Qf @ x_ref), 0.5 * _quad(x_ref, Qf)
+    m = model.B.shape[-1]
+    eye = torch.eye(m, dtype=model.A.dtype, device=model.A.device)
+    hx, hu = 0.5 * _quad(model.x_ref, model.Q), 0.5 * _quad(model.u_ref, model.R)
+    P, b, d = _terminal_value(model)
     Ks, ks, Ps, bs, ds = [], [], [P], [b], [d]
     for _ in range(model.horizon):
-        M = symmetrize(R + Bt @ P @ B)
-        F = Bt @ P @ A
-        g = (Bt @ b[..., None])[..., 0] - Ru
+        M, F, g = _stage_terms(model, P, b)
         G = symmetrize(torch.cholesky_solve(eye.expand(M.shape), torch.linalg.cholesky(M)))
         K, k = -(G @ F), -(G @ g[..., None])[..., 0]
         d = d + hx + hu + 0.5 * _quad(k, M) + (k * g).sum(-1)
-        P = symmetrize(Q + At @ P @ A + F.mT @ K)
-        b = -Qx + (At @ b[..., None])[..., 0] + (F.mT @ k[..., None])[..., 0]
+        P, b = _backup(model, P, b, F, K, k)
         for lst, v in ((Ks, K), (ks, k), (Ps, P), (bs, b), (ds, d)):
             lst.append(v)
     K, k = _stack_reversed(Ks, 2), _stack_reversed(ks, 1)
     zero = torch.zeros(k.shape + (m,), dtype=k.dtype, device=k.device)
     return SoftRiccatiSolution(K, k, zero, zero, _stack_reversed(Ps, 2), _stack_reversed(bs, 1), _stack_reversed(ds, 0))
+
+
+def _terminal_value(model: LQModel):
+    """V_T = ½(x − x_r)ᵀQ_f(x − x_r) as (P_T, b_T, d_T) = (Q_f, −Q_f x_r, ½x_rᵀQ_f x_r).
+
+    Returns:
+        (P_T, b_T, d_T).
+    """
+    Qf, x_ref = model.Qf, model.x_ref
+    return Qf, -(Qf @ x_ref), 0.5 * _quad(x_ref, Qf)
+
+
+def _stage_terms(model: LQModel, P: torch.Tensor, b: torch.Tensor):
+    """H_t's u terms from V_{t+1} = ½xᵀPx + bᵀx: M = R + BᵀPB, F = BᵀPA, g = Bᵀb − Ru_r, the same
+    operations in both recursions (so that LQR's is the soft one's at β = ∞ bit for bit).
+
+    Returns:
+        (M, F, g).
+    """
+    A, B, R = model.A, model.B, model.R
+    return symmetrize(R + B.mT @ P @ B), B.mT @ P @ A, (B.mT @ b[..., None])[..., 0] - R @ model.u_ref
+
+
+def _backup(model: LQModel, P, b, F, K, eta):
+    """V_t's quadratic and linear terms for u = Kx + η: P ← Q + AᵀPA + FᵀK, b ← −Qx_r + Aᵀb + Fᵀη.
+
+    Returns:
+        (P, b).
+    """
+    A, Q = model.A, model.Q
+    P_next = symmetrize(Q + A.mT @ P @ A + F.mT @ K)
+    return P_next, -(Q @ model.x_ref) + (A.mT @ b[..., None])[..., 0] + (F.mT @ eta[..., None])[..., 0]
 
 
 def _free_energy_constant(gibbs, *, h0, M, g, prior_mean, prior_tril, beta) -> torch.Tensor:
