@@ -1,0 +1,20 @@
+# @package _global_
+# The Panda's reach against β and σ² (joint-encoder error): receding-horizon importance sampling
+# with warm start (MPPI's weighted mean, K = 500) over 100 steps (3 s); controller=svmpc
+# controller.backend=compiled for SV-MPC. Success, collision and final-distance columns.
+defaults:
+  - override /setup: panda_reach
+  - override /controller: importance_sampling
+name: panda_reach
+controller:
+  num_samples: 500
+  mode: mean
+  warm_start: true
+sweep:
+  beta: [1.0, 10.0, 100.0]
+  beta_logspace: null
+  include_inf: true
+  sigma2: [0.0, 1.0e-4, 1.0e-3]
+  trials: 8
+  steps: 100
+bound_trials: 64

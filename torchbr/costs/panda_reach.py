@@ -1,0 +1,71 @@
+"""The Panda's reaching cost: the flange to a goal, around sphere obstacles, inside the joint limits."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from torchbr.systems.panda import Panda
+
+
+class PandaReachCost(nn.Module):
+    """Bring the Panda's flange to ``goal`` (3,) without touching the sphere ``obstacles`` (K, 4: x, y, z, radius).
+
+    c(q, u) = ½ w‖p(q) − g‖² + ½ r‖u‖² + κ Σ_{i,k} max(0, ε − d_ik(q))² + κ_q Σ_j limit_j(q)²,
+    c_T(q) the same without the input term, where p(q) is the flange position, d_ik the signed
+    distance between the arm's collision sphere i and obstacle k (‖c_i − o_k‖ − r_i − r_k), and
+    limit_j how far q_j is inside the margin δ of its joint limits. Smooth, so SV-MPC has
+    gradients; every term one batched call over all leading dims (the steps of a roll-out too).
+    """
+
+    def __init__(
+        self,
+        arm: Panda,
+        goal,
+        obstacles,
+        w: float = 500.0,
+        r: float = 0.01,
+        kappa: float = 1e5,
+        margin: float = 0.03,
+        kappa_limits: float = 1e3,
+        limit_margin: float = 0.05,
+    ):
+        super().__init__()
+        self.arm = arm
+        self.register_buffer("goal", torch.as_tensor(goal, dtype=torch.float64))
+        self.register_buffer("obstacles", torch.as_tensor(obstacles, dtype=torch.float64).reshape(-1, 4))
+        self.w, self.r, self.kappa, self.margin = float(w), float(r), float(kappa), float(margin)
+        self.kappa_limits, self.limit_margin = float(kappa_limits), float(limit_margin)
+        self.state_dim = self.input_dim = arm.state_dim
+
+    def distances(self, q: torch.Tensor) -> torch.Tensor:
+        """Signed distances d_ik between the arm's spheres and the obstacles, (..., spheres, K)."""
+        return self._distances(self.arm.sphere_centers(q))
+
+    def _distances(self, centers: torch.Tensor) -> torch.Tensor:
+        obstacles = self.obstacles.to(centers)
+        gap = (centers[..., :, None, :] - obstacles[:, :3]).norm(dim=-1)
+        return gap - self.arm.sphere_radii.to(centers)[:, None] - obstacles[:, 3]
+
+    def collision(self, q: torch.Tensor) -> torch.Tensor:
+        """κ Σ max(0, ε − d)², shape q.shape[:-1]."""
+        return self.kappa * (self.margin - self.distances(q)).clamp_min(0).square().sum((-1, -2))
+
+    def limits(self, q: torch.Tensor) -> torch.Tensor:
+        """κ_q Σ_j (max(0, q_j − q_max,j + δ) + max(0, q_min,j + δ − q_j))², shape q.shape[:-1]."""
+        lo, hi = self.arm.q_min.to(q) + self.limit_margin, self.arm.q_max.to(q) - self.limit_margin
+        return self.kappa_limits * ((q - hi).clamp_min(0) + (lo - q).clamp_min(0)).square().sum(-1)
+
+    def _state(self, q: torch.Tensor) -> torch.Tensor:
+        centers = self.arm.sphere_centers(q)  # the flange's sphere is the last: one FK call for both terms
+        reach = 0.5 * self.w * (centers[..., -1, :] - self.goal.to(q)).square().sum(-1)
+        depth = (self.margin - self._distances(centers)).clamp_min(0)
+        return reach + self.kappa * depth.square().sum((-1, -2)) + self.limits(q)
+
+    def stage(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """c(q, u), shape broadcast(q, u)[:-1]."""
+        return self._state(q) + 0.5 * self.r * u.square().sum(-1)
+
+    def terminal(self, q: torch.Tensor) -> torch.Tensor:
+        """c_T(q), shape q.shape[:-1]."""
+        return self._state(q)
