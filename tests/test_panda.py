@@ -5,11 +5,11 @@ import math
 
 import pytest
 import torch
+from torchbr_cli import run_cli
 
 import torchbr as br
 from torchbr.experiments import panda_reach as pr
 from torchbr.systems.panda import Q_MAX, Q_MIN, READY, V_MAX, Panda
-from torchbr_cli import run_cli
 
 F64 = torch.float64
 #: The manufacturer's table, written out again here: (a, d, α) of joints 1–7, flange d 0.107.
@@ -125,7 +125,9 @@ def test_trial_metrics_read_success_and_collision_from_the_states():
     torch.testing.assert_close(
         metrics["final_distance"][0, 0], (arm.flange_position(ready) - torch.tensor(pr.GOAL, dtype=F64)).norm()
     )
-    near = br.costs.PandaReachCost(arm, arm.flange_position(ready) + 0.01, arm.sphere_centers(ready)[2].tolist() + [0.01])
+    near = br.costs.PandaReachCost(
+        arm, arm.flange_position(ready) + 0.01, arm.sphere_centers(ready)[2].tolist() + [0.01]
+    )
     problem = br.Problem(arm, near, 4)
     flags = pr.trial_metrics(problem, states)
     assert flags["success"].sum() == 6 and flags["collision"].sum() == 6
@@ -149,3 +151,31 @@ def test_the_fused_kinematics_equal_pytorch_kinematics_own():
     arm, q = Panda(), random_angles(50, seed=3)
     theirs = panda_chain().forward_kinematics_tensor(q)[..., :3, 3].transpose(0, 1)  # (50, 9, 3)
     torch.testing.assert_close(arm.frame_positions(q), theirs, rtol=0, atol=1e-12)
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize(
+    "controller", ["svmpc", pytest.param("importance_sampling", marks=pytest.mark.slow)]
+)  # about 30 s of compilation each
+def test_the_compiled_engine_equals_eager_on_the_arm_in_float64(controller):
+    from torchbr.extensions import has_compiler
+
+    if not has_compiler(ninja=False):
+        pytest.skip("no C++ compiler: the compiled engines need one")
+    setup = pr.panda_setup(horizon=2)  # compilation grows with the horizon's unrolled steps
+    make = {
+        "svmpc": lambda backend: br.SVMPC(
+            setup.problem, setup.prior, 10.0, num_particles=3, iterations=4, lr=0.2, warm_start=True, backend=backend
+        ),
+        "importance_sampling": lambda backend: br.ImportanceSampling(
+            setup.problem, setup.prior, 10.0, num_samples=16, mode="mean", warm_start=True, backend=backend
+        ),
+    }[controller]
+    error = br.GaussianError(1e-3, setup.error_scale)
+    x0 = setup.x0.mean.expand(2, 7)
+    loops = {
+        backend: br.simulate(setup.problem, make(backend), x0, error, torch.Generator().manual_seed(0), steps=2).states
+        for backend in ("eager", "compiled")
+    }
+    assert float((loops["eager"][..., -1, :] - loops["eager"][..., 0, :]).abs().max()) > 1e-3  # the arm moved
+    torch.testing.assert_close(loops["compiled"], loops["eager"], rtol=1e-9, atol=1e-10)

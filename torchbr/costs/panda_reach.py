@@ -39,7 +39,14 @@ class PandaReachCost(nn.Module):
         self.state_dim = self.input_dim = arm.state_dim
 
     def distances(self, q: torch.Tensor) -> torch.Tensor:
-        """Signed distances d_ik between the arm's spheres and the obstacles, (..., spheres, K)."""
+        """Signed distances d_ik between the arm's spheres and the obstacles.
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            d (..., spheres, K), negative inside an obstacle.
+        """
         return self._distances(self.arm.sphere_centers(q))
 
     def _distances(self, centers: torch.Tensor) -> torch.Tensor:
@@ -48,11 +55,25 @@ class PandaReachCost(nn.Module):
         return gap - self.arm.sphere_radii.to(centers)[:, None] - obstacles[:, 3]
 
     def collision(self, q: torch.Tensor) -> torch.Tensor:
-        """κ Σ max(0, ε − d)², shape q.shape[:-1]."""
+        """The collision term κ Σ max(0, ε − d)².
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            The term, shape q.shape[:-1].
+        """
         return self.kappa * (self.margin - self.distances(q)).clamp_min(0).square().sum((-1, -2))
 
     def limits(self, q: torch.Tensor) -> torch.Tensor:
-        """κ_q Σ_j (max(0, q_j − q_max,j + δ) + max(0, q_min,j + δ − q_j))², shape q.shape[:-1]."""
+        """The joint-limit term κ_q Σ_j (max(0, q_j − q_max,j + δ) + max(0, q_min,j + δ − q_j))².
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            The term, shape q.shape[:-1].
+        """
         lo, hi = self.arm.q_min.to(q) + self.limit_margin, self.arm.q_max.to(q) - self.limit_margin
         return self.kappa_limits * ((q - hi).clamp_min(0) + (lo - q).clamp_min(0)).square().sum(-1)
 
@@ -63,9 +84,24 @@ class PandaReachCost(nn.Module):
         return reach + self.kappa * depth.square().sum((-1, -2)) + self.limits(q)
 
     def stage(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """c(q, u), shape broadcast(q, u)[:-1]."""
+        """The stage cost c(q, u).
+
+        Args:
+            q: joint angles (..., 7).
+            u: joint velocities (..., 7).
+
+        Returns:
+            c, shape broadcast(q, u)[:-1].
+        """
         return self._state(q) + 0.5 * self.r * u.square().sum(-1)
 
     def terminal(self, q: torch.Tensor) -> torch.Tensor:
-        """c_T(q), shape q.shape[:-1]."""
+        """The terminal cost c_T(q).
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            c_T, shape q.shape[:-1].
+        """
         return self._state(q)

@@ -52,7 +52,8 @@ def panda_setup(
     (no spread), the encoders err by x̂ = q + N(0, σ² I), the prior is N(0, prior_std² I) on the
     joint velocities per step, the plant's joint velocities track the command with noise of std
     ``velocity_noise`` (rad/s: W = (dt·velocity_noise)² I, what a Kalman filter of the encoders
-    has to track), the reach's weight w is ``weight`` (:class:`~torchbr.costs.PandaReachCost`), and the closed loops report :func:`trial_metrics` and draw :func:`panda_figure`."""
+    has to track), the reach's weight w is ``weight`` (:class:`~torchbr.costs.PandaReachCost`),
+    and the closed loops report :func:`trial_metrics` and draw :func:`panda_figure`."""
     arm = Panda(dt=DT)
     problem = arm.problem(PandaReachCost(arm, GOAL, OBSTACLES, w=weight), horizon).to(device)
     eye = torch.eye(7, dtype=dtype, device=device)

@@ -142,7 +142,8 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
             generator: the ``torch.Generator`` of the samples and the resampling, or None.
 
         Returns:
-            u_t, shape broadcast(x̂'s leading dims, β's shape) + (m,); NaN where the estimate is NaN.
+            u_t, shape broadcast(x̂'s leading dims, β's shape) + (m,), within the problem's bounds; NaN
+            where the estimate is NaN.
 
         Raises:
             ValueError: ``t`` is not a step in [0, T), ``x_hat`` does not end in n entries or its leading
@@ -156,8 +157,8 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         )
         # The plan keeps its graph for the next call's warm start (exact gradients through it).
         self.plan, self.log_weights = plan, log_w.detach()
-        if self.mode == "mean":
-            return plan[..., 0, :]
+        if self.mode == "mean":  # a mean of saturated samples, clamped again against its rounding
+            return self.problem.saturate(plan[..., 0, :])
         u = first_input(U, resample(log_w, draw_uniform(lead + (1,), generator, x_hat)), full)
         return torch.where(torch.isnan(log_w[..., :1]), torch.full_like(u, float("nan")), u)  # NaN in, NaN out
 

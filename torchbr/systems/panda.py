@@ -42,12 +42,18 @@ SPHERES = (
 
 
 def _origin(joint: ET.Element, dtype) -> torch.Tensor:
-    """A URDF joint's fixed transform Trans(xyz)·Rot(rpy) (4, 4), from the file's numbers in ``dtype``."""
+    """A URDF joint's fixed transform Trans(xyz)·Rot(rpy), from the file's numbers in ``dtype``.
+
+    Returns:
+        The homogeneous transform (4, 4).
+    """
     origin = joint.find("origin")
     xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
     roll, pitch, yaw = (float(v) for v in origin.get("rpy", "0 0 0").split())
-    c, s = (torch.tensor([math.cos(a) for a in (roll, pitch, yaw)], dtype=dtype),
-            torch.tensor([math.sin(a) for a in (roll, pitch, yaw)], dtype=dtype))
+    c, s = (
+        torch.tensor([math.cos(a) for a in (roll, pitch, yaw)], dtype=dtype),
+        torch.tensor([math.sin(a) for a in (roll, pitch, yaw)], dtype=dtype),
+    )
     one, zero = torch.ones((), dtype=dtype), torch.zeros((), dtype=dtype)
     rx = torch.stack([one, zero, zero, zero, c[0], -s[0], zero, s[0], c[0]]).view(3, 3)
     ry = torch.stack([c[1], zero, s[1], zero, one, zero, -s[1], zero, c[1]]).view(3, 3)
@@ -110,7 +116,15 @@ class Panda(nn.Module):
         self.register_buffer("sphere_radii", torch.tensor([r for *_, r in SPHERES], dtype=torch.float64))
 
     def forward(self, q: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """q + dt·u, shape broadcast(q, u)."""
+        """The next joint angles q + dt·u.
+
+        Args:
+            q: joint angles (..., 7).
+            u: joint velocities (..., 7).
+
+        Returns:
+            q', shape broadcast(q, u).
+        """
         check_shape(q, "q", (7,), batch=True)
         check_shape(u, "u", (7,), batch=True)
         return q + self.dt * u
@@ -120,26 +134,54 @@ class Panda(nn.Module):
 
         The chain pytorch-kinematics loads (its fixed offsets S_f and joint order) composed as
         R_f = R_parent·S_f^R·Rz(q_j), p_f = p_parent + R_parent·s_f^p: the same transforms as its
-        generic batched FK (a 4×4 product per frame), in a few elementwise ops over all leading
-        dims, differentiable in q.
+        generic batched FK (a 4×4 product per frame), in a few ops per frame over the whole batch
+        (entries first, so each op runs over one long contiguous row), differentiable in q.
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            The origins, (..., 9, 3).
+
+        Raises:
+            ValueError: q does not end in 7 entries.
+        """
+        return self._points(q, None)
+
+    def _points(self, q: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+        """Points ``weights`` (P, 9) @ frame origins (or the origins themselves).
+
+        Returns:
+            The points, (..., P, 3) (P = 9 without weights).
         """
         check_shape(q, "q", (7,), batch=True)
         offsets, joints = self._chain_for(q)
-        c, s = torch.cos(q), torch.sin(q)
-        batch = q.shape[:-1]
-        rotation, position, origins = offsets[0, :3, :3].expand(batch + (3, 3)), offsets[0, :3, 3].expand(batch + (3,)), []
+        flat = q.reshape(-1, 7).T  # (7, B)
+        c, s = torch.cos(flat), torch.sin(flat)
+        rotation = offsets[0, :3, :3, None].expand(3, 3, flat.shape[1])  # (3 rows, 3 columns, B)
+        position, origins = offsets[0, :3, 3, None].expand(3, flat.shape[1]), []
         for frame, joint in enumerate(joints):
             if frame:
-                position = position + rotation @ offsets[frame, :3, 3]
-                rotation = rotation @ offsets[frame, :3, :3]
+                position = position + (rotation * offsets[frame, None, :3, 3, None]).sum(1)
+                rotation = torch.matmul(offsets[frame, :3, :3].T, rotation)  # row i: (S^T R_i)
             if joint >= 0:  # a revolute joint about its frame's z: mix the first two columns
-                x, y, cj, sj = rotation[..., :, 0], rotation[..., :, 1], c[..., joint, None], s[..., joint, None]
-                rotation = torch.stack((cj * x + sj * y, cj * y - sj * x, rotation[..., :, 2]), -1)
+                x, y = rotation[:, 0], rotation[:, 1]
+                rotation = torch.stack((c[joint] * x + s[joint] * y, c[joint] * y - s[joint] * x, rotation[:, 2]), 1)
             origins.append(position)
-        return torch.stack(origins, -2)
+        points = torch.stack(origins)  # (9, 3, B)
+        if weights is not None:
+            points = (weights.to(q) @ points.reshape(len(origins), -1)).reshape(-1, 3, flat.shape[1])
+        return points.permute(2, 0, 1).contiguous().reshape(q.shape[:-1] + points.shape[:2])
 
     def _chain_for(self, q: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
-        """The chain's fixed offsets (9, 4, 4) in q's dtype and device, and each frame's joint (−1: fixed)."""
+        """The chain's fixed offsets and joint order, built once per dtype and device.
+
+        Returns:
+            The offsets (9, 4, 4) in q's dtype and device, and each frame's joint index (−1: fixed).
+
+        Raises:
+            ValueError: a joint of the file does not rotate about its own z.
+        """
         key = (q.dtype, q.device)
         if key not in self._chains:
             chain = panda_chain(q.dtype, q.device)
@@ -152,15 +194,37 @@ class Panda(nn.Module):
         return self._chains[key]
 
     def flange_position(self, q: torch.Tensor) -> torch.Tensor:
-        """The flange's position p(q) in the base frame, (..., 3)."""
+        """The flange's position p(q) in the base frame.
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            p(q), (..., 3).
+        """
         return self.frame_positions(q)[..., -1, :]
 
     def sphere_centers(self, q: torch.Tensor) -> torch.Tensor:
-        """Centres of the collision spheres :data:`SPHERES` (radii ``sphere_radii``), (..., 7, 3)."""
-        return self.sphere_weights.to(q) @ self.frame_positions(q)
+        """Centres of the collision spheres :data:`SPHERES` (radii ``sphere_radii``).
+
+        Args:
+            q: joint angles (..., 7).
+
+        Returns:
+            The centres, (..., 7, 3).
+        """
+        return self._points(q, self.sphere_weights)
 
     def problem(self, cost: nn.Module, horizon: int):
-        """A :class:`~torchbr.Problem` on this arm with its inputs bounded by ±``v_max``."""
+        """A :class:`~torchbr.Problem` on this arm with its inputs bounded by ±``v_max``.
+
+        Args:
+            cost: the cost module (``stage(q, u)``, ``terminal(q)``).
+            horizon: T, the number of inputs.
+
+        Returns:
+            The problem.
+        """
         from torchbr.problem import Problem
 
         return Problem(self, cost, horizon, u_min=-self.v_max, u_max=self.v_max)
