@@ -68,7 +68,7 @@ def test_dt_learns_and_the_problem_bounds_the_velocities():
     q, u = random_angles(3), torch.ones(3, 7, dtype=F64)
     (grad,) = torch.autograd.grad(arm(q, u).sum(), arm.dt)
     assert float(grad) == pytest.approx(21.0)
-    problem = arm.problem(pr.PandaReachCost(arm, pr.GOAL, pr.OBSTACLES), 5)
+    problem = pr.panda_setup(horizon=5).problem
     torch.testing.assert_close(problem.u_max, torch.tensor(V_MAX, dtype=F64))
     torch.testing.assert_close(problem.u_min, -torch.tensor(V_MAX, dtype=F64))
     with pytest.raises(ValueError, match="q: expected shape"):

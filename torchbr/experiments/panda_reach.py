@@ -55,7 +55,8 @@ def panda_setup(
     has to track), the reach's weight w is ``weight`` (:class:`~torchbr.costs.PandaReachCost`),
     and the closed loops report :func:`trial_metrics` and draw :func:`panda_figure`."""
     arm = Panda(dt=DT)
-    problem = arm.problem(PandaReachCost(arm, GOAL, OBSTACLES, w=weight), horizon).to(device)
+    cost = PandaReachCost(arm, GOAL, OBSTACLES, w=weight)
+    problem = Problem(arm, cost, horizon, u_min=-arm.v_max, u_max=arm.v_max).to(device)
     eye = torch.eye(7, dtype=dtype, device=device)
     prior = MultivariateNormal(
         torch.zeros(horizon, 7, dtype=dtype, device=device), prior_std**2 * eye.expand(horizon, 7, 7)

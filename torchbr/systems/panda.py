@@ -97,7 +97,8 @@ class Panda(nn.Module):
     ``dt`` is a buffer, or a parameter of the module when given as an ``nn.Parameter``. The joint
     and velocity limits are :data:`Q_MIN`, :data:`Q_MAX` and :data:`V_MAX` (buffers ``q_min``,
     ``q_max``, ``v_max``): the velocity limits bound the inputs through a problem's
-    ``u_min``/``u_max`` (:meth:`problem`), the joint limits are a cost's business.
+    ``u_min``/``u_max`` (``Problem(arm, cost, T, u_min=-arm.v_max, u_max=arm.v_max)``), the joint
+    limits are a cost's business.
     """
 
     def __init__(self, dt: float = 0.03):
@@ -214,17 +215,3 @@ class Panda(nn.Module):
             The centres, (..., 7, 3).
         """
         return self._points(q, self.sphere_weights)
-
-    def problem(self, cost: nn.Module, horizon: int):
-        """A :class:`~torchbr.Problem` on this arm with its inputs bounded by ±``v_max``.
-
-        Args:
-            cost: the cost module (``stage(q, u)``, ``terminal(q)``).
-            horizon: T, the number of inputs.
-
-        Returns:
-            The problem.
-        """
-        from torchbr.problem import Problem
-
-        return Problem(self, cost, horizon, u_min=-self.v_max, u_max=self.v_max)
