@@ -1,11 +1,11 @@
 """torchbr's warm-started importance sampling beside pytorch_mppi on the Panda's reach.
 
-    python scripts/compare_mppi_panda.py [--seeds 16] [--steps 100] [--samples 500] [--beta 100]
+    python scripts/compare_mppi_panda.py [--seeds 16] [--steps 120] [--samples 500] [--beta 100]
                                          [--sigma2 0] [--json FILE] [--quick]
 
 The task of ``experiment=panda_reach``: the same Panda dynamics module (q' = q + dt·u, dt 0.03,
 velocities clamped to their limits), the same reaching cost (:class:`torchbr.costs.PandaReachCost`,
-its forward kinematics by pytorch-kinematics on both sides), K samples of N(0, 0.4² I) joint
+its forward kinematics by pytorch-kinematics on both sides), K samples of N(0, 0.15² I) joint
 velocities, horizon 30, λ = 1/β, from the ready pose with the preset's joint-velocity process
 noise and encoder error x̂ = q + N(0, σ² I). pytorch_mppi charges its running cost at the state
 after each input, c(q_{t+1}, u_t): torchbr's stage cost at q_t plus its terminal cost, the same
@@ -112,7 +112,7 @@ def ms_per_command(run, setup, x0, steps, samples, beta, sigma2, repeats: int = 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--steps", type=int, default=120)
     parser.add_argument("--samples", type=int, default=500)
     parser.add_argument("--beta", type=float, default=100.0)
     parser.add_argument("--sigma2", type=float, default=0.0)

@@ -153,10 +153,8 @@ def test_the_fused_kinematics_equal_pytorch_kinematics_own():
     torch.testing.assert_close(arm.frame_positions(q), theirs, rtol=0, atol=1e-12)
 
 
-@pytest.mark.integration
-@pytest.mark.parametrize(
-    "controller", ["svmpc", pytest.param("importance_sampling", marks=pytest.mark.slow)]
-)  # about 30 s of compilation each
+@pytest.mark.slow  # 30-40 s of compilation each
+@pytest.mark.parametrize("controller", ["svmpc", "importance_sampling"])
 def test_the_compiled_engine_equals_eager_on_the_arm_in_float64(controller):
     from torchbr.extensions import has_compiler
 

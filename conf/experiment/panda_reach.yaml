@@ -1,6 +1,6 @@
 # @package _global_
 # The Panda's reach against β and σ² (joint-encoder error): receding-horizon importance sampling
-# with warm start (MPPI's weighted mean, K = 500) over 100 steps (3 s); controller=svmpc
+# with warm start (MPPI's weighted mean, K = 500) over 120 steps (3.6 s); controller=svmpc
 # controller.backend=compiled for SV-MPC. Success, collision and final-distance columns.
 defaults:
   - override /setup: panda_reach
@@ -11,10 +11,10 @@ controller:
   mode: mean
   warm_start: true
 sweep:
-  beta: [3.0, 10.0, 30.0, 100.0, 300.0]
+  beta: [10.0, 30.0, 100.0, 300.0]
   beta_logspace: null
   include_inf: true
   sigma2: [0.0, 1.0e-4, 1.0e-3]
-  trials: 12
-  steps: 100
+  trials: 10
+  steps: 120
 bound_trials: 64

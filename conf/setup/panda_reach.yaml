@@ -2,6 +2,6 @@
 # control at dt 0.03; per-trial metrics: success (flange within 2 cm at the end), collision.
 _target_: torchbr.experiments.panda_reach.panda_setup
 horizon: 30
-prior_std: 0.4
-velocity_noise: 0.05
-weight: 500.0
+prior_std: 0.15
+velocity_noise: 0.02
+weight: 5000.0

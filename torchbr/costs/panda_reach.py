@@ -23,7 +23,7 @@ class PandaReachCost(nn.Module):
         arm: Panda,
         goal,
         obstacles,
-        w: float = 500.0,
+        w: float = 5000.0,
         r: float = 0.01,
         kappa: float = 1e5,
         margin: float = 0.03,

@@ -2,7 +2,7 @@
 
 ``torchbr experiment=panda_reach`` (or ``python scripts/panda_reach.py``): closed loops of a
 receding-horizon Gibbs controller (importance sampling with warm start by default; SV-MPC with
-``controller=svmpc``) on the 7-joint Panda (joint-velocity control, dt 0.03, horizon 30, 100
+``controller=svmpc``) on the 7-joint Panda (joint-velocity control, dt 0.03, horizon 30, 120
 steps) whose encoders err by x̂ = q + N(0, σ² I); per (β, σ²) the success rate (the flange within
 2 cm of the goal at the end), the collision rate (an arm sphere inside an obstacle at any step)
 and the figure of the flange paths.
@@ -41,9 +41,9 @@ def trial_metrics(problem: Problem, states: torch.Tensor) -> dict[str, torch.Ten
 
 def panda_setup(
     horizon: int = HORIZON,
-    prior_std: float = 0.4,
-    velocity_noise: float = 0.05,
-    weight: float = 500.0,
+    prior_std: float = 0.15,
+    velocity_noise: float = 0.02,
+    weight: float = 5000.0,
     name: str | None = None,
     dtype=torch.float64,
     device=None,
