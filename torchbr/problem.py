@@ -246,11 +246,10 @@ class Problem(nn.Module):
         return total + self.cost.terminal(x)
 
     def masked_cost(self, x0: torch.Tensor, inputs, on: torch.Tensor) -> torch.Tensor:
-        """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, the state held through the others.
+        """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, in order, the state held through the others.
 
         The cost of the active inputs alone, for roll-outs of a fixed length (one compiled graph for
-        every step t, the steps already taken padded and masked out). The states are rolled out
-        first and the stage cost is one call over all steps (one graph of the cost, not one per step).
+        every step t, the steps already taken padded and masked out).
 
         Args:
             x0: states (..., n).
@@ -260,14 +259,14 @@ class Problem(nn.Module):
         Returns:
             The cost, shape the broadcast of the leading dims (...).
         """
-        x, states, applied = x0, [], []
+        total = 0.0
+        x = x0
         for s, u in enumerate(inputs):
             u = self.saturate(u)
-            states.append(x)
-            applied.append(u)
+            stage = self.cost.stage(x, u)
+            total = total + torch.where(on[s], stage, torch.zeros_like(stage))
             x = torch.where(on[s], self.dynamics(x, u), x)
-        stage = self.cost.stage(broadcast_stack(states, -2), broadcast_stack(applied, -2))
-        return torch.where(on, stage, torch.zeros_like(stage)).sum(-1) + self.cost.terminal(x)
+        return total + self.cost.terminal(x)
 
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """C_t(x, U) (...) and ∇_U C (..., S, m), without building an autograd graph.

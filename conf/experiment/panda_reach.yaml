@@ -11,10 +11,10 @@ controller:
   mode: mean
   warm_start: true
 sweep:
-  beta: [10.0, 30.0, 100.0, 300.0]
+  beta: [10.0, 100.0, 300.0]
   beta_logspace: null
   include_inf: true
   sigma2: [0.0, 1.0e-4, 1.0e-3]
-  trials: 10
+  trials: 20
   steps: 120
 bound_trials: 64

@@ -76,16 +76,20 @@ def panda_setup(
 
 
 def panda_figure(results: dict, arm: Panda | None = None):
-    """Flange paths in 3-D of the sampled closed loops for β = ∞ and β* at the largest σ², with the
-    obstacles and the goal: the set-up's figure for a runner job's ``results`` (β (B,), σ² (S,),
+    """Flange paths in 3-D of the sampled closed loops at the largest σ² for β = ∞ and for the finite
+    β of lowest online cost there (β* when a finite β is β*), with the obstacles and the goal: the
+    set-up's figure for a runner job's ``results`` (β (B,), σ² (S,), ``cost_online`` (B, S),
     ``beta_star`` (S,), ``states_sample`` (B, S, ≤8, T+1, 7), ``success`` (B, S))."""
     plt = pyplot()
     arm = arm or Panda(dt=DT)
     beta, sigma2 = results["beta"], results["sigma2"]
     paths = results["states_sample"].expand(beta.shape + sigma2.shape + results["states_sample"].shape[-3:])
-    star = results.get("beta_star", beta[-1:].expand(sigma2.shape))[-1]
-    at = (beta == star).nonzero()
-    columns = sorted({int(beta.argmax()), int(at[0, 0]) if len(at) else int(beta.argmax())})
+    finite = beta.isfinite() & (beta > 0)
+    columns = [int(beta.argmax())]
+    if bool(finite.any()) and "cost_online" in results:
+        cost = torch.where(finite, results["cost_online"][:, -1], torch.full_like(beta, float("inf")))
+        columns.insert(0, int(cost.argmin()))
+    star = results.get("beta_star", torch.full_like(sigma2, float("inf")))[-1]
     fig = plt.figure(figsize=(4.2 * len(columns), 4.0), dpi=110)
     for k, i in enumerate(columns):
         ax = fig.add_subplot(1, len(columns), k + 1, projection="3d")
@@ -96,9 +100,10 @@ def panda_figure(results: dict, arm: Panda | None = None):
         ax.scatter(*GOAL, marker="*", s=120, color="tab:green")
         ax.scatter(*flange[0, 0].tolist(), marker="o", s=20, color="k")
         ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", xlim=(0.15, 0.7), ylim=(-0.15, 0.45), zlim=(0.2, 0.7))
+        label = "∞" if beta[i].isinf() else f"{float(beta[i]):g}, the best finite β"
+        label += " = β*" if bool(beta[i] == star) else ""
         success = f", success {float(results['success'][i, -1]):.2f}" if "success" in results else ""
-        label = "∞" if beta[i].isinf() else f"{float(beta[i]):g}" + (" (β*)" if i != int(beta.argmax()) else "")
-        ax.set_title(f"β = {label}, σ² = {float(sigma2[-1]):g}{success}", fontsize=8)
+        ax.set_title(f"β = {label}\nσ² = {float(sigma2[-1]):g}{success}", fontsize=8)
     fig.tight_layout()
     return fig
 
