@@ -1,7 +1,7 @@
 # @package _global_
 # The Panda's reach against β and σ² (joint-encoder error): receding-horizon importance sampling
 # with warm start (MPPI's weighted mean, K = 500) over 120 steps (3.6 s); controller=svmpc
-# controller.backend=compiled for SV-MPC. Success, collision and final-distance columns.
+# controller.backend=eager for SV-MPC. Success, collision and final-distance columns.
 defaults:
   - override /setup: panda_reach
   - override /controller: importance_sampling
