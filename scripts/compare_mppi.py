@@ -22,13 +22,12 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import statistics
 import time
 
 import torch
 
 import torchbr as br
-from torchbr.experiments.benchmarking import machine, report
+from torchbr.experiments.benchmarking import machine, report, timed_runs
 
 G, M, L, DT, U_MAX, T = 10.0, 1.0, 1.0, 0.05, 2.0, 15
 
@@ -135,14 +134,9 @@ def summarise(states, inputs) -> dict:
 
 
 def ms_per_command(run, x0, steps, samples, repeats: int = 3) -> float:
-    """Median over ``repeats`` timed runs of one seed, after one untimed warm-up run."""
+    """Median over ``repeats`` timed runs of one seed, after one short untimed warm-up run."""
     run(x0[:1], 5, samples)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run(x0[:1], steps, samples)
-        times.append(1e3 * (time.perf_counter() - start) / steps)
-    return statistics.median(times)
+    return 1e3 * timed_runs(lambda: run(x0[:1], steps, samples), repeats, warmup=0)["median_s"] / steps
 
 
 def main(argv: list[str] | None = None) -> dict:

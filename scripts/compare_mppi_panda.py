@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
-import time
 
 import torch
 
 import torchbr as br
 from torchbr.experiments import panda_reach as pr
-from torchbr.experiments.benchmarking import machine, report
+from torchbr.experiments.benchmarking import machine, report, timed_runs
 
 
 def task(horizon: int = pr.HORIZON):
@@ -99,14 +97,10 @@ def summarise(setup, states) -> dict:
 
 
 def ms_per_command(run, setup, x0, steps, samples, beta, sigma2, repeats: int = 3) -> float:
-    """Median over ``repeats`` timed runs of one seed, after one untimed warm-up run."""
+    """Median over ``repeats`` timed runs of one seed, after one short untimed warm-up run."""
     run(setup, x0[:1], 3, samples, beta, sigma2)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run(setup, x0[:1], steps, samples, beta, sigma2)
-        times.append(1e3 * (time.perf_counter() - start) / steps)
-    return statistics.median(times)
+    timed = timed_runs(lambda: run(setup, x0[:1], steps, samples, beta, sigma2), repeats, warmup=0)
+    return 1e3 * timed["median_s"] / steps
 
 
 def main(argv: list[str] | None = None) -> dict:
