@@ -11,9 +11,9 @@ and the figure of the flange paths.
 from __future__ import annotations
 
 import torch
-from torch.distributions import MultivariateNormal
 
 from torchbr.costs import PandaReachCost
+from torchbr.experiments.planar_arm import joint_velocity_setup
 from torchbr.plots import pyplot
 from torchbr.problem import Problem
 from torchbr.setup import Setup
@@ -57,20 +57,16 @@ def panda_setup(
     arm = Panda(dt=DT)
     cost = PandaReachCost(arm, GOAL, OBSTACLES, w=weight)
     problem = Problem(arm, cost, horizon, u_min=-arm.v_max, u_max=arm.v_max).to(device)
-    eye = torch.eye(7, dtype=dtype, device=device)
-    prior = MultivariateNormal(
-        torch.zeros(horizon, 7, dtype=dtype, device=device), prior_std**2 * eye.expand(horizon, 7, 7)
-    )
-    start = torch.tensor(READY, dtype=dtype, device=device)
-    x0 = MultivariateNormal(start, scale_tril=torch.zeros(7, 7, dtype=dtype, device=device), validate_args=False)
-    return Setup(
+    noise = (DT * velocity_noise) ** 2 * torch.eye(7, dtype=dtype, device=device) if velocity_noise else None
+    return joint_velocity_setup(
         problem,
-        x0,
-        prior,
-        torch.ones(7, dtype=dtype, device=device),
+        READY,
+        prior_std,
+        dtype,
+        device,
         name=name,
         metrics=lambda loops: trial_metrics(problem, loops.states),
-        process_noise=(DT * velocity_noise) ** 2 * eye if velocity_noise else None,
+        process_noise=noise,
         figure=lambda results: panda_figure(results, arm),
     )
 

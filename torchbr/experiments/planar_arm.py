@@ -54,21 +54,31 @@ def arm_setup(
     :func:`arm_figure`."""
     arm = PlanarArm(dt=0.1)
     problem = Problem(arm, ArmReachCost(arm, GOAL, WALL), horizon).to(device)
-    eye = torch.eye(3, dtype=dtype, device=device)
-    prior = MultivariateNormal(
-        torch.zeros(horizon, 3, dtype=dtype, device=device), prior_std**2 * eye.expand(horizon, 3, 3)
-    )
-    start = torch.tensor(START, dtype=dtype, device=device)
-    x0 = MultivariateNormal(start, scale_tril=torch.zeros(3, 3, dtype=dtype, device=device), validate_args=False)
-    return Setup(
+    return joint_velocity_setup(
         problem,
-        x0,
-        prior,
-        torch.ones(3, dtype=dtype, device=device),
+        START,
+        prior_std,
+        dtype,
+        device,
         name=name,
         metrics=lambda loops: trial_metrics(problem, loops.states),
         figure=lambda results: arm_figure(results, arm),
     )
+
+
+def joint_velocity_setup(problem: Problem, start, prior_std: float, dtype=torch.float64, device=None, **setup) -> Setup:
+    """An arm's :class:`~torchbr.Setup` under joint-velocity control: the closed loops start at the
+    joint angles ``start`` (n,) with no spread, the controllers' prior is N(0, prior_std² I) on the
+    joint velocities per step, the encoders err with scale v = 1 on every joint; ``setup`` holds
+    the other :class:`~torchbr.Setup` arguments (name, metrics, figure, process noise)."""
+    n, horizon = problem.state_dim, problem.horizon
+    eye = torch.eye(n, dtype=dtype, device=device)
+    prior = MultivariateNormal(
+        torch.zeros(horizon, n, dtype=dtype, device=device), prior_std**2 * eye.expand(horizon, n, n)
+    )
+    start = torch.tensor(start, dtype=dtype, device=device)
+    x0 = MultivariateNormal(start, scale_tril=torch.zeros(n, n, dtype=dtype, device=device), validate_args=False)
+    return Setup(problem, x0, prior, torch.ones(n, dtype=dtype, device=device), **setup)
 
 
 def opening_height(arm: PlanarArm, q: torch.Tensor) -> torch.Tensor:
