@@ -49,19 +49,15 @@ def _origin(joint: ET.Element, dtype) -> torch.Tensor:
     """
     origin = joint.find("origin")
     xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
-    roll, pitch, yaw = (float(v) for v in origin.get("rpy", "0 0 0").split())
-    c, s = (
-        torch.tensor([math.cos(a) for a in (roll, pitch, yaw)], dtype=dtype),
-        torch.tensor([math.sin(a) for a in (roll, pitch, yaw)], dtype=dtype),
+    (cr, cp, cy), (sr, sp, sy) = zip(
+        *((math.cos(a), math.sin(a)) for a in map(float, origin.get("rpy", "0 0 0").split()))
     )
-    one, zero = torch.ones((), dtype=dtype), torch.zeros((), dtype=dtype)
-    rx = torch.stack([one, zero, zero, zero, c[0], -s[0], zero, s[0], c[0]]).view(3, 3)
-    ry = torch.stack([c[1], zero, s[1], zero, one, zero, -s[1], zero, c[1]]).view(3, 3)
-    rz = torch.stack([c[2], -s[2], zero, s[2], c[2], zero, zero, zero, one]).view(3, 3)
-    matrix = torch.eye(4, dtype=dtype)
-    matrix[:3, :3] = rz @ ry @ rx
-    matrix[:3, 3] = torch.tensor(xyz, dtype=dtype)
-    return matrix
+    rotation = [  # Rz(yaw)·Ry(pitch)·Rx(roll), URDF's convention
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return torch.tensor([row + [p] for row, p in zip(rotation, xyz)] + [[0.0, 0.0, 0.0, 1.0]], dtype=dtype)
 
 
 def panda_chain(dtype=torch.float64, device=None):
