@@ -5,9 +5,10 @@
 // analytic.moments_cost and analytic.error_cost_weight compute, in the same order of operations
 // (float64, row-major small matrices), one β per task over torch's thread pool. No sum crosses
 // β, so results do not depend on the thread count.
-#include <torch/extension.h>
-
 #include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <torch/csrc/utils/pybind.h>
 
 #include <algorithm>
 #include <cmath>
@@ -277,21 +278,21 @@ void error_weight(const Problem& p, Workspace& w, double* G) {
 }  // namespace
 
 // (J_off (B,), G (B, n, n), ok (B,) bool) for betas (B,), all inputs float64 and contiguous.
-std::vector<torch::Tensor> lq_table(torch::Tensor A, torch::Tensor B, torch::Tensor Q, torch::Tensor R,
-                                    torch::Tensor Qf, torch::Tensor x_ref, torch::Tensor u_ref, torch::Tensor mu,
-                                    torch::Tensor S, torch::Tensor S_tril, torch::Tensor m0, torch::Tensor C0,
-                                    torch::Tensor beta) {
+std::vector<at::Tensor> lq_table(at::Tensor A, at::Tensor B, at::Tensor Q, at::Tensor R,
+                                    at::Tensor Qf, at::Tensor x_ref, at::Tensor u_ref, at::Tensor mu,
+                                    at::Tensor S, at::Tensor S_tril, at::Tensor m0, at::Tensor C0,
+                                    at::Tensor beta) {
   for (const auto& t : {A, B, Q, R, Qf, x_ref, u_ref, mu, S, S_tril, m0, C0, beta})
-    TORCH_CHECK(t.scalar_type() == torch::kFloat64 && t.is_contiguous() && t.device().is_cpu(),
+    TORCH_CHECK(t.scalar_type() == at::kDouble && t.is_contiguous() && t.device().is_cpu(),
                 "lq_table: expected contiguous float64 CPU tensors");
   const int n = A.size(0), m = B.size(1), T = mu.size(0);
   const int64_t count = beta.size(0);
   Problem p{n, m, T, A.data_ptr<double>(), B.data_ptr<double>(), Q.data_ptr<double>(), R.data_ptr<double>(),
             Qf.data_ptr<double>(), x_ref.data_ptr<double>(), u_ref.data_ptr<double>(), mu.data_ptr<double>(),
             S.data_ptr<double>(), S_tril.data_ptr<double>(), m0.data_ptr<double>(), C0.data_ptr<double>()};
-  auto offline = torch::empty({count}, beta.options());
-  auto G = torch::empty({count, n, n}, beta.options());
-  auto ok = torch::empty({count}, beta.options().dtype(torch::kBool));
+  auto offline = at::empty({count}, beta.options());
+  auto G = at::empty({count, n, n}, beta.options());
+  auto ok = at::empty({count}, beta.options().dtype(at::kBool));
   const double* betas = beta.data_ptr<double>();
   double *off = offline.data_ptr<double>(), *Gp = G.data_ptr<double>();
   bool* okp = ok.data_ptr<bool>();

@@ -4,8 +4,11 @@
 // O(P^2 D) loops vectorise, and the problems are spread over torch's thread pool. Inputs may
 // have any strides (the compiled engine passes particles stored coordinate-first, (D, N, P));
 // the output has x's.
+#include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
-#include <torch/extension.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty_like.h>
+#include <torch/csrc/utils/pybind.h>
 
 #include <vector>
 
@@ -20,7 +23,7 @@ inline T& at3(T* t, const int64_t* s, int64_t n, int64_t p, int64_t d) {
 }
 
 template <typename T>
-void directions(const torch::Tensor& x, const torch::Tensor& grad, torch::Tensor& out, double bandwidth, bool paper) {
+void directions(const at::Tensor& x, const at::Tensor& grad, at::Tensor& out, double bandwidth, bool paper) {
   const int64_t N = x.size(0), P = x.size(1), D = x.size(2);
   const T *xp = x.data_ptr<T>(), *gp = grad.data_ptr<T>();
   T* op = out.data_ptr<T>();
@@ -53,13 +56,13 @@ void directions(const torch::Tensor& x, const torch::Tensor& grad, torch::Tensor
 
 // phi (N, P, D) from particles x and log-target gradients grad (N, P, D); bandwidth <= 0 takes
 // the median rule (paper: the paper code's).
-torch::Tensor stein_direction(torch::Tensor x, torch::Tensor grad, double bandwidth, bool paper) {
+at::Tensor stein_direction(at::Tensor x, at::Tensor grad, double bandwidth, bool paper) {
   TORCH_CHECK(x.dim() == 3, "x: expected (N, P, D), got ", x.sizes());
   TORCH_CHECK(grad.sizes() == x.sizes(), "grad: expected x's shape ", x.sizes(), ", got ", grad.sizes());
   TORCH_CHECK(x.device().is_cpu() && grad.device().is_cpu(), "x, grad: the Stein operator runs on the CPU");
   TORCH_CHECK(x.is_non_overlapping_and_dense(), "x: expected a dense tensor (any order of its dims)");
   grad = grad.to(x.dtype());
-  auto out = torch::empty_like(x);  // x's strides
+  auto out = at::empty_like(x);  // x's strides
   if (x.numel() == 0) return out;
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "stein_direction", [&] {
     directions<scalar_t>(x, grad, out, bandwidth, paper);

@@ -15,7 +15,13 @@
 // the rest is padding whose prior is in the given mean and precision. `paper`: the paper code's
 // variant (torchbr.SVMPC(variant="paper")): h = (numpy median of all P^2 distances)^2 / log P,
 // beta = inf uses -grad C / P, beta = 0 runs SVGD on the prior; its clip rule is passed apart.
-#include <torch/extension.h>
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
+#include <ATen/ops/scalar_tensor.h>
+#include <torch/csrc/utils/pybind.h>
 
 #include <algorithm>
 #include <atomic>
@@ -233,8 +239,8 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
 
 // All N problems, taken one at a time from a shared counter by `threads` threads.
 template <typename T>
-void solve_all(const Settings& st, const torch::Tensor& U, const torch::Tensor& x, const torch::Tensor& beta,
-               const torch::Tensor& mean, const torch::Tensor& prec, torch::Tensor& out, int64_t threads) {
+void solve_all(const Settings& st, const at::Tensor& U, const at::Tensor& x, const at::Tensor& beta,
+               const at::Tensor& mean, const at::Tensor& prec, at::Tensor& out, int64_t threads) {
   const int64_t N = U.size(0), P = U.size(1), H = U.size(2);
   const T* Up = U.data_ptr<T>();
   const T* xp = x.data_ptr<T>();
@@ -255,8 +261,8 @@ void solve_all(const Settings& st, const torch::Tensor& U, const torch::Tensor& 
   for (auto& t : pool) t.join();
 }
 
-torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, torch::Tensor mean,
-                        torch::Tensor prec, std::vector<double> dynamics, std::vector<double> Q,
+at::Tensor svgd_adam(at::Tensor U, at::Tensor x, at::Tensor beta, at::Tensor mean,
+                        at::Tensor prec, std::vector<double> dynamics, std::vector<double> Q,
                         std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
                         std::vector<double> u_ref, int64_t iterations, double lr, double beta1, double beta2,
                         double eps, double bandwidth, double max_norm, int64_t clip_rule, int64_t active,
@@ -264,10 +270,10 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
   TORCH_CHECK(U.dim() == 4 && U.size(3) == 2, "U: expected (N, P, H, 2), got ", U.sizes());
   TORCH_CHECK(U.device().is_cpu(), "U: the native kernel runs on the CPU");
   const int64_t N = U.size(0), H = U.size(2);
-  TORCH_CHECK(x.sizes() == torch::IntArrayRef({N, 6}), "x: expected (", N, ", 6), got ", x.sizes());
-  TORCH_CHECK(beta.sizes() == torch::IntArrayRef({N}), "beta: expected (", N, "), got ", beta.sizes());
-  TORCH_CHECK(mean.sizes() == torch::IntArrayRef({H, 2}), "prior mean: expected (", H, ", 2), got ", mean.sizes());
-  TORCH_CHECK(prec.sizes() == torch::IntArrayRef({H, 2, 2}), "prior precision: expected (", H, ", 2, 2), got ",
+  TORCH_CHECK(x.sizes() == at::IntArrayRef({N, 6}), "x: expected (", N, ", 6), got ", x.sizes());
+  TORCH_CHECK(beta.sizes() == at::IntArrayRef({N}), "beta: expected (", N, "), got ", beta.sizes());
+  TORCH_CHECK(mean.sizes() == at::IntArrayRef({H, 2}), "prior mean: expected (", H, ", 2), got ", mean.sizes());
+  TORCH_CHECK(prec.sizes() == at::IntArrayRef({H, 2, 2}), "prior precision: expected (", H, ", 2, 2), got ",
               prec.sizes());
   TORCH_CHECK(active >= 1 && active <= H, "active: expected 1 to ", H, " steps, got ", active);
   TORCH_CHECK(clip_rule >= 0 && clip_rule <= 2, "clip_rule: expected 0, 1 or 2, got ", clip_rule);
@@ -279,10 +285,10 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
   st.adam_schedule();
   U = U.contiguous();
   x = x.to(U.dtype()).contiguous();
-  beta = beta.to(torch::kFloat64).contiguous();
+  beta = beta.to(at::kDouble).contiguous();
   mean = mean.to(U.dtype()).contiguous();
   prec = prec.to(U.dtype()).contiguous();
-  auto out = torch::empty_like(U);
+  auto out = at::empty_like(U);
   AT_DISPATCH_FLOATING_TYPES(U.scalar_type(), "svgd_adam", [&] {
     solve_all<scalar_t>(st, U, x, beta, mean, prec, out, threads);
   });
@@ -290,9 +296,9 @@ torch::Tensor svgd_adam(torch::Tensor U, torch::Tensor x, torch::Tensor beta, to
 }
 
 // (sin x, cos x, exp(-|x|)) by the kernel's vector routines, for the tests.
-std::vector<torch::Tensor> vector_math(torch::Tensor x) {
+std::vector<at::Tensor> vector_math(at::Tensor x) {
   x = x.contiguous();
-  auto s = torch::empty_like(x), c = torch::empty_like(x), e = torch::empty_like(x);
+  auto s = at::empty_like(x), c = at::empty_like(x), e = at::empty_like(x);
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_math", [&] {
     constexpr int64_t l = lanes<scalar_t>;
     const int64_t n = x.numel();
@@ -315,23 +321,23 @@ std::vector<torch::Tensor> vector_math(torch::Tensor x) {
 
 // The kernel's cost gradient dC/dU (P, H, 2) of particles U (P, H, 2) from x (6), its first
 // `active` steps in the cost (float64), for the tests: its copy of the dynamics and adjoint.
-torch::Tensor cost_gradient(torch::Tensor U, torch::Tensor x, std::vector<double> dynamics, std::vector<double> Q,
+at::Tensor cost_gradient(at::Tensor U, at::Tensor x, std::vector<double> dynamics, std::vector<double> Q,
                             std::vector<double> R, std::vector<double> Qf, std::vector<double> x_ref,
                             std::vector<double> u_ref, int64_t active) {
-  TORCH_CHECK(U.dim() == 3 && U.size(2) == 2 && U.scalar_type() == torch::kFloat64, "U: expected (P, H, 2) float64");
+  TORCH_CHECK(U.dim() == 3 && U.size(2) == 2 && U.scalar_type() == at::kDouble, "U: expected (P, H, 2) float64");
   const int64_t P = U.size(0), H = U.size(1);
   TORCH_CHECK(active >= 1 && active <= H, "active: expected 1 to ", H, " steps, got ", active);
   Settings st{dynamics[0], dynamics[1], dynamics[2], dynamics[3], Q, R, Qf, x_ref, u_ref, 0, 0.0, 0.0, 0.0, 0.0, 0.0,
               0.0, 0, active, false, 1.0};
   Scratch<double> w(H, P);
   U = U.contiguous();
-  x = x.to(torch::kFloat64).contiguous();
+  x = x.to(at::kDouble).contiguous();
   const double* up = U.data_ptr<double>();
   std::fill(w.u.begin(), w.u.end(), 0.0);
   for (int64_t p = 0; p < P; ++p)
     for (int64_t d = 0; d < 2 * H; ++d) w.u[d * w.Pp + p] = up[p * 2 * H + d];
   cost_grad<double>(st, x.data_ptr<double>(), w);
-  auto out = torch::empty_like(U);
+  auto out = at::empty_like(U);
   double* op = out.data_ptr<double>();
   for (int64_t p = 0; p < P; ++p)
     for (int64_t d = 0; d < 2 * H; ++d) op[p * 2 * H + d] = w.gc[d * w.Pp + p];
@@ -339,14 +345,14 @@ torch::Tensor cost_gradient(torch::Tensor U, torch::Tensor x, std::vector<double
 }
 
 // The lower median of x (>= 0) by the kernel's radix select, for the tests.
-torch::Tensor lower_median(torch::Tensor x) {
+at::Tensor lower_median(at::Tensor x) {
   x = x.contiguous();
   TORCH_CHECK(x.numel() > 0, "x: expected at least one value");
-  torch::Tensor out;
+  at::Tensor out;
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "lower_median", [&] {
     std::vector<typename torchbr::Simd<scalar_t>::Bits> bits(x.numel());
     std::memcpy(bits.data(), x.data_ptr<scalar_t>(), x.numel() * sizeof(scalar_t));
-    out = torch::tensor(torchbr::smallest<scalar_t>(bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
+    out = at::scalar_tensor(torchbr::smallest<scalar_t>(bits.data(), x.numel(), (x.numel() - 1) / 2), x.options());
   });
   return out;
 }
