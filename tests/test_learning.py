@@ -34,8 +34,8 @@ def test_the_data_file_is_the_seeded_problem(data):
 def test_the_imitation_loss_differentiates_in_a_and_b(data, beta):
     """The exact gradient of the loss through the Riccati recursion and the roll-out, against central
     differences in a few entries of A and B (the loss is a smooth function of both)."""
-    expert = learning.inputs(data["A"], data["B"], data["x0"], beta)
-    loss = lambda A, B: (learning.inputs(A, B, data["x0"], beta) - expert).pow(2).mean()  # noqa: E731
+    expert = learning.inputs(learning.imitation_problem(data["A"], data["B"]), data["x0"], beta)
+    loss = lambda A, B: (learning.inputs(learning.imitation_problem(A, B), data["x0"], beta) - expert).pow(2).mean()  # noqa: E731
     A, B = (data[k].clone().requires_grad_(True) for k in ("A0", "B0"))
     grad_A, grad_B = torch.autograd.grad(loss(A, B), (A, B))
     h = 1e-6

@@ -20,6 +20,7 @@ _EXPORTS = {
     "Setup": "torchbr.setup",
     "LQR": "torchbr.policies",
     "LQBR": "torchbr.policies",
+    "lq_trajectory": "torchbr.policies",
     "LinearGaussianPolicy": "torchbr.policies",
     "lqr_input_prior": "torchbr.policies",
     "GaussianError": "torchbr.estimation",

@@ -27,7 +27,8 @@ from torchbr.analytic import expected_cost
 from torchbr.closed_loop import simulate
 from torchbr.costs import QuadraticCost
 from torchbr.estimation import GaussianError
-from torchbr.policies.lq import LQBR, LQR
+from torchbr.policies.lq import LQBR
+from torchbr.policies.lq_trajectory import lq_trajectory
 from torchbr.problem import Problem
 from torchbr.systems import LinearSystem
 
@@ -86,26 +87,36 @@ def _imitation_prior() -> torch.distributions.MultivariateNormal:
     )
 
 
-def inputs(A: torch.Tensor, B: torch.Tensor, x0: torch.Tensor, beta=None) -> torch.Tensor:
-    """The inputs (N, T, m) of LQR (``beta`` None), or the mean inputs of LQBR at ``beta`` (its
-    prior N(0, I)), on x' = Ax + Bu from each start state x0 (N, n): differentiable in A and B.
+def imitation_problem(A: torch.Tensor, B: torch.Tensor) -> Problem:
+    """x' = Ax + Bu with the imitation's cost and horizon; the problem holds A and B themselves,
+    so an optimiser's in-place steps on them reach it.
 
     Args:
         A: the state matrix (n, n).
         B: the input matrix (n, m).
+
+    Returns:
+        The problem.
+    """
+    return Problem(LinearSystem(A, B), imitation_cost(), HORIZON)
+
+
+def inputs(problem: Problem, x0: torch.Tensor, beta=None) -> torch.Tensor:
+    """The inputs (N, T, m) of LQR (``beta`` None), or the mean inputs of LQBR at ``beta`` (its
+    prior N(0, I)), from each start state x0 (N, n): differentiable in the problem's A and B
+    (:func:`~torchbr.policies.lq_trajectory.lq_trajectory`, its gradient from the KKT conditions).
+
+    Args:
+        problem: :func:`imitation_problem`'s problem.
         x0: start states (N, n).
         beta: None (LQR) or LQBR's β.
 
     Returns:
         The inputs (N, T, m).
     """
-    problem = Problem(LinearSystem(A, B), imitation_cost(), HORIZON)
-    policy = LQR(problem) if beta is None else LQBR(problem, _imitation_prior(), beta)  # LQBR's mean input
-    K, k, x, us = policy.K, policy.eta_mean, x0, []
-    for t in range(HORIZON):  # the closed loop without error, u_t = K_t x_t + k_t: no costs, no checks per step
-        us.append((K[t] @ x[..., None])[..., 0] + k[t])
-        x = (A @ x[..., None])[..., 0] + (B @ us[-1][..., None])[..., 0]
-    return torch.stack(us, 1)
+    if beta is None:
+        return lq_trajectory(problem, x0)[1]
+    return lq_trajectory(problem, x0, prior=_imitation_prior(), beta=beta)[1]
 
 
 @dataclass
@@ -133,14 +144,15 @@ def imitate(data: dict, *, steps: int = 200, lr: float = 1e-2, beta=None) -> Imi
         The :class:`Imitation`.
     """
     with torch.no_grad():
-        expert = inputs(data["A"], data["B"], data["x0"], beta)
+        expert = inputs(imitation_problem(data["A"], data["B"]), data["x0"], beta)
     A, B = (data[k].clone().requires_grad_(True) for k in ("A0", "B0"))
+    problem = imitation_problem(A, B)
     opt = torch.optim.Adam([A, B], lr=lr)
     losses, times = [], []
     for _ in range(steps):
         start = time.perf_counter()
         opt.zero_grad()
-        loss = (inputs(A, B, data["x0"], beta) - expert).pow(2).mean()
+        loss = (inputs(problem, data["x0"], beta) - expert).pow(2).mean()
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - start)
