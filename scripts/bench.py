@@ -6,8 +6,8 @@
 (a) exact LQ tables, 50 β × 4 σ² and 1e4 β × 100 σ² (float64), through ``cost_table``'s C++
     kernel (its build time apart) and through torch;
 (b) Monte Carlo LQ, 1e5 trials × 50 β × 4 σ² = 2e7 closed loops of 12 steps (float32, per-trial
-    totals through the linear-Gaussian fast path, sliced over β to a 16 MiB working set), and the
-    step-by-step loop with per-step costs for comparison;
+    totals through the linear-Gaussian fast path, sliced over β to a 16 MiB working set), the same
+    in float64, and the step-by-step loop with per-step costs for comparison;
 (c) the reduced paper SV-MPC sweep, 10 trials × 8 β × 4 s in one batch at full settings (16
     particles × 2000 Adam steps × 12 steps), on the fastest path for the device (the C++ kernel
     on a CPU, torch.compile on a GPU), with its build or compile time and achieved FLOP/s (a model
@@ -95,30 +95,30 @@ def bench_exact(device, quick: bool, repeats: int) -> dict:
 
 
 def bench_monte_carlo(device, quick: bool, repeats: int, memory_budget: str = "16MiB") -> dict:
-    setup = paper_linear(torch.float64, device)
     beta = paper_beta_grid(50).to(device)[:, None]
-    policy = br.LQBR(setup.problem, setup.prior, beta).to(torch.float32)  # gains in float64, then cast
-    problem = br.Problem(
-        setup.problem.dynamics.to(torch.float32), setup.problem.cost.to(torch.float32), setup.problem.horizon
-    )
-    error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0], device=device), setup.error_scale.float())
     trials = 200 if quick else 100_000
-    gen = torch.Generator(device).manual_seed(0)
-    x0 = sample_mvn(setup.x0, trials, gen).float()
-
-    def run(keep="totals"):
-        return br.simulate(problem, policy, x0, error, gen, keep=keep, memory_budget=memory_budget).total_cost
-
     closed_loops = trials * 50 * 4
     out = {}
-    for name, keep, times in (("b_monte_carlo", "totals", repeats), ("b_monte_carlo_stepped", "costs", 1)):
+    runs = (("b_monte_carlo", torch.float32, "totals", repeats), ("b_monte_carlo_stepped", torch.float32, "costs", 1))
+    for name, dtype, keep, times in runs + (("b_monte_carlo_float64", torch.float64, "totals", repeats),):
+        setup = paper_linear(torch.float64, device)
+        policy = br.LQBR(setup.problem, setup.prior, beta).to(dtype)  # gains in float64, then cast
+        problem = setup.problem.to(dtype)  # (in place)
+        error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0], device=device, dtype=dtype), setup.error_scale)
+        gen = torch.Generator(device).manual_seed(0)
+        x0 = sample_mvn(setup.x0, trials, gen).to(dtype)
+
+        def run():
+            return br.simulate(problem, policy, x0, error, gen, keep=keep, memory_budget=memory_budget).total_cost
+
         with PeakMemory() as memory:
-            timing = timed_runs(lambda: run(keep), times, 1, device)
+            timing = timed_runs(run, times, 1, device)
         out[name] = _result(
             name,
             timing,
             quick,
             size=f"{trials} trials x 50 beta x 4 sigma2",
+            dtype=str(dtype).removeprefix("torch."),
             keep=keep,
             closed_loops=closed_loops,
             closed_loops_per_s=closed_loops / timing["median_s"],

@@ -75,12 +75,14 @@ def test_workspace_absorbs_at_goal_and_on_crash():
     assert float(term[0]) == 0.0 and bool(torch.isinf(term[1:4]).all())
 
 
-@pytest.mark.integration
-def test_compiled_and_eager_steps_agree_and_wide_slit_is_preferred_at_low_beta():
+@pytest.mark.slow
+def test_the_compiled_and_the_eager_step_agree():
+    """The compiled and the eager step on the same counter-based inputs: every roll-out's outcome
+    agrees, but for the rare path that grazes a box within float32 rounding (which compiled and
+    eager code may round either way, differently on each CPU). Slow tier: compiling the step
+    (its counter-based generator unrolled) takes about a minute on a machine without the compile
+    cache; the fast tier runs the same roll-outs eagerly."""
     setup = ds.double_slit()
-    # The compiled and the eager step on the same counter-based inputs: every roll-out's outcome
-    # agrees, but for the rare path that grazes a box within float32 rounding (which compiled and
-    # eager code may round either way, differently on each CPU).
     key, std, T, chunk = key_from(torch.Generator().manual_seed(0), None), setup.prior.stddev, 100, 1 << 14
     finals = []
     for advance in (torch.compile(rollouts._advance, dynamic=True), rollouts._advance):
@@ -91,7 +93,15 @@ def test_compiled_and_eager_steps_agree_and_wide_slit_is_preferred_at_low_beta()
     same = finals[0][2] == finals[1][2]
     assert float(same.float().mean()) >= 0.999 and {0.0, 2.0} <= set(finals[1][2].tolist())
     torch.testing.assert_close(finals[0][:2, same], finals[1][:2, same], rtol=1e-4, atol=1e-4)
-    roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0))
+    compiled = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0))
+    eager = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), compile=False)
+    torch.testing.assert_close(compiled.cost, eager.cost, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.integration
+def test_prior_rollouts_keep_their_paths_and_the_wide_slit_is_preferred_at_low_beta():
+    setup = ds.double_slit()
+    roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), compile=False)
     # The kept input sequences, run through the problem's own roll-out and cost, give the paths.
     states = setup.problem.rollout(setup.start, roll.inputs)
     torch.testing.assert_close(states[..., :2], roll.paths)

@@ -372,7 +372,8 @@ def test_gradcheck_on_every_differentiable_path(paper, path):
 
         data = torch.load(learning.IMITATION_DATA)
         B = data["B0"][:2].clone().requires_grad_(True)  # two rows of B, the rest fixed
-        f = lambda rows: learning.inputs(data["A0"], torch.cat((rows, data["B0"][2:])), data["x0"][:2]).sum()  # noqa: E731
+        problem = lambda rows: learning.imitation_problem(data["A0"], torch.cat((rows, data["B0"][2:])))  # noqa: E731
+        f = lambda rows: learning.inputs(problem(rows), data["x0"][:2]).sum()  # noqa: E731
         functions[path] = (f, (B,))
     f, inputs = functions[path]
     assert torch.autograd.gradcheck(f, inputs, eps=1e-6, atol=1e-6, rtol=1e-5)

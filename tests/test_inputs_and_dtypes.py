@@ -213,3 +213,39 @@ def test_cuda_matches_cpu(paper):
     x0 = setup.x0.mean + torch.randn(256, 6, dtype=F64, device="cuda", generator=gen) * setup.x0.stddev
     sim = br.simulate(setup.problem, br.LQBR(setup.problem, setup.prior, beta), x0, error, generator=gen)
     assert sim.states.device.type == "cuda" and sim.total_cost.shape == (3, 2, 256)
+
+
+def test_float32_closed_loops_agree_with_float64_and_the_exact_cost_within_monte_carlo_error(tmp_path):
+    """The paper's linear problem, LQBR over its β grid and σ² ∈ {0, 1, 4, 9}: the float32 Monte
+    Carlo mean (gains, noise and roll-out all float32) lies within 4 standard errors of the float64
+    closed form, as does the float64 Monte Carlo mean; and the runner's ``dtype=float32`` job lies
+    within 4 standard errors of its exact column on every row. Rounding in float32 is far below the
+    Monte Carlo error at these sizes, so this holds whatever the CPU's rounding."""
+    from torchbr.experiments.paper_setups import paper_beta_grid, paper_linear
+
+    sigma2, trials = torch.tensor([0.0, 1.0, 4.0, 9.0]), 4000
+    beta = paper_beta_grid(8)[:, None]
+    exact = None
+    for dtype in (torch.float64, torch.float32):
+        setup = paper_linear(dtype)
+        policy = br.LQBR(setup.problem, setup.prior, beta.to(dtype))
+        error = br.GaussianError(sigma2.to(dtype), setup.error_scale)
+        if exact is None:
+            exact = br.expected_cost(setup.problem, policy, setup.x0, error)
+        gen = torch.Generator().manual_seed(1)
+        totals = br.simulate(setup.problem, policy, sample_mvn(setup.x0, trials, gen), error, gen).total_cost
+        assert totals.dtype == dtype and totals.shape == (8, 4, trials)
+        mean, se = totals.double().mean(-1), totals.double().std(-1) / math.sqrt(trials)
+        assert bool(((mean - exact).abs() <= 4 * se).all()), (dtype, ((mean - exact) / se).abs().max())
+    from torchbr_cli import run_here
+
+    from torchbr.files import read_csv
+
+    run_here(
+        "dtype=float32", "sweep.trials=2000", "sweep.beta_logspace.num=6", f"hydra.run.dir={tmp_path}", "progress=false"
+    )
+    rows = read_csv(tmp_path / "metrics.csv")
+    assert len(rows) == 7 * 4
+    for r in rows:
+        gap = abs(float(r["cost_online"]) - float(r["cost_online_exact"]))
+        assert gap <= 4 * float(r["cost_online_se"]) + 1e-9 * float(r["cost_online_exact"]), r
