@@ -105,3 +105,22 @@ def test_the_certificate_is_the_mean_for_constant_samples_nan_for_few_trials_and
     ucb = bounds.mean_upper_bound(torch.stack((skewed, skewed, 2 * skewed)), generator=torch.Generator().manual_seed(1))
     assert float(ucb[0]) == float(ucb[1]) and math.isclose(float(ucb[2]), 2 * float(ucb[0]), rel_tol=1e-12)
     assert float(ucb[0]) > float(skewed.mean())
+
+
+def test_rho_without_the_estimates_is_the_same_in_slices():
+    """estimation_samples(keep_estimates=False) computes ρ in slices of the leading dims without
+    forming the estimates: the same numbers as with them, bit for bit, from the same draws."""
+    from torchbr.bounds.sampled import _sliced_rho
+
+    setup = paper_linear()
+    gen = torch.Generator().manual_seed(0)
+    states = torch.randn(7, 1, 50, 13, 6, generator=gen, dtype=torch.float64)
+    error = br.GaussianError(torch.tensor([0.0, 1.0, 9.0], dtype=torch.float64), setup.error_scale)
+    full = bounds.estimation_samples(states, error, torch.Generator().manual_seed(1))
+    lean = bounds.estimation_samples(states, error, torch.Generator().manual_seed(1), keep_estimates=False)
+    assert lean[0] is None and lean[1].shape == full[1].shape == (7, 3, 50, 12)
+    assert torch.equal(lean[1], full[1])
+    xi = torch.randn(50, 12, 6, generator=gen, dtype=torch.float64)
+    std = error.std.reshape(3, 1, 1, 6).expand(7, 3, 1, 1, 6)
+    x = states[..., :-1, :].expand(7, 3, 50, 12, 6)
+    assert torch.equal(_sliced_rho(x, std, xi, max_elements=5000), bounds.rho(x, x + std * xi))

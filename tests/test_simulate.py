@@ -265,3 +265,20 @@ def test_budget_parsing_and_slices():
     assert chunk_slices(10, 3500, 1000) == [slice(i, i + 2) for i in range(0, 10, 2)]  # 700 B ≤ 1000 B each
     assert chunk_slices(5, 5000, 2000) == [slice(0, 2), slice(2, 4), slice(4, 5)]
     assert chunk_slices(3, 10**9, 1) == [slice(0, 1), slice(1, 2), slice(2, 3)]
+
+
+def test_kept_trajectories_are_the_same_whether_or_not_a_gradient_is_asked(paper):
+    """Without a gradient the states, estimates and inputs are written step by step into one
+    buffer each; with one they are stacked (autograd): the same tensors, bit for bit."""
+    beta = torch.tensor([[1.0], [300.0]], dtype=torch.float64)
+    error = br.GaussianError(torch.tensor([0.0, 4.0], dtype=torch.float64), paper.error_scale)
+    x0 = sample_mvn(paper.x0, 16, torch.Generator().manual_seed(0))
+    runs = []
+    for b in (beta, beta.clone().requires_grad_(True)):
+        gen = torch.Generator().manual_seed(5)
+        runs.append(br.simulate(paper.problem, br.LQBR(paper.problem, paper.prior, b), x0, error, gen, keep="states"))
+    assert runs[1].states.requires_grad and not runs[0].states.requires_grad
+    for name in ("states", "estimates", "inputs", "costs"):
+        a, b = getattr(runs[0], name), getattr(runs[1], name)
+        assert a.shape == b.shape and torch.equal(a, b.detach()), name
+    assert runs[0].states.shape == (2, 2, 16, 13, 6) and runs[0].inputs.shape == (2, 2, 16, 12, 2)

@@ -338,18 +338,22 @@ def _simulate(loop: _Loop) -> Trajectories:
     xi, w = loop.draws
     estimator = as_estimator(error)
     x_hat, belief = (x, None) if estimator is None else estimator.start(x, xi[0])
-    states, estimates, inputs, costs = [x], [], [], []
+    costs, kept = [], None
     accumulate = run.keep in ("totals", "summary")  # a running total instead of the per-step costs
     act = lambda x_hat, t: problem.saturate(policy(x_hat, t, generator=loop.generator))  # noqa: E731  (the bounds)
     for t in range(T):
         u = (recomputed(act, loop.generator) if loop.recompute else act)(x_hat, 0 if run.steps else t)
         stage = problem.cost.stage(x, u)
         costs = [costs[0] + stage] if accumulate and costs else costs + [stage]
-        x = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
+        x_next = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
         if keep_states:
-            states.append(x)
-            estimates.append(x_hat)
-            inputs.append(u)
+            if kept is None:
+                full = (N,) + tuple(torch.broadcast_shapes(batch, stage.shape[1:]))
+                kept = _KeptSteps(
+                    full, T, x, x_next, u, differentiable=any(v.requires_grad for v in (x_hat, u, x_next))
+                )
+            kept.put(t, x, x_hat, u)
+        x = x_next
         if t + 1 < T:
             x_hat, belief = (x, None) if estimator is None else estimator.step(belief, u, x, xi[t + 1])
     costs = [costs[0] + problem.cost.terminal(x)] if accumulate else costs + [problem.cost.terminal(x)]
@@ -359,9 +363,47 @@ def _simulate(loop: _Loop) -> Trajectories:
     cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)
     if not keep_states:
         return Trajectories(costs=cost)
+    return Trajectories(*kept.tensors(x), cost)
 
-    def stack(seq, last):
-        return torch.stack([s.expand(full + last) for s in seq], dim=len(full)).movedim(0, len(full) - 1)
 
-    n, m = loop.x0.shape[-1], inputs[0].shape[-1]
-    return Trajectories(stack(states, (n,)), stack(estimates, (n,)), stack(inputs, (m,)), cost)
+class _KeptSteps:
+    """The states, estimates and inputs of a closed loop, gathered step by step.
+
+    Each is an (N, *batch, steps, k) tensor, returned as a (*batch, N, steps, k) view: written in
+    place into buffers allocated once when nothing at the first step requires grad (one copy of the
+    trajectories in memory), stacked at the end otherwise (autograd keeps one node per step).
+    """
+
+    def __init__(
+        self, full: tuple, T: int, x: torch.Tensor, x_next: torch.Tensor, u: torch.Tensor, differentiable: bool
+    ):
+        self.full, self.lists = full, ([], [], []) if differentiable and torch.is_grad_enabled() else None
+        if self.lists is None:
+            n, m, dtype = x.shape[-1], u.shape[-1], torch.promote_types(x.dtype, x_next.dtype)
+            shapes = ((T + 1, n, dtype), (T, n, dtype), (T, m, u.dtype))
+            self.buffers = tuple(torch.empty(full + (k, d), dtype=dt, device=x.device) for k, d, dt in shapes)
+
+    def put(self, t: int, x: torch.Tensor, x_hat: torch.Tensor, u: torch.Tensor) -> None:
+        """Keep step t's state x_t, estimate x̂_t and input u_t."""
+        if self.lists is not None:
+            for seq, v in zip(self.lists, (x, x_hat, u)):
+                seq.append(v)
+            return
+        for buf, v in zip(self.buffers, (x, x_hat, u)):
+            buf[..., t, :] = v
+
+    def tensors(self, x_last: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(states (…, N, T+1, n), estimates (…, N, T, n), inputs (…, N, T, m)), given x_T.
+
+        Returns:
+            The three tensors.
+        """
+        d = len(self.full)
+        if self.lists is None:
+            self.buffers[0][..., -1, :] = x_last
+            return tuple(b.movedim(0, d - 1) for b in self.buffers)
+        self.lists[0].append(x_last)
+        return tuple(
+            torch.stack([v.expand(self.full + v.shape[-1:]) for v in seq], dim=d).movedim(0, d - 1)
+            for seq in self.lists
+        )

@@ -178,7 +178,12 @@ def offline_error_samples(
 
 
 def estimation_samples(
-    states: torch.Tensor, error, generator: torch.Generator | None, inputs: torch.Tensor | None = None
+    states: torch.Tensor,
+    error,
+    generator: torch.Generator | None,
+    inputs: torch.Tensor | None = None,
+    *,
+    keep_estimates: bool = True,
 ):
     """Estimates X̂_t of offline states (…, N, T+1, n) at steps t < T and ρ(X_t, X̂_t) (…, N, T).
 
@@ -194,10 +199,13 @@ def estimation_samples(
             (X̂_t = X_t, ρ = 0).
         generator: the ``torch.Generator`` of the error's draws, or None.
         inputs: the loops' inputs (…, N, T, m); needed for a filter.
+        keep_estimates: return X̂_t; False: None in its place, and with a ``GaussianError`` ρ is
+            computed in slices of the leading dims, so that no (…, N, T, n) tensor of the
+            broadcast shape is formed (the same numbers, a fraction of the memory).
 
     Returns:
-        (X̂_t (…, N, T, n), ρ(X_t, X̂_t) (…, N, T)), the leading dims broadcast with the error's
-        batch.
+        (X̂_t (…, N, T, n) or None, ρ(X_t, X̂_t) (…, N, T)), the leading dims broadcast with the
+        error's batch.
 
     Raises:
         ValueError: ``error`` is not additive Gaussian (a filter, say) and ``inputs`` is None.
@@ -218,8 +226,25 @@ def estimation_samples(
     std = std.reshape(std.shape[:-1] + (1, 1) + std.shape[-1:])
     lead = torch.broadcast_shapes(states.shape[:-3], std.shape[:-3])
     states_b = states.expand(lead + states.shape[-3:])
+    if not keep_estimates:
+        return None, _sliced_rho(states_b, std.expand(lead + std.shape[-3:]), xi)
     estimates = states_b + std * xi
     return estimates, rho(states_b, estimates)
+
+
+def _sliced_rho(states: torch.Tensor, std: torch.Tensor, xi: torch.Tensor, max_elements: int = 1 << 21):
+    """ρ(X, X + std·ξ) for states (…, N, T, n) and std (…, 1, 1, n), sliced over the first leading dim.
+
+    The leading dims of states and std are the same; each slice holds about ``max_elements``
+    entries at most.
+
+    Returns:
+        ρ (…, N, T).
+    """
+    if states.dim() == 3:
+        return rho(states, states + std * xi)
+    step = max(1, max_elements // states[0].numel())
+    return torch.cat([rho(x, x + s * xi) for x, s in zip(states.split(step), std.split(step))])
 
 
 def filtered_estimates(states: torch.Tensor, inputs: torch.Tensor, estimator, generator) -> torch.Tensor:

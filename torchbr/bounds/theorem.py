@@ -202,7 +202,7 @@ def _aligned_terms(given: _Inputs, *, l, l_quantile: float, num_samples: int, ge
     Returns:
         (ρ_t, l_t(U_t), l_t, the KL :class:`Estimate`).
     """
-    rho_t = estimation_samples(given.states, given.error, generator, given.inputs)[1]
+    rho_t = estimation_samples(given.states, given.error, generator, given.inputs, keep_estimates=False)[1]
     l_u, kl = _lipschitz_and_kl(given, num_samples=num_samples, generator=generator)
     batch = torch.broadcast_shapes(rho_t.shape[:-2], given.beta.shape, given.error.batch_shape)
     l_t = _levels(l_u, l, l_quantile).expand(batch + l_u.shape[-1:])
