@@ -44,3 +44,21 @@ def test_engine_bench_quick_times_eager_and_compiled_on_a_plain_module(tmp_path)
     for engine in ("eager", "compiled"):
         assert runs[engine]["ms_per_iteration"] > 0 and runs[engine]["first_call_s"] > 0
     assert runs["compiled_speedup_over_eager"] > 0 and data["machine"]["threads"] == 1
+
+
+@pytest.mark.slow
+def test_scaling_quick_fits_an_exponent_per_workload(tmp_path):
+    """Each point in its own process; time grows with the work (a positive exponent), and the
+    streaming simulate's memory does not grow tenfold with tenfold trials."""
+    import subprocess
+
+    script = SCRIPT.with_name("scaling.py")
+    subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)], check=True, capture_output=True)
+    data = json.loads((tmp_path / "scaling.json").read_text())
+    assert set(data["points"]) == {"trials", "beta", "horizon", "samples", "runner"}
+    assert (tmp_path / "scaling.png").stat().st_size > 0
+    for kind in ("trials", "beta", "horizon", "samples"):
+        rows = data["points"][kind]
+        assert len(rows) == 2 and all(r["seconds"] > 0 for r in rows), kind
+    assert data["exponents"]["trials"]["time"] > 0.3
+    assert data["exponents"]["trials"]["memory"] < 0.9
