@@ -48,6 +48,11 @@ def main(argv=None) -> dict:
         "torchbr_lqr": {"losses": lqr.losses, "ms_per_step": lqr.ms_per_step},
         "torchbr_lqbr_beta_10": {"losses": lqbr.losses, "ms_per_step": lqbr.ms_per_step},
     }
+    for name, run in (("LQR", lqr), ("LQBR, beta = 10", lqbr)):
+        loss = f"loss {run.losses[0]:.4g} -> {run.losses[-1]:.4g}"
+        print(f"imitation through {name}: {loss}, {run.ms_per_step:.2f} ms per step")
+    if not args.mpc_python:
+        print("imitation: mpc.pytorch not run (give --mpc-python PATH, the python of an environment with mpc)")
     if args.mpc_python:
         side = subprocess.run(
             [args.mpc_python, str(MPC_SIDE), str(learning.IMITATION_DATA), str(steps), str(lr)],

@@ -97,3 +97,6 @@ def test_its_errors_name_the_argument():
         lq_trajectory(lq.problem, torch.full((2,), math.nan, dtype=torch.float64))
     with pytest.raises(ValueError, match="beta"):
         lq_trajectory(lq.problem, x0, prior=lq.prior, beta=-1.0)
+    batched = torch.distributions.MultivariateNormal(lq.prior.mean.expand(2, 3, 1), lq.prior.covariance_matrix)
+    with pytest.raises(ValueError, match=r"prior: expected one prior per step, batch shape \(3,\)"):
+        lq_trajectory(lq.problem, x0, prior=batched, beta=1.0)

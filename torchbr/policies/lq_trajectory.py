@@ -187,9 +187,9 @@ def lq_trajectory(
     )
     R_t, r_t = R.expand(T, m, m), (-(R @ u_ref)).expand(T, m)
     if prior is not None:
+        if isinstance(prior, MultivariateNormal) and prior.batch_shape != (T,):
+            raise ValueError(f"prior: expected one prior per step, batch shape ({T},), got {tuple(prior.batch_shape)}")
         check_lqbr(problem, prior, "lq_trajectory")
-        if prior.batch_shape != (T,):
-            raise ValueError(f"prior: expected batch shape ({T},), got {tuple(prior.batch_shape)}")
         inv_beta = torch.where(torch.isinf(beta), 0.0, 1.0 / beta).to(dtype)[..., None, None]
         S_inv = torch.cholesky_inverse(torch.linalg.cholesky(prior.covariance_matrix.to(dtype)))
         R_t = R_t + inv_beta[..., None] * S_inv
