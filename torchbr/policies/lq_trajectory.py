@@ -18,7 +18,8 @@ from torch.autograd.function import once_differentiable
 from torch.distributions import MultivariateNormal
 
 from torchbr.checks import as_beta, check_finite, check_shape
-from torchbr.distributions import symmetrize
+from torchbr.distributions import broadcast_stack, symmetrize
+from torchbr.policies.lq import check_lqbr
 from torchbr.problem import Problem
 
 
@@ -50,8 +51,7 @@ def _gains(C: torch.Tensor, C_T: torch.Tensor, F: torch.Tensor):
         Ks.append(K), Gs.append(G), Ps.append(P), infos.append(info)
     if bool(torch.stack(torch.broadcast_tensors(*infos)).any()):
         raise ValueError("problem: R + BᵀPB is not positive definite at some step (no unique LQ minimiser)")
-    stack = lambda v: torch.stack(torch.broadcast_tensors(*v[::-1]), -3)  # noqa: E731
-    return stack(Ks), stack(Gs), stack(Ps)
+    return tuple(broadcast_stack(v[::-1], -3) for v in (Ks, Gs, Ps))
 
 
 def _vm(v: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
@@ -85,8 +85,7 @@ def _solve(K, G, P, F, c, c_T, x0):
         u = _vm(x, K_t.mT) + k_t
         x = _vm(x, A_T) + _vm(u, B_T)
         xs.append(x), us.append(u)
-    x, u = (torch.stack(torch.broadcast_tensors(*v), -2) for v in (xs, us))
-    p = torch.stack(torch.broadcast_tensors(*ps[::-1]), -2)
+    x, u, p = (broadcast_stack(v, -2) for v in (xs, us, ps[::-1]))
     return torch.cat([x[..., :-1, :], u], -1), x, _vm(x, P) + p
 
 
@@ -171,8 +170,6 @@ def lq_trajectory(
         ValueError: input bounds, ``x0`` of the wrong shape or not finite, β ≤ 0 or NaN, a finite β
             without a prior, or a prior of the wrong shapes or not positive definite.
     """
-    from torchbr.policies.lq import check_lqbr
-
     problem.require_linear_quadratic("lq_trajectory")
     n, m, T = problem.state_dim, problem.input_dim, problem.horizon
     check_shape(x0, "x0", (n,), batch=True)
