@@ -123,4 +123,4 @@ def test_rho_without_the_estimates_is_the_same_in_slices():
     xi = torch.randn(50, 12, 6, generator=gen, dtype=torch.float64)
     std = error.std.reshape(3, 1, 1, 6).expand(7, 3, 1, 1, 6)
     x = states[..., :-1, :].expand(7, 3, 50, 12, 6)
-    assert torch.equal(_sliced_rho(x, std, xi, max_elements=5000), bounds.rho(x, x + std * xi))
+    assert torch.equal(_sliced_rho(x, std, xi, budget=5000 * 8), bounds.rho(x, x + std * xi))

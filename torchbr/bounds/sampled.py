@@ -12,6 +12,7 @@ import torch
 from torch.distributions import MultivariateNormal
 
 from torchbr.bounds.terms import Estimate, rho
+from torchbr.chunking import chunk_slices
 from torchbr.closed_loop import simulate
 from torchbr.distributions import broadcast_stack, sample_mvn
 from torchbr.inference import log_weights
@@ -232,19 +233,19 @@ def estimation_samples(
     return estimates, rho(states_b, estimates)
 
 
-def _sliced_rho(states: torch.Tensor, std: torch.Tensor, xi: torch.Tensor, max_elements: int = 1 << 21):
+def _sliced_rho(states: torch.Tensor, std: torch.Tensor, xi: torch.Tensor, budget: int = 16 << 20):
     """ρ(X, X + std·ξ) for states (…, N, T, n) and std (…, 1, 1, n), sliced over the first leading dim.
 
-    The leading dims of states and std are the same; each slice holds about ``max_elements``
-    entries at most.
+    The leading dims of states and std are the same; each slice's estimates take about ``budget``
+    bytes at most (:func:`torchbr.chunking.chunk_slices`).
 
     Returns:
         ρ (…, N, T).
     """
     if states.dim() == 3:
         return rho(states, states + std * xi)
-    step = max(1, max_elements // states[0].numel())
-    return torch.cat([rho(x, x + s * xi) for x, s in zip(states.split(step), std.split(step))])
+    parts = chunk_slices(states.shape[0], states.numel() * states.element_size(), budget)
+    return torch.cat([rho(states[s], states[s] + std[s] * xi) for s in parts])
 
 
 def filtered_estimates(states: torch.Tensor, inputs: torch.Tensor, estimator, generator) -> torch.Tensor:
