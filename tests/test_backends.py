@@ -90,15 +90,15 @@ def no_cxx():
 def test_auto_importance_sampling_falls_back_to_eager_with_one_warning(no_cxx):
     problem, prior = _swing(6)
     beta = torch.tensor([1.0, 10.0], dtype=F64)[:, None]
-    auto = br.ImportanceSampling(problem, prior, beta, num_samples=32, backend="auto")
-    eager = br.ImportanceSampling(problem, prior, beta, num_samples=32)
-    assert auto.backend == "compiled"
+    auto = br.ImportanceSampling(problem, prior, beta, num_samples=32, warm_start=True)  # auto: looped
+    eager = br.ImportanceSampling(problem, prior, beta, num_samples=32, warm_start=True, backend="eager")
+    assert auto.backend == "looped"
     x = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)[:, None, None, :]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         first = auto(x, 0, torch.Generator().manual_seed(0))
         second = auto(x, 1, torch.Generator().manual_seed(1))
-    mine = [w for w in caught if "backend='auto' chose 'compiled', which failed to build" in str(w.message)]
+    mine = [w for w in caught if "backend='auto' chose 'looped', which failed to build" in str(w.message)]
     assert len(mine) == 1 and auto.backend == "eager"
     assert torch.equal(first, eager(x, 0, torch.Generator().manual_seed(0)))
     assert torch.equal(second, eager(x, 1, torch.Generator().manual_seed(1)))
@@ -130,6 +130,59 @@ def test_auto_sv_mpc_falls_back_when_the_kernel_does_not_build(tmp_path, monkeyp
         assert torch.equal(got, want)
     finally:
         ext._module.cache_clear()
+
+
+def test_auto_importance_sampling_loops_for_a_receding_horizon_and_is_eager_otherwise():
+    """The default backend: the looped graph under a warm start (one build serves every command),
+    eager for a single call or a shrinking horizon and for the adaptive temperature."""
+    problem, prior = _swing(6)
+    pick = lambda **kw: br.ImportanceSampling(problem, prior, 1.0, num_samples=8, **kw).backend  # noqa: E731
+    assert pick(warm_start=True) == "looped" and pick(warm_start=True, mode="mean") == "looped"
+    assert pick() == "eager" and pick(warm_start=True, ess_target=0.5) == "eager"
+    assert pick(backend="compiled") == "compiled" and pick(backend="looped") == "looped"
+
+
+@pytest.mark.parametrize("chunk", [1, 4, 5, 30])
+def test_the_looped_cost_equals_the_sequence_cost_from_every_start(chunk):
+    """Problem.looped_cost (a while_loop over chunks of steps, eager here) at each start s equals
+    sequence_cost of the inputs from s, within the bounds, for chunks that do and do not divide T."""
+    problem, _ = _swing(7)
+    problem = br.Problem(problem.dynamics, problem.cost, 7, u_min=-1.0, u_max=1.0)
+    x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)[:, None, :]
+    U = 2 * torch.randn(2, 5, 7, 1, dtype=F64, generator=torch.Generator().manual_seed(0))
+    for s in range(7):
+        got = problem.looped_cost(x0, U, torch.tensor(s), chunk)
+        torch.testing.assert_close(got, problem.sequence_cost(x0, U[..., s:, :]), rtol=1e-13, atol=0)
+
+
+@pytest.mark.integration
+@needs_compiler
+def test_looped_importance_sampling_builds_once_equals_eager_and_differentiates_eagerly(recwarn):
+    """backend="looped": one graph for a shrinking horizon longer than dynamo's recompile limit,
+    the eager engine's closed loop to rounding; a call whose β requires grad runs eagerly and gets
+    the eager gradient."""
+    from torch._dynamo.utils import counters
+
+    problem, prior = _swing(12)
+    beta = torch.tensor([1.0, 10.0, math.inf], dtype=F64)[:, None]
+    x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2], [0.1, 0.3]], dtype=F64)
+    error = br.GaussianError(torch.tensor([0.0, 0.1], dtype=F64), torch.ones(2, dtype=F64))
+    runs = {}
+    for backend in ("eager", "looped"):
+        policy = br.ImportanceSampling(problem, prior, beta, num_samples=64, backend=backend)
+        torch._dynamo.reset()
+        counters.clear()
+        runs[backend] = br.simulate(problem, policy, x0, error, torch.Generator().manual_seed(3))
+    assert counters["stats"]["unique_graphs"] == 1
+    torch.testing.assert_close(runs["looped"].states, runs["eager"].states, rtol=1e-10, atol=1e-12)
+    assert not [w for w in recwarn if "recompil" in str(w.message).lower()]
+    grads = []
+    for backend in ("eager", "looped"):
+        b = torch.tensor(2.0, dtype=F64, requires_grad=True)
+        policy = br.ImportanceSampling(problem, prior, b, num_samples=64, mode="mean", backend=backend)
+        (g,) = torch.autograd.grad(policy(x0, 0, torch.Generator().manual_seed(0)).sum(), b)
+        grads.append(g)
+    assert grads[0] != 0 and torch.equal(grads[1], grads[0])
 
 
 @pytest.mark.integration

@@ -106,7 +106,9 @@ def test_commands_never_exceed_the_velocity_limits():
     x = setup.x0.mean.expand(3, 7)
     v_max = torch.tensor(V_MAX, dtype=F64)
     for policy in (
-        br.ImportanceSampling(setup.problem, setup.prior, 10.0, num_samples=64, mode="mean", warm_start=True),
+        br.ImportanceSampling(
+            setup.problem, setup.prior, 10.0, num_samples=64, mode="mean", warm_start=True, backend="eager"
+        ),
         br.ImportanceSampling(setup.problem, setup.prior, math.inf, num_samples=64),
         br.SVMPC(setup.problem, setup.prior, 10.0, num_particles=4, iterations=5, lr=1.0),
     ):

@@ -58,7 +58,9 @@ def test_warm_started_importance_sampling_is_mppi():
     lam, K, steps = 1.0, 200, 8
     x0 = torch.tensor([[math.pi, 0.0]], dtype=F64)
     want = _mppi_commands(problem, x0[0], steps, K, lam, 1.0, torch.Generator().manual_seed(0))
-    policy = br.ImportanceSampling(problem, prior, 1.0 / lam, num_samples=K, mode="mean", warm_start=True)
+    policy = br.ImportanceSampling(
+        problem, prior, 1.0 / lam, num_samples=K, mode="mean", warm_start=True, backend="eager"
+    )
     sim = br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(0), steps=steps)
     torch.testing.assert_close(sim.inputs[0], want, rtol=1e-10, atol=1e-12)
     assert policy.plan.shape == (1, 15, 1) and policy.log_weights.shape == (1, K) and policy.ess.shape == (1,)
@@ -98,7 +100,7 @@ def test_a_batched_warm_start_equals_one_warm_start_per_trial_and_beta():
     problem, prior = _swing_up(T=10)
     beta = torch.tensor([0.5, 2.0], dtype=F64)[:, None]
     x0 = torch.tensor([[math.pi, 0.0], [2.0, 0.5], [-1.0, 0.0]], dtype=F64)
-    kw = dict(num_samples=64, mode="mean", warm_start=True)
+    kw = dict(num_samples=64, mode="mean", warm_start=True, backend="eager")
     for first in (x0, x0.flip(0)):
         batched, alone = (br.ImportanceSampling(problem, prior, beta, **kw) for _ in range(2))
         for k in range(3):
@@ -194,7 +196,9 @@ def test_a_problem_from_plain_functions_equals_the_module_form():
     torch.testing.assert_close(plain.sequence_cost(x0[:, None, :], U), module.sequence_cost(x0[:, None, :], U))
     runs = []
     for problem in (module, plain):
-        policy = br.ImportanceSampling(problem, prior, 1.0, num_samples=64, mode="mean", warm_start=True)
+        policy = br.ImportanceSampling(
+            problem, prior, 1.0, num_samples=64, mode="mean", warm_start=True, backend="eager"
+        )
         runs.append(br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(1), steps=5).total_cost)
     torch.testing.assert_close(runs[1], runs[0])
     no_terminal = br.Problem.from_functions(dynamics, running_cost, state_dim=2, input_dim=1, horizon=8)
@@ -207,11 +211,11 @@ def test_input_bounds_hold_for_every_controller_and_the_closed_forms_refuse_them
     bounded = br.Problem(problem.dynamics, problem.cost, 15, u_min=-2.0, u_max=2.0)
     prior = MultivariateNormal(torch.zeros(15, 1, dtype=F64), 4.0 * torch.eye(1, dtype=F64).expand(15, 1, 1))
     x0 = torch.tensor([[math.pi, 0.0], [2.5, 1.0]], dtype=F64)
-    free = br.ImportanceSampling(problem, prior, 1.0, num_samples=200, mode="mean", warm_start=True)
+    free = br.ImportanceSampling(problem, prior, 1.0, num_samples=200, mode="mean", warm_start=True, backend="eager")
     free_sim = br.simulate(problem, free, x0, None, torch.Generator().manual_seed(0), steps=30)
     assert float(free_sim.inputs.abs().max()) > 2.0  # unbounded, the weighted mean leaves [−2, 2]
     for policy in (
-        br.ImportanceSampling(bounded, prior, 1.0, num_samples=200, mode="mean", warm_start=True),
+        br.ImportanceSampling(bounded, prior, 1.0, num_samples=200, mode="mean", warm_start=True, backend="eager"),
         br.ImportanceSampling(bounded, prior, 1.0, num_samples=200),
         br.SVMPC(bounded, prior, 1.0, num_particles=4, iterations=10, lr=0.5),
         br.GradientMPC(bounded, iterations=10, lr=0.5),
@@ -287,10 +291,11 @@ def test_compiled_importance_sampling_gives_the_eager_numbers():
                 torch.Generator().manual_seed(5),
                 steps=steps,
             )
-            for b in ("eager", "compiled")
+            for b in ("eager", "compiled", "looped")
         ]
-        torch.testing.assert_close(runs[1].states, runs[0].states, rtol=1e-10, atol=1e-12)
-        assert float(runs[1].inputs.abs().max()) <= 1.5
+        for run in runs[1:]:
+            torch.testing.assert_close(run.states, runs[0].states, rtol=1e-10, atol=1e-12)
+            assert float(run.inputs.abs().max()) <= 1.5
     with pytest.raises(ValueError, match="backend: expected one of"):
         br.ImportanceSampling(problem, prior, beta, num_samples=64, backend="fast")
 
@@ -298,7 +303,7 @@ def test_compiled_importance_sampling_gives_the_eager_numbers():
 def test_a_batch_of_proposal_means_is_the_warm_start_with_those_plans():
     problem, prior = _swing_up(T=6)
     x = torch.tensor([[math.pi, 0.0], [1.0, 0.5]], dtype=F64)
-    warm = br.ImportanceSampling(problem, prior, 1.0, num_samples=32, mode="mean", warm_start=True)
+    warm = br.ImportanceSampling(problem, prior, 1.0, num_samples=32, mode="mean", warm_start=True, backend="eager")
     warm(x, 0, torch.Generator().manual_seed(0))
     means = torch.cat((warm.plan[..., 1:, :], torch.zeros(2, 1, 1, dtype=F64)), -2)  # the shifted plans
     batch = br.ImportanceSampling(problem, prior, 1.0, num_samples=32, mode="mean", proposal=means)
@@ -311,7 +316,7 @@ def test_a_batch_of_proposal_means_is_the_warm_start_with_those_plans():
 
 def test_simulate_resets_a_warm_start_so_runs_do_not_depend_on_each_other():
     problem, prior = _swing_up(T=8)
-    policy = br.ImportanceSampling(problem, prior, 1.0, num_samples=64, mode="mean", warm_start=True)
+    policy = br.ImportanceSampling(problem, prior, 1.0, num_samples=64, mode="mean", warm_start=True, backend="eager")
     x0 = torch.tensor([[math.pi, 0.0], [1.0, 0.0]], dtype=F64)
     first, again = (
         br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(7), steps=10).total_cost for _ in range(2)

@@ -16,6 +16,10 @@ from torchbr.protocols import check_system, is_linear, is_quadratic
 #: :meth:`Problem.sequence_cost` stacks the states and costs all steps in one call.
 STACKED_COST_MAX = 2048
 
+#: Steps per pass of :meth:`Problem.looped_cost`'s loop: a compiled graph holds this many steps
+#: (and one more), and one command pays the loop's overhead ⌈T/chunk⌉ times.
+LOOP_CHUNK = 4
+
 
 class Problem(nn.Module):
     """Minimise Σ_{t<T} c_t(x_t, u_t) + c_T(x_T) subject to x_{t+1} = f(x_t, u_t).
@@ -259,13 +263,60 @@ class Problem(nn.Module):
         Returns:
             The cost, shape the broadcast of the leading dims (...).
         """
-        total = 0.0
-        x = x0
+        x, total = self._masked_steps(x0, 0.0, inputs, on)
+        return total + self.cost.terminal(x)
+
+    def _masked_steps(self, x, total, inputs, on):
+        """The steps of a sequence of inputs from x, those with ``on[s]`` False holding the state.
+
+        Returns:
+            (x_S, total + Σ_{s: on[s]} c(x_s, u_s)).
+        """
         for s, u in enumerate(inputs):
             u = self.saturate(u)
             stage = self.cost.stage(x, u)
             total = total + torch.where(on[s], stage, torch.zeros_like(stage))
             x = torch.where(on[s], self.dynamics(x, u), x)
+        return x, total
+
+    def looped_cost(
+        self, x0: torch.Tensor, inputs: torch.Tensor, start: torch.Tensor, chunk: int = LOOP_CHUNK
+    ) -> torch.Tensor:
+        """Σ_{s ≥ start} c(x_s, u_s) + c_T(x_T) of padded inputs (..., T, m), the steps as a loop.
+
+        The same cost as :meth:`sequence_cost` of ``inputs[..., start:, :]``, written as a
+        ``torch._higher_order_ops.while_loop`` over chunks of ``chunk`` steps (those before
+        ``start`` or past T masked as in :meth:`masked_cost`), after the step ``start`` itself,
+        so that a compiled graph of it holds ``chunk`` + 1 steps whatever the horizon and serves
+        every start. The loop carries no gradient: call it where nothing requires grad.
+
+        Args:
+            x0: states (..., n).
+            inputs: the inputs (..., T, m) of every step (those before ``start`` unused), saturated first.
+            start: the first active step, a 0-d int64 tensor in [0, T).
+            chunk: the steps per pass of the loop, a positive integer.
+
+        Returns:
+            The cost, shape the broadcast of the leading dims (...).
+        """
+        from torch._higher_order_ops.while_loop import while_loop
+
+        T = inputs.shape[-2]
+        k = min(chunk, T)
+        inputs = self.saturate(inputs)
+        u = inputs.index_select(-2, start.reshape(1)).squeeze(-2)  # the first step fixes the carried shapes
+        x, total = self.dynamics(x0, u), self.cost.stage(x0, u)
+        padded = torch.cat((inputs, inputs.new_zeros(inputs.shape[:-2] + (-T % k, inputs.shape[-1]))), -2)
+        chunks = padded.unflatten(-2, (-1, k))  # (..., ⌈T/k⌉, k, m)
+        offsets = torch.arange(k, device=inputs.device)
+
+        def passes(c, x, total):
+            steps = c * k + offsets
+            on = (steps > start) & (steps < T)
+            U = chunks.index_select(-3, c.reshape(1)).squeeze(-3)
+            return (c + 1, *self._masked_steps(x, total, U.unbind(-2), on))
+
+        _, x, total = while_loop(lambda c, x, total: c * k < T, passes, ((start + 1) // k, x, total))
         return total + self.cost.terminal(x)
 
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -51,11 +51,15 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
     ``vmap`` with ``randomness="same"``, a generator allowed, or ``"different"``, and
     ``functional_call``).
 
-    ``backend`` picks the engine (:mod:`torchbr.policies.importance`): ``"eager"`` (the default:
-    plain torch, any system), ``"compiled"`` (the samples, p/q, the roll-out and the weights as
-    one ``torch.compile`` graph per batch shape for a whole closed loop; the same numbers to
-    rounding, several times faster on large batches once built, seconds on the first call) or
-    ``"auto"`` (compiled where it serves, else eager; eager with one warning if the compile fails).
+    ``backend`` picks the engine (:mod:`torchbr.policies.importance`): ``"auto"`` (the default)
+    runs ``"looped"`` for a receding horizon (``warm_start=True``) and ``"eager"`` otherwise, and
+    falls back to eager with one warning if a compile fails. ``"eager"`` is plain torch, any
+    system. ``"looped"`` is the samples, p/q, the roll-out (a loop over the steps) and the weights
+    as one ``torch.compile`` graph per batch shape for a whole closed loop: a build of seconds on
+    the first call whatever the horizon, then a fraction of eager's time per command; a call that
+    needs a gradient runs eagerly. ``"compiled"`` is the same graph with the roll-out unrolled:
+    differentiable, several times faster than eager on large batches, but its build grows with
+    the horizon (tens of seconds at T = 15, minutes at T = 100).
 
     Args:
         problem: the problem whose sequence-level Gibbs measure is sampled.
@@ -70,7 +74,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         ess_target: None, or a fraction f in (0, 1): each call's temperature is then the one whose
             weights keep an effective sample size of f·K, at most β (an adaptive-temperature
             heuristic; β = ∞ leaves it free). Such a controller targets no fixed Gibbs measure.
-        backend: ``"eager"``, ``"compiled"`` or ``"auto"``.
+        backend: ``"auto"``, ``"looped"``, ``"compiled"`` or ``"eager"``.
 
     Raises:
         TypeError: ``prior`` (or a non-tensor ``proposal``) is not a ``MultivariateNormal``, or
@@ -97,7 +101,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
         proposal: MultivariateNormal | torch.Tensor | None = None,
         warm_start: bool = False,
         ess_target: float | None = None,
-        backend: str = "eager",
+        backend: str = "auto",
     ):
         super().__init__(problem, prior, beta)
         if ess_target is not None and not (isinstance(ess_target, (int, float)) and 0 < ess_target < 1):
@@ -117,7 +121,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
             self.proposal_means = proposal
         elif proposal is not None:
             self.proposal = SequencePrior(proposal, problem.horizon, problem.input_dim)
-        request = Request(problem, self.prior.mean.device, self.ess_target is not None)
+        request = Request(problem, self.prior.mean.device, self.ess_target is not None, self.warm_start)
         make = lambda name: ENGINES[name](problem, self.prior, self.proposal, self.ess_target)  # noqa: E731
         self._choose_engine(ENGINES, backend, request, make)
         self.reset()
@@ -147,7 +151,7 @@ class ImportanceSampling(SequenceSampler, backends.EngineChoice):
 
         Raises:
             ValueError: ``t`` is not a step in [0, T), ``x_hat`` does not end in n entries or its leading
-                dims do not broadcast with β's shape, or (``backend="compiled"``) the problem's modules
+                dims do not broadcast with β's shape, or (a compiled backend) the problem's modules
                 fail under torch.compile (:class:`torchbr.backends.CompileError`).
         """
         t, lead, full, beta = self._start(x_hat, t)

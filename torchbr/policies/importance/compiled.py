@@ -32,6 +32,11 @@ class CompiledSampling(Engine):
         self._modules = f"{type(problem.dynamics).__name__} with {type(problem.cost).__name__}"
 
     @classmethod
+    def preferred(cls, request) -> bool:
+        """Never ``auto``'s pick: its build grows with the horizon (the looped engine's does not)."""
+        return False
+
+    @classmethod
     def unsupported(cls, request) -> str | None:
         if request.adaptive:
             return "the adaptive temperature (ess_target) runs on the eager engine"
@@ -59,5 +64,9 @@ class CompiledSampling(Engine):
         if self.proposal is not None:
             steps = self.prior.step_log_prob(U, 0) - self.proposal.step_log_prob(U, 0)
             ratio = ratio + torch.where(on, steps, torch.zeros_like(steps)).sum(-1)
-        costs = self.problem.masked_cost(x_hat[..., None, :], U.unbind(-2), on)
+        costs = self._costs(x_hat[..., None, :], U, on)
         return (U, *weigh(U, costs.expand(full + costs.shape[-1:]), ratio, beta))
+
+    def _costs(self, x0, U, on):
+        """The costs (…, K) of the padded samples U (…, K, T, m) from x0 (…, 1, n) over the active steps ``on``."""
+        return self.problem.masked_cost(x0, U.unbind(-2), on)

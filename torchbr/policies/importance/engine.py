@@ -16,11 +16,13 @@ from torchbr.problem import Problem
 
 @dataclass(frozen=True)
 class Request:
-    """What decides which engine can run an importance sampler: the problem and the device."""
+    """What decides which engine can run an importance sampler: the problem, the device, an
+    adaptive temperature, and whether it serves a receding horizon (a warm start)."""
 
     problem: Problem
     device: torch.device = torch.device("cpu")
     adaptive: bool = False  # an adaptive temperature (ess_target)
+    receding: bool = False  # a warm start: one command per step of a receding horizon
 
 
 def weigh(U: torch.Tensor, costs: torch.Tensor, ratio, beta: torch.Tensor, ess_target: float | None = None):
