@@ -227,3 +227,53 @@ def test_auto_cost_table_falls_back_to_torch_when_the_kernel_does_not_build(tmp_
     finally:
         ext._module.cache_clear()
     assert torch.equal(got, br.cost_table(paper.problem, paper.prior, beta, paper.x0, backend="torch"))
+
+
+@pytest.mark.integration
+@needs_compiler
+def test_each_compiled_engine_keeps_its_own_graphs_past_dynamos_recompile_limit(recwarn):
+    """backends.compile_method gives every instance its own dynamo cache: ten engines of one class
+    in a process each run their own graph (a shared cache stops at 8 and runs the rest eagerly)."""
+    from torch._dynamo.utils import counters
+
+    class Scale:
+        def __init__(self):
+            self.run = backends.compile_method(self._impl)
+
+        def _impl(self, x):
+            return x * 3.0 + 1.0
+
+    torch._dynamo.reset()
+    counters.clear()
+    x = torch.arange(4, dtype=F64)
+    for _ in range(10):
+        assert torch.equal(Scale().run(x), x * 3.0 + 1.0)
+    assert counters["stats"]["unique_graphs"] == 10
+    assert not [w for w in recwarn if "recompile_limit" in str(w.message)]
+
+
+@pytest.mark.integration
+@needs_compiler
+def test_looped_graphs_of_different_systems_never_share_a_cached_build():
+    """The looped engine's graphs are cached on disk (its while_loop marked cacheable): two systems
+    whose graphs differ only inside the loop's body, built one after the other with dynamo's
+    in-process state reset in between, each give their own eager closed loop."""
+
+    def system(gain):
+        def swing(x, u):
+            th, w = x[..., 0], x[..., 1]
+            w = w + (gain * torch.sin(th) + 3.0 * u[..., 0]) * 0.05
+            return torch.stack(torch.broadcast_tensors(th + 0.05 * w, w), -1)
+
+        cost = lambda x, u: x.square().sum(-1) + 0.01 * u.square().sum(-1)  # noqa: E731
+        return br.Problem.from_functions(swing, cost, state_dim=2, input_dim=1, horizon=9)
+
+    prior = MultivariateNormal(torch.zeros(9, 1, dtype=F64), torch.eye(1, dtype=F64).expand(9, 1, 1))
+    x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)
+    for gain in (15.0, 5.0):
+        problem, runs = system(gain), []
+        torch._dynamo.reset()
+        for backend in ("looped", "eager"):
+            policy = br.ImportanceSampling(problem, prior, 2.0, num_samples=32, warm_start=True, backend=backend)
+            runs.append(br.simulate(problem, policy, x0, None, torch.Generator().manual_seed(0), steps=3).states)
+        torch.testing.assert_close(runs[0], runs[1], rtol=1e-10, atol=1e-12)

@@ -92,6 +92,32 @@ def compile_error(exc: BaseException, modules: str, who: str = "backend='compile
     )
 
 
+def compile_method(method, **options):
+    """``torch.compile(method, dynamic=False, options=options)`` with a graph cache of its own.
+
+    Dynamo keeps compiled graphs, and counts them against its recompile limit (8), per code
+    object: every engine of a class would share one cache, and the ninth engine built in a process
+    would run eagerly after a warning. The bound method's function is copied with a fresh code
+    object first, so each engine's graphs (one per batch shape) are its own.
+
+    Args:
+        method: a bound method.
+        **options: inductor's options.
+
+    Returns:
+        The compiled callable.
+    """
+    import types
+
+    import torch
+
+    func = method.__func__
+    fresh = types.FunctionType(
+        func.__code__.replace(), func.__globals__, func.__name__, func.__defaults__, func.__closure__
+    )
+    return torch.compile(types.MethodType(fresh, method.__self__), dynamic=False, options=options)
+
+
 def run_compiled(fn, modules: str, *args):
     """``fn(*args)`` for a torch.compile'd ``fn`` over a user's ``modules`` (their names, in words):
     inductor's deprecation notice (printed at every compile) silenced, and a failure under

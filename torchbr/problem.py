@@ -18,7 +18,7 @@ STACKED_COST_MAX = 2048
 
 #: Steps per pass of :meth:`Problem.looped_cost`'s loop: a compiled graph holds this many steps
 #: (and one more), and one command pays the loop's overhead ⌈T/chunk⌉ times.
-LOOP_CHUNK = 4
+LOOP_CHUNK = 8
 
 
 class Problem(nn.Module):

@@ -20,14 +20,15 @@ class CompiledSampling(Engine):
     """One compiled graph per batch shape for any system whose cost has stage and terminal terms."""
 
     name = "compiled"
+    options: dict = {}  # inductor's, beyond the stacked-state pass
     serves = "any system whose cost has stage and terminal terms, any device, where torch.compile runs"
 
     def __init__(self, problem, prior, proposal, ess_target=None):
         super().__init__(problem, prior, proposal, ess_target)
         from torchbr.policies.svgd.scalarize import SplitStackedStates  # imports inductor: only when chosen
 
-        self._step = torch.compile(
-            self._step_impl, dynamic=False, options={"post_grad_custom_pre_pass": SplitStackedStates()}
+        self._step = backends.compile_method(
+            self._step_impl, post_grad_custom_pre_pass=SplitStackedStates(), **self.options
         )
         self._modules = f"{type(problem.dynamics).__name__} with {type(problem.cost).__name__}"
 

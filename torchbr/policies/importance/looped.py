@@ -27,6 +27,10 @@ class LoopedSampling(CompiledSampling):
         "(a call that needs a gradient runs eagerly)"
     )
 
+    #: inductor's options: the while_loop's graphs cached on disk like any other (its bodies are
+    #: submodules of the graph, so they are part of the cache key), keyed by the torch version.
+    options = {"unsafe_marked_cacheable_functions": {"torch.ops.higher_order.while_loop": torch.__version__}}
+
     def __init__(self, problem, prior, proposal, ess_target=None):
         super().__init__(problem, prior, proposal, ess_target)
         self._eager = EagerSampling(problem, prior, proposal, ess_target)

@@ -46,8 +46,8 @@ class CompiledEngine(Engine):
         from torchbr.policies.svgd.scalarize import SplitStackedStates  # imports inductor: only when chosen
 
         options = {"post_grad_custom_pre_pass": SplitStackedStates()}
-        self._direction = torch.compile(self._direction_impl, dynamic=False, options=options)
-        self._adam = torch.compile(self._adam_impl, dynamic=False, options=options)
+        self._direction = backends.compile_method(self._direction_impl, **options)
+        self._adam = backends.compile_method(self._adam_impl, **options)
 
     @classmethod
     def unsupported(cls, request) -> str | None:
