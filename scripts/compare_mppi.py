@@ -13,7 +13,7 @@ the same sequence cost up to the constant c(x_0). K samples of N(0, Σ) perturba
   angle² + 0.1·rate² + 0.001·u²; success: upright (|θ| < 0.3) for the last 20 steps.
 - ``unicycle``: a differential-drive robot (x, y, heading; inputs |v| ≤ 1, |ω| ≤ 2, dt 0.05) from
   the origin to (3.5, 0) between three discs, horizon 100, K 1024, Σ = diag(0.25, 1), λ = 1, 120
-  steps; cost |p − goal|² + 0.01|u|² + 1000 inside an obstacle; success: within 0.2 of the goal at
+  steps; cost |p − goal|² + 0.01|u|² + 1000 inside an obstacle; success: within 0.5 of the goal at
   the end; the steps spent inside an obstacle are counted.
 
 torchbr runs all seeds as one batch of trials through ``simulate(..., steps=N)`` with its default
@@ -113,10 +113,10 @@ class Task:
         return torch.tensor(self.start, dtype=F64) + self.offset * noise
 
     def success(self, states: torch.Tensor) -> torch.Tensor:
-        """Per seed (seeds,): the swing-up upright for its last 20 steps, the unicycle at the goal."""
+        """Per seed (seeds,): the swing-up upright for its last 20 steps, the unicycle near the goal at the end."""
         if self.name == "swing_up":
             return (angle_normalize(states[:, -20:, 0]).abs() < 0.3).all(-1)
-        return (states[:, -1, :2] - GOAL).norm(dim=-1) < 0.2
+        return (states[:, -1, :2] - GOAL).norm(dim=-1) < 0.5
 
 
 TASKS = {

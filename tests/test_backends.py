@@ -142,10 +142,11 @@ def test_auto_importance_sampling_loops_for_a_receding_horizon_and_is_eager_othe
     assert pick(backend="compiled") == "compiled" and pick(backend="looped") == "looped"
 
 
-@pytest.mark.parametrize("chunk", [1, 4, 5, 30])
+@pytest.mark.parametrize("chunk", [1, 2, 3, 30])
 def test_the_looped_cost_equals_the_sequence_cost_from_every_start(chunk):
     """Problem.looped_cost (a while_loop over chunks of steps, eager here) at each start s equals
-    sequence_cost of the inputs from s, within the bounds, for chunks that do and do not divide T."""
+    sequence_cost of the inputs from s, within the bounds, for chunks that do and do not divide T
+    (and one long enough to unroll T)."""
     problem, _ = _swing(7)
     problem = br.Problem(problem.dynamics, problem.cost, 7, u_min=-1.0, u_max=1.0)
     x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)[:, None, :]
@@ -163,7 +164,7 @@ def test_looped_importance_sampling_builds_once_equals_eager_and_differentiates_
     the eager gradient."""
     from torch._dynamo.utils import counters
 
-    problem, prior = _swing(12)
+    problem, prior = _swing(20)  # the steps looped over (more than 2 × LOOP_CHUNK), 20 starts
     beta = torch.tensor([1.0, 10.0, math.inf], dtype=F64)[:, None]
     x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2], [0.1, 0.3]], dtype=F64)
     error = br.GaussianError(torch.tensor([0.0, 0.1], dtype=F64), torch.ones(2, dtype=F64))
@@ -266,9 +267,9 @@ def test_looped_graphs_of_different_systems_never_share_a_cached_build():
             return torch.stack(torch.broadcast_tensors(th + 0.05 * w, w), -1)
 
         cost = lambda x, u: x.square().sum(-1) + 0.01 * u.square().sum(-1)  # noqa: E731
-        return br.Problem.from_functions(swing, cost, state_dim=2, input_dim=1, horizon=9)
+        return br.Problem.from_functions(swing, cost, state_dim=2, input_dim=1, horizon=20)
 
-    prior = MultivariateNormal(torch.zeros(9, 1, dtype=F64), torch.eye(1, dtype=F64).expand(9, 1, 1))
+    prior = MultivariateNormal(torch.zeros(20, 1, dtype=F64), torch.eye(1, dtype=F64).expand(20, 1, 1))
     x0 = torch.tensor([[0.5, 0.0], [1.0, -0.2]], dtype=F64)
     for gain in (15.0, 5.0):
         problem, runs = system(gain), []

@@ -17,7 +17,8 @@ from torchbr.protocols import check_system, is_linear, is_quadratic
 STACKED_COST_MAX = 2048
 
 #: Steps per pass of :meth:`Problem.looped_cost`'s loop: a compiled graph holds this many steps
-#: (and one more), and one command pays the loop's overhead ⌈T/chunk⌉ times.
+#: (and one more), and one command pays the loop's overhead ⌈T/chunk⌉ times; horizons up to twice
+#: this are unrolled instead.
 LOOP_CHUNK = 8
 
 
@@ -288,7 +289,8 @@ class Problem(nn.Module):
         ``torch._higher_order_ops.while_loop`` over chunks of ``chunk`` steps (those before
         ``start`` or past T masked as in :meth:`masked_cost`), after the step ``start`` itself,
         so that a compiled graph of it holds ``chunk`` + 1 steps whatever the horizon and serves
-        every start. The loop carries no gradient: call it where nothing requires grad.
+        every start; a horizon of at most 2·``chunk`` steps is :meth:`masked_cost`, unrolled. The
+        loop carries no gradient: call it where nothing requires grad.
 
         Args:
             x0: states (..., n).
@@ -302,22 +304,29 @@ class Problem(nn.Module):
         from torch._higher_order_ops.while_loop import while_loop
 
         T = inputs.shape[-2]
-        k = min(chunk, T)
+        if T <= 2 * chunk:  # two passes at most: the steps unrolled instead, without the loop's overhead
+            return self.masked_cost(x0, inputs.unbind(-2), torch.arange(T, device=inputs.device) >= start)
+        k = chunk
         inputs = self.saturate(inputs)
         u = inputs.index_select(-2, start.reshape(1)).squeeze(-2)  # the first step fixes the carried shapes
         x, total = self.dynamics(x0, u), self.cost.stage(x0, u)
-        padded = torch.cat((inputs, inputs.new_zeros(inputs.shape[:-2] + (-T % k, inputs.shape[-1]))), -2)
-        chunks = padded.unflatten(-2, (-1, k))  # (..., ⌈T/k⌉, k, m)
+        # Step-major, coordinate-first copies (the loop's memory traffic then runs along the batch,
+        # contiguous and vectorised); the modules see views of the usual (..., n) and (..., m) shape.
+        steps_first = inputs.movedim(-2, 0).movedim(-1, 1)  # (T, m, ...)
+        pad = steps_first.new_zeros((-T % k,) + steps_first.shape[1:])
+        chunks = torch.cat((steps_first, pad)).unflatten(0, (-1, k)).contiguous()  # (⌈T/k⌉, k, m, ...)
         offsets = torch.arange(k, device=inputs.device)
 
-        def passes(c, x, total):
+        def passes(c, planes, total):
             steps = c * k + offsets
             on = (steps > start) & (steps < T)
-            U = chunks.index_select(-3, c.reshape(1)).squeeze(-3)
-            return (c + 1, *self._masked_steps(x, total, U.unbind(-2), on))
+            U = chunks.index_select(0, c.reshape(1)).squeeze(0)
+            x, total = self._masked_steps(planes.movedim(0, -1), total, [u.movedim(0, -1) for u in U.unbind(0)], on)
+            return c + 1, x.movedim(-1, 0).contiguous(), total
 
-        _, x, total = while_loop(lambda c, x, total: c * k < T, passes, ((start + 1) // k, x, total))
-        return total + self.cost.terminal(x)
+        carry = ((start + 1) // k, x.movedim(-1, 0).contiguous(), total)
+        _, planes, total = while_loop(lambda c, planes, total: c * k < T, passes, carry)
+        return total + self.cost.terminal(planes.movedim(0, -1))
 
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """C_t(x, U) (...) and ∇_U C (..., S, m), without building an autograd graph.
