@@ -22,8 +22,10 @@ backend (``"auto"``: the looped compiled graph under a warm start), pytorch_mppi
 seeds, and paired by start state), success rate, and ms per command of one seed alone for
 torchbr's default, eager and (swing-up) ``"compiled"`` backends beside pytorch_mppi, timed in
 interleaved rounds (the median of three runs after a warm-up), with each backend's first command
-(its build) reported apart. The swing-up's batched case times one torchbr call for 100 pendulums
-× 3 β against pytorch_mppi's ``MPPI_Batched`` once per λ and against 300 ``MPPI`` controllers.
+(its build) reported apart, and the default's first command again in a new process (its graph
+then in inductor's on-disk cache, as on a user's second run). The swing-up's batched case times
+one torchbr call for 100 pendulums × 3 β against pytorch_mppi's ``MPPI_Batched`` once per λ and
+against 300 ``MPPI`` controllers.
 ``--scaling`` adds ms per command against K (64 … 8192) and horizon (10 … 200) on the swing-up.
 pytorch_mppi is an optional extra (``pip install pytorch-mppi``); without it only torchbr runs.
 """
@@ -33,6 +35,8 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -241,6 +245,14 @@ def command_times(task, runners, samples, steps, horizon=None) -> dict:
     }
 
 
+def first_command_in_a_new_process(task, samples) -> float:
+    """Seconds of the default backend's first command of one seed in a new Python process, its
+    graph in inductor's on-disk cache from this one (a user's second run)."""
+    args = [sys.executable, __file__, "--first-command", task.name, "--horizon", str(task.horizon)]
+    out = subprocess.run([*args, "--samples", str(samples)], capture_output=True, text=True, check=True)
+    return float(out.stdout.split()[-1])
+
+
 def runners(task, with_mppi: bool, compiled: bool) -> dict:
     """The closed-loop runners of the comparison: torchbr's default, eager (and compiled) backends, pytorch_mppi."""
     out = {"torchbr": torchbr_run, "torchbr_eager": functools.partial(torchbr_run, backend="eager")}
@@ -258,6 +270,7 @@ def compare(task, seeds, steps, samples, with_mppi) -> dict:
     costs = {}
     runs = runners(task, with_mppi, compiled=task.name == "swing_up")  # the unrolled graph's build grows with T
     out = command_times(task, runs, samples, min(steps, 50))  # first: each backend's first build in this process
+    out["torchbr"]["first_command_new_process_s"] = first_command_in_a_new_process(task, samples)
     for name in ("torchbr", "pytorch_mppi"):
         if name in runs:
             row, costs[name] = summarise(task, *runs[name](task, x0, steps, samples))
@@ -273,9 +286,12 @@ def compare(task, seeds, steps, samples, with_mppi) -> dict:
                 if "cost_mean" in row
                 else " " * 43
             )
+            again = row.get("first_command_new_process_s")
             print(
                 f"{task.name:9s} {name:17s} {cost}{row['ms_per_command']:8.2f} ms/command "
-                f"(first {row['first_command_s']:5.1f} s)"
+                f"(first {row['first_command_s']:5.1f} s"
+                + ("" if again is None else f", {again:.1f} s in a new process")
+                + ")"
             )
     return out
 
@@ -325,10 +341,18 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--quick", action="store_true", help="3 seeds, 20 steps, 100 samples, short horizons: a smoke test"
     )
+    parser.add_argument("--first-command", choices=list(TASKS), help=argparse.SUPPRESS)
+    parser.add_argument("--horizon", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--json", default=None)
     parser.add_argument("--figure", default=None, help="with --scaling: a PNG of ms per command against K and horizon")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.first_command:  # one timed command in this fresh process
+        task = TASKS[args.first_command]
+        start = time.perf_counter()
+        torchbr_run(task, task.start_states(1), 1, args.samples or task.samples, horizon=args.horizon)
+        print(time.perf_counter() - start)
+        return {}
     try:
         import pytorch_mppi  # noqa: F401
 

@@ -34,9 +34,23 @@ def task(horizon: int = pr.HORIZON):
     return pr.panda_setup(horizon=horizon)
 
 
+_POLICIES: dict = {}
+
+
+def policy_for(setup, samples, beta):
+    """One warm-started importance sampler per setting, reused (``simulate`` resets its warm start),
+    so that its compiled graph is built once."""
+    key = (id(setup), samples, float(beta))
+    if key not in _POLICIES:
+        _POLICIES[key] = br.ImportanceSampling(
+            setup.problem, setup.prior, beta, num_samples=samples, mode="mean", warm_start=True
+        )
+    return _POLICIES[key]
+
+
 def torchbr_run(setup, x0, steps, samples, beta, sigma2, seed=1):
     """Closed loops of every start state in one batch: the states (seeds, steps+1, 7)."""
-    policy = br.ImportanceSampling(setup.problem, setup.prior, beta, num_samples=samples, mode="mean", warm_start=True)
+    policy = policy_for(setup, samples, beta)
     error = br.GaussianError(sigma2, setup.error_scale)
     sim = br.simulate(
         setup.problem,

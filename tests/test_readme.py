@@ -27,6 +27,7 @@ def test_readme_python_blocks_run():
     assert namespace["loops"].total_cost.shape == (3, 1, 16)  # β × the estimator's grid × trials
     assert namespace["J_on"].shape == (50, 4) and namespace["u"].shape == (3, 8, 2)
     assert namespace["sim"].total_cost.shape == (50, 4, 1000)
+    assert namespace["command"].shape == (3, 1, 1) and namespace["mppi"].backend == "looped"
 
 
 @pytest.mark.integration

@@ -3,4 +3,4 @@ _target_: torchbr.ImportanceSampling
 num_samples: 1024
 mode: sample
 warm_start: false
-backend: eager       # eager | compiled | auto
+backend: eager       # eager | looped | compiled | auto (auto: looped under a warm start)
