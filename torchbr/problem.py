@@ -306,26 +306,25 @@ class Problem(nn.Module):
         T = inputs.shape[-2]
         if T <= 2 * chunk:  # two passes at most: the steps unrolled instead, without the loop's overhead
             return self.masked_cost(x0, inputs.unbind(-2), torch.arange(T, device=inputs.device) >= start)
-        k = chunk
         inputs = self.saturate(inputs)
         u = inputs.index_select(-2, start.reshape(1)).squeeze(-2)  # the first step fixes the carried shapes
         x, total = self.dynamics(x0, u), self.cost.stage(x0, u)
         # Step-major, coordinate-first copies (the loop's memory traffic then runs along the batch,
         # contiguous and vectorised); the modules see views of the usual (..., n) and (..., m) shape.
         steps_first = inputs.movedim(-2, 0).movedim(-1, 1)  # (T, m, ...)
-        pad = steps_first.new_zeros((-T % k,) + steps_first.shape[1:])
-        chunks = torch.cat((steps_first, pad)).unflatten(0, (-1, k)).contiguous()  # (⌈T/k⌉, k, m, ...)
-        offsets = torch.arange(k, device=inputs.device)
+        pad = steps_first.new_zeros((-T % chunk,) + steps_first.shape[1:])
+        chunks = torch.cat((steps_first, pad)).unflatten(0, (-1, chunk)).contiguous()  # (⌈T/chunk⌉, chunk, m, ...)
+        offsets = torch.arange(chunk, device=inputs.device)
 
         def passes(c, planes, total):
-            steps = c * k + offsets
+            steps = c * chunk + offsets
             on = (steps > start) & (steps < T)
             U = chunks.index_select(0, c.reshape(1)).squeeze(0)
             x, total = self._masked_steps(planes.movedim(0, -1), total, [u.movedim(0, -1) for u in U.unbind(0)], on)
             return c + 1, x.movedim(-1, 0).contiguous(), total
 
-        carry = ((start + 1) // k, x.movedim(-1, 0).contiguous(), total)
-        _, planes, total = while_loop(lambda c, planes, total: c * k < T, passes, carry)
+        carry = ((start + 1) // chunk, x.movedim(-1, 0).contiguous(), total)
+        _, planes, total = while_loop(lambda c, planes, total: c * chunk < T, passes, carry)
         return total + self.cost.terminal(planes.movedim(0, -1))
 
     def cost_and_grad(self, x0: torch.Tensor, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,13 +1,14 @@
 """The looped engine of importance sampling: the compiled engine's graph with the roll-out as a
-loop over the steps, so that the graph holds one step whatever the horizon.
+loop over chunks of steps (:data:`torchbr.problem.LOOP_CHUNK`), so that the graph holds the same
+few steps whatever the horizon.
 
-It compiles in about the time of a one-step graph (seconds, where the compiled engine's unrolled
-roll-out takes minutes at a horizon of 100), and one command costs a few tens of microseconds per
-step beyond the arithmetic. The loop carries no gradient: a call where the estimate, β, the prior
-or a parameter or buffer of the problem's modules requires grad runs on the eager engine instead
-(the same numbers to rounding, and the exact gradient). A tensor captured in a plain function's
-closure (``Problem.from_functions``) is not seen: differentiate through one with ``backend="eager"``
-or ``"compiled"``.
+Its build takes seconds at any horizon (where the compiled engine's unrolled roll-out takes
+minutes at a horizon of 100), and a command pays about 0.1 ms per pass of the loop beyond the
+arithmetic; horizons up to two chunks are unrolled. The loop carries no gradient: a call where
+the estimate, β, the prior or a parameter or buffer of the problem's modules requires grad runs
+on the eager engine instead (the same numbers to rounding, and the exact gradient). A tensor
+captured in a plain function's closure (``Problem.from_functions``) is not seen: differentiate
+through one with ``backend="eager"`` or ``"compiled"``.
 """
 
 from __future__ import annotations
