@@ -87,7 +87,7 @@ def test_gradcheck_in_every_input():
 def test_its_errors_name_the_argument():
     lq = random_lq(0, 2, 1, 3)
     x0 = torch.zeros(2, dtype=torch.float64)
-    with pytest.raises(ValueError, match="beta: expected β > 0"):
+    with pytest.raises(ValueError, match=r"beta: expected positive inverse temperatures \(inf allowed\), got 0.0"):
         lq_trajectory(lq.problem, x0, prior=lq.prior, beta=0.0)
     with pytest.raises(ValueError, match="beta: a finite β needs LQBR's prior"):
         lq_trajectory(lq.problem, x0, beta=1.0)

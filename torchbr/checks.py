@@ -91,16 +91,20 @@ def batched(*tensors) -> bool:
     return any(isinstance(t, torch.Tensor) and torch._C._functorch.is_batchedtensor(t) for t in tensors)
 
 
-def as_beta(beta: Tensorish, name: str = "beta") -> torch.Tensor:
-    """β as a float64 (or given floating dtype) tensor; 0 and inf allowed, negative or NaN not."""
+def as_beta(beta: Tensorish, name: str = "beta", positive: bool = False) -> torch.Tensor:
+    """β as a float64 (or given floating dtype) tensor; inf allowed, NaN and negative values not,
+    and 0 only when not ``positive``."""
+    expected = (
+        "positive inverse temperatures (inf allowed)"
+        if positive
+        else "non-negative inverse temperatures (0 and inf allowed)"
+    )
     if isinstance(beta, float) and math.isnan(beta):
-        raise ValueError(f"{name}: expected a non-negative inverse temperature (0 and inf allowed), got nan")
+        raise ValueError(f"{name}: expected {expected}, got nan")
     b = as_tensor(beta, name)
-    if not batched(b) and (bool(torch.isnan(b).any()) or bool((b < 0).any())):
-        raise ValueError(
-            f"{name}: expected non-negative inverse temperatures (0 and inf allowed), "
-            f"got {b.detach().cpu().tolist() if b.numel() < 10 else 'negative or NaN entries'}"
-        )
+    if not batched(b) and (bool(torch.isnan(b).any()) or bool((b < 0).any()) or (positive and bool((b == 0).any()))):
+        bad = "negative, zero or NaN entries" if positive else "negative or NaN entries"
+        raise ValueError(f"{name}: expected {expected}, got {b.detach().cpu().tolist() if b.numel() < 10 else bad}")
     return b
 
 

@@ -174,9 +174,7 @@ def lq_trajectory(
     n, m, T = problem.state_dim, problem.input_dim, problem.horizon
     check_shape(x0, "x0", (n,), batch=True)
     check_finite(x0, "x0")
-    beta = as_beta(beta)
-    if bool((beta == 0).any()):
-        raise ValueError("beta: expected β > 0 (at β = 0 LQBR's mean inputs are the prior's means)")
+    beta = as_beta(beta, positive=True)  # at β = 0 LQBR's mean inputs are the prior's means
     dyn, cost = problem.dynamics, problem.cost
     dtype = torch.promote_types(torch.promote_types(dyn.A.dtype, cost.Q.dtype), x0.dtype)
     A, B, Q, R, Qf, x_ref, u_ref = (
