@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from torchbr.costs import PandaReachCost
-from torchbr.experiments.planar_arm import joint_velocity_setup
+from torchbr.experiments.joint_velocity import joint_velocity_setup
 from torchbr.plots import pyplot
 from torchbr.problem import Problem
 from torchbr.setup import Setup
