@@ -13,8 +13,10 @@ class LinearSystem(nn.Module):
     """x_{t+1} = A x_t + B u_t with A (n, n) and B (n, m); states (..., n), inputs (..., m).
 
     Plain numbers, lists and arrays become float64; tensors keep their (promoted) dtype. ``A`` and
-    ``B`` are buffers, so ``.to(device, dtype)`` moves them; one given as an ``nn.Parameter`` is a
-    parameter instead (learned by autograd through every differentiable path).
+    ``B`` are buffers, so ``.to(device, dtype)`` moves them; a tensor that requires grad stays in
+    its graph (the system is then differentiable in it, as a function of whatever made it), and one
+    given as an ``nn.Parameter`` is a parameter instead (learned by autograd through every
+    differentiable path).
 
     Args:
         A: the state matrix (n, n), finite.
