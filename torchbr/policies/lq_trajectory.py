@@ -49,7 +49,7 @@ def _gains(C: torch.Tensor, C_T: torch.Tensor, F: torch.Tensor):
         K = -(G @ H_ux)
         P = symmetrize(H[..., :n, :n] + H_ux.mT @ K)
         Ks.append(K), Gs.append(G), Ps.append(P), infos.append(info)
-    if bool(torch.stack(torch.broadcast_tensors(*infos)).any()):
+    if bool(broadcast_stack(infos, 0).any()):
         raise ValueError("problem: R + BᵀPB is not positive definite at some step (no unique LQ minimiser)")
     return tuple(broadcast_stack(v[::-1], -3) for v in (Ks, Gs, Ps))
 
