@@ -306,8 +306,8 @@ class Problem(nn.Module):
         T = inputs.shape[-2]
         if T <= 2 * chunk:  # two passes at most: the steps unrolled instead, without the loop's overhead
             return self.masked_cost(x0, inputs.unbind(-2), torch.arange(T, device=inputs.device) >= start)
-        inputs = self.saturate(inputs)
-        u = inputs.index_select(-2, start.reshape(1)).squeeze(-2)  # the first step fixes the carried shapes
+        # the first step fixes the carried shapes; the loop's steps saturate their own inputs
+        u = self.saturate(inputs.index_select(-2, start.reshape(1)).squeeze(-2))
         x, total = self.dynamics(x0, u), self.cost.stage(x0, u)
         # Step-major, coordinate-first copies (the loop's memory traffic then runs along the batch,
         # contiguous and vectorised); the modules see views of the usual (..., n) and (..., m) shape.
