@@ -282,3 +282,28 @@ def test_kept_trajectories_are_the_same_whether_or_not_a_gradient_is_asked(paper
         a, b = getattr(runs[0], name), getattr(runs[1], name)
         assert a.shape == b.shape and torch.equal(a, b.detach()), name
     assert runs[0].states.shape == (2, 2, 16, 13, 6) and runs[0].inputs.shape == (2, 2, 16, 12, 2)
+
+
+@pytest.mark.parametrize("keep", ["costs", "totals"])
+def test_sampled_states_are_the_first_trials_of_the_whole_run_and_leave_the_costs_as_they_are(paper, keep):
+    """``sample_states=k`` keeps the states of the first k trials of the same loop, sliced by a
+    memory budget or not: those of ``keep="states"``, bit for bit, beside the costs of all N."""
+    beta = torch.tensor([0.0, 30.0, math.inf], dtype=torch.float64)[:, None]
+    policy = br.LQBR(paper.problem, paper.prior, beta)
+    error = br.GaussianError(SIGMA2, paper.error_scale)
+    x0 = _x0(paper.x0, 24, 2)
+    run = lambda **kw: br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(4), **kw)  # noqa: E731
+    whole, plain = run(keep="states"), run(keep=keep)
+    for budget in (None, "2KiB"):  # the budget slices β: three slices
+        sampled = run(keep=keep, sample_states=5, memory_budget=budget)
+        for name in ("states", "estimates", "inputs"):
+            torch.testing.assert_close(getattr(sampled, name), getattr(whole, name)[..., :5, :, :], rtol=0, atol=0)
+        # the costs are those of the stepped loop (totals: summed during the run, equal to rounding)
+        rtol = 0 if keep == "costs" else 1e-12
+        torch.testing.assert_close(sampled.total_cost, whole.total_cost, rtol=rtol, atol=0)
+        assert (sampled.costs is None) == (keep == "totals")
+    assert run(keep=keep, sample_states=100).states.shape == whole.states.shape  # at most N
+    assert plain.states is None and run(keep="states", sample_states=3).states.shape == whole.states.shape
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="sample_states"):
+            run(keep=keep, sample_states=bad)

@@ -28,7 +28,7 @@ class Trajectories:
     """Simulated closed loops; (...) is the broadcast batch of the policy and the error model.
 
     Attributes:
-        states: (..., N, T+1, n), or None.
+        states: (..., N, T+1, n), or None (k trials for N with ``simulate(sample_states=k)``).
         estimates: (..., N, T, n), the x̂_t the policy saw, or None.
         inputs: (..., N, T, m), or None.
         costs: (..., N, T+1) per step with the terminal cost last (T the number of steps
@@ -77,6 +77,7 @@ def simulate(
     process_noise=None,
     quantiles=DEFAULT_QUANTILES,
     recompute: bool = False,
+    sample_states: int = 0,
 ) -> Trajectories:
     """Run N closed loops x_{t+1} = f(x_t, u_t) + w_t, u_t = policy(x̂_t, t), x̂_t from ``error``.
 
@@ -114,27 +115,33 @@ def simulate(
             back-propagation and runs again, its draws replayed, when the gradient reaches it
             (:mod:`torchbr.recompute`); the same gradient in the memory of the states. Not with
             a warm-started policy (its state moves on from step to step).
+        sample_states: with a ``keep`` other than ``"states"``, also keep the states, estimates and
+            inputs of the first ``sample_states`` trials (a sample to plot beside the costs of all
+            N), on the same loop as the costs, so they are the trajectories that ``keep="states"``
+            gives for those trials.
 
     Returns:
-        :class:`Trajectories` with what ``keep`` asks for; (...) the broadcast of the policy's,
-        the error's and the process noise's batch shapes.
+        :class:`Trajectories` with what ``keep`` asks for, and the sampled trials' states, estimates
+        and inputs, (..., k, ·, ·) with k = min(sample_states, N); (...) the broadcast of the
+        policy's, the error's and the process noise's batch shapes.
 
     Raises:
         ValueError: bad shapes, a non-finite ``x0``, an error model for another state size (or
             replayed errors too short or for another number of trials), a bad ``keep``, ``steps``,
-            budget or ``quantiles``, a ``process_noise`` that is not positive semi-definite, or
+            budget, ``quantiles`` or ``sample_states``, a ``process_noise`` that is not positive semi-definite, or
             batch shapes (the policy's, the error's, the process noise's) that do not broadcast.
         TypeError: an ``error`` or ``generator`` of the wrong kind.
     """
     check_shape(x0, "x0", (None, problem.state_dim))
     check_finite(x0, "x0")
-    _check_arguments(error, generator, steps)
+    _check_arguments(error, generator, steps, sample_states)
     if recompute and getattr(policy, "warm_start", False):
         raise ValueError("recompute: a warm-started policy's state moves on from step to step; use warm_start=False")
     check_state_dim(error, problem.state_dim)
     if callable(getattr(policy, "reset", None)):
         policy.reset()  # a warm-started policy starts every simulation from scratch
-    request = _Request(keep, parse_budget(memory_budget), steps, ProcessNoise(process_noise, problem.state_dim))
+    noise = ProcessNoise(process_noise, problem.state_dim)
+    request = _Request(keep, parse_budget(memory_budget), steps, noise, sample_states)
     run, slices = _plan(problem, policy, x0, error, request, check_levels(quantiles))
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
@@ -147,14 +154,15 @@ def simulate(
 class _Request:
     """What a caller of :func:`simulate` asked for, checked.
 
-    ``keep`` (None: by the budget), the memory budget in bytes, the receding horizon's steps and the
-    plant's process noise.
+    ``keep`` (None: by the budget), the memory budget in bytes, the receding horizon's steps, the
+    plant's process noise and the number of trials whose states are sampled.
     """
 
     keep: str | None
     budget: int
     steps: int | None
     noise: ProcessNoise
+    sample: int = 0
 
 
 @dataclass(frozen=True)
@@ -162,8 +170,8 @@ class _Run:
     """How :func:`_simulate` runs.
 
     What it keeps (one of :data:`KEEP`), the receding horizon's steps (None: the shrinking horizon),
-    the plant's process noise, the summary's quantile levels, the number of batch dims and the
-    memory budget.
+    the plant's process noise, the summary's quantile levels, the number of batch dims, the
+    memory budget and the number of trials whose states are kept (all N with ``keep="states"``).
     """
 
     keep: str
@@ -172,6 +180,7 @@ class _Run:
     levels: tuple[float, ...]
     batch_dims: int
     budget: int
+    sample: int = 0
 
 
 @dataclass(frozen=True)
@@ -203,7 +212,11 @@ def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
         The :class:`Trajectories` of the whole batch.
     """
     run = loop.run
-    if run.keep in ("totals", "summary") and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
+    if (
+        run.keep in ("totals", "summary")
+        and not run.sample
+        and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape)
+    ):
         blocks = linear_blocks(loop, run.steps is not None)
         return _join([_lean(totals, run) for totals in blocks])
     if len(slices) == 1:
@@ -259,7 +272,8 @@ def _plan(problem, policy, x0, error, request: _Request, levels) -> tuple[_Run, 
             RuntimeWarning,
             stacklevel=3,
         )
-    return _Run(keep, steps, noise, levels, len(batch), budget), slices
+    sample = x0.shape[0] if keep == "states" else min(request.sample, x0.shape[0])
+    return _Run(keep, steps, noise, levels, len(batch), budget, sample), slices
 
 
 def _resolve_keep(keep, fit: bool) -> str:
@@ -278,7 +292,7 @@ def _resolve_keep(keep, fit: bool) -> str:
     return keep
 
 
-def _check_arguments(error, generator, steps) -> None:
+def _check_arguments(error, generator, steps, sample_states) -> None:
     usable = callable(getattr(error, "draw", None)) and (
         callable(getattr(error, "perturb", None)) or callable(getattr(error, "step", None))
     )
@@ -292,6 +306,8 @@ def _check_arguments(error, generator, steps) -> None:
         raise TypeError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
     if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
         raise ValueError(f"steps: expected None (the shrinking horizon) or a positive integer, got {steps!r}")
+    if isinstance(sample_states, bool) or not isinstance(sample_states, int) or sample_states < 0:
+        raise ValueError(f"sample_states: expected a non-negative integer (trials), got {sample_states!r}")
 
 
 def _join(parts: list[Trajectories]) -> Trajectories:
@@ -328,7 +344,8 @@ def _simulate(loop: _Loop) -> Trajectories:
         The batch's :class:`Trajectories`, with what ``loop.run.keep`` asks for.
     """
     problem, policy, error, run = loop.problem, loop.policy, loop.error, loop.run
-    T, N, keep_states = loop.steps, loop.x0.shape[0], run.keep == "states"
+    T, N, k = loop.steps, loop.x0.shape[0], run.sample  # k: the trials whose states are kept
+    keep_states = run.keep == "states" or k > 0
     batch = broadcast_batch(
         policy=getattr(policy, "batch_shape", torch.Size()),
         error=getattr(error, "batch_shape", torch.Size()),
@@ -348,22 +365,23 @@ def _simulate(loop: _Loop) -> Trajectories:
         x_next = problem.dynamics(x, u) if w is None else problem.dynamics(x, u) + w[t]
         if keep_states:
             if kept is None:
-                full = (N,) + tuple(torch.broadcast_shapes(batch, stage.shape[1:]))
+                full = (k,) + tuple(torch.broadcast_shapes(batch, stage.shape[1:]))
                 kept = _KeptSteps(
                     full, T, x, x_next, u, differentiable=any(v.requires_grad for v in (x_hat, u, x_next))
                 )
-            kept.put(t, x, x_hat, u)
+            kept.put(t, x[:k], x_hat[:k], u[:k])
         x = x_next
         if t + 1 < T:
             x_hat, belief = (x, None) if estimator is None else estimator.step(belief, u, x, xi[t + 1])
     costs = [costs[0] + problem.cost.terminal(x)] if accumulate else costs + [problem.cost.terminal(x)]
     full = (N,) + tuple(torch.broadcast_shapes(batch, *(c.shape[1:] for c in costs)))
     if accumulate:
-        return _lean(costs[0].expand(full).movedim(0, -1), run)
-    cost = torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2)
-    if not keep_states:
-        return Trajectories(costs=cost)
-    return Trajectories(*kept.tensors(x), cost)
+        out = _lean(costs[0].expand(full).movedim(0, -1), run)
+    else:
+        out = Trajectories(costs=torch.stack([c.expand(full) for c in costs], dim=-1).movedim(0, -2))
+    if kept is not None:
+        out.states, out.estimates, out.inputs = kept.tensors(x[:k])
+    return out
 
 
 class _KeptSteps:

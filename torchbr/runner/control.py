@@ -28,6 +28,8 @@ from torchbr.runner.build import Parts
 from torchbr.runner.errors import ConfigError
 
 METRICS = "metrics.csv"
+#: The trials whose states ``results.pt`` keeps as ``states_sample`` (the figures' sample).
+SAMPLE_TRIALS = 8
 
 
 class _Progress(nn.Module):
@@ -96,7 +98,7 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     results["beta_star_cost"] = star.cost
     results.update(wide)
     if online.states is not None:
-        results["states_sample"] = online.states[..., :8, :, :]
+        results["states_sample"] = online.states[..., :SAMPLE_TRIALS, :, :]
     x_ref = getattr(job.plant.cost, "x_ref", None)
     if isinstance(x_ref, torch.Tensor) and x_ref.shape == (job.plant.state_dim,):
         results["x_ref"] = x_ref  # the trajectories figure marks it as the goal
@@ -123,8 +125,10 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
 def _closed_loops(cfg, job: Parts, device):
     """The online and offline closed loops. The offline run meets the same draws with zero error,
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
-    paired, and exactly 0 at σ² = 0. Both keep their states when the online run's fit in the
-    memory budget, and only per-trial totals otherwise."""
+    paired, and exactly 0 at σ² = 0. When the online run's states fit in the memory budget, both
+    keep their per-step costs, the online run the states of :data:`SAMPLE_TRIALS` trials, and each
+    the states of every trial where they are read (the set-up's metrics online, the estimated
+    bound offline); otherwise only per-trial totals."""
     budget = parse_budget(cfg.sweep.memory_budget, "sweep.memory_budget")
     N, steps = build.trials(cfg), build.steps(cfg)
     T = steps or job.plant.horizon
@@ -135,7 +139,10 @@ def _closed_loops(cfg, job: Parts, device):
     runs = []
     with _bar(2 * T, cfg.progress, f"{job.name}: {job.controller}") as bar:
         tracked = _Progress(job.policy, bar)
-        for model in (job.error, job.no_error):
+        for model, read, sample in (
+            (job.error, job.setup.metrics is not None, SAMPLE_TRIALS),
+            (job.no_error, _bound_offline(cfg, job), 0),
+        ):
             gen = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 1)
             runs.append(
                 simulate(
@@ -144,13 +151,22 @@ def _closed_loops(cfg, job: Parts, device):
                     x0,
                     model,
                     gen,
-                    keep="states" if fits else "totals",
+                    keep=("states" if read else "costs") if fits else "totals",
                     memory_budget=budget,
                     steps=steps,
                     process_noise=job.process_noise,
+                    sample_states=sample if fits else 0,
                 )
             )
     return runs
+
+
+def _bound_offline(cfg, job: Parts) -> bool:
+    """Whether the theorem's bound is estimated along the job's offline closed loops (a Gibbs
+    sampler under a Gaussian error, with no closed form), which then keep their states."""
+    closed_form = job.exact and (is_additive_gaussian(job.error) or is_linear_filter(job.error))
+    sampled = cfg.bounds and is_gibbs_sampler(job.policy) and is_additive_gaussian(job.error)
+    return cfg.sweep.steps is None and not closed_form and sampled
 
 
 def _monte_carlo(online: torch.Tensor, offline: torch.Tensor, B: int, S: int, generator) -> tuple[dict, dict]:
@@ -178,7 +194,7 @@ def _trial_metrics(job: Parts, online, B: int, S: int) -> dict:
     """The set-up's own per-trial metrics (``Setup.metrics``) as means and standard errors per (β, σ²)."""
     if job.setup.metrics is None:
         return {}
-    if online.states is None:
+    if online.states is None or online.states.shape[-3] != online.total_cost.shape[-1]:
         print("torchbr: the set-up's metrics skipped: the states exceed sweep.memory_budget, so only totals were kept")
         return {}
     out = {}
@@ -203,7 +219,7 @@ def _theory(cfg, job: Parts, offline, metrics: dict, online_totals: torch.Tensor
         if isinstance(exact.policy, LQBR) and exact.process_noise is None:
             metrics[WIDE_CURVE] = _wide_curve(exact)
             return exact_beta_star(exact.plant, exact.prior, exact.setup.x0, exact.error)
-    elif cfg.bounds and is_gibbs_sampler(job.policy) and is_additive_gaussian(job.error):
+    elif _bound_offline(cfg, job):
         if offline.states is None:
             print("torchbr: bounds skipped: the offline states exceed sweep.memory_budget, so only totals were kept")
         else:
