@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -54,3 +55,23 @@ def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outpu
     outputs = 50 * 4 * 20_000 * 4  # per-trial totals (the summary is far smaller)
     allowance = 32 * MiB  # the allocator's slack
     assert (_peak_rise(keep, budget) <= budget + draws + outputs + allowance) == within
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")
+def test_the_runner_hands_freed_heap_pages_back_between_phases():
+    """Freeing 64 MiB in 4 KiB pieces leaves them in the heap; release_free_memory returns them."""
+    from torchbr.runner import heap
+
+    assert heap._malloc_trim() is not None
+    probe = (
+        "import ctypes, json\n"
+        "from torchbr.runner.heap import release_free_memory\n"
+        "def rss(): return int(next(l for l in open('/proc/self/status') if l.startswith('VmRSS:')).split()[1])\n"
+        "ctypes.CDLL(None).mallopt(-1, 1 << 30)\n"  # M_TRIM_THRESHOLD: no trim on free, so the test can fail
+        "blocks = [bytearray(4096) for _ in range(16384)]\n"
+        "keep = blocks[-1]; del blocks\n"
+        "before = rss(); release_free_memory()\n"
+        "print(json.dumps({'freed_kib': before - rss()}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.splitlines()[-1])["freed_kib"] > 32 * 1024

@@ -183,6 +183,8 @@ def gamma_terms(l_u: torch.Tensor, l: torch.Tensor, beta: torch.Tensor, rho_t: t
         γ_t, shape (…, T).
     """
     b = beta[..., None, None]
-    inside = (l_u < l[..., None, :]).to(rho_t.dtype)
-    decay = torch.where(rho_t == 0, 0.0, -2.0 * b * l[..., None, :] * rho_t)  # no error: exp(0), even at β = ∞
-    return 1.0 - (inside * torch.exp(decay)).mean(-2)
+    # One (…, N, T) tensor changed in place (autograd-safe: mul's backward keeps its inputs, exp's its
+    # output, which the masked product reads), where every step would form one of its own.
+    decay = (-2.0 * b * l[..., None, :]) * rho_t
+    decay = decay.masked_fill_(rho_t == 0, 0.0).exp_()  # no error: exp(0), even at β = ∞
+    return 1.0 - decay.where(l_u < l[..., None, :], 0.0).mean(-2)

@@ -26,6 +26,7 @@ from torchbr.protocols import is_additive_gaussian, is_gibbs_sampler, is_linear_
 from torchbr.runner import build
 from torchbr.runner.build import Parts
 from torchbr.runner.errors import ConfigError
+from torchbr.runner.heap import release_free_memory
 
 METRICS = "metrics.csv"
 #: The trials whose states ``results.pt`` keeps as ``states_sample`` (the figures' sample).
@@ -84,11 +85,14 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     start = time.perf_counter()
     job = build.parts(cfg, dtype, device, controller_option)
     online, offline = _closed_loops(cfg, job, device)
+    release_free_memory()  # between phases: the peak is the largest phase's, not their fragments'
     boot = torch.Generator(device=device).manual_seed(cfg.sweep.seed + 3)
     B, S = job.beta.numel(), job.sigma2.numel()
     metrics, totals = _monte_carlo(online.total_cost, offline.total_cost, B, S, boot)
     metrics.update(_trial_metrics(job, online, B, S))
+    release_free_memory()
     star = _theory(cfg, job, offline, metrics, totals["total_cost_online"], device)
+    release_free_memory()
     wide = metrics.pop(WIDE_CURVE, {})
     method = metrics.pop("bound_method", None)
     rows = _rows(job, metrics, online.total_cost.shape[-1])
