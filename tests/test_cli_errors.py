@@ -89,6 +89,7 @@ def test_a_corrupted_or_foreign_job_record_is_named_and_force_reruns_it(tmp_path
     if content.startswith("{not"):  # one of them rerun by force, then skipped as finished
         forced = cli(f"hydra.run.dir={out}", *FAST, "force=true", cwd=tmp_path)
         assert forced.returncode == 0, forced.stderr
+        assert f"rerunning {out} (its job.json is not a readable torchbr job record)" in forced.stdout
         assert "cost_online" in read_csv(out / "metrics.csv")[0]
         again = cli(f"hydra.run.dir={out}", *FAST, cwd=tmp_path)
         assert again.returncode == 0 and "skipping" in again.stdout

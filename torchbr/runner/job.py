@@ -141,9 +141,10 @@ def run_job(cfg, out_dir: Path) -> dict:
 def _difference(out_dir: Path, cfg) -> str:
     """Why a finished folder does not match ``cfg``: the keys that changed, where it recorded them."""
     try:
-        old = (job_record(out_dir) or {}).get("config")
+        record = job_record(out_dir)
     except ConfigError:
-        old = None
+        return f"its {JOB} is not a readable torchbr job record"
+    old = (record or {}).get("config")
     if not isinstance(old, dict):
         return "its config differs from the one there"
     keys = changed_keys(old, json.loads(json.dumps(hashed_config(cfg), default=str)))
