@@ -179,3 +179,19 @@ def test_the_compiled_engine_equals_eager_on_the_arm_in_float64(controller):
     }
     assert float((loops["eager"][..., -1, :] - loops["eager"][..., 0, :]).abs().max()) > 1e-3  # the arm moved
     torch.testing.assert_close(loops["compiled"], loops["eager"], rtol=1e-9, atol=1e-10)
+
+
+def test_the_stacked_masked_cost_equals_the_cost_step_by_step():
+    """PandaReachCost sets stack_steps: masked_cost then calls its stage once over the stacked steps,
+    the same sum as one call per step, masked steps held and skipped alike."""
+    setup = pr.panda_setup(horizon=6)
+    problem, gen = setup.problem, torch.Generator().manual_seed(3)
+    x0 = setup.x0.mean + 0.1 * torch.randn(4, 1, 7, generator=gen, dtype=torch.float64)
+    inputs = 3.0 * torch.randn(4, 5, 6, 7, generator=gen, dtype=torch.float64)  # some beyond the bounds
+    on = torch.tensor([False, False, True, True, True, True])
+    stacked = problem.masked_cost(x0, inputs.unbind(-2), on)
+    problem.cost.stack_steps = False
+    stepwise = problem.masked_cost(x0, inputs.unbind(-2), on)
+    assert stacked.shape == (4, 5)
+    torch.testing.assert_close(stacked, stepwise, rtol=1e-12, atol=0)
+    torch.testing.assert_close(stacked, problem.sequence_cost(x0, inputs[..., 2:, :]), rtol=1e-12, atol=0)

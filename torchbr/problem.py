@@ -254,7 +254,9 @@ class Problem(nn.Module):
         """Σ_s c(x_s, u_s) + c_T(x_S) over the steps s with ``on[s]`` True, in order, the state held through the others.
 
         The cost of the active inputs alone, for roll-outs of a fixed length (one compiled graph for
-        every step t, the steps already taken padded and masked out).
+        every step t, the steps already taken padded and masked out). The stage cost runs once per
+        step, or once over all steps stacked (..., L, ·) where the cost sets ``stack_steps = True``
+        (a costly stage such as forward kinematics: one call in the graph whatever the length).
 
         Args:
             x0: states (..., n).
@@ -264,8 +266,17 @@ class Problem(nn.Module):
         Returns:
             The cost, shape the broadcast of the leading dims (...).
         """
-        x, total = self._masked_steps(x0, 0.0, inputs, on)
-        return total + self.cost.terminal(x)
+        if not getattr(self.cost, "stack_steps", False):
+            x, total = self._masked_steps(x0, 0.0, inputs, on)
+            return total + self.cost.terminal(x)
+        xs, us, x = [], [], x0
+        for s, u in enumerate(inputs):
+            u = self.saturate(u)
+            xs.append(x)
+            us.append(u)
+            x = torch.where(on[s], self.dynamics(x, u), x)
+        stage = self.cost.stage(*(torch.stack(torch.broadcast_tensors(*v), -2) for v in (xs, us)))
+        return torch.where(on, stage, torch.zeros_like(stage)).sum(-1) + self.cost.terminal(x)
 
     def _masked_steps(self, x, total, inputs, on):
         """The steps of a sequence of inputs from x, those with ``on[s]`` False holding the state.

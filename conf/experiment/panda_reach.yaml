@@ -1,7 +1,8 @@
 # @package _global_
 # The Panda's reach against β and σ² (joint-encoder error): receding-horizon importance sampling
-# with warm start (MPPI's weighted mean, K = 500) over 120 steps (3.6 s); controller=svmpc
-# controller.backend=eager for SV-MPC. Success, collision and final-distance columns.
+# with warm start (MPPI's weighted mean, K = 500) over 120 steps (3.6 s); controller=svmpc for
+# SV-MPC (controller.backend=compiled: 3× eager's speed after a first command of minutes).
+# Success, collision and final-distance columns.
 defaults:
   - override /setup: panda_reach
   - override /controller: importance_sampling

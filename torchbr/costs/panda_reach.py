@@ -15,8 +15,12 @@ class PandaReachCost(nn.Module):
     c_T(q) the same without the input term, where p(q) is the flange position, d_ik the signed
     distance between the arm's collision sphere i and obstacle k (‖c_i − o_k‖ − r_i − r_k), and
     limit_j how far q_j is inside the margin δ of its joint limits. Smooth, so SV-MPC has
-    gradients; every term one batched call over all leading dims (the steps of a roll-out too).
+    gradients; every term one batched call over all leading dims (the steps of a roll-out too), so
+    compiled engines evaluate it once over a roll-out's stacked steps (``stack_steps``).
     """
+
+    #: :meth:`~torchbr.Problem.masked_cost` calls the stage cost once over all steps, not per step.
+    stack_steps = True
 
     def __init__(
         self,

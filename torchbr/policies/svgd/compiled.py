@@ -45,7 +45,11 @@ class CompiledEngine(Engine):
         super().__init__(problem, prior, step, iterations, optimizer, lr, lr_decay)
         from torchbr.policies.svgd.scalarize import SplitStackedStates  # imports inductor: only when chosen
 
-        options = {"post_grad_custom_pre_pass": SplitStackedStates()}
+        # A cost that stacks its steps (Problem.masked_cost) is one call over (…, L, n): the pass that
+        # splits stacked per-step states into planes has nothing to serve there, and at long horizons
+        # it keeps inductor compiling for many minutes.
+        stacked = getattr(problem.cost, "stack_steps", False)
+        options = {} if stacked else {"post_grad_custom_pre_pass": SplitStackedStates()}
         self._direction = backends.compile_method(self._direction_impl, **options)
         self._adam = backends.compile_method(self._adam_impl, **options)
 
