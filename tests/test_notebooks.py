@@ -5,6 +5,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from jupyter_client.manager import KernelManager
 from nbclient import NotebookClient
 
 pytestmark = pytest.mark.integration
@@ -24,6 +25,9 @@ def test_notebook_executes(path, tmp_path):
     assert params.cell_type == "code" and params.source.startswith("QUICK = False\n"), "parameters come first"
     params.source = params.source.replace("QUICK = False", "QUICK = True", 1)
     assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), "commit notebooks without outputs"
-    NotebookClient(book, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    # The kernel talks over Unix sockets in the test's own folder: TCP ports picked by two test processes
+    # starting kernels at once can collide ("Address already in use").
+    kernel = KernelManager(kernel_name="python3", transport="ipc", ip=str(tmp_path / "kernel"))
+    NotebookClient(book, km=kernel, timeout=600, resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
