@@ -151,7 +151,7 @@ def _difference(out_dir: Path, cfg) -> str:
     shown = ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
     if keys:
         return f"changed: {shown}"
-    before = (job_record(out_dir) or {}).get("sources", {})
+    before = (record or {}).get("sources", {})
     edited = sorted(Path(p).name for p, h in targets.sources(cfg).items() if before.get(p) != h)
     return f"edited: {', '.join(edited)}" if edited else "the package version differs"
 
