@@ -6,7 +6,7 @@ from torchbr.extensions import has_compiler
 
 #: The native SV-MPC kernel is built on first use with the local C++ compiler and ninja.
 HAS_COMPILER = has_compiler()
-needs_compiler = pytest.mark.skipif(not HAS_COMPILER, reason="the native SV-MPC kernel needs a C++ compiler and ninja")
+needs_compiler = pytest.mark.skipif(not HAS_COMPILER, reason="the native kernels need a C++ compiler and ninja")
 
 torch.set_num_threads(1)
 # Property tests draw the same examples on every run (CI included): failures reproduce.

@@ -1,13 +1,17 @@
 """Double slit: segment-box geometry, the absorbing workspace, the offline route statistics."""
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
+from conftest import needs_compiler
 
+from torchbr import Problem
 from torchbr.costs import PathLengthCost
 from torchbr.experiments import double_slit as ds
 from torchbr.experiments.double_slit import DOUBLE_SLIT_OBSTACLES, rollouts
+from torchbr.extensions import extension
 from torchbr.systems.workspace import CRASHED, GOAL, MOVING, BoxWorkspace, segment_box_entry
 from torchbr.threefry import key_from
 
@@ -93,15 +97,73 @@ def test_the_compiled_and_the_eager_step_agree():
     same = finals[0][2] == finals[1][2]
     assert float(same.float().mean()) >= 0.999 and {0.0, 2.0} <= set(finals[1][2].tolist())
     torch.testing.assert_close(finals[0][:2, same], finals[1][:2, same], rtol=1e-4, atol=1e-4)
-    compiled = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0))
-    eager = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), compile=False)
+    compiled = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), backend="compiled")
+    eager = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), backend="eager")
     torch.testing.assert_close(compiled.cost, eager.cost, rtol=1e-4, atol=1e-4)
+
+
+def _eager_reached(setup, key, first, chunk):
+    """Which of a batch's roll-outs reach the goal, by the eager step: (chunk,) bool."""
+    batch = rollouts._Batch(
+        rollouts._advance, setup.problem.dynamics, setup.start, chunk, key, first, setup.prior.stddev
+    )
+    reached = torch.zeros(chunk, dtype=torch.bool)
+    reached[rollouts._successes(batch).long()] = True
+    return reached
+
+
+@needs_compiler
+@pytest.mark.integration
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("goal_rule", ["endpoint", "segment"])
+def test_the_native_kernel_finds_the_eager_steps_successes(dtype, goal_rule):
+    """The C++ kernel against the eager step, batch by batch on the same counter-based inputs, in
+    the double slit with the goal widened to the whole right side (so that many roll-outs arrive
+    and many crash): the same roll-outs reach the goal but for a path grazing a box within float
+    rounding; the collected successes are the eager ones; an absorbed start stays so."""
+    kernel = extension("box_rollouts", "test", "")
+    slit = ds.double_slit(dtype, goal_rule=goal_rule)
+    ws = BoxWorkspace(slit.problem.dynamics.obstacles, torch.tensor([0.6, 0.0, 1.0, 1.0]), goal_rule=goal_rule)
+    setup = replace(slit, problem=Problem(ws, PathLengthCost(ws), 100))
+    std, chunk = setup.prior.stddev, 3 << 12  # + 5 below: not a multiple of the lanes
+    key = key_from(torch.Generator().manual_seed(1), None)
+    scene = (ws.obstacles, ws.goal, *ws.bounds, goal_rule == "endpoint")
+    disagree, arrived = 0, 0
+    for first in (0, 700):
+        native = kernel.box_prior_rollouts(std, setup.start, *scene, int(key[0]), int(key[1]), first, chunk + 5)
+        eager = _eager_reached(setup, key, torch.tensor(first), chunk + 5)
+        disagree, arrived = disagree + int((native != eager).sum()), arrived + int(eager.sum())
+    assert disagree <= 2 and arrived > 200
+    for status, expect in ((1.0, True), (2.0, False)):
+        start = setup.start.clone()
+        start[2] = status
+        assert kernel.box_prior_rollouts(std, start, *scene, 1, 2, 0, 7).tolist() == [expect] * 7
+    native = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="native")
+    eager = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="eager")
+    assert native.n_rollouts == eager.n_rollouts and torch.equal(native.inputs, eager.inputs)
+
+
+@needs_compiler
+@pytest.mark.integration
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_kernels_vector_log_is_accurate_to_the_last_places(dtype):
+    x = torch.cat([torch.rand(20001, dtype=dtype).clamp_min(torch.finfo(dtype).tiny), torch.logspace(-30, 30, 2001)])
+    x = x.to(dtype)
+    log = extension("box_rollouts", "test", "").vector_log(x)
+    torch.testing.assert_close(
+        log.double(), x.double().log(), rtol=2 * torch.finfo(dtype).eps, atol=torch.finfo(dtype).eps
+    )
+
+
+def test_prior_rollouts_names_an_unknown_backend():
+    with pytest.raises(ValueError, match="backend: expected one of 'auto', 'native', 'compiled', 'eager'"):
+        ds.prior_rollouts(ds.double_slit(), 1, backend="jax")
 
 
 @pytest.mark.integration
 def test_prior_rollouts_keep_their_paths_and_the_wide_slit_is_preferred_at_low_beta():
     setup = ds.double_slit()
-    roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), compile=False)
+    roll = ds.prior_rollouts(setup, 30, torch.Generator().manual_seed(0), backend="eager")
     # The kept input sequences, run through the problem's own roll-out and cost, give the paths.
     states = setup.problem.rollout(setup.start, roll.inputs)
     torch.testing.assert_close(states[..., :2], roll.paths)

@@ -1,5 +1,6 @@
 // Short SIMD vectors (GCC/Clang vector extensions: 64 bytes where the compiler targets AVX-512,
-// else 32 bytes, AVX2 where it targets that) and the sin, cos and exp the SV-MPC kernel needs on them. The C library's are scalar calls.
+// else 32 bytes, AVX2 where it targets that) and the sin, cos, exp and log the native kernels need
+// on them. The C library's are scalar calls.
 // Accurate to a few units in the last place of float or double on the ranges stated;
 // tests/test_native_svgd.py checks them against torch.
 #pragma once
@@ -22,6 +23,7 @@ template <>
 struct Simd<float> {
   typedef float V __attribute__((vector_size(kVectorBytes)));
   typedef std::int32_t I __attribute__((vector_size(kVectorBytes)));
+  typedef std::uint32_t W __attribute__((vector_size(kVectorBytes)));  // 32-bit words, one per lane
   using Bits = std::uint32_t;
   static constexpr int lanes = kVectorBytes / 4;
   static constexpr float round_magic = 12582912.0f;  // 1.5 * 2^23: (y + m) - m rounds y, |y| < 2^22
@@ -29,7 +31,7 @@ struct Simd<float> {
   static constexpr float pio2_1 = 1.5703125f, pio2_2 = 4.837512969970703125e-4f, pio2_3 = 7.54978995489188216e-8f;
   static constexpr float ln2_1 = 0.693145751953125f, ln2_2 = 1.42860682030941723212e-6f;
   static constexpr float exp_floor = -87.0f;  // exp(x) is returned as 0 below it (< 2^-125)
-  static constexpr int sin_terms = 5, cos_terms = 6, exp_terms = 8;
+  static constexpr int sin_terms = 5, cos_terms = 6, exp_terms = 8, log_terms = 5;
   static constexpr int mantissa = 23, bias = 127;
 };
 
@@ -37,6 +39,7 @@ template <>
 struct Simd<double> {
   typedef double V __attribute__((vector_size(kVectorBytes)));
   typedef std::int64_t I __attribute__((vector_size(kVectorBytes)));
+  typedef std::uint32_t W __attribute__((vector_size(kVectorBytes / 2)));
   using Bits = std::uint64_t;
   static constexpr int lanes = kVectorBytes / 8;
   static constexpr double round_magic = 6755399441055744.0;  // 1.5 * 2^52
@@ -44,7 +47,7 @@ struct Simd<double> {
                           pio2_3 = 5.39030285815811905290e-15;
   static constexpr double ln2_1 = 6.93147180369123816490e-01, ln2_2 = 1.90821492927058770002e-10;
   static constexpr double exp_floor = -708.0;
-  static constexpr int sin_terms = 8, cos_terms = 9, exp_terms = 13;
+  static constexpr int sin_terms = 8, cos_terms = 9, exp_terms = 13, log_terms = 11;
   static constexpr int mantissa = 52, bias = 1023;
 };
 
@@ -105,6 +108,28 @@ inline Vec<T> exp_nonpositive(Vec<T> x) {
   const I bits = reinterpret_cast<const I&>(biased) << S::mantissa;
   const Vec<T> scale = reinterpret_cast<const Vec<T>&>(bits);
   return x < S::exp_floor ? broadcast<T>(0) : p * scale;
+}
+
+// log(x) for positive normal x: x = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh s,
+// s = (m - 1) / (m + 1), |s| <= 0.172, by its odd series past the precision; plus e ln 2.
+template <typename T>
+inline Vec<T> log_positive(Vec<T> x) {
+  using S = Simd<T>;
+  using I = typename S::I;
+  constexpr std::int64_t one = std::int64_t(S::bias) << S::mantissa;  // the bits of 1.0
+  constexpr std::int64_t fraction = (std::int64_t(1) << S::mantissa) - 1;
+  const I bits = reinterpret_cast<const I&>(x);
+  I e = (bits >> S::mantissa) - S::bias;
+  const I m_bits = (bits & fraction) | one;
+  Vec<T> m = reinterpret_cast<const Vec<T>&>(m_bits);  // in [1, 2)
+  const auto high = m > T(1.41421356237309504880);
+  m = high ? m * T(0.5) : m;
+  e = high ? e + 1 : e;
+  const Vec<T> s = (m - T(1)) / (m + T(1)), s2 = s * s;
+  Vec<T> p = broadcast<T>(T(1) / T(2 * S::log_terms + 1));
+  for (int k = S::log_terms - 1; k >= 0; --k) p = T(1) / T(2 * k + 1) + p * s2;
+  const Vec<T> n = __builtin_convertvector(e, Vec<T>);
+  return (n * S::ln2_1 + T(2) * s * p) + n * S::ln2_2;
 }
 
 }  // namespace torchbr

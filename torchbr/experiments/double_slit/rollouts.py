@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from torchbr.experiments.double_slit.scene import NARROW_SLIT, WIDE_SLIT, DoubleSlit, crossing_height, through
+from torchbr.extensions import extension, has_compiler
 from torchbr.systems.workspace import GOAL, MOVING, BoxWorkspace
 from torchbr.threefry import key_from, normal_pair
 
@@ -98,6 +99,36 @@ def _successes(batch: _Batch) -> torch.Tensor:
     return torch.cat(arrived).sort().values
 
 
+#: Values of ``prior_rollouts(backend=...)``.
+BACKENDS = ("auto", "native", "compiled", "eager")
+
+
+def _resolve(backend: str, device: torch.device) -> str:
+    """``backend`` checked, ``"auto"`` resolved: native on a CPU that can build it, else compiled."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
+    if backend != "auto":
+        return backend
+    return "native" if device.type == "cpu" and has_compiler() else "compiled"
+
+
+def _batch_rule(backend: str, workspace: BoxWorkspace, start: torch.Tensor, chunk: int, std: torch.Tensor):
+    """The function (key, first counter) → the sorted ids of one batch's roll-outs that reach the goal."""
+    if backend == "native":
+        kernel = extension("box_rollouts", "prior_rollouts(backend='native')", "pass backend='compiled' or 'eager'")
+        scene = (workspace.obstacles.detach(), workspace.goal.detach(), *workspace.bounds)
+        endpoint = workspace.goal_rule == "endpoint"
+
+        def native(key, first):
+            words = (int(key[0]), int(key[1]), int(first))
+            reached = kernel.box_prior_rollouts(std, start, *scene, endpoint, *words, chunk)
+            return torch.nonzero(reached)[:, 0]
+
+        return native
+    advance = torch.compile(_advance, dynamic=True) if backend == "compiled" else _advance
+    return lambda key, first: _successes(_Batch(advance, workspace, start, chunk, key, first, std))
+
+
 def prior_rollouts(
     setup: DoubleSlit,
     num_success: int,
@@ -105,7 +136,7 @@ def prior_rollouts(
     *,
     chunk: int = 1 << 18,
     max_rollouts: int = 10**9,
-    compile: bool = True,
+    backend: str = "auto",
 ) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
 
@@ -125,24 +156,30 @@ def prior_rollouts(
         generator: seeds the counter-based key.
         chunk: roll-outs per batch (1 … 2**24).
         max_rollouts: stop after this many roll-outs even with fewer successes.
-        compile: run the step through ``torch.compile`` (several times faster once compiled,
-            which takes seconds; ``seconds`` includes it); the eager step gives the same
-            roll-outs up to float rounding.
+        backend: how a batch runs: ``"native"`` (a C++ kernel that runs each vector of
+            roll-outs to its end, nothing stored but which reached the goal; built on first use
+            and cached, a CPU with a C++ compiler and ninja), ``"compiled"`` (the elementwise step
+            through ``torch.compile``, any device; ``seconds`` includes the compilation),
+            ``"eager"`` (plain torch), or ``"auto"``: native where it runs, else compiled. All
+            give the same roll-outs up to float rounding.
 
     Raises:
-        ValueError: ``chunk`` out of range, or more counters than 2**32.
+        ValueError: ``chunk`` out of range, more counters than 2**32, or an unknown ``backend``.
         RuntimeError: a replayed success did not reach the goal.
+        KernelBuildError: ``backend="native"`` and the kernel does not build.
     """
     workspace, T = setup.problem.dynamics, setup.problem.horizon
     if not 0 < chunk <= 2**24 or (max_rollouts // chunk + 1) * T >= 2**32:
         raise ValueError(f"chunk: expected 1 … 2**24 roll-outs per batch and fewer than 2**32 counters, got {chunk}")
-    advance, inputs_of = (torch.compile(f, dynamic=True) if compile else f for f in (_advance, _inputs_of))
     std, start = setup.prior.stddev, setup.start
+    backend = _resolve(backend, std.device)
+    successes = _batch_rule(backend, workspace, start, chunk, std)
+    inputs_of = torch.compile(_inputs_of, dynamic=True) if backend == "compiled" else _inputs_of
     key = key_from(generator, std.device)
     kept, n, found, start_time = [], 0, 0, time.perf_counter()
     while found < num_success and n < max_rollouts:
         first = torch.tensor((n // chunk) * T, dtype=torch.int64, device=std.device)
-        succeeded = _successes(_Batch(advance, workspace, start, chunk, key, first, std))
+        succeeded = successes(key, first)
         if succeeded.numel():
             kept.append(inputs_of(key, succeeded.long(), first, std))
             found += succeeded.numel()

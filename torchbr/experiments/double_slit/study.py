@@ -207,6 +207,7 @@ def runner_task(
     sigma2: list[float] = (0.0, 1e-4, 1e-3),
     trials: int = 50,
     samples: int = 1024,
+    backend: str = "auto",
     compile: bool = True,
     goal_rule: str = "endpoint",
     seed: int = 0,
@@ -219,7 +220,10 @@ def runner_task(
         betas: the β values to weight them for (non-negative); the figure shows the first and last.
         closed_loop: also run receding-horizon importance sampling over ``sigma2`` (``trials`` closed
             loops each, ``samples`` per step), written to ``closed_loop.csv``.
-        compile: compile the workspace step (faster after seconds of compilation).
+        backend: how the prior roll-outs run (:func:`prior_rollouts`): ``"auto"`` (the C++ kernel
+            where it builds), ``"native"``, ``"compiled"`` or ``"eager"``.
+        compile: compile the path-length cost of the closed loop's samplers (faster after seconds
+            of compilation).
         goal_rule: the paper code's "endpoint" or "segment" (a segment entering the goal counts).
         seed: of every draw.
 
@@ -237,7 +241,7 @@ def runner_task(
         raise ValueError(f"goal_rule: expected one of {', '.join(GOAL_RULES)}, got {goal_rule!r}")
     betas, sigma2 = list(betas), list(sigma2)
     gen = torch.Generator().manual_seed(seed)
-    roll = prior_rollouts(double_slit(goal_rule=goal_rule), successes, gen, compile=compile)
+    roll = prior_rollouts(double_slit(goal_rule=goal_rule), successes, gen, backend=backend)
     rows = route_rows(roll, route_statistics(roll, torch.tensor(betas)))
     figure = double_slit_figure(roll, (float(betas[0]), float(betas[-1])), out_dir / "figure1.png", gen)
     summary = {"goal_rule": goal_rule, "rollouts_per_s": roll.n_rollouts / roll.seconds, "seconds": roll.seconds}
