@@ -16,7 +16,7 @@ def mean_upper_bound(
     level: float = 0.95,
     resamples: int = 1000,
     generator: torch.Generator | None = None,
-    max_elements: int = 1 << 22,
+    max_elements: int = 1 << 20,
 ) -> torch.Tensor:
     """A one-sided ``level`` upper confidence bound on the mean of i.i.d. samples (…, N), shape (…).
 

@@ -233,7 +233,7 @@ def estimation_samples(
     return estimates, rho(states_b, estimates)
 
 
-def _sliced_rho(states: torch.Tensor, std: torch.Tensor, xi: torch.Tensor, budget: int = 16 << 20):
+def _sliced_rho(states: torch.Tensor, std: torch.Tensor, xi: torch.Tensor, budget: int = 4 << 20):
     """ρ(X, X + std·ξ) for states (…, N, T, n) and std (…, 1, 1, n), sliced over the first leading dim.
 
     The leading dims of states and std are the same; each slice's estimates take about ``budget``
