@@ -126,6 +126,11 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     return rows
 
 
+#: The closed loops' working set in bytes: ``simulate`` runs the β grid in slices of about this size
+#: (the same numbers), so each step's temporaries do not grow with the trials times the grid.
+WORKING_SET = 64 << 20
+
+
 def _closed_loops(cfg, job: Parts, device):
     """The online and offline closed loops. The offline run meets the same draws with zero error,
     so the policy's own random numbers are the online run's too (common random numbers): ΔJ is
@@ -156,7 +161,7 @@ def _closed_loops(cfg, job: Parts, device):
                     model,
                     gen,
                     keep=("states" if read else "costs") if fits else "totals",
-                    memory_budget=budget,
+                    memory_budget=min(budget, WORKING_SET),
                     steps=steps,
                     process_noise=job.process_noise,
                     sample_states=sample if fits else 0,
