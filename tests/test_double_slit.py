@@ -11,7 +11,7 @@ from torchbr import Problem
 from torchbr.costs import PathLengthCost
 from torchbr.experiments import double_slit as ds
 from torchbr.experiments.double_slit import DOUBLE_SLIT_OBSTACLES, rollouts
-from torchbr.extensions import extension
+from torchbr.extensions import KernelBuildError, extension
 from torchbr.systems.workspace import CRASHED, GOAL, MOVING, BoxWorkspace, segment_box_entry
 from torchbr.threefry import key_from
 
@@ -225,3 +225,22 @@ def test_goal_rules_differ_exactly_on_crafted_segments():
     assert torch.equal(seg[2], end[2]) and torch.equal(seg_len[2], end_len[2])
     with pytest.raises(ValueError, match="goal_rule"):
         BoxWorkspace(WALL, goal, goal_rule="centre")
+
+
+def test_auto_falls_back_to_the_compiled_step_when_the_kernel_does_not_build(monkeypatch):
+    """``backend="auto"`` warns once and runs the compiled step (here torch.compile stubbed out to
+    keep the test fast); ``backend="native"`` raises the build error."""
+
+    def fail(*args):
+        raise KernelBuildError("prior_rollouts(backend='native'): building the C++ kernel box_rollouts.cpp failed")
+
+    monkeypatch.setattr(rollouts, "extension", fail)
+    monkeypatch.setattr(rollouts, "has_compiler", lambda: True)
+    compiled = []
+    monkeypatch.setattr(rollouts.torch, "compile", lambda f, **kw: compiled.append(f) or f)
+    setup = ds.double_slit()
+    with pytest.warns(RuntimeWarning, match="box_rollouts.cpp failed; the compiled step runs instead"):
+        roll = ds.prior_rollouts(setup, 1, torch.Generator().manual_seed(0), chunk=1 << 14, max_rollouts=1 << 14)
+    assert rollouts._advance in compiled and roll.n_rollouts == 1 << 14
+    with pytest.raises(KernelBuildError, match="box_rollouts.cpp failed"):
+        ds.prior_rollouts(setup, 1, backend="native")

@@ -1,7 +1,7 @@
 // Prior roll-outs of the planar single integrator among boxes (torchbr.systems.BoxWorkspace)
 // with counter-based Gaussian inputs, a vector of roll-outs at a time.
 //
-// Roll-out i of a batch starts at `start` and, at step t, moves by u = std_t * (z_x, z_y), the
+// Roll-out i of a batch starts at `start` and, at step t, moves by u = stddev_t * (z_x, z_y), the
 // Box-Muller normals of the Threefry-2x32-20 words of counter (i, first + t) under `key`
 // (torchbr/threefry.py), until it reaches the goal, crashes or runs out of steps; each step is
 // BoxWorkspace.step_components: the segment p -> p + u against the goal, the obstacles and the
@@ -99,7 +99,7 @@ inline Vec<T> exit_parameter(Vec<T> p, Vec<T> d, T lo, T hi) {
 // holds one roll-out at its own step; a lane whose roll-out is absorbed or out of steps takes the
 // next one, so no lane idles while roll-outs remain.
 template <typename T>
-void rollout_range(const Scene<T>& sc, const T* start, const T* std, std::uint32_t steps, std::uint32_t k0,
+void rollout_range(const Scene<T>& sc, const T* start, const T* stddev, std::uint32_t steps, std::uint32_t k0,
                    std::uint32_t k1, std::uint32_t counter0, std::int64_t begin, std::int64_t end,
                    std::uint8_t* reached) {
   using I = typename Simd<T>::I;
@@ -116,7 +116,7 @@ void rollout_range(const Scene<T>& sc, const T* start, const T* std, std::uint32
     ids[l] = std::uint32_t(live[l] ? next++ : begin);
   }
   for (bool any = begin < end; any;) {
-    for (int l = 0; l < lanes<T>; ++l) sx[l] = std[2 * t[l]], sy[l] = std[2 * t[l] + 1];
+    for (int l = 0; l < lanes<T>; ++l) sx[l] = stddev[2 * t[l]], sy[l] = stddev[2 * t[l] + 1];
     W w0, w1;
     threefry<T>(k0, k1, ids, t + counter0, w0, w1);
     const Vec<T> u1 = (__builtin_convertvector(w0, Vec<T>) + T(0.5)) * scale;
@@ -160,20 +160,21 @@ void rollout_range(const Scene<T>& sc, const T* start, const T* std, std::uint32
 }
 
 // Which of `chunk` roll-outs (ids 0 .. chunk - 1) reach the goal: a (chunk,) bool tensor.
-at::Tensor box_prior_rollouts(at::Tensor std, at::Tensor start, at::Tensor obstacles, at::Tensor goal, double lo,
+at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor obstacles, at::Tensor goal, double lo,
                               double hi, bool endpoint, int64_t key0, int64_t key1, int64_t first, int64_t chunk) {
-  TORCH_CHECK(std.dim() == 2 && std.size(1) == 2 && std.size(0) > 0, "std: expected (T, 2), got ", std.sizes());
-  TORCH_CHECK(std.device().is_cpu(), "std: the native kernel runs on the CPU");
+  TORCH_CHECK(stddev.dim() == 2 && stddev.size(1) == 2 && stddev.size(0) > 0, "stddev: expected (T, 2), got ",
+              stddev.sizes());
+  TORCH_CHECK(stddev.device().is_cpu(), "stddev: the native kernel runs on the CPU");
   TORCH_CHECK(start.numel() == 3, "start: expected (3,), got ", start.sizes());
   TORCH_CHECK(obstacles.dim() == 2 && obstacles.size(1) == 4, "obstacles: expected (K, 4), got ", obstacles.sizes());
   TORCH_CHECK(goal.numel() == 4, "goal: expected (4,), got ", goal.sizes());
   TORCH_CHECK(chunk > 0 && chunk <= (int64_t(1) << 24), "chunk: expected 1 ... 2**24 roll-outs, got ", chunk);
-  TORCH_CHECK(first >= 0 && first + std.size(0) <= (int64_t(1) << 32), "first: the counters must stay below 2**32");
-  auto reached = at::zeros({chunk}, std.options().dtype(at::kBool));
-  AT_DISPATCH_FLOATING_TYPES(std.scalar_type(), "box_prior_rollouts", [&] {
+  TORCH_CHECK(first >= 0 && first + stddev.size(0) <= (int64_t(1) << 32), "first: the counters must stay below 2**32");
+  auto reached = at::zeros({chunk}, stddev.options().dtype(at::kBool));
+  AT_DISPATCH_FLOATING_TYPES(stddev.scalar_type(), "box_prior_rollouts", [&] {
     using T = scalar_t;
-    const auto sd = std.contiguous(), st = start.to(std.dtype()).contiguous();
-    const auto ob = obstacles.to(std.dtype()).contiguous(), gl = goal.to(std.dtype()).contiguous();
+    const auto sd = stddev.contiguous(), st = start.to(stddev.dtype()).contiguous();
+    const auto ob = obstacles.to(stddev.dtype()).contiguous(), gl = goal.to(stddev.dtype()).contiguous();
     Scene<T> sc;
     sc.boxes.assign(ob.data_ptr<T>(), ob.data_ptr<T>() + ob.numel());
     std::copy(gl.data_ptr<T>(), gl.data_ptr<T>() + 4, sc.goal);

@@ -4,12 +4,13 @@ roll-outs dropped, inputs made from counters (never stored), successes replayed 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import torch
 
 from torchbr.experiments.double_slit.scene import NARROW_SLIT, WIDE_SLIT, DoubleSlit, crossing_height, through
-from torchbr.extensions import extension, has_compiler
+from torchbr.extensions import KernelBuildError, extension, has_compiler
 from torchbr.systems.workspace import GOAL, MOVING, BoxWorkspace
 from torchbr.threefry import key_from, normal_pair
 
@@ -103,30 +104,32 @@ def _successes(batch: _Batch) -> torch.Tensor:
 BACKENDS = ("auto", "native", "compiled", "eager")
 
 
-def _resolve(backend: str, device: torch.device) -> str:
-    """``backend`` checked, ``"auto"`` resolved: native on a CPU that can build it, else compiled."""
+def _batch_rule(backend: str, workspace: BoxWorkspace, start: torch.Tensor, chunk: int, std: torch.Tensor):
+    """(the function (key, first counter) → the sorted ids of one batch's roll-outs that reach the
+    goal, the backend it runs): ``"auto"`` is native on a CPU that can build it (else, with one
+    warning if the build fails, compiled)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
-    if backend != "auto":
-        return backend
-    return "native" if device.type == "cpu" and has_compiler() else "compiled"
-
-
-def _batch_rule(backend: str, workspace: BoxWorkspace, start: torch.Tensor, chunk: int, std: torch.Tensor):
-    """The function (key, first counter) → the sorted ids of one batch's roll-outs that reach the goal."""
-    if backend == "native":
-        kernel = extension("box_rollouts", "prior_rollouts(backend='native')", "pass backend='compiled' or 'eager'")
+    if backend == "auto" and not (std.device.type == "cpu" and has_compiler()):
+        backend = "compiled"
+    if backend in ("auto", "native"):
+        try:
+            kernel = extension("box_rollouts", "prior_rollouts(backend='native')", "pass backend='compiled' or 'eager'")
+        except KernelBuildError as exc:
+            if backend == "native":
+                raise
+            warnings.warn(f"{exc}; the compiled step runs instead", RuntimeWarning, stacklevel=3)
+            return _batch_rule("compiled", workspace, start, chunk, std)
         scene = (workspace.obstacles.detach(), workspace.goal.detach(), *workspace.bounds)
         endpoint = workspace.goal_rule == "endpoint"
 
         def native(key, first):
             words = (int(key[0]), int(key[1]), int(first))
-            reached = kernel.box_prior_rollouts(std, start, *scene, endpoint, *words, chunk)
-            return torch.nonzero(reached)[:, 0]
+            return torch.nonzero(kernel.box_prior_rollouts(std, start, *scene, endpoint, *words, chunk))[:, 0]
 
-        return native
+        return native, "native"
     advance = torch.compile(_advance, dynamic=True) if backend == "compiled" else _advance
-    return lambda key, first: _successes(_Batch(advance, workspace, start, chunk, key, first, std))
+    return (lambda key, first: _successes(_Batch(advance, workspace, start, chunk, key, first, std))), backend
 
 
 def prior_rollouts(
@@ -160,7 +163,7 @@ def prior_rollouts(
             roll-outs to its end, nothing stored but which reached the goal; built on first use
             and cached, a CPU with a C++ compiler and ninja), ``"compiled"`` (the elementwise step
             through ``torch.compile``, any device; ``seconds`` includes the compilation),
-            ``"eager"`` (plain torch), or ``"auto"``: native where it runs, else compiled. All
+            ``"eager"`` (plain torch), or ``"auto"``: native where it builds, else compiled. All
             give the same roll-outs up to float rounding.
 
     Raises:
@@ -172,8 +175,7 @@ def prior_rollouts(
     if not 0 < chunk <= 2**24 or (max_rollouts // chunk + 1) * T >= 2**32:
         raise ValueError(f"chunk: expected 1 … 2**24 roll-outs per batch and fewer than 2**32 counters, got {chunk}")
     std, start = setup.prior.stddev, setup.start
-    backend = _resolve(backend, std.device)
-    successes = _batch_rule(backend, workspace, start, chunk, std)
+    successes, backend = _batch_rule(backend, workspace, start, chunk, std)
     inputs_of = torch.compile(_inputs_of, dynamic=True) if backend == "compiled" else _inputs_of
     key = key_from(generator, std.device)
     kept, n, found, start_time = [], 0, 0, time.perf_counter()
