@@ -130,14 +130,16 @@ def test_the_native_kernel_finds_the_eager_steps_successes(dtype, goal_rule):
     scene = (ws.obstacles, ws.goal, *ws.bounds, goal_rule == "endpoint")
     disagree, arrived = 0, 0
     for first in (0, 700):
-        native = kernel.box_prior_rollouts(std, setup.start, *scene, int(key[0]), int(key[1]), first, chunk + 5)
+        native = kernel.box_prior_rollouts(std, setup.start, *scene, int(key[0]), int(key[1]), first, chunk + 5, 1)
+        two = kernel.box_prior_rollouts(std, setup.start, *scene, int(key[0]), int(key[1]), first, chunk + 5, 2)
+        assert torch.equal(native, two)  # the threads share the work, not the answer
         eager = _eager_reached(setup, key, torch.tensor(first), chunk + 5)
         disagree, arrived = disagree + int((native != eager).sum()), arrived + int(eager.sum())
     assert disagree <= 2 and arrived > 200
     for status, expect in ((1.0, True), (2.0, False)):
         start = setup.start.clone()
         start[2] = status
-        assert kernel.box_prior_rollouts(std, start, *scene, 1, 2, 0, 7).tolist() == [expect] * 7
+        assert kernel.box_prior_rollouts(std, start, *scene, 1, 2, 0, 7, 1).tolist() == [expect] * 7
     native = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="native")
     eager = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="eager")
     assert native.n_rollouts == eager.n_rollouts and torch.equal(native.inputs, eager.inputs)

@@ -10,18 +10,20 @@
 // kept. It computes what torchbr.experiments.double_slit's eager
 // step computes, to float rounding (log, sin and cos are the vector routines of vector_math.h).
 #include <ATen/Dispatch.h>
-#include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty_like.h>
 #include <ATen/ops/zeros.h>
 #include <torch/csrc/utils/pybind.h>
 
+#include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <limits>
 #include <vector>
 
 #include "vector_math.h"
+#include "workers.h"
 
 namespace {
 
@@ -159,9 +161,11 @@ void rollout_range(const Scene<T>& sc, const T* start, const T* stddev, std::uin
   }
 }
 
-// Which of `chunk` roll-outs (ids 0 .. chunk - 1) reach the goal: a (chunk,) bool tensor.
+// Which of `chunk` roll-outs (ids 0 .. chunk - 1) reach the goal, on `threads` threads: a (chunk,)
+// bool tensor.
 at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor obstacles, at::Tensor goal, double lo,
-                              double hi, bool endpoint, int64_t key0, int64_t key1, int64_t first, int64_t chunk) {
+                              double hi, bool endpoint, int64_t key0, int64_t key1, int64_t first, int64_t chunk,
+                              int64_t threads) {
   TORCH_CHECK(stddev.dim() == 2 && stddev.size(1) == 2 && stddev.size(0) > 0, "stddev: expected (T, 2), got ",
               stddev.sizes());
   TORCH_CHECK(stddev.device().is_cpu(), "stddev: the native kernel runs on the CPU");
@@ -185,9 +189,12 @@ at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor ob
       reached.fill_(xp[2] == T(1));
       return;
     }
-    at::parallel_for(0, chunk, 1 << 12, [&](int64_t begin, int64_t end) {
-      rollout_range<T>(sc, xp, sp, std::uint32_t(sd.size(0)), std::uint32_t(key0), std::uint32_t(key1),
-                       std::uint32_t(first), begin, end, out + begin);
+    constexpr int64_t piece = 1 << 12;  // roll-outs per task
+    std::atomic<int64_t> next{0};
+    torchbr::run_workers((chunk + piece - 1) / piece, threads, [&]() {
+      for (int64_t begin = piece * next++; begin < chunk; begin = piece * next++)
+        rollout_range<T>(sc, xp, sp, std::uint32_t(sd.size(0)), std::uint32_t(key0), std::uint32_t(key1),
+                         std::uint32_t(first), begin, std::min(begin + piece, chunk), out + begin);
     });
   });
   return reached;

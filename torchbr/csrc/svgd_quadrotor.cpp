@@ -27,11 +27,11 @@
 #include <atomic>
 #include <cmath>
 #include <limits>
-#include <thread>
 #include <vector>
 
 #include "stein.h"
 #include "vector_math.h"
+#include "workers.h"
 
 namespace {
 
@@ -249,16 +249,11 @@ void solve_all(const Settings& st, const at::Tensor& U, const at::Tensor& x, con
   const T* sp = prec.data_ptr<T>();
   T* op = out.data_ptr<T>();
   std::atomic<int64_t> next{0};
-  auto work = [&]() {
+  torchbr::run_workers(N, threads, [&]() {
     Scratch<T> w(H, P);
     for (int64_t n = next++; n < N; n = next++)
       solve_one<T>(st, Up + n * P * H * 2, xp + n * 6, bp[n], mp, sp, op + n * P * H * 2, w);
-  };
-  const int64_t count = std::max<int64_t>(1, std::min<int64_t>(threads, N));
-  std::vector<std::thread> pool;
-  for (int64_t i = 1; i < count; ++i) pool.emplace_back(work);
-  work();
-  for (auto& t : pool) t.join();
+  });
 }
 
 at::Tensor svgd_adam(at::Tensor U, at::Tensor x, at::Tensor beta, at::Tensor mean,

@@ -125,7 +125,8 @@ def _batch_rule(backend: str, workspace: BoxWorkspace, start: torch.Tensor, chun
 
         def native(key, first):
             words = (int(key[0]), int(key[1]), int(first))
-            return torch.nonzero(kernel.box_prior_rollouts(std, start, *scene, endpoint, *words, chunk))[:, 0]
+            reached = kernel.box_prior_rollouts(std, start, *scene, endpoint, *words, chunk, torch.get_num_threads())
+            return torch.nonzero(reached)[:, 0]
 
         return native, "native"
     advance = torch.compile(_advance, dynamic=True) if backend == "compiled" else _advance
