@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra.core.hydra_config import HydraConfig
 
 from torchbr.files import read_csv
 from torchbr.runner import run as br_run
@@ -173,6 +174,7 @@ def test_a_controller_and_an_error_model_of_the_users_own(user_folder, monkeypat
     monkeypatch.chdir(user_folder)
     here = lambda *args, out_dir=None: br_run("cartpole", *quiet, *args, out_dir=out_dir, config_dir="conf")  # noqa: E731
     here("controller=damped", out_dir="outputs/plain")
+    assert not HydraConfig.initialized()  # the job's Hydra config went with it: code after it sees none
     unbiased = read_csv(user_folder / "outputs" / "plain" / "metrics.csv")
     assert all(float(a["cost_offline"]) != float(b["cost_offline"]) for a, b in zip(rows, unbiased))  # the bias
     (user_folder / "conf" / "controller" / "typo.yaml").write_text("_target_: mine.Damped\ngian: 3.0\n")

@@ -78,6 +78,42 @@ def load(folder) -> Result:
     return Result(folder, rows, summary)
 
 
+def _composed(experiment: str, given: list[str], config_dir):
+    """The job's config for ``experiment`` and the overrides ``given``, checked as the command checks
+    it, with Hydra's part set as the job's ``HydraConfig`` and taken out of the config.
+
+    Raises:
+        ConfigError: a config the runner refuses, or one that Hydra cannot compose.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.errors import HydraException
+    from omegaconf import open_dict
+    from omegaconf.errors import OmegaConfBaseException
+
+    from torchbr.runner import app, errors
+    from torchbr.runner.config import register
+
+    register()
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    args = app.cli_overrides([f"experiment={experiment}", *given])
+    if config_dir is not None:
+        args.append(f"hydra.searchpath=[file://{Path(config_dir).resolve()}]")
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(app.config_dir()), version_base="1.3"):
+            cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
+        HydraConfig.instance().set_config(cfg)
+        with open_dict(cfg):
+            del cfg["hydra"]
+        app.check(cfg)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise errors.ConfigError(errors.message(exc)) from exc
+    return cfg
+
+
 def run(experiment: str = "paper_linear", *overrides: str, out_dir=None, config_dir=None) -> Result:
     """Run ``torchbr experiment=EXPERIMENT OVERRIDES…`` in this process.
 
@@ -97,36 +133,20 @@ def run(experiment: str = "paper_linear", *overrides: str, out_dir=None, config_
         ValueError: a config the runner refuses (a ``ConfigError`` naming the key), or one that
             Hydra cannot compose (an unknown option or key).
     """
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from hydra.core.hydra_config import HydraConfig
-    from hydra.errors import HydraException
-    from omegaconf import open_dict
-    from omegaconf.errors import OmegaConfBaseException
 
-    from torchbr.runner import app, errors
-    from torchbr.runner.config import register
+    from torchbr.runner import app
     from torchbr.runner.job import run_job
 
-    register()
-    if os.getcwd() not in sys.path:
-        sys.path.insert(0, os.getcwd())
     given = list(overrides)
-    args = app.cli_overrides([f"experiment={experiment}", *given])
-    if config_dir is not None:
-        args.append(f"hydra.searchpath=[file://{Path(config_dir).resolve()}]")
-    GlobalHydra.instance().clear()
+    hydra = HydraConfig.instance()
+    previous = hydra.cfg
     try:
-        with initialize_config_dir(config_dir=str(app.config_dir()), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=args, return_hydra_config=True)
-        HydraConfig.instance().set_config(cfg)
-        with open_dict(cfg):
-            del cfg["hydra"]
-        app.check(cfg)
-    except (HydraException, OmegaConfBaseException) as exc:
-        raise errors.ConfigError(errors.message(exc)) from exc
-    folder = Path(out_dir) if out_dir is not None else Path("outputs") / app.job_dir(cfg.name, given)
-    done = run_job(cfg, folder)
+        cfg = _composed(experiment, given, config_dir)
+        folder = Path(out_dir) if out_dir is not None else Path("outputs") / app.job_dir(cfg.name, given)
+        done = run_job(cfg, folder)
+    finally:  # code after the job, or outside a job, does not see this job's Hydra config
+        hydra.cfg = previous
     result = load(folder)
     result.skipped = done["skipped"]
     return result
