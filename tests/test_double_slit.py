@@ -1,5 +1,6 @@
 """Double slit: segment-box geometry, the absorbing workspace, the offline route statistics."""
 
+import functools
 import math
 from dataclasses import replace
 
@@ -140,6 +141,15 @@ def test_the_native_kernel_finds_the_eager_steps_successes(dtype, goal_rule):
         start = setup.start.clone()
         start[2] = status
         assert kernel.box_prior_rollouts(std, start, *scene, 1, 2, 0, 7, 1).tolist() == [expect] * 7
+    open_field = BoxWorkspace(torch.zeros(0, 4, dtype=dtype), ws.goal, goal_rule=goal_rule)  # no obstacles
+    bare = replace(setup, problem=Problem(open_field, PathLengthCost(open_field), 100))
+    for few in (5, 37):  # fewer roll-outs than lanes, and lanes refilled a few times
+        words = (int(key[0]), int(key[1]), 3)
+        native = kernel.box_prior_rollouts(
+            std, setup.start, open_field.obstacles, ws.goal, 0.0, 1.0, *scene[-1:], *words, few, 1
+        )
+        assert torch.equal(native, _eager_reached(bare, key, torch.tensor(3), few))
+    assert rollouts._batch_rule("auto", ws, setup.start, chunk, std)[1] == "native"
     native = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="native")
     eager = ds.prior_rollouts(setup, 50, torch.Generator().manual_seed(0), chunk=chunk, backend="eager")
     assert native.n_rollouts == eager.n_rollouts and torch.equal(native.inputs, eager.inputs)
@@ -238,6 +248,8 @@ def test_auto_falls_back_to_the_compiled_step_when_the_kernel_does_not_build(mon
 
     monkeypatch.setattr(rollouts, "extension", fail)
     monkeypatch.setattr(rollouts, "has_compiler", lambda: True)
+    rollouts._kernel.cache_clear()
+    monkeypatch.setattr(rollouts, "_kernel", functools.cache(rollouts._kernel.__wrapped__))
     compiled = []
     monkeypatch.setattr(rollouts.torch, "compile", lambda f, **kw: compiled.append(f) or f)
     setup = ds.double_slit()
@@ -246,3 +258,14 @@ def test_auto_falls_back_to_the_compiled_step_when_the_kernel_does_not_build(mon
     assert rollouts._advance in compiled and roll.n_rollouts == 1 << 14
     with pytest.raises(KernelBuildError, match="box_rollouts.cpp failed"):
         ds.prior_rollouts(setup, 1, backend="native")
+
+
+def test_auto_picks_the_native_kernel_only_where_it_serves(monkeypatch):
+    """float32 and float64 on a CPU with a compiler: native; float16, or no compiler: compiled."""
+    monkeypatch.setattr(rollouts.torch, "compile", lambda f, **kw: f)
+    slit = ds.double_slit()
+    ws, start = slit.problem.dynamics, slit.start
+    pick = lambda std: rollouts._batch_rule("auto", ws, start, 16, std)[1]  # noqa: E731
+    assert pick(slit.prior.stddev.half()) == "compiled"
+    monkeypatch.setattr(rollouts, "has_compiler", lambda: False)
+    assert pick(slit.prior.stddev) == "compiled"

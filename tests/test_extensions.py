@@ -95,7 +95,7 @@ def test_the_key_covers_the_source_its_headers_and_the_flags(tmp_path):
     source.write_text(SOURCE + "\n// an edit\n")
     assert build_key(source) != key
     shipped = Path(__file__).resolve().parents[1] / "torchbr" / "csrc" / "svgd_quadrotor.cpp"
-    assert {p.name for p in included(shipped)} == {"stein.h", "vector_math.h"}
+    assert {p.name for p in included(shipped)} == {"stein.h", "vector_math.h", "workers.h"}
 
 
 def test_a_failed_build_names_the_option_and_what_runs_instead(tmp_path, monkeypatch):

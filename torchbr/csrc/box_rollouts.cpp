@@ -157,6 +157,7 @@ void rollout_range(const Scene<T>& sc, const T* start, const T* stddev, std::uin
         t[l] = 0, px[l] = start[0], py[l] = start[1];
       }
       any |= live[l];
+      t[l] = live[l] ? t[l] : 0;  // a lane without a roll-out reads the first step's std
     }
   }
 }
@@ -169,6 +170,7 @@ at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor ob
   TORCH_CHECK(stddev.dim() == 2 && stddev.size(1) == 2 && stddev.size(0) > 0, "stddev: expected (T, 2), got ",
               stddev.sizes());
   TORCH_CHECK(stddev.device().is_cpu(), "stddev: the native kernel runs on the CPU");
+  for (const auto& t : {start, obstacles, goal}) TORCH_CHECK(t.device().is_cpu(), "the native kernel runs on the CPU");
   TORCH_CHECK(start.numel() == 3, "start: expected (3,), got ", start.sizes());
   TORCH_CHECK(obstacles.dim() == 2 && obstacles.size(1) == 4, "obstacles: expected (K, 4), got ", obstacles.sizes());
   TORCH_CHECK(goal.numel() == 4, "goal: expected (4,), got ", goal.sizes());

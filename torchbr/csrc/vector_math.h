@@ -2,7 +2,7 @@
 // else 32 bytes, AVX2 where it targets that) and the sin, cos, exp and log the native kernels need
 // on them. The C library's are scalar calls.
 // Accurate to a few units in the last place of float or double on the ranges stated;
-// tests/test_native_svgd.py checks them against torch.
+// tests/test_native_svgd.py and tests/test_double_slit.py check them against torch.
 #pragma once
 
 #include <cstdint>
@@ -110,8 +110,9 @@ inline Vec<T> exp_nonpositive(Vec<T> x) {
   return x < S::exp_floor ? broadcast<T>(0) : p * scale;
 }
 
-// log(x) for positive normal x: x = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh s,
-// s = (m - 1) / (m + 1), |s| <= 0.172, by its odd series past the precision; plus e ln 2.
+// log(x) for positive normal x: x = m 2^e with m in (sqrt(1/2), sqrt(2)], log m = 2 atanh s,
+// s = (m - 1) / (m + 1), |s| <= 0.172, by its odd series past the precision; plus e ln 2. Zero,
+// subnormals, negatives, inf and NaN give finite wrong values: callers pass normal x > 0 only.
 template <typename T>
 inline Vec<T> log_positive(Vec<T> x) {
   using S = Simd<T>;

@@ -3,6 +3,7 @@ roll-outs dropped, inputs made from counters (never stored), successes replayed 
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from dataclasses import dataclass
@@ -104,21 +105,30 @@ def _successes(batch: _Batch) -> torch.Tensor:
 BACKENDS = ("auto", "native", "compiled", "eager")
 
 
+@functools.cache
+def _kernel():
+    """The double-slit kernel's module and None, or None and the build's error (kept: one try per process)."""
+    try:
+        return extension("box_rollouts", "prior_rollouts(backend='native')", "pass backend='compiled' or 'eager'"), None
+    except KernelBuildError as exc:
+        return None, exc
+
+
 def _batch_rule(backend: str, workspace: BoxWorkspace, start: torch.Tensor, chunk: int, std: torch.Tensor):
     """(the function (key, first counter) → the sorted ids of one batch's roll-outs that reach the
-    goal, the backend it runs): ``"auto"`` is native on a CPU that can build it (else, with one
-    warning if the build fails, compiled)."""
+    goal, the backend it runs): ``"auto"`` is native for float32 or float64 on a CPU that can
+    build it (else, with one warning if the build fails, compiled)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
-    if backend == "auto" and not (std.device.type == "cpu" and has_compiler()):
+    native_fits = std.device.type == "cpu" and std.dtype in (torch.float32, torch.float64)
+    if backend == "auto" and not (native_fits and has_compiler()):
         backend = "compiled"
     if backend in ("auto", "native"):
-        try:
-            kernel = extension("box_rollouts", "prior_rollouts(backend='native')", "pass backend='compiled' or 'eager'")
-        except KernelBuildError as exc:
+        kernel, error = _kernel()
+        if error is not None:
             if backend == "native":
-                raise
-            warnings.warn(f"{exc}; the compiled step runs instead", RuntimeWarning, stacklevel=3)
+                raise error
+            warnings.warn(f"{error}; the compiled step runs instead", RuntimeWarning, stacklevel=3)
             return _batch_rule("compiled", workspace, start, chunk, std)
         scene = (workspace.obstacles.detach(), workspace.goal.detach(), *workspace.bounds)
         endpoint = workspace.goal_rule == "endpoint"
@@ -144,15 +154,16 @@ def prior_rollouts(
 ) -> Rollouts:
     """Batches of ``chunk`` prior roll-outs until ``num_success`` reach the goal (the first ones found).
 
-    A batch is one (4, chunk) tensor of rows p_x, p_y, status and roll-out id, advanced by one
-    vectorised elementwise step, and every ``COMPACT_EVERY`` steps only the roll-outs still
-    moving are kept: a crashed or arrived roll-out is absorbed (about half are gone by step 50).
     The inputs are counter-based (:mod:`torchbr.threefry`, under a key drawn from ``generator``):
     roll-out i of batch j draws its step-t input from the counter (i, jT + t) inside the step,
     so no input is stored; the successes' sequences are made again from their counters and
-    replayed through the problem (``rollout`` for the paths, ``sequence_cost`` for the lengths,
-    finite only at the goal: a check that they arrive). Memory is a few rows of ``chunk``
-    numbers, whatever the count.
+    replayed eagerly through the problem (``rollout`` for the paths, ``sequence_cost`` for the
+    lengths, finite only at the goal: a success that does not arrive there, a path within float
+    rounding of a box, is left out with a warning). The compiled and eager steps advance a batch
+    as one (4, chunk) tensor of rows p_x, p_y, status and roll-out id, and every
+    ``COMPACT_EVERY`` steps keep only the roll-outs still moving (a crashed or arrived roll-out is
+    absorbed; about half are gone by step 50). Memory is a few rows of ``chunk`` numbers, whatever
+    the count.
 
     Args:
         setup: the double slit (:func:`~torchbr.experiments.double_slit.double_slit`).
@@ -160,16 +171,16 @@ def prior_rollouts(
         generator: seeds the counter-based key.
         chunk: roll-outs per batch (1 … 2**24).
         max_rollouts: stop after this many roll-outs even with fewer successes.
-        backend: how a batch runs: ``"native"`` (a C++ kernel that runs each vector of
-            roll-outs to its end, nothing stored but which reached the goal; built on first use
-            and cached, a CPU with a C++ compiler and ninja), ``"compiled"`` (the elementwise step
-            through ``torch.compile``, any device; ``seconds`` includes the compilation),
-            ``"eager"`` (plain torch), or ``"auto"``: native where it builds, else compiled. All
-            give the same roll-outs up to float rounding.
+        backend: how a batch runs: ``"native"`` (a C++ kernel whose vector lanes each run one
+            roll-out to its end and then take the next, on torch's thread count, nothing kept but
+            which arrive; built on first use and cached; float32 or float64 on a CPU with a C++
+            compiler and ninja), ``"compiled"`` (the elementwise step through ``torch.compile``,
+            any device; ``seconds`` includes the compilation), ``"eager"`` (plain torch), or
+            ``"auto"``: native where it serves and builds (one warning if the build fails), else
+            compiled. All give the same roll-outs up to float rounding.
 
     Raises:
         ValueError: ``chunk`` out of range, more counters than 2**32, or an unknown ``backend``.
-        RuntimeError: a replayed success did not reach the goal.
         KernelBuildError: ``backend="native"`` and the kernel does not build.
     """
     workspace, T = setup.problem.dynamics, setup.problem.horizon
@@ -190,6 +201,13 @@ def prior_rollouts(
     inputs = torch.cat(kept)[:num_success] if kept else torch.zeros(0, T, 2, dtype=std.dtype, device=std.device)
     paths = setup.problem.rollout(start, inputs)[..., :2]
     cost = setup.problem.sequence_cost(start, inputs)
-    if not bool(torch.isfinite(cost).all()):
-        raise RuntimeError("prior_rollouts: a replayed success did not reach the goal")
+    arrived = torch.isfinite(cost)
+    if not bool(arrived.all()):  # a path within float rounding of a box, rounded the other way
+        warnings.warn(
+            f"prior_rollouts: {int((~arrived).sum())} of {len(cost)} successes of the {backend} step did not reach "
+            "the goal when replayed eagerly (a path within float rounding of a box); they are left out",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        inputs, paths, cost = inputs[arrived], paths[arrived], cost[arrived]
     return Rollouts(inputs, paths, cost, crossing_height(paths), n, time.perf_counter() - start_time)
