@@ -155,18 +155,6 @@ def test_the_native_kernel_finds_the_eager_steps_successes(dtype, goal_rule):
     assert native.n_rollouts == eager.n_rollouts and torch.equal(native.inputs, eager.inputs)
 
 
-@needs_compiler
-@pytest.mark.integration
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_the_kernels_vector_log_is_accurate_to_the_last_places(dtype):
-    x = torch.cat([torch.rand(20001, dtype=dtype).clamp_min(torch.finfo(dtype).tiny), torch.logspace(-30, 30, 2001)])
-    x = x.to(dtype)
-    log = extension("box_rollouts", "test", "").vector_log(x)
-    torch.testing.assert_close(
-        log.double(), x.double().log(), rtol=2 * torch.finfo(dtype).eps, atol=torch.finfo(dtype).eps
-    )
-
-
 def test_prior_rollouts_names_an_unknown_backend():
     with pytest.raises(ValueError, match="backend: expected one of 'auto', 'native', 'compiled', 'eager'"):
         ds.prior_rollouts(ds.double_slit(), 1, backend="jax")

@@ -17,17 +17,23 @@ pytestmark = [pytest.mark.integration, needs_compiler]
 
 
 @pytest.mark.parametrize("dtype, span, exp_floor", [(torch.float32, 1e3, -87.0), (torch.float64, 1e6, -708.0)])
-def test_vector_sin_cos_exp_are_accurate_to_the_last_places(dtype, span, exp_floor):
+def test_vector_sin_cos_exp_log_are_accurate_to_the_last_places(dtype, span, exp_floor):
     x = torch.cat([torch.linspace(-10, 10, 20001, dtype=dtype), torch.linspace(-span, span, 20001, dtype=dtype)])
-    sin, cos, exp = extension().vector_math(x)
+    sin, cos, exp, _ = extension().vector_math(x)
     eps, ref = torch.finfo(dtype).eps, x.double()
     assert (sin.double() - ref.sin()).abs().max() <= 2 * eps  # |sin| ≤ 1: absolute error in ulps of 1
     assert (cos.double() - ref.cos()).abs().max() <= 2 * eps
     y = torch.linspace(exp_floor, 0, 20001, dtype=dtype)
-    _, _, e = extension().vector_math(y)
+    _, _, e, _ = extension().vector_math(y)
     torch.testing.assert_close(e.double(), y.double().exp(), rtol=4 * eps, atol=0)
-    _, _, below = extension().vector_math(torch.tensor([exp_floor - 1, -1e30], dtype=dtype))
+    _, _, below, _ = extension().vector_math(torch.tensor([exp_floor - 1, -1e30], dtype=dtype))
     assert torch.equal(below, torch.zeros(2, dtype=dtype))
+    tiny, eps = torch.finfo(dtype).tiny, torch.finfo(dtype).eps
+    z = torch.cat([torch.rand(20001, dtype=dtype).clamp_min(tiny), torch.logspace(-30, 30, 2001, dtype=dtype)])
+    z = torch.cat([z, torch.tensor([1.0, 2.0, 0.5, math.sqrt(2.0), math.sqrt(0.5)], dtype=dtype)])
+    log = extension().vector_math(z)[3]  # the Box–Muller radius of the double slit's kernel
+    torch.testing.assert_close(log.double(), z.double().log(), rtol=2 * eps, atol=eps)
+    assert float(log[-5]) == 0.0
 
 
 @settings(max_examples=60, deadline=None)

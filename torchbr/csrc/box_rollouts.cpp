@@ -11,7 +11,6 @@
 // step computes, to float rounding (log, sin and cos are the vector routines of vector_math.h).
 #include <ATen/Dispatch.h>
 #include <ATen/core/Tensor.h>
-#include <ATen/ops/empty_like.h>
 #include <ATen/ops/zeros.h>
 #include <torch/csrc/utils/pybind.h>
 
@@ -202,26 +201,9 @@ at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor ob
   return reached;
 }
 
-// log x by the kernel's vector routine, for the tests.
-at::Tensor vector_log(at::Tensor x) {
-  x = x.contiguous();
-  auto out = at::empty_like(x);
-  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_log", [&] {
-    using T = scalar_t;
-    const int64_t n = x.numel();
-    std::vector<T> buffer(n + lanes<T>, T(1));
-    std::copy(x.data_ptr<T>(), x.data_ptr<T>() + n, buffer.begin());
-    for (int64_t i = 0; i < n; i += lanes<T>)
-      torchbr::store(buffer.data() + i, torchbr::log_positive<T>(torchbr::load<T>(buffer.data() + i)));
-    std::copy(buffer.begin(), buffer.begin() + n, out.data_ptr<T>());
-  });
-  return out;
-}
-
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("box_prior_rollouts", &box_prior_rollouts, "which prior roll-outs of a batch reach the goal (see the header)",
         py::call_guard<py::gil_scoped_release>());
-  m.def("vector_log", &vector_log, "log x by the kernel's vector routine");
 }

@@ -290,28 +290,27 @@ at::Tensor svgd_adam(at::Tensor U, at::Tensor x, at::Tensor beta, at::Tensor mea
   return out;
 }
 
-// (sin x, cos x, exp(-|x|)) by the kernel's vector routines, for the tests.
+// (sin x, cos x, exp(-|x|), log|x|) by the kernels' vector routines (vector_math.h), for the tests.
 std::vector<at::Tensor> vector_math(at::Tensor x) {
   x = x.contiguous();
-  auto s = at::empty_like(x), c = at::empty_like(x), e = at::empty_like(x);
+  std::vector<at::Tensor> outs{at::empty_like(x), at::empty_like(x), at::empty_like(x), at::empty_like(x)};
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "vector_math", [&] {
     constexpr int64_t l = lanes<scalar_t>;
     const int64_t n = x.numel();
-    std::vector<scalar_t> in(n + l), out(3 * (n + l));
+    std::vector<scalar_t> in(n + l, scalar_t(1)), out(4 * (n + l));
     std::copy(x.data_ptr<scalar_t>(), x.data_ptr<scalar_t>() + n, in.begin());
     for (int64_t i = 0; i < n; i += l) {
       Vec<scalar_t> sv, cv;
-      const Vec<scalar_t> v = load(in.data() + i);
+      const Vec<scalar_t> v = load(in.data() + i), a = v < 0 ? -v : v;
       torchbr::sincos<scalar_t>(v, sv, cv);
-      store(out.data() + i, sv);
-      store(out.data() + (n + l) + i, cv);
-      store(out.data() + 2 * (n + l) + i, torchbr::exp_nonpositive<scalar_t>(v < 0 ? v : -v));
+      const Vec<scalar_t> values[4] = {sv, cv, torchbr::exp_nonpositive<scalar_t>(-a),
+                                       torchbr::log_positive<scalar_t>(a)};
+      for (int k = 0; k < 4; ++k) store(out.data() + k * (n + l) + i, values[k]);
     }
-    std::copy(out.begin(), out.begin() + n, s.data_ptr<scalar_t>());
-    std::copy(out.begin() + (n + l), out.begin() + (n + l) + n, c.data_ptr<scalar_t>());
-    std::copy(out.begin() + 2 * (n + l), out.begin() + 2 * (n + l) + n, e.data_ptr<scalar_t>());
+    for (int k = 0; k < 4; ++k)
+      std::copy(out.begin() + k * (n + l), out.begin() + k * (n + l) + n, outs[k].data_ptr<scalar_t>());
   });
-  return {s, c, e};
+  return outs;
 }
 
 // The kernel's cost gradient dC/dU (P, H, 2) of particles U (P, H, 2) from x (6), its first
@@ -359,5 +358,5 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
         py::call_guard<py::gil_scoped_release>());
   m.def("lower_median", &lower_median, "the lower median of x >= 0 by the kernel's radix select");
   m.def("cost_gradient", &cost_gradient, "the kernel's cost gradient of particles (P, H, 2) from x (6)");
-  m.def("vector_math", &vector_math, "(sin x, cos x, exp(-|x|)) by the kernel's vector routines");
+  m.def("vector_math", &vector_math, "(sin x, cos x, exp(-|x|), log|x|) by the kernels' vector routines");
 }
