@@ -126,8 +126,9 @@ def control_job(cfg, out_dir: Path, controller_option: str) -> list[dict]:
     return rows
 
 
-#: The closed loops' working set in bytes: ``simulate`` runs the β grid in slices of about this size
-#: (the same numbers), so each step's temporaries do not grow with the trials times the grid.
+#: The closed loops' working set in bytes: ``simulate`` runs the β grid of a sliceable policy in
+#: slices of about this size (the same numbers), so each step's temporaries do not grow with the
+#: trials times the grid (a compiled engine builds one graph per slice shape, two at most).
 WORKING_SET = 64 << 20
 
 
@@ -144,6 +145,8 @@ def _closed_loops(cfg, job: Parts, device):
     batches = (getattr(m, "batch_shape", torch.Size()) for m in (job.policy, job.error))
     cells = math.prod(torch.broadcast_shapes(*batches))
     fits = states_fit(job.plant, N * cells, job.setup.x0.mean.element_size(), budget, steps)
+    # A policy that cannot be sliced runs whole under the sweep's budget (simulate warns above it).
+    working = min(budget, WORKING_SET) if callable(getattr(job.policy, "batch_slice", None)) else budget
     x0 = sample_mvn(job.setup.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     runs = []
     with _bar(2 * T, cfg.progress, f"{job.name}: {job.controller}") as bar:
@@ -161,7 +164,7 @@ def _closed_loops(cfg, job: Parts, device):
                     model,
                     gen,
                     keep=("states" if read else "costs") if fits else "totals",
-                    memory_budget=min(budget, WORKING_SET),
+                    memory_budget=working,
                     steps=steps,
                     process_noise=job.process_noise,
                     sample_states=sample if fits else 0,
