@@ -181,3 +181,20 @@ def test_the_stein_operator_equals_torchs_stein_direction(particles, coords, bat
     eps = torch.finfo(dtype).eps
     assert got.shape == want.shape
     torch.testing.assert_close(got, want, rtol=200 * eps, atol=200 * eps)
+
+
+def test_the_stein_operator_gives_the_same_directions_on_two_threads():
+    """A call large enough to start threads: the threads share the problems, not the answer."""
+    from torchbr.policies.svgd.stein_op import native_stein_direction
+
+    gen = torch.Generator().manual_seed(0)
+    x, grad = (torch.randn(64, 16, 64, generator=gen, dtype=torch.float64) for _ in range(2))
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = native_stein_direction(x, grad, "median")
+        torch.set_num_threads(2)
+        two = native_stein_direction(x, grad, "median")
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(one, two) and bool(one.abs().sum() > 0)

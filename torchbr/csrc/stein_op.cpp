@@ -1,18 +1,21 @@
 // The Stein direction of SVGD for N independent problems of P particles in D coordinates, the
 // operator the compiled SV-MPC engine calls inside its graph on the CPU (stein.h has the math).
 // Each problem is copied into per-thread scratch with the particle index innermost, so the
-// O(P^2 D) loops vectorise, and the problems are spread over torch's thread pool. Inputs may
-// have any strides (the compiled engine passes particles stored coordinate-first, (D, N, P));
-// the output has x's.
+// O(P^2 D) loops vectorise, and large calls spread the problems over torch's thread count (threads
+// of their own, workers.h). Inputs may have any strides (the compiled engine passes particles
+// stored coordinate-first, (D, N, P)); the output has x's.
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/ops/empty_like.h>
 #include <torch/csrc/utils/pybind.h>
 
+#include <algorithm>
+#include <atomic>
 #include <vector>
 
 #include "stein.h"
+#include "workers.h"
 
 namespace {
 
@@ -32,7 +35,7 @@ void directions(const at::Tensor& x, const at::Tensor& grad, at::Tensor& out, do
   // where they lie, nothing copied.
   const bool in_place = P % torchbr::Simd<T>::lanes == 0 && sx[1] == 1 && sg[1] == 1 && so[1] == 1 &&
                         sx[2] == sg[2] && sx[2] == so[2] && sx[0] == sg[0] && sx[0] == so[0];
-  at::parallel_for(0, N, 1, [&](int64_t begin, int64_t end) {
+  auto range = [&](int64_t begin, int64_t end) {
     torchbr::SteinScratch<T> w(P);
     const int64_t Pp = w.Pp;
     if (in_place) {
@@ -51,6 +54,13 @@ void directions(const at::Tensor& x, const at::Tensor& grad, at::Tensor& out, do
       for (int64_t d = 0; d < D; ++d)
         for (int64_t p = 0; p < P; ++p) at3(op, so, n, p, d) = step[d * Pp + p];
     }
+  };
+  // torch's thread count where the work pays for starting threads (tens of microseconds each)
+  const int64_t threads = N * P * P * D >= (int64_t(1) << 20) ? at::get_num_threads() : 1;
+  const int64_t size = (N + threads - 1) / threads;  // problems per task
+  std::atomic<int64_t> next{0};
+  torchbr::run_workers(threads, threads, [&]() {
+    for (int64_t b = next++; b * size < N; b = next++) range(b * size, std::min(N, (b + 1) * size));
   });
 }
 
