@@ -22,7 +22,7 @@ from torchbr.distributions import sample_mvn
 from torchbr.files import atomic_torch_save, atomic_write_csv, atomic_write_text, json_text
 from torchbr.loop_memory import states_fit
 from torchbr.policies.lq import LQBR
-from torchbr.protocols import is_additive_gaussian, is_gibbs_sampler, is_linear_filter
+from torchbr.protocols import Sliceable, is_additive_gaussian, is_gibbs_sampler, is_linear_filter
 from torchbr.runner import build
 from torchbr.runner.build import Parts
 from torchbr.runner.errors import ConfigError
@@ -146,7 +146,7 @@ def _closed_loops(cfg, job: Parts, device):
     cells = math.prod(torch.broadcast_shapes(*batches))
     fits = states_fit(job.plant, N * cells, job.setup.x0.mean.element_size(), budget, steps)
     # A policy that cannot be sliced runs whole under the sweep's budget (simulate warns above it).
-    working = min(budget, WORKING_SET) if callable(getattr(job.policy, "batch_slice", None)) else budget
+    working = min(budget, WORKING_SET) if isinstance(job.policy, Sliceable) else budget
     x0 = sample_mvn(job.setup.x0, N, torch.Generator(device=device).manual_seed(cfg.sweep.seed))
     runs = []
     with _bar(2 * T, cfg.progress, f"{job.name}: {job.controller}") as bar:
