@@ -2,7 +2,7 @@
 // else 32 bytes, AVX2 where it targets that) and the sin, cos, exp and log the native kernels need
 // on them. The C library's are scalar calls.
 // Accurate to a few units in the last place of float or double on the ranges stated;
-// tests/test_native_svgd.py and tests/test_double_slit.py check them against torch.
+// tests/test_native_svgd.py checks them against torch.
 #pragma once
 
 #include <cstdint>
