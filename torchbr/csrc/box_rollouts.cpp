@@ -15,7 +15,6 @@
 #include <torch/csrc/utils/pybind.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -190,12 +189,9 @@ at::Tensor box_prior_rollouts(at::Tensor stddev, at::Tensor start, at::Tensor ob
       reached.fill_(xp[2] == T(1));
       return;
     }
-    constexpr int64_t piece = 1 << 12;  // roll-outs per task
-    std::atomic<int64_t> next{0};
-    torchbr::run_workers((chunk + piece - 1) / piece, threads, [&]() {
-      for (int64_t begin = piece * next++; begin < chunk; begin = piece * next++)
-        rollout_range<T>(sc, xp, sp, std::uint32_t(sd.size(0)), std::uint32_t(key0), std::uint32_t(key1),
-                         std::uint32_t(first), begin, std::min(begin + piece, chunk), out + begin);
+    torchbr::parallel_pieces(chunk, 1 << 12, threads, [] { return 0; }, [&](int, int64_t begin, int64_t end) {
+      rollout_range<T>(sc, xp, sp, std::uint32_t(sd.size(0)), std::uint32_t(key0), std::uint32_t(key1),
+                       std::uint32_t(first), begin, end, out + begin);
     });
   });
   return reached;

@@ -11,7 +11,6 @@
 #include <torch/csrc/utils/pybind.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <vector>
 
@@ -299,16 +298,13 @@ std::vector<at::Tensor> lq_table(at::Tensor A, at::Tensor B, at::Tensor Q, at::T
   const double* betas = beta.data_ptr<double>();
   double *off = offline.data_ptr<double>(), *Gp = G.data_ptr<double>();
   bool* okp = ok.data_ptr<bool>();
-  constexpr int64_t piece = 16;  // β per task
-  std::atomic<int64_t> next{0};
-  torchbr::run_workers((count + piece - 1) / piece, at::get_num_threads(), [&]() {
-    Workspace w(p, kScratch);
-    for (int64_t begin = piece * next++; begin < count; begin = piece * next++)
-      for (int64_t i = begin; i < std::min(begin + piece, count); ++i) {
-        okp[i] = soft_riccati(p, betas[i], w);
-        off[i] = offline_cost(p, w);
-        error_weight(p, w, Gp + i * n * n);
-      }
+  auto scratch = [&] { return Workspace(p, kScratch); };
+  torchbr::parallel_pieces(count, 16, at::get_num_threads(), scratch, [&](Workspace& w, int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      okp[i] = soft_riccati(p, betas[i], w);
+      off[i] = offline_cost(p, w);
+      error_weight(p, w, Gp + i * n * n);
+    }
   });
   return {offline, G, ok};
 }

@@ -10,8 +10,6 @@
 #include <ATen/ops/empty_like.h>
 #include <torch/csrc/utils/pybind.h>
 
-#include <algorithm>
-#include <atomic>
 #include <vector>
 
 #include "stein.h"
@@ -57,11 +55,8 @@ void directions(const at::Tensor& x, const at::Tensor& grad, at::Tensor& out, do
   };
   // torch's thread count where the work pays for starting threads (tens of microseconds each)
   const int64_t threads = N * P * P * D >= (int64_t(1) << 20) ? at::get_num_threads() : 1;
-  const int64_t size = (N + threads - 1) / threads;  // problems per task
-  std::atomic<int64_t> next{0};
-  torchbr::run_workers(threads, threads, [&]() {
-    for (int64_t b = next++; b * size < N; b = next++) range(b * size, std::min(N, (b + 1) * size));
-  });
+  torchbr::parallel_pieces(N, (N + threads - 1) / threads, threads, [] { return 0; },
+                           [&](int, int64_t begin, int64_t end) { range(begin, end); });
 }
 
 // phi (N, P, D) from particles x and log-target gradients grad (N, P, D); bandwidth <= 0 takes

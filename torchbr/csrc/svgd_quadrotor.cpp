@@ -24,7 +24,6 @@
 #include <torch/csrc/utils/pybind.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -237,7 +236,7 @@ void solve_one(const Settings& st, const T* U, const T* x, double beta, const T*
     for (int64_t d = 0; d < D; ++d) out[p * D + d] = w.u[d * Pp + p];
 }
 
-// All N problems, taken one at a time from a shared counter by `threads` threads.
+// All N problems, taken one at a time by `threads` threads (workers.h).
 template <typename T>
 void solve_all(const Settings& st, const at::Tensor& U, const at::Tensor& x, const at::Tensor& beta,
                const at::Tensor& mean, const at::Tensor& prec, at::Tensor& out, int64_t threads) {
@@ -248,11 +247,9 @@ void solve_all(const Settings& st, const at::Tensor& U, const at::Tensor& x, con
   const T* mp = mean.data_ptr<T>();
   const T* sp = prec.data_ptr<T>();
   T* op = out.data_ptr<T>();
-  std::atomic<int64_t> next{0};
-  torchbr::run_workers(N, threads, [&]() {
-    Scratch<T> w(H, P);
-    for (int64_t n = next++; n < N; n = next++)
-      solve_one<T>(st, Up + n * P * H * 2, xp + n * 6, bp[n], mp, sp, op + n * P * H * 2, w);
+  auto scratch = [&] { return Scratch<T>(H, P); };
+  torchbr::parallel_pieces(N, 1, threads, scratch, [&](Scratch<T>& w, int64_t n, int64_t) {
+    solve_one<T>(st, Up + n * P * H * 2, xp + n * 6, bp[n], mp, sp, op + n * P * H * 2, w);
   });
 }
 
