@@ -112,3 +112,21 @@ def test_ctrl_c_says_what_finished_and_a_rerun_resumes(tmp_path):
     assert proc.returncode == 130 and len(lines) == 1, stderr
     assert lines[0].startswith("torchbr: interrupted: 1 job finished and kept its results"), lines[0]
     assert lines[0].endswith("a rerun skips it and resumes")
+
+
+@pytest.mark.parametrize("raised", [AttributeError("'NoneType' object has no attribute 'x'"), OSError("disk")])
+def test_an_error_after_ctrl_c_is_the_interrupt_not_a_usage_error(monkeypatch, raised):
+    # Ctrl-C while Hydra composes the next job of a sweep can surface as an unrelated error of its
+    # own (a half-built config node); the command reports the interrupt, never "error: ...".
+    from torchbr.runner import errors
+
+    def compose():
+        raise raised
+
+    monkeypatch.setattr(errors, "SIGINTS", [signal.SIGINT])
+    with pytest.raises(KeyboardInterrupt):
+        errors.report(compose)
+    if isinstance(raised, OSError):  # without Ctrl-C, the same error is a one-line usage error
+        monkeypatch.setattr(errors, "SIGINTS", [])
+        with pytest.raises(SystemExit, match="2"):
+            errors.report(compose)

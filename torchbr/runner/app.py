@@ -101,8 +101,7 @@ def task(cfg) -> None:
             FINISHED.append(out_dir)
             (out_dir / ERROR).unlink(missing_ok=True)
         except Exception as exc:
-            if SIGINTS:  # Ctrl-C inside a library that turned it into an error of its own (OmegaConf does)
-                raise KeyboardInterrupt from exc
+            errors.reraise_interrupt(exc)
             raise
     except (ValueError, TypeError, OSError, OmegaConfBaseException) as exc:
         message = errors.message(exc)
@@ -111,17 +110,6 @@ def task(cfg) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / ERROR).write_text(message + "\n")
         print(f"torchbr: error in {out_dir}: {message}", file=sys.stderr)
-
-
-#: The Ctrl-C signals this process received (see :func:`_on_sigint`).
-SIGINTS: list[int] = []
-
-
-def _on_sigint(signum, frame) -> None:
-    """Python's own Ctrl-C (KeyboardInterrupt), remembered, so that :func:`task` still reports an
-    interrupt that a library caught and turned into another error."""
-    SIGINTS.append(signum)
-    signal.default_int_handler(signum, frame)
 
 
 #: The output folders of the jobs this process finished, for the line printed after Ctrl-C.
@@ -180,7 +168,7 @@ def main(experiment: str | None = None) -> None:
         sys.path.insert(0, cwd)
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (cwd, os.environ.get("PYTHONPATH")) if p)
     sys.argv[1:] = cli_overrides(sys.argv[1:])
-    signal.signal(signal.SIGINT, _on_sigint)
+    signal.signal(signal.SIGINT, errors.on_sigint)
     try:
         hydra.main(config_path=str(config_dir()), config_name="config", version_base="1.3")(task)()
     except KeyboardInterrupt:

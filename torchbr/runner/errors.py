@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import os
 import re
+import signal
 import sys
 
 from hydra.errors import HydraException, MissingConfigException, OverrideParseException
@@ -88,16 +89,37 @@ def fail(text: str) -> None:
     sys.exit(USAGE)
 
 
+#: The Ctrl-C signals this process received (see :func:`on_sigint`).
+SIGINTS: list[int] = []
+
+
+def on_sigint(signum, frame) -> None:
+    """Python's own Ctrl-C (KeyboardInterrupt), remembered, so that an interrupt that a library
+    caught and turned into another error (OmegaConf and Hydra's composition do) is still one."""
+    SIGINTS.append(signum)
+    signal.default_int_handler(signum, frame)
+
+
+def reraise_interrupt(exc: BaseException) -> None:
+    """Raise KeyboardInterrupt (from ``exc``) if Ctrl-C came before ``exc``: an error raised after
+    an interrupt is the interrupt's, whatever a library made of it."""
+    if SIGINTS:
+        raise KeyboardInterrupt from exc
+
+
 def report(func):
     """Hydra's ``run_and_report`` for this command: config, override and folder errors end in one
-    line and status 2; other exceptions keep Hydra's report (a traceback: a bug to fix)."""
+    line and status 2; other exceptions keep Hydra's report (a traceback: a bug to fix); any error
+    after Ctrl-C is the interrupt (KeyboardInterrupt)."""
     try:
         return func()
     except (HydraException, OmegaConfBaseException, ConfigError, OSError) as exc:
+        reraise_interrupt(exc)
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         fail(message(exc))
     except Exception as exc:  # any other: Hydra's own report, unchanged
+        reraise_interrupt(exc)
         _HYDRA_REPORT[0](functools.partial(_reraise, exc))
 
 
