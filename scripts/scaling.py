@@ -38,7 +38,7 @@ SIZES = {
     "samples": [64, 512, 8192],
     "runner": [100, 1_000, 10_000],
 }
-QUICK = {"trials": [100, 1_000], "beta": [2, 20], "horizon": [12, 120], "samples": [16, 160], "runner": [50, 500]}
+QUICK = {"trials": [1_000, 10_000], "beta": [2, 20], "horizon": [12, 120], "samples": [16, 160], "runner": [50, 500]}
 
 
 def _rss_mib() -> float:
