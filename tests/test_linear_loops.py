@@ -12,7 +12,7 @@ from lq_random import random_lq
 from torch import nn
 
 import torchbr as br
-from torchbr import linear_loops
+from torchbr import closed_loop, linear_loops
 from torchbr.distributions import sample_mvn
 
 SIGMA2 = torch.tensor([0.0, 0.5, 4.0], dtype=torch.float64)
@@ -43,9 +43,10 @@ def _both(problem, policy, x0, error, keep="totals", **kw):
 
 
 @pytest.mark.parametrize(
-    "case", ["lqbr", "lqr", "no_error", "process_noise", "receding", "sliced", "float32", "scalar_sigma"]
+    "case",
+    ["lqbr", "lqr", "no_error", "process_noise", "receding", "sliced", "trial_chunks", "float32", "scalar_sigma"],
 )
-def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case):
+def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case, monkeypatch):
     problem, kw = paper.problem, {}
     beta = torch.tensor([0.0, 3.0, 1e3, math.inf], dtype=torch.float64)[:, None]
     policy = br.LQR(problem) if case == "lqr" else br.LQBR(problem, paper.prior, beta)
@@ -58,6 +59,9 @@ def test_the_fast_totals_equal_the_stepped_totals_on_the_same_draws(paper, case)
     if case == "receding":
         kw["steps"] = 20
     if case == "sliced":
+        kw["memory_budget"] = "40KiB"
+    if case == "trial_chunks":  # chunks of 128, 128 and 44 trials, each from its own seed, and β sliced
+        monkeypatch.setattr(closed_loop, "TRIAL_CHUNK", 128)
         kw["memory_budget"] = "40KiB"
     if case == "scalar_sigma":
         error = br.GaussianError(torch.tensor(2.0, dtype=torch.float64), paper.error_scale)

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from lq_random import random_lq
 
 import torchbr as br
+from torchbr import closed_loop
 from torchbr.analytic import moments_cost
 from torchbr.distributions import sample_mvn
 
@@ -19,9 +20,18 @@ def _x0(dist, n, seed):
     return sample_mvn(dist, n, torch.Generator().manual_seed(seed))
 
 
+@pytest.fixture(params=[None, 7], ids=["one-chunk", "chunks-of-7"])
+def trial_chunk(request, monkeypatch):
+    """None: simulate's own chunk of trials (every test's trials in one); 7: chunks of 7 trials,
+    each from its own seed, so the chunked path meets the same checks."""
+    if request.param is not None:
+        monkeypatch.setattr(closed_loop, "TRIAL_CHUNK", request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("controller", ["lqr", "lqbr"])
 @pytest.mark.parametrize("with_error", [False, True])
-def test_simulate_agrees_with_expected_cost_within_4_se(paper, controller, with_error):
+def test_simulate_agrees_with_expected_cost_within_4_se(paper, controller, with_error, trial_chunk):
     problem = paper.problem
     if controller == "lqr":
         policy = br.LQR(problem)
@@ -186,7 +196,7 @@ def test_simulate_runs_the_nonlinear_quadrotor_with_a_linear_policy(paper):
 
 
 @pytest.mark.parametrize("controller", ["lqbr", "svmpc"])
-def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, controller):
+def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, controller, trial_chunk):
     problem = paper.problem
     beta = torch.tensor([0.0, 30.0, 1e3, 1e6, math.inf], dtype=torch.float64)[:, None]
     if controller == "lqbr":
@@ -201,13 +211,15 @@ def test_a_sweep_chunked_to_a_memory_budget_equals_the_unchunked_sweep(paper, co
     sliced = br.simulate(
         problem, policy, x0, error, torch.Generator().manual_seed(9), keep="states", memory_budget=budget
     )
+    # Bit for bit in one chunk; chunks of 7 trials leave a cost's sum to round as its shape's tail does.
+    exact = 0 if trial_chunk is None else 1e-13
     for name in ("states", "estimates", "inputs", "costs"):
-        torch.testing.assert_close(getattr(sliced, name), getattr(whole, name), rtol=0, atol=0)
+        torch.testing.assert_close(getattr(sliced, name), getattr(whole, name), rtol=exact, atol=0)
     costs_only = br.simulate(
         problem, policy, x0, error, generator=torch.Generator().manual_seed(9), keep="costs", memory_budget="1KiB"
     )
     assert costs_only.states is None and costs_only.inputs is None
-    torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=0, atol=0)
+    torch.testing.assert_close(costs_only.total_cost, whole.total_cost, rtol=exact, atol=0)
     for keep in ("totals", "summary"):  # summed during the run: equal to rounding
         lean = br.simulate(
             problem, policy, x0, error, torch.Generator().manual_seed(9), keep=keep, memory_budget="1KiB"
@@ -285,7 +297,7 @@ def test_kept_trajectories_are_the_same_whether_or_not_a_gradient_is_asked(paper
 
 
 @pytest.mark.parametrize("keep", ["costs", "totals"])
-def test_sampled_states_are_the_first_trials_of_the_whole_run_and_leave_the_costs_as_they_are(paper, keep):
+def test_sampled_states_are_the_first_trials_of_the_whole_run_and_leave_the_costs_as_they_are(paper, keep, trial_chunk):
     """``sample_states=k`` keeps the states of the first k trials of the same loop, sliced by a
     memory budget or not: those of ``keep="states"``, bit for bit, beside the costs of all N."""
     beta = torch.tensor([0.0, 30.0, math.inf], dtype=torch.float64)[:, None]
@@ -295,11 +307,12 @@ def test_sampled_states_are_the_first_trials_of_the_whole_run_and_leave_the_cost
     run = lambda **kw: br.simulate(paper.problem, policy, x0, error, torch.Generator().manual_seed(4), **kw)  # noqa: E731
     whole, plain = run(keep="states"), run(keep=keep)
     for budget in (None, "2KiB"):  # the budget slices β: three slices
-        sampled = run(keep=keep, sample_states=5, memory_budget=budget)
+        sampled = run(keep=keep, sample_states=9, memory_budget=budget)  # across the first chunk of 7
         for name in ("states", "estimates", "inputs"):
-            torch.testing.assert_close(getattr(sampled, name), getattr(whole, name)[..., :5, :, :], rtol=0, atol=0)
-        # the costs are those of the stepped loop (totals: summed during the run, equal to rounding)
-        rtol = 0 if keep == "costs" else 1e-12
+            torch.testing.assert_close(getattr(sampled, name), getattr(whole, name)[..., :9, :, :], rtol=0, atol=0)
+        # the costs are those of the stepped loop (totals: summed during the run, equal to rounding;
+        # chunks of 7 trials: a cost's sum rounds as its shape's tail does)
+        rtol = 0 if keep == "costs" and trial_chunk is None else 1e-12
         torch.testing.assert_close(sampled.total_cost, whole.total_cost, rtol=rtol, atol=0)
         assert (sampled.costs is None) == (keep == "totals")
     assert run(keep=keep, sample_states=100).states.shape == whole.states.shape  # at most N
@@ -307,3 +320,26 @@ def test_sampled_states_are_the_first_trials_of_the_whole_run_and_leave_the_cost
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="sample_states"):
             run(keep=keep, sample_states=bad)
+
+
+def test_trials_beyond_a_chunk_meet_draws_of_their_own_shared_across_controllers(paper, monkeypatch):
+    """Above ``TRIAL_CHUNK`` trials each chunk draws from its own seed: the first chunk's loops
+    differ from those of an unchunked run, every chunk's errors are common to LQR and LQBR(β = ∞)
+    (identical closed loops), chunks are independent draws, and a replay of logged per-trial
+    errors gives each trial its own sequence in every chunk."""
+    problem, error = paper.problem, br.GaussianError(4.0, paper.error_scale)
+    x0 = _x0(paper.x0, 20, 0)
+    run = lambda policy, err=error: br.simulate(problem, policy, x0, err, torch.Generator().manual_seed(9))  # noqa: E731
+    whole = run(br.LQR(problem))
+    monkeypatch.setattr(closed_loop, "TRIAL_CHUNK", 8)  # chunks of 8, 8 and 4 trials
+    lqr, inf = run(br.LQR(problem)), run(br.LQBR(problem, paper.prior, math.inf))
+    assert lqr.states.shape == whole.states.shape and not torch.equal(lqr.states[:8], whole.states[:8])
+    torch.testing.assert_close(lqr.states, inf.states, rtol=1e-12, atol=1e-12)
+    seen = lqr.estimates - lqr.states[..., :-1, :]
+    assert not torch.equal(seen[:4], seen[8:12]) and not torch.equal(seen[8:12], seen[16:20])
+    assert torch.equal(run(br.LQR(problem)).states, lqr.states)  # the same seed, the same chunks
+    logged = torch.randn(20, problem.horizon, problem.state_dim, dtype=torch.float64)
+    replayed = run(br.LQR(problem), br.ReplayError(logged, 0.5))
+    torch.testing.assert_close(replayed.estimates - replayed.states[..., :-1, :], 0.5 * logged, rtol=0, atol=1e-12)
+    monkeypatch.setattr(closed_loop, "TRIAL_CHUNK", 2**15)
+    torch.testing.assert_close(run(br.LQR(problem), br.ReplayError(logged, 0.5)).states, replayed.states)

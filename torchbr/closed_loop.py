@@ -15,7 +15,7 @@ from torchbr.linear_loops import linear_blocks, serves
 from torchbr.loop_memory import per_loop, states_fit
 from torchbr.problem import Problem
 from torchbr.process_noise import ProcessNoise
-from torchbr.protocols import Sliceable
+from torchbr.protocols import Sliceable, TrialSliceable
 from torchbr.recompute import recomputed
 from torchbr.summary import DEFAULT_QUANTILES, CostSummary, check_levels
 
@@ -85,7 +85,9 @@ def simulate(
     of the problem's horizon. Error draws are made up front, independent per trial and step and
     shared across β, σ² and controllers (common random numbers); a policy with ``reset()`` (a
     warm start) is reset first. The paper code's shared noise is ``ReplayError(errors)`` with
-    errors (T, n).
+    errors (T, n). More than :data:`TRIAL_CHUNK` (65,536) trials run in chunks of that many, each
+    chunk's draws from a seed drawn first from ``generator``: the draws' memory stays flat in
+    trials, and the draws are still common to every controller, β slice, budget and ``keep``.
 
     Args:
         problem: the plant and the cost.
@@ -104,7 +106,7 @@ def simulate(
         memory_budget: bytes or e.g. ``"512MiB"`` (default 4 GiB): a larger sweep runs in slices of
             the policy's leading batch dim (β) that have ``batch_slice`` (each from the same
             generator state: exactly the unsliced result); the peak is about the budget plus the
-            draws (T × N × n each, made once) plus the kept outputs. A policy without
+            draws (T × min(N, TRIAL_CHUNK) × n each) plus the kept outputs. A policy without
             ``batch_slice`` runs unsliced, with one warning when it exceeds the budget.
         steps: None (the shrinking horizon) or S, a receding horizon: S steps of
             ``policy(x̂, 0)``, replanning over the full horizon; costs: S stages and c_T(x_S).
@@ -143,11 +145,86 @@ def simulate(
     noise = ProcessNoise(process_noise, problem.state_dim)
     request = _Request(keep, parse_budget(memory_budget), steps, noise, sample_states)
     run, slices = _plan(problem, policy, x0, error, request, check_levels(quantiles))
+    chunks = [slice(i, min(i + TRIAL_CHUNK, x0.shape[0])) for i in range(0, x0.shape[0], TRIAL_CHUNK)]
+    if len(chunks) > 1:
+        return _by_trials(_Loop(problem, policy, x0, error, generator, run, (), bool(recompute)), slices, chunks)
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
     draws = _draw(error, run, steps or problem.horizon, x0, generator)
     loop = _Loop(problem, policy, x0, error, generator, run, draws, bool(recompute))
     return _dispatch(loop, slices)
+
+
+#: The most trials :func:`simulate` runs on one set of draws. More run in chunks of this many,
+#: each from a seed drawn up front, so the draws' memory stays flat in trials, and a chunk meets
+#: the same draws whatever the controller, β slice, budget or ``keep``. Up to this many trials,
+#: every draw comes from the caller's generator directly.
+TRIAL_CHUNK = 2**16
+
+
+def _by_trials(loop: _Loop, slices: list[slice], chunks: list[slice]) -> Trajectories:
+    """:func:`simulate` of more than :data:`TRIAL_CHUNK` trials, chunk by chunk.
+
+    For each slice of β, each chunk of trials runs from its own generator (seeded from
+    ``loop.generator`` up front): its error's and plant's draws, then its policy's. A summary is
+    taken of the joined totals.
+
+    Returns:
+        The :class:`Trajectories` of the whole batch.
+    """
+    device = loop.x0.device
+    seeds = torch.randint(0, 2**62, (len(chunks),), generator=loop.generator, device=device).tolist()
+    run = loop.run
+    per_chunk = replace(run, keep="totals") if run.keep == "summary" else run
+    if not run.sample and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
+        slices = _summary_slices(loop) if run.keep == "summary" else [slice(None)]  # it blocks itself
+    parts = []
+    for piece in slices:
+        policy = loop.policy if len(slices) == 1 else loop.policy.batch_slice(piece)
+        pieces = []
+        for seed, idx in zip(seeds, chunks):
+            if callable(getattr(policy, "reset", None)):
+                policy.reset()  # each chunk's closed loops start from scratch
+            generator = torch.Generator(device).manual_seed(seed)
+            error = loop.error.trial_slice(idx) if isinstance(loop.error, TrialSliceable) else loop.error
+            x0, sample = loop.x0[idx], max(0, min(run.sample - idx.start, idx.stop - idx.start))
+            chunk_run = replace(per_chunk, sample=sample)
+            draws = _draw(error, chunk_run, loop.steps, x0, generator)
+            chunk = replace(loop, policy=policy, x0=x0, error=error, generator=generator, run=chunk_run, draws=draws)
+            pieces.append(_dispatch(chunk, [slice(None)]))
+        parts.append(_join_trials(pieces, run))
+    return _join(parts)
+
+
+def _summary_slices(loop: _Loop) -> list[slice]:
+    """Slices of the linear fast path's β whose totals of every trial fit in a quarter of the budget
+    (a slice's summary is taken of its totals: the chunks', their join and the quantiles' sorted
+    copy), all of β when the policy cannot be sliced."""
+    policy, run = loop.policy, loop.run
+    if not isinstance(policy, Sliceable) or not policy.batch_shape:
+        return [slice(None)]
+    batch = broadcast_batch(policy=policy.batch_shape, error=getattr(loop.error, "batch_shape", torch.Size()))
+    totals = loop.x0.element_size() * loop.x0.shape[0] * math.prod(batch)
+    return chunk_slices(policy.batch_shape[0], totals, run.budget // 4)
+
+
+def _join_trials(parts: list[Trajectories], run: _Run) -> Trajectories:
+    """Trajectories of consecutive chunks of trials, joined along the trials.
+
+    With ``run.keep == "summary"``, the summary of their joined totals; the sampled states are
+    those of the chunks that have any.
+
+    Returns:
+        The joined :class:`Trajectories`.
+    """
+    joined = {}
+    for name, dim in (("states", -3), ("estimates", -3), ("inputs", -3), ("costs", -2), ("per_trial", -1)):
+        pieces = [getattr(p, name) for p in parts if getattr(p, name) is not None]
+        joined[name] = torch.cat(pieces, dim) if pieces else None
+    out = Trajectories(**joined)
+    if run.keep == "summary":
+        out.summary, out.per_trial = CostSummary.of(out.per_trial, run.levels), None
+    return out
 
 
 @dataclass(frozen=True)

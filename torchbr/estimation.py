@@ -319,6 +319,17 @@ class ReplayError(MemorylessError):
         """True when one sequence (T, n) serves every trial."""
         return self.errors.dim() == 2
 
+    def trial_slice(self, index: slice) -> "ReplayError":
+        """The replay of the trials ``index`` (a slice): their sequences, or the shared one, and the gain.
+
+        Args:
+            index: a slice of the trials.
+
+        Returns:
+            A :class:`ReplayError` with ``errors[index]`` (or the shared (T, n)) and this gain.
+        """
+        return self if self.shared else ReplayError(self.errors[index], self.gain)
+
     def draw(
         self, steps: int, trials: int, batch_dims: int, like: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:

@@ -83,6 +83,16 @@ class Sliceable(Protocol):
 
 
 @runtime_checkable
+class TrialSliceable(Protocol):
+    """Optional capability of an error model or estimator that holds something per trial (logged
+    errors): ``trial_slice(index)`` → the model of the trials ``index`` (a slice). :func:`torchbr.simulate`
+    runs more than :data:`torchbr.closed_loop.TRIAL_CHUNK` trials in chunks, and gives each chunk
+    its trials' model; a model without it is used as it is, its ``draw`` asked for the chunk's trials."""
+
+    def trial_slice(self, index: slice): ...
+
+
+@runtime_checkable
 class Resettable(Protocol):
     """Optional capability of a policy: ``reset()`` forgets what it keeps between calls (a warm
     start's plan); :func:`torchbr.simulate` calls it before every simulation."""
