@@ -8,9 +8,10 @@ the median of 3 timed runs after one warm-up, and the rise of the peak resident 
 process's size after its imports and set-up. The exponent is the least-squares slope of
 log(time) (and log(memory rise)) against log(size). Workloads, on the paper's linear quadrotor:
 
-- ``trials``: ``simulate`` of LQBR (β grid of 10, σ² 4) with per-trial totals (``keep="totals"``,
-  16 MiB working set), 1e3 … 1e5 trials: time linear, memory flat (it streams);
-- ``beta``: the same with 1e3 trials and a grid of 5 … 500 β;
+- ``trials``: ``simulate`` of LQBR (β grid of 10, σ² 4) streaming a summary of the totals
+  (``keep="summary"``, 16 MiB working set), 1e4 … 1e6 trials: time linear, memory flat (above
+  65,536 trials the draws are made chunk by chunk);
+- ``beta``: ``simulate`` with per-trial totals (``keep="totals"``), 1e3 trials and a grid of 5 … 500 β;
 - ``horizon``: the same with 1e3 trials, 10 β and horizons 12 … 1200 (LQBR's prior from LQR's
   input marginals with the paper's variance floor);
 - ``samples``: one closed loop of 12 steps of importance sampling (mean mode, 8 trials, 3 β) with
@@ -32,7 +33,7 @@ import time
 from pathlib import Path
 
 SIZES = {
-    "trials": [1_000, 10_000, 100_000],
+    "trials": [10_000, 100_000, 1_000_000],
     "beta": [5, 50, 500],
     "horizon": [12, 120, 1200],
     "samples": [64, 512, 8192],
@@ -75,8 +76,8 @@ def _workload(kind: str, size: int):
         problem = br.Problem(setup.problem.dynamics, setup.problem.cost, size)
         prior = br.lqr_input_prior(problem, setup.x0, floor=1e-11)
     policy = br.LQBR(problem, prior, paper_beta_grid(B)[:, None])
-    x0 = sample_mvn(setup.x0, N, gen)
-    return lambda: br.simulate(problem, policy, x0, error, gen, keep="totals", memory_budget="16MiB")
+    x0, keep = sample_mvn(setup.x0, N, gen), "summary" if kind == "trials" else "totals"
+    return lambda: br.simulate(problem, policy, x0, error, gen, keep=keep, memory_budget="16MiB")
 
 
 def _point(kind: str, size: int) -> dict:

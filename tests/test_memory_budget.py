@@ -20,9 +20,10 @@ from torchbr.experiments.paper_setups import paper_beta_grid
 from torchbr.experiments.paper_setups import paper_linear
 torch.set_num_threads(1)
 setup = paper_linear(torch.float32, "cpu")
-policy = br.LQBR(setup.problem, setup.prior, paper_beta_grid(50)[:, None].float())
-error = br.GaussianError(torch.tensor([0.0, 1.0, 4.0, 9.0]), setup.error_scale.float())
-x0 = sample_mvn(setup.x0, 20_000, torch.Generator().manual_seed(0)).float()
+trials, betas, sigma2 = int(sys.argv[3]), int(sys.argv[4]), [0.0, 1.0, 4.0, 9.0][: int(sys.argv[5])]
+policy = br.LQBR(setup.problem, setup.prior, paper_beta_grid(betas)[:, None].float())
+error = br.GaussianError(torch.tensor(sigma2), setup.error_scale.float())
+x0 = sample_mvn(setup.x0, trials, torch.Generator().manual_seed(0)).float()
 br.simulate(setup.problem, policy, x0[:10], error, keep=sys.argv[1])  # one-time buffers, outside the peak
 def status(key):  # bytes, from /proc/self/status (VmHWM is this process's own peak, unlike ru_maxrss after a fork)
     line = next(l for l in open("/proc/self/status") if l.startswith(key + ":"))
@@ -36,8 +37,9 @@ print(json.dumps({"rise": status("VmHWM") - before}))
 """
 
 
-def _peak_rise(keep: str, budget: int) -> int:
-    out = subprocess.run([sys.executable, "-c", PROBE, keep, str(budget)], capture_output=True, text=True, check=True)
+def _peak_rise(keep: str, budget: int, trials: int = 20_000, betas: int = 50, sigma2: int = 4) -> int:
+    args = [sys.executable, "-c", PROBE, keep, str(budget), str(trials), str(betas), str(sigma2)]
+    out = subprocess.run(args, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.splitlines()[-1])["rise"]
 
 
@@ -55,6 +57,20 @@ def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outpu
     outputs = 50 * 4 * 20_000 * 4  # per-trial totals (the summary is far smaller)
     allowance = 32 * MiB  # the allocator's slack
     assert (_peak_rise(keep, budget) <= budget + draws + outputs + allowance) == within
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="measures the peak through Linux's /proc")
+def test_the_draws_of_many_trials_are_made_chunk_by_chunk():
+    """262,144 trials (four chunks of TRIAL_CHUNK) × 4 β × 2 σ²: the peak stays within the budget,
+    one chunk's draws and the totals, under what the whole run's draws alone would take (100 MB)."""
+    from torchbr.closed_loop import TRIAL_CHUNK
+
+    trials, budget = 4 * TRIAL_CHUNK, 16 * MiB
+    all_draws = 12 * trials * (6 + 2) * 4
+    chunk_draws, totals, allowance = all_draws // 4, 4 * 2 * trials * 4, 24 * MiB
+    assert budget + chunk_draws + totals + allowance < all_draws
+    assert _peak_rise("summary", budget, trials, 4, 2) <= budget + chunk_draws + totals + allowance
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="malloc_trim is glibc's")

@@ -167,7 +167,7 @@ def _by_trials(loop: _Loop, slices: list[slice], chunks: list[slice]) -> Traject
 
     For each slice of β, each chunk of trials runs from its own generator (seeded from
     ``loop.generator`` up front): its error's and plant's draws, then its policy's. A summary is
-    taken of the joined totals.
+    taken of the slice's totals.
 
     Returns:
         The :class:`Trajectories` of the whole batch.
@@ -175,56 +175,73 @@ def _by_trials(loop: _Loop, slices: list[slice], chunks: list[slice]) -> Traject
     device = loop.x0.device
     seeds = torch.randint(0, 2**62, (len(chunks),), generator=loop.generator, device=device).tolist()
     run = loop.run
-    per_chunk = replace(run, keep="totals") if run.keep == "summary" else run
     if not run.sample and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
         slices = _summary_slices(loop) if run.keep == "summary" else [slice(None)]  # it blocks itself
     parts = []
     for piece in slices:
         policy = loop.policy if len(slices) == 1 else loop.policy.batch_slice(piece)
-        pieces = []
+        joined = _TrialJoin(loop.x0.shape[0], run)
         for seed, idx in zip(seeds, chunks):
             if callable(getattr(policy, "reset", None)):
                 policy.reset()  # each chunk's closed loops start from scratch
             generator = torch.Generator(device).manual_seed(seed)
             error = loop.error.trial_slice(idx) if isinstance(loop.error, TrialSliceable) else loop.error
             x0, sample = loop.x0[idx], max(0, min(run.sample - idx.start, idx.stop - idx.start))
-            chunk_run = replace(per_chunk, sample=sample)
+            chunk_run = replace(joined.run, sample=sample)
             draws = _draw(error, chunk_run, loop.steps, x0, generator)
             chunk = replace(loop, policy=policy, x0=x0, error=error, generator=generator, run=chunk_run, draws=draws)
-            pieces.append(_dispatch(chunk, [slice(None)]))
-        parts.append(_join_trials(pieces, run))
+            joined.put(idx, _dispatch(chunk, [slice(None)]))
+        parts.append(joined.trajectories())
     return _join(parts)
 
 
+class _TrialJoin:
+    """The Trajectories of consecutive chunks of trials, joined along the trials.
+
+    The per-trial totals go into one (…, N) tensor as each chunk finishes (a summary is taken of
+    them at the end with ``run.keep == "summary"``, whose chunks keep totals); the per-step
+    outputs and the sampled states are joined at the end, from the chunks that have them.
+    """
+
+    FIELDS = (("states", -3), ("estimates", -3), ("inputs", -3), ("costs", -2))
+
+    def __init__(self, trials: int, run: _Run):
+        self.trials, self.keep, self.levels = trials, run.keep, run.levels
+        self.run = replace(run, keep="totals") if run.keep == "summary" else run
+        self.totals, self.pieces = None, {name: [] for name, _ in self.FIELDS}
+
+    def put(self, idx: slice, part: Trajectories) -> None:
+        for name, _ in self.FIELDS:
+            if getattr(part, name) is not None:
+                self.pieces[name].append(getattr(part, name))
+        if part.per_trial is not None:
+            if self.totals is None:
+                shape = part.per_trial.shape[:-1] + (self.trials,)
+                self.totals = part.per_trial.new_empty(shape)
+            self.totals[..., idx] = part.per_trial
+
+    def trajectories(self) -> Trajectories:
+        out = Trajectories(**{n: torch.cat(self.pieces[n], d) if self.pieces[n] else None for n, d in self.FIELDS})
+        if self.keep == "summary":
+            out.summary = CostSummary.of(self.totals, self.levels)
+        else:
+            out.per_trial = self.totals
+        return out
+
+
 def _summary_slices(loop: _Loop) -> list[slice]:
-    """Slices of the linear fast path's β whose totals of every trial fit in a quarter of the budget
-    (a slice's summary is taken of its totals: the chunks', their join and the quantiles' sorted
-    copy), all of β when the policy cannot be sliced."""
+    """Slices of β for the linear fast path's summary of more than one chunk of trials.
+
+    Returns:
+        Slices whose totals of every trial fit in half the budget (a slice's summary is taken of
+        its totals), or all of β when the policy cannot be sliced.
+    """
     policy, run = loop.policy, loop.run
     if not isinstance(policy, Sliceable) or not policy.batch_shape:
         return [slice(None)]
     batch = broadcast_batch(policy=policy.batch_shape, error=getattr(loop.error, "batch_shape", torch.Size()))
     totals = loop.x0.element_size() * loop.x0.shape[0] * math.prod(batch)
-    return chunk_slices(policy.batch_shape[0], totals, run.budget // 4)
-
-
-def _join_trials(parts: list[Trajectories], run: _Run) -> Trajectories:
-    """Trajectories of consecutive chunks of trials, joined along the trials.
-
-    With ``run.keep == "summary"``, the summary of their joined totals; the sampled states are
-    those of the chunks that have any.
-
-    Returns:
-        The joined :class:`Trajectories`.
-    """
-    joined = {}
-    for name, dim in (("states", -3), ("estimates", -3), ("inputs", -3), ("costs", -2), ("per_trial", -1)):
-        pieces = [getattr(p, name) for p in parts if getattr(p, name) is not None]
-        joined[name] = torch.cat(pieces, dim) if pieces else None
-    out = Trajectories(**joined)
-    if run.keep == "summary":
-        out.summary, out.per_trial = CostSummary.of(out.per_trial, run.levels), None
-    return out
+    return chunk_slices(policy.batch_shape[0], totals, run.budget // 2)
 
 
 @dataclass(frozen=True)

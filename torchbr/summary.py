@@ -94,10 +94,11 @@ def check_levels(levels) -> tuple[float, ...]:
 
 
 def order_quantiles(values: torch.Tensor, levels: tuple[float, ...]) -> torch.Tensor:
-    """Quantiles (..., Q) of ``values`` (..., N) over the last dim by one sort.
+    """Quantiles (..., Q) of ``values`` (..., N) over the last dim, from its order statistics.
 
     At position q(N − 1), interpolated linearly between its two order statistics
-    (``torch.quantile``'s default, without its size limit).
+    (``torch.quantile``'s default, without its size limit; NaN ordered last, as a sort does). Each
+    order statistic is one selection (``kthvalue``), so nothing of ``values``' size is copied.
 
     Args:
         values: samples (..., N).
@@ -106,9 +107,9 @@ def order_quantiles(values: torch.Tensor, levels: tuple[float, ...]) -> torch.Te
     Returns:
         The quantiles, shape (..., Q).
     """
-    ordered = values.sort(-1).values
     pos = torch.tensor(levels, dtype=torch.float64) * (values.shape[-1] - 1)
-    lo, hi = pos.floor().long(), pos.ceil().long()
-    frac = (pos - lo).to(values.dtype).to(values.device)
-    low, high = ordered[..., lo.to(values.device)], ordered[..., hi.to(values.device)]
+    lo, hi = pos.floor().long().tolist(), pos.ceil().long().tolist()
+    stat = {k: values.kthvalue(k + 1, dim=-1).values for k in sorted(set(lo + hi))}
+    low, high = (torch.stack([stat[k] for k in ks], -1) for ks in (lo, hi))
+    frac = (pos - pos.floor()).to(values.dtype).to(values.device)
     return low + frac * (high - low)
