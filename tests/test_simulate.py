@@ -347,20 +347,25 @@ def test_trials_beyond_a_chunk_meet_draws_of_their_own_shared_across_controllers
 
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 40), special=st.booleans())
 @settings(max_examples=40, deadline=None)
-def test_order_quantiles_select_what_a_sort_gives_with_infinities_and_nans_last(seed, n, special):
-    """Each order statistic by selection equals the sorted values' entry bit for bit (NaN last, as
-    a sort orders it), and the interpolated quantiles agree with torch.quantile."""
-    from torchbr.summary import order_quantiles
+def test_a_summary_taken_a_block_of_rows_at_a_time_is_the_whole_tensors_bit_for_bit(seed, n, special):
+    """CostSummary.of summarises a few rows at a time (its sort's copy stays small): the mean, the
+    standard deviation and the quantiles of the whole tensor, with infinities and NaN, exactly."""
+    from torchbr import summary
 
     values = torch.randn(3, 2, n, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
     if special:
         values[0, 0, 0], values[1, 1, -1], values[2, 0, n // 2] = math.inf, math.nan, -math.inf
     levels = (0.0, 0.05, 0.5, 0.95, 1.0)
-    pos = torch.tensor(levels, dtype=torch.float64) * (n - 1)
-    ordered = values.sort(-1).values
-    low, high = ordered[..., pos.floor().long()], ordered[..., pos.ceil().long()]
-    by_sort = low + (pos - pos.floor()) * (high - low)
-    torch.testing.assert_close(order_quantiles(values, levels), by_sort, rtol=0, atol=0, equal_nan=True)
+    whole = summary.CostSummary.of(values, levels)
+    saved, summary.ROW_BYTES = summary.ROW_BYTES, 2 * n * 8  # two rows per block: three blocks
+    try:
+        blocks = summary.CostSummary.of(values, levels)
+    finally:
+        summary.ROW_BYTES = saved
+    for name in ("mean", "std", "se", "quantiles"):
+        torch.testing.assert_close(getattr(blocks, name), getattr(whole, name), rtol=0, atol=0, equal_nan=True)
+    torch.testing.assert_close(whole.mean, values.mean(-1), rtol=0, atol=0, equal_nan=True)
+    torch.testing.assert_close(whole.quantiles, summary.order_quantiles(values, levels), rtol=0, atol=0, equal_nan=True)
     if not special:
         expected = torch.quantile(values, torch.tensor(levels, dtype=torch.float64), dim=-1).movedim(0, -1)
-        torch.testing.assert_close(order_quantiles(values, levels), expected, rtol=1e-12, atol=1e-15)
+        torch.testing.assert_close(whole.quantiles, expected, rtol=1e-12, atol=1e-15)

@@ -11,7 +11,7 @@ import torch
 from torchbr.checks import broadcast_batch, check_finite, check_shape
 from torchbr.chunking import chunk_slices, parse_budget
 from torchbr.estimation import as_estimator, check_state_dim
-from torchbr.linear_loops import linear_blocks, serves
+from torchbr.linear_loops import BLOCK_BYTES, linear_blocks, serves
 from torchbr.loop_memory import per_loop, states_fit
 from torchbr.problem import Problem
 from torchbr.process_noise import ProcessNoise
@@ -232,16 +232,21 @@ class _TrialJoin:
 def _summary_slices(loop: _Loop) -> list[slice]:
     """Slices of β for the linear fast path's summary of more than one chunk of trials.
 
+    A slice's summary is taken of its totals of every trial, so they share the budget with one
+    chunk's draws (T × TRIAL_CHUNK × 2n numbers at most) and the fast path's blocks.
+
     Returns:
-        Slices whose totals of every trial fit in half the budget (a slice's summary is taken of
-        its totals), or all of β when the policy cannot be sliced.
+        Slices whose totals fit in what the budget leaves (a quarter of it at least), or all of β
+        when the policy cannot be sliced.
     """
-    policy, run = loop.policy, loop.run
+    policy, run, size = loop.policy, loop.run, loop.x0.element_size()
     if not isinstance(policy, Sliceable) or not policy.batch_shape:
         return [slice(None)]
     batch = broadcast_batch(policy=policy.batch_shape, error=getattr(loop.error, "batch_shape", torch.Size()))
-    totals = loop.x0.element_size() * loop.x0.shape[0] * math.prod(batch)
-    return chunk_slices(policy.batch_shape[0], totals, run.budget // 2)
+    totals = size * loop.x0.shape[0] * math.prod(batch)
+    draws = size * loop.steps * TRIAL_CHUNK * 2 * loop.problem.state_dim
+    room = max(run.budget // 4, run.budget - 2 * BLOCK_BYTES - draws)
+    return chunk_slices(policy.batch_shape[0], totals, room)
 
 
 @dataclass(frozen=True)

@@ -50,9 +50,11 @@ class CostSummary:
             ValueError: ``levels`` is empty or has a level outside [0, 1].
         """
         levels = check_levels(levels)
-        N = totals.shape[-1]
-        std = totals.std(-1) if N > 1 else torch.full_like(totals[..., 0], math.nan)
-        return cls(N, totals.mean(-1), std, std / math.sqrt(N), levels, order_quantiles(totals, levels))
+        N, rows = totals.shape[-1], totals.reshape(-1, totals.shape[-1])
+        step = max(1, ROW_BYTES // max(N * totals.element_size(), 1))  # a sort's copy of a block of rows
+        parts = [_row_stats(rows[i : i + step], levels) for i in range(0, max(rows.shape[0], 1), step)]
+        mean, std, quantiles = (torch.cat(p).reshape(totals.shape[:-1] + p[0].shape[1:]) for p in zip(*parts))
+        return cls(N, mean, std, std / math.sqrt(N), levels, quantiles)
 
     @classmethod
     def cat(cls, parts: list["CostSummary"]) -> "CostSummary":
@@ -67,6 +69,21 @@ class CostSummary:
         first = parts[0]
         fields = (torch.cat([getattr(p, f) for p in parts]) for f in ("mean", "std", "se"))
         return cls(first.count, *fields, first.levels, torch.cat([p.quantiles for p in parts]))
+
+
+#: The most bytes of totals summarised at once: the sort of the quantiles copies its block with
+#: the indices, so a block of rows at a time keeps that copy small whatever the trials.
+ROW_BYTES = 16 * 2**20
+
+
+def _row_stats(rows: torch.Tensor, levels: tuple[float, ...]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The statistics of rows (R, N) of totals.
+
+    Returns:
+        The mean (R,), the standard deviation (R,) (NaN for N = 1) and the quantiles (R, Q).
+    """
+    std = rows.std(-1) if rows.shape[-1] > 1 else torch.full_like(rows[:, 0], math.nan)
+    return rows.mean(-1), std, order_quantiles(rows, levels)
 
 
 def check_levels(levels) -> tuple[float, ...]:
@@ -94,11 +111,10 @@ def check_levels(levels) -> tuple[float, ...]:
 
 
 def order_quantiles(values: torch.Tensor, levels: tuple[float, ...]) -> torch.Tensor:
-    """Quantiles (..., Q) of ``values`` (..., N) over the last dim, from its order statistics.
+    """Quantiles (..., Q) of ``values`` (..., N) over the last dim by one sort.
 
     At position q(N − 1), interpolated linearly between its two order statistics
-    (``torch.quantile``'s default, without its size limit; NaN ordered last, as a sort does). Each
-    order statistic is one selection (``kthvalue``), so nothing of ``values``' size is copied.
+    (``torch.quantile``'s default, without its size limit).
 
     Args:
         values: samples (..., N).
@@ -107,9 +123,9 @@ def order_quantiles(values: torch.Tensor, levels: tuple[float, ...]) -> torch.Te
     Returns:
         The quantiles, shape (..., Q).
     """
+    ordered = values.sort(-1).values
     pos = torch.tensor(levels, dtype=torch.float64) * (values.shape[-1] - 1)
-    lo, hi = pos.floor().long().tolist(), pos.ceil().long().tolist()
-    stat = {k: values.kthvalue(k + 1, dim=-1).values for k in sorted(set(lo + hi))}
-    low, high = (torch.stack([stat[k] for k in ks], -1) for ks in (lo, hi))
-    frac = (pos - pos.floor()).to(values.dtype).to(values.device)
+    lo, hi = pos.floor().long(), pos.ceil().long()
+    frac = (pos - lo).to(values.dtype).to(values.device)
+    low, high = ordered[..., lo.to(values.device)], ordered[..., hi.to(values.device)]
     return low + frac * (high - low)
