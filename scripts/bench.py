@@ -33,6 +33,7 @@ import torch
 
 import torchbr as br
 from torchbr.chunking import parse_budget
+from torchbr.closed_loop import TRIAL_CHUNK
 from torchbr.distributions import sample_mvn
 from torchbr.experiments.benchmarking import (
     PeakMemory,
@@ -142,7 +143,7 @@ def bench_memory(device, quick: bool, repeats: int) -> dict:
             start = time.perf_counter()
             summary = br.simulate(setup.problem, policy, x0, error, gen, keep="summary", memory_budget=budget).summary
             seconds = time.perf_counter() - start
-        draws = 12 * trials * (6 + 2) * 8  # the error's and the policy's normals, made once
+        draws = 12 * min(trials, TRIAL_CHUNK) * (6 + 2) * 8  # one chunk's normals
         out[f"f_summary_{trials}"] = {
             "size": f"{trials} trials x 50 beta x 4 sigma2, float64",
             "memory_budget": budget,
