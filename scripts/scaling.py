@@ -8,10 +8,12 @@ the median of 3 timed runs after one warm-up, and the rise of the peak resident 
 process's size after its imports and set-up. The exponent is the least-squares slope of
 log(time) (and log(memory rise)) against log(size). Workloads, on the paper's linear quadrotor:
 
-- ``trials``: ``simulate`` of LQBR (β grid of 10, σ² 4) streaming a summary of the totals
-  (``keep="summary"``, 16 MiB working set), 1e4 … 1e6 trials: time linear, memory flat (above
-  65,536 trials the draws are made chunk by chunk);
-- ``beta``: ``simulate`` with per-trial totals (``keep="totals"``), 1e3 trials and a grid of 5 … 500 β;
+- ``trials``: ``simulate`` of LQBR (β grid of 10, σ² 4) with per-trial totals (``keep="totals"``,
+  16 MiB working set), 1e4 … 1e6 trials: time linear, memory the totals (10 per trial) beside a
+  flat working set (above 65,536 trials the draws are made chunk by chunk);
+- ``trials_summary``: the same streaming a summary of the totals (``keep="summary"``): memory
+  flat, at the price of one pass of the draws per slice of β whose totals fit the budget;
+- ``beta``: the same with per-trial totals, 1e3 trials and a grid of 5 … 500 β;
 - ``horizon``: the same with 1e3 trials, 10 β and horizons 12 … 1200 (LQBR's prior from LQR's
   input marginals with the paper's variance floor);
 - ``samples``: one closed loop of 12 steps of importance sampling (mean mode, 8 trials, 3 β) with
@@ -34,12 +36,20 @@ from pathlib import Path
 
 SIZES = {
     "trials": [10_000, 100_000, 1_000_000],
+    "trials_summary": [10_000, 100_000, 1_000_000],
     "beta": [5, 50, 500],
     "horizon": [12, 120, 1200],
     "samples": [64, 512, 8192],
     "runner": [100, 1_000, 10_000],
 }
-QUICK = {"trials": [1_000, 10_000], "beta": [2, 20], "horizon": [12, 120], "samples": [16, 160], "runner": [50, 500]}
+QUICK = {
+    "trials": [1_000, 10_000],
+    "trials_summary": [1_000, 10_000],
+    "beta": [2, 20],
+    "horizon": [12, 120],
+    "samples": [16, 160],
+    "runner": [50, 500],
+}
 
 
 def _rss_mib() -> float:
@@ -68,7 +78,7 @@ def _workload(kind: str, size: int):
         x0 = sample_mvn(setup.x0, 8, gen)
         return lambda: br.simulate(setup.problem, policy, x0, error, gen, keep="totals")
     B, N, problem, prior = 10, 1_000, setup.problem, setup.prior
-    if kind == "trials":
+    if kind in ("trials", "trials_summary"):
         N = size
     elif kind == "beta":
         B = size
@@ -76,7 +86,7 @@ def _workload(kind: str, size: int):
         problem = br.Problem(setup.problem.dynamics, setup.problem.cost, size)
         prior = br.lqr_input_prior(problem, setup.x0, floor=1e-11)
     policy = br.LQBR(problem, prior, paper_beta_grid(B)[:, None])
-    x0, keep = sample_mvn(setup.x0, N, gen), "summary" if kind == "trials" else "totals"
+    x0, keep = sample_mvn(setup.x0, N, gen), "summary" if kind == "trials_summary" else "totals"
     return lambda: br.simulate(problem, policy, x0, error, gen, keep=keep, memory_budget="16MiB")
 
 

@@ -55,9 +55,9 @@ def test_scaling_quick_fits_an_exponent_per_workload(tmp_path):
     script = SCRIPT.with_name("scaling.py")
     subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)], check=True, capture_output=True)
     data = json.loads((tmp_path / "scaling.json").read_text())
-    assert set(data["points"]) == {"trials", "beta", "horizon", "samples", "runner"}
+    assert set(data["points"]) == {"trials", "trials_summary", "beta", "horizon", "samples", "runner"}
     assert (tmp_path / "scaling.png").stat().st_size > 0
-    for kind in ("trials", "beta", "horizon", "samples"):
+    for kind in ("trials", "trials_summary", "beta", "horizon", "samples"):
         rows = data["points"][kind]
         assert len(rows) == 2 and all(r["seconds"] > 0 for r in rows), kind
     assert data["exponents"]["trials"]["time"] > 0.3
