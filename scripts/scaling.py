@@ -10,7 +10,7 @@ log(time) (and log(memory rise)) against log(size). Workloads, on the paper's li
 
 - ``trials``: ``simulate`` of LQBR (β grid of 10, σ² 4) with per-trial totals (``keep="totals"``,
   16 MiB working set), 1e4 … 1e6 trials: time linear, memory the totals (10 per trial) beside a
-  flat working set (above 65,536 trials the draws are made chunk by chunk);
+  flat working set (above 131,072 trials the draws are made chunk by chunk);
 - ``trials_summary``: the same streaming a summary of the totals (``keep="summary"``): memory
   flat, at the price of one pass of the draws per slice of β whose totals fit the budget;
 - ``beta``: the same with per-trial totals, 1e3 trials and a grid of 5 … 500 β;

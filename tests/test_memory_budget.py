@@ -62,14 +62,14 @@ def test_the_peak_of_a_summarised_sweep_stays_within_budget_plus_draws_and_outpu
 @pytest.mark.integration
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="measures the peak through Linux's /proc")
 def test_the_draws_of_many_trials_are_made_chunk_by_chunk():
-    """131,072 against 655,360 trials (2 and 10 chunks of TRIAL_CHUNK) × 4 β × 2 σ², summarised:
+    """262,144 against 786,432 trials (2 and 6 chunks of TRIAL_CHUNK) × 4 β × 2 σ², summarised:
     the peak grows by the per-trial totals (16 MiB more) and the allocator's slack (one size's peak
     varies by up to 30 MiB from run to run), not by the draws of the added trials (200 MB more:
     what drawing them all at once would add)."""
     from torchbr.closed_loop import TRIAL_CHUNK
 
     budget, allowance = 16 * MiB, 48 * MiB
-    few, many = 2 * TRIAL_CHUNK, 10 * TRIAL_CHUNK
+    few, many = 2 * TRIAL_CHUNK, 6 * TRIAL_CHUNK
     added_draws, added_totals = 12 * (many - few) * (6 + 2) * 4, 4 * 2 * (many - few) * 4
     assert added_totals + allowance < added_draws / 2
     rise = _peak_rise("summary", budget, many, 4, 2) - _peak_rise("summary", budget, few, 4, 2)

@@ -345,6 +345,31 @@ def test_trials_beyond_a_chunk_meet_draws_of_their_own_shared_across_controllers
     torch.testing.assert_close(run(br.LQR(problem), br.ReplayError(logged, 0.5)).states, replayed.states)
 
 
+@pytest.mark.parametrize("keep", ["costs", "summary"])
+def test_chunks_of_trials_still_run_beta_in_slices_of_the_budget(paper, monkeypatch, keep):
+    """Chunked trials keep the budget's slices of β on the stepped loop (per-step costs) and on
+    the summary that does not fit (the totals of a few β at a time), and every slice replays its
+    chunk's draws: the numbers of the unsliced chunked run."""
+    policy = br.LQBR(paper.problem, paper.prior, torch.tensor([[1.0], [10.0], [100.0], [1e3]], dtype=torch.float64))
+    error, x0 = br.GaussianError(torch.tensor([1.0, 4.0]), paper.error_scale), _x0(paper.x0, 24, 1)
+    run = lambda budget: br.simulate(  # noqa: E731
+        paper.problem, policy, x0, error, torch.Generator().manual_seed(3), keep=keep, memory_budget=budget
+    )
+    whole = run("1GiB")
+    monkeypatch.setattr(closed_loop, "TRIAL_CHUNK", 8)
+    widths, dispatch = [], closed_loop._dispatch  # the most β that one call of the loops runs
+    record = lambda loop, slices: widths.append(loop.policy.batch_shape[0] // len(slices)) or dispatch(loop, slices)  # noqa: E731
+    monkeypatch.setattr(closed_loop, "_dispatch", record)
+    chunked = run("1GiB")
+    assert set(widths) == {4}
+    widths.clear()
+    tight = run(4096 if keep == "costs" else 1024)
+    assert max(widths) < 4
+    pick = (lambda sim: sim.costs) if keep == "costs" else (lambda sim: sim.summary.mean)  # noqa: E731
+    torch.testing.assert_close(pick(tight), pick(chunked), rtol=1e-13, atol=1e-13)
+    assert not torch.equal(pick(chunked), pick(whole))  # chunks draw from seeds of their own
+
+
 @given(seed=st.integers(0, 10_000), n=st.integers(1, 40), special=st.booleans())
 @settings(max_examples=40, deadline=None)
 def test_a_summary_taken_a_block_of_rows_at_a_time_is_the_whole_tensors_bit_for_bit(seed, n, special):

@@ -85,7 +85,7 @@ def simulate(
     of the problem's horizon. Error draws are made up front, independent per trial and step and
     shared across β, σ² and controllers (common random numbers); a policy with ``reset()`` (a
     warm start) is reset first. The paper code's shared noise is ``ReplayError(errors)`` with
-    errors (T, n). More than :data:`TRIAL_CHUNK` (65,536) trials run in chunks of that many, each
+    errors (T, n). More than :data:`TRIAL_CHUNK` (131,072) trials run in chunks of that many, each
     chunk's draws from a seed drawn first from ``generator``: the draws' memory stays flat in
     trials, and the draws are still common to every controller, β slice, budget and ``keep``.
 
@@ -147,7 +147,8 @@ def simulate(
     run, slices = _plan(problem, policy, x0, error, request, check_levels(quantiles))
     chunks = [slice(i, min(i + TRIAL_CHUNK, x0.shape[0])) for i in range(0, x0.shape[0], TRIAL_CHUNK)]
     if len(chunks) > 1:
-        return _by_trials(_Loop(problem, policy, x0, error, generator, run, (), bool(recompute)), slices, chunks)
+        loop = _Loop(problem, policy, x0, error, generator, run, (), bool(recompute))
+        return _by_trials(loop, replace(request, keep=run.keep), chunks)
     if len(slices) > 1 and generator is None:  # every slice replays the policy's draws from one state
         generator = torch.Generator(x0.device).manual_seed(int(torch.randint(0, 2**62, (), device="cpu")))
     draws = _draw(error, run, steps or problem.horizon, x0, generator)
@@ -159,28 +160,32 @@ def simulate(
 #: each from a seed drawn up front, so the draws' memory stays flat in trials, and a chunk meets
 #: the same draws whatever the controller, β slice, budget or ``keep``. Up to this many trials,
 #: every draw comes from the caller's generator directly.
-TRIAL_CHUNK = 2**16
+TRIAL_CHUNK = 2**17
 
 
-def _by_trials(loop: _Loop, slices: list[slice], chunks: list[slice]) -> Trajectories:
+def _by_trials(loop: _Loop, request: _Request, chunks: list[slice]) -> Trajectories:
     """:func:`simulate` of more than :data:`TRIAL_CHUNK` trials, chunk by chunk.
 
-    For each slice of β, each chunk of trials runs from its own generator (seeded from
-    ``loop.generator`` up front): its error's and plant's draws, then its policy's. A summary is
-    taken of the slice's totals.
+    Each chunk of trials runs from its own generator (seeded from ``loop.generator`` up front):
+    its error's and plant's draws, made once, then its policy's, replayed in every slice of β that
+    the budget asks for, as :func:`simulate` runs one chunk. With ``keep="summary"``, when the
+    totals of every β and trial do not fit the budget, β runs in groups whose totals do, each
+    group through all the chunks again (the same draws), and a summary is taken of each group's
+    totals.
 
     Returns:
         The :class:`Trajectories` of the whole batch.
     """
-    device = loop.x0.device
+    device, run = loop.x0.device, loop.run
     seeds = torch.randint(0, 2**62, (len(chunks),), generator=loop.generator, device=device).tolist()
-    run = loop.run
-    if not run.sample and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape):
-        slices = _summary_slices(loop) if run.keep == "summary" else [slice(None)]  # it blocks itself
+    fast = _takes_fast_path(loop)
+    groups = _summary_groups(loop) if run.keep == "summary" else [slice(None)]
     parts = []
-    for piece in slices:
-        policy = loop.policy if len(slices) == 1 else loop.policy.batch_slice(piece)
+    for group in groups:
+        policy = loop.policy if len(groups) == 1 else loop.policy.batch_slice(group)
         joined = _TrialJoin(loop.x0.shape[0], run)
+        budgeted = replace(request, keep=joined.run.keep)
+        slices = [slice(None)] if fast else _plan(loop.problem, policy, loop.x0[chunks[0]], loop.error, budgeted, ())[1]
         for seed, idx in zip(seeds, chunks):
             if callable(getattr(policy, "reset", None)):
                 policy.reset()  # each chunk's closed loops start from scratch
@@ -190,7 +195,7 @@ def _by_trials(loop: _Loop, slices: list[slice], chunks: list[slice]) -> Traject
             chunk_run = replace(joined.run, sample=sample)
             draws = _draw(error, chunk_run, loop.steps, x0, generator)
             chunk = replace(loop, policy=policy, x0=x0, error=error, generator=generator, run=chunk_run, draws=draws)
-            joined.put(idx, _dispatch(chunk, [slice(None)]))
+            joined.put(idx, _dispatch(chunk, slices))
         parts.append(joined.trajectories())
     return _join(parts)
 
@@ -229,15 +234,15 @@ class _TrialJoin:
         return out
 
 
-def _summary_slices(loop: _Loop) -> list[slice]:
-    """Slices of β for the linear fast path's summary of more than one chunk of trials.
+def _summary_groups(loop: _Loop) -> list[slice]:
+    """Groups of β for the summary of more than one chunk of trials.
 
-    A slice's summary is taken of its totals of every trial, so they share the budget with one
-    chunk's draws (T × TRIAL_CHUNK × 2n numbers at most) and the fast path's blocks.
+    A group's summary is taken of its totals of every trial, so they share the budget with one
+    chunk's draws (T × TRIAL_CHUNK × 2n numbers at most) and the loops' working set.
 
     Returns:
-        Slices whose totals fit in what the budget leaves (a quarter of it at least), or all of β
-        when the policy cannot be sliced.
+        Slices of β whose totals fit in what the budget leaves (a quarter of it at least), or all
+        of β when they all fit or the policy cannot be sliced.
     """
     policy, run, size = loop.policy, loop.run, loop.x0.element_size()
     if not isinstance(policy, Sliceable) or not policy.batch_shape:
@@ -311,11 +316,7 @@ def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
         The :class:`Trajectories` of the whole batch.
     """
     run = loop.run
-    if (
-        run.keep in ("totals", "summary")
-        and not run.sample
-        and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape)
-    ):
+    if _takes_fast_path(loop):
         blocks = linear_blocks(loop, run.steps is not None)
         return _join([_lean(totals, run) for totals in blocks])
     if len(slices) == 1:
@@ -326,6 +327,20 @@ def _dispatch(loop: _Loop, slices: list[slice]) -> Trajectories:
         loop.generator.set_state(state)
         parts.append(_simulate(replace(loop, policy=loop.policy.batch_slice(piece))))
     return _join(parts)
+
+
+def _takes_fast_path(loop: _Loop) -> bool:
+    """Whether the linear-Gaussian fast path serves the loop.
+
+    Returns:
+        True for totals or a summary of the package's linear pieces with no sampled states.
+    """
+    run = loop.run
+    return (
+        run.keep in ("totals", "summary")
+        and not run.sample
+        and serves(loop.problem, loop.policy, loop.error, run.noise.batch_shape)
+    )
 
 
 def _draw(error, run: _Run, T: int, x0: torch.Tensor, generator) -> tuple:
