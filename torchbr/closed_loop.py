@@ -195,7 +195,10 @@ def _by_trials(loop: _Loop, request: _Request, chunks: list[slice]) -> Trajector
             chunk_run = replace(joined.run, sample=sample)
             draws = _draw(error, chunk_run, loop.steps, x0, generator)
             chunk = replace(loop, policy=policy, x0=x0, error=error, generator=generator, run=chunk_run, draws=draws)
-            joined.put(idx, _dispatch(chunk, slices))
+            if fast and joined.totals is not None:  # each block straight into the totals, no joined copy
+                joined.put_blocks(idx, linear_blocks(chunk, run.steps is not None))
+            else:
+                joined.put(idx, _dispatch(chunk, slices))
         parts.append(joined.trajectories())
     return _join(parts)
 
@@ -224,6 +227,16 @@ class _TrialJoin:
                 shape = part.per_trial.shape[:-1] + (self.trials,)
                 self.totals = part.per_trial.new_empty(shape)
             self.totals[..., idx] = part.per_trial
+
+    def put_blocks(self, idx: slice, blocks) -> None:
+        """The totals of a chunk's consecutive blocks of the leading dim (β), after a first :meth:`put`."""
+        row = 0
+        for totals in blocks:
+            if totals.dim() == 1:  # no batch: one block of the trials alone
+                self.totals[idx] = totals
+                continue
+            self.totals[row : row + totals.shape[0], ..., idx] = totals
+            row += totals.shape[0]
 
     def trajectories(self) -> Trajectories:
         out = Trajectories(**{n: torch.cat(self.pieces[n], d) if self.pieces[n] else None for n, d in self.FIELDS})
