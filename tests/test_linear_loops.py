@@ -133,3 +133,6 @@ def test_no_trials_give_empty_totals_on_both_paths(paper):
     none = torch.zeros(0, 6, dtype=torch.float64)
     fast, slow = _both(paper.problem, policy, none, error)
     assert fast.total_cost.shape == slow.total_cost.shape == (2, 3, 0)
+    summary = br.simulate(paper.problem, policy, none, error, torch.Generator().manual_seed(0), keep="summary").summary
+    assert summary.count == 0 and summary.mean.shape == (2, 3) and summary.quantiles.shape == (2, 3, 3)
+    assert all(v.isnan().all() for v in (summary.mean, summary.std, summary.se, summary.quantiles))

@@ -44,13 +44,18 @@ class CostSummary:
             levels: the quantile levels, a number or a sequence in [0, 1].
 
         Returns:
-            The :class:`CostSummary` per cell (...); ``std`` and ``se`` are NaN for N = 1.
+            The :class:`CostSummary` per cell (...); ``std`` and ``se`` are NaN for N = 1, and
+            every statistic is NaN for N = 0.
 
         Raises:
             ValueError: ``levels`` is empty or has a level outside [0, 1].
         """
         levels = check_levels(levels)
-        N, rows = totals.shape[-1], totals.reshape(-1, totals.shape[-1])
+        N = totals.shape[-1]
+        if N == 0:  # no trials: nothing to summarise
+            nan = totals.new_full(totals.shape[:-1], math.nan)
+            return cls(0, nan, nan, nan, levels, totals.new_full(totals.shape[:-1] + (len(levels),), math.nan))
+        rows = totals.reshape(-1, N)
         step = max(1, ROW_BYTES // max(N * totals.element_size(), 1))  # a sort's copy of a block of rows
         parts = [_row_stats(rows[i : i + step], levels) for i in range(0, max(rows.shape[0], 1), step)]
         mean, std, quantiles = (torch.cat(p).reshape(totals.shape[:-1] + p[0].shape[1:]) for p in zip(*parts))
