@@ -260,7 +260,8 @@ def _summary_groups(loop: _Loop) -> list[slice]:
     policy, run, size = loop.policy, loop.run, loop.x0.element_size()
     if not isinstance(policy, Sliceable) or not policy.batch_shape:
         return [slice(None)]
-    batch = broadcast_batch(policy=policy.batch_shape, error=getattr(loop.error, "batch_shape", torch.Size()))
+    error_batch = getattr(loop.error, "batch_shape", torch.Size())
+    batch = broadcast_batch(policy=policy.batch_shape, error=error_batch, process_noise=run.noise.batch_shape)
     totals = size * loop.x0.shape[0] * math.prod(batch)
     draws = size * loop.steps * TRIAL_CHUNK * 2 * loop.problem.state_dim
     room = max(run.budget // 4, run.budget - 2 * BLOCK_BYTES - draws)
