@@ -5,6 +5,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from lq_random import random_lq
 
 import torchbr as br
@@ -105,6 +107,42 @@ def test_the_certificate_is_the_mean_for_constant_samples_nan_for_few_trials_and
     ucb = bounds.mean_upper_bound(torch.stack((skewed, skewed, 2 * skewed)), generator=torch.Generator().manual_seed(1))
     assert float(ucb[0]) == float(ucb[1]) and math.isclose(float(ucb[2]), 2 * float(ucb[0]), rel_tol=1e-12)
     assert float(ucb[0]) > float(skewed.mean())
+
+
+def _gathered_bound(samples, generator, level=0.95, resamples=1000):
+    """The bootstrap-t bound by its definition: every resample gathered, its mean and its two-pass
+    standard deviation taken one by one."""
+    N = samples.shape[-1]
+    idx = torch.randint(N, (resamples, N), generator=generator)
+    boot = samples[:, idx]  # (rows, resamples, N)
+    t = (boot.mean(-1) - samples.mean(-1, keepdim=True)) / (boot.std(-1) / math.sqrt(N))
+    q = torch.quantile(torch.nan_to_num(t, nan=0.0, posinf=1e6, neginf=-1e6), 1.0 - level, dim=-1)
+    return samples.mean(-1) - q * samples.std(-1) / math.sqrt(N)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(bounds.MIN_CERTIFICATE_TRIALS, 300),
+    st.integers(0, 2**31 - 1),
+    st.sampled_from(["lognormal", "few values", "one outlier"]),
+    st.sampled_from([1, 7, 2000]),
+)
+def test_the_certificate_from_counts_is_the_bootstrap_of_gathered_resamples(N, seed, kind, max_elements):
+    """mean_upper_bound's two matrix products over the resamples' counts against the gathered
+    resamples, on skewed samples and on samples with ties (resamples whose draws are all equal
+    count as t* = ±10⁶ on both sides), in chunks of rows or not."""
+    gen = torch.Generator().manual_seed(seed)
+    if kind == "lognormal":
+        samples = torch.randn(5, N, generator=gen, dtype=F64).exp() * 10.0 ** torch.randint(
+            -3, 4, (5, 1), generator=gen
+        )
+    elif kind == "few values":
+        samples = torch.randint(3, (5, N), generator=gen).to(F64) * 0.7 - 2.0
+    else:
+        samples = torch.zeros(5, N, dtype=F64)
+        samples[torch.arange(5), torch.randint(N, (5,), generator=gen)] = torch.rand(5, generator=gen, dtype=F64) + 0.5
+    ucb = bounds.mean_upper_bound(samples, generator=torch.Generator().manual_seed(seed), max_elements=max_elements)
+    torch.testing.assert_close(ucb, _gathered_bound(samples, torch.Generator().manual_seed(seed)), rtol=1e-12, atol=0.0)
 
 
 def test_rho_without_the_estimates_is_the_same_in_slices():

@@ -24,29 +24,57 @@ def mean_upper_bound(
     t* = (mean* − mean)/(s*/√N) over ``resamples`` resamples. Its assumption: the trials are i.i.d.
     and N is large enough for the bootstrap's second-order accuracy (skewed closed-loop costs: a
     few hundred trials; tested for coverage on LQ problems); below ``MIN_CERTIFICATE_TRIALS`` it
-    is NaN. Every row uses the same resamples of the trial indices (common random numbers), so
-    equal samples get equal bounds; zero-variance samples give their mean, and a resample without
-    spread counts as t* = ±10⁶ (conservative). Rows go in chunks of at most ``max_elements``.
+    is NaN. Every row uses the same resamples of the trial indices (common random numbers), and
+    equal rows are computed once, so equal samples get equal bounds; zero-variance samples give
+    their mean, and a resample without spread counts as t* = ±10⁶ (conservative).
+
+    A resample enters through its counts c (how often it drew each trial): with the samples
+    centred, d = x − x̄, it has mean* − x̄ = c·d/N and s*² = (c·d²/N − (c·d/N)²)·N/(N − 1), so
+    all resamples of a chunk of rows are two matrix products, not gathers of (rows, resamples, N).
 
     Args:
         samples: i.i.d. samples (…, N) over the last dim, e.g. per-trial costs.
         level: the confidence level, in (0, 1).
         resamples: the number of bootstrap resamples.
         generator: the ``torch.Generator`` of the resampled indices, or None.
-        max_elements: the most elements (rows × resamples × N) a chunk holds.
+        max_elements: the most elements (rows × resamples) a chunk of rows holds.
 
     Returns:
         The upper bound, shape (…); NaN everywhere when N < ``MIN_CERTIFICATE_TRIALS``.
     """
     N = samples.shape[-1]
-    flat = samples.reshape(-1, N)
     if N < MIN_CERTIFICATE_TRIALS:
         return torch.full(samples.shape[:-1], math.nan, dtype=samples.dtype, device=samples.device)
+    flat, row_of = torch.unique(samples.reshape(-1, N), dim=0, return_inverse=True)
     mean, se = flat.mean(-1), flat.std(-1) / math.sqrt(N)
     idx = torch.randint(N, (resamples, N), generator=generator, device=samples.device)
+    counts = torch.zeros(resamples, N, dtype=samples.dtype, device=samples.device)
+    counts = counts.scatter_add_(1, idx, torch.ones_like(counts)).T / N  # (N, resamples)
     q = []
-    for part in flat.split(max(1, max_elements // (resamples * N))):
-        boot = part[:, idx]  # (rows, resamples, N)
-        t = (boot.mean(-1) - part.mean(-1, keepdim=True)) / (boot.std(-1) / math.sqrt(N))
-        q.append(torch.quantile(torch.nan_to_num(t, nan=0.0, posinf=1e6, neginf=-1e6), 1.0 - level, dim=-1))
-    return (mean - torch.cat(q) * se).reshape(samples.shape[:-1])
+    for part, centre in zip(
+        flat.split(max(1, max_elements // resamples)), mean.split(max(1, max_elements // resamples))
+    ):
+        q.append(torch.quantile(_studentised(part - centre[:, None], counts), 1.0 - level, dim=-1))
+    return (mean - torch.cat(q) * se)[row_of].reshape(samples.shape[:-1])
+
+
+def _studentised(centred: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
+    """The studentised statistic t* of every resample, from the centred samples and the counts.
+
+    A resample whose s*² is rounding error (all its draws equal) has s* = 0, so t* = ±10⁶ (0 where
+    mean* = mean too).
+
+    Args:
+        centred: the samples less their means, d (rows, N).
+        counts: how often each resample drew each trial, over N, (N, resamples).
+
+    Returns:
+        t* = (mean* − mean)/(s*/√N), shape (rows, resamples).
+    """
+    N = centred.shape[-1]
+    shift = centred @ counts  # mean* − mean
+    second = centred.square() @ counts
+    var = (second - shift.square()) * (N / (N - 1))
+    spread_free = var <= 4 * N * torch.finfo(var.dtype).eps * second
+    s = torch.where(spread_free, 0.0, var).sqrt() / math.sqrt(N)
+    return torch.nan_to_num(shift / s, nan=0.0, posinf=1e6, neginf=-1e6)
