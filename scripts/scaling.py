@@ -138,6 +138,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="two small sizes per workload (seconds)")
     parser.add_argument("--out", default="docs/performance", help="folder for scaling.json and scaling.png")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        choices=sorted(SIZES),
+        help="measure these workloads only, keeping the others' points of an existing scaling.json",
+    )
     parser.add_argument("--point", nargs=2, metavar=("KIND", "SIZE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.point:
@@ -145,8 +151,12 @@ def main(argv: list[str] | None = None) -> dict:
         return {}
     from torchbr.experiments.benchmarking import machine
 
-    points = {}
+    out = Path(args.out)
+    earlier = out / "scaling.json"
+    points = json.loads(earlier.read_text())["points"] if args.only and earlier.exists() else {}
     for kind, sizes in (QUICK if args.quick else SIZES).items():
+        if args.only and kind not in args.only:
+            continue
         points[kind] = []
         for size in sizes:
             child = subprocess.run(
@@ -162,7 +172,6 @@ def main(argv: list[str] | None = None) -> dict:
         for kind, rows in points.items()
     }
     results = {"machine": machine("cpu"), "threads": 1, "quick": args.quick, "points": points, "exponents": exponents}
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "scaling.json").write_text(json.dumps(results, indent=2) + "\n")
     _figure(results, out / "scaling.png")

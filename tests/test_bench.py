@@ -62,3 +62,13 @@ def test_scaling_quick_fits_an_exponent_per_workload(tmp_path):
         assert len(rows) == 2 and all(r["seconds"] > 0 for r in rows), kind
     assert data["exponents"]["trials"]["time"] > 0.3
     assert data["exponents"]["trials"]["memory"] < 0.9
+    # --only remeasures the workloads it names and keeps the others' points
+    kept = data["points"]["beta"]
+    subprocess.run(
+        [sys.executable, str(script), "--quick", "--only", "horizon", "--out", str(tmp_path)],
+        check=True,
+        capture_output=True,
+    )
+    again = json.loads((tmp_path / "scaling.json").read_text())
+    assert again["points"]["beta"] == kept and set(again["points"]) == set(data["points"])
+    assert again["points"]["horizon"] != data["points"]["horizon"]

@@ -48,8 +48,10 @@ def mean_upper_bound(
     flat, row_of = torch.unique(samples.reshape(-1, N), dim=0, return_inverse=True)
     mean, se = flat.mean(-1), flat.std(-1) / math.sqrt(N)
     idx = torch.randint(N, (resamples, N), generator=generator, device=samples.device)
-    counts = torch.zeros(resamples, N, dtype=samples.dtype, device=samples.device)
-    counts = counts.scatter_add_(1, idx, torch.ones_like(counts)).T / N  # (N, resamples)
+    one = torch.ones((), dtype=samples.dtype, device=samples.device).expand(resamples, N)
+    counts = torch.zeros(resamples, N, dtype=samples.dtype, device=samples.device).scatter_add_(1, idx, one)
+    del idx  # of the size of the counts: not both beside the products
+    counts = counts.div_(N).T  # (N, resamples)
     q = []
     for part, centre in zip(
         flat.split(max(1, max_elements // resamples)), mean.split(max(1, max_elements // resamples))
