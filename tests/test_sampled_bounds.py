@@ -145,6 +145,19 @@ def test_the_certificate_from_counts_is_the_bootstrap_of_gathered_resamples(N, s
     torch.testing.assert_close(ucb, _gathered_bound(samples, torch.Generator().manual_seed(seed)), rtol=1e-12, atol=0.0)
 
 
+def test_the_certificates_gradient_is_that_of_the_gathered_bootstrap_row_by_row():
+    """With samples that require grad every row is its own, equal rows included: each bound's
+    gradient lands on its own row, as the gathered bootstrap's does."""
+    skewed = torch.randn(2, 60, dtype=F64, generator=torch.Generator().manual_seed(4)).exp()
+    samples = torch.cat((skewed, skewed[:1])).requires_grad_()
+    weights = torch.tensor([1.0, -2.0, 3.0], dtype=F64)
+    ucb = bounds.mean_upper_bound(samples, generator=torch.Generator().manual_seed(5))
+    (grad,) = torch.autograd.grad((weights * ucb).sum(), samples)
+    (want,) = torch.autograd.grad((weights * _gathered_bound(samples, torch.Generator().manual_seed(5))).sum(), samples)
+    torch.testing.assert_close(grad, want, rtol=1e-9, atol=1e-12)
+    assert float(ucb[0].detach()) == float(ucb[2].detach())
+
+
 def test_rho_without_the_estimates_is_the_same_in_slices():
     """estimation_samples(keep_estimates=False) computes ρ in slices of the leading dims without
     forming the estimates: the same numbers as with them, bit for bit, from the same draws."""

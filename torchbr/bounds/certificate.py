@@ -25,7 +25,8 @@ def mean_upper_bound(
     and N is large enough for the bootstrap's second-order accuracy (skewed closed-loop costs: a
     few hundred trials; tested for coverage on LQ problems); below ``MIN_CERTIFICATE_TRIALS`` it
     is NaN. Every row uses the same resamples of the trial indices (common random numbers), and
-    equal rows are computed once, so equal samples get equal bounds; zero-variance samples give
+    equal rows are computed once (where no gradient is asked for: with one, every row is its own),
+    so equal samples get equal bounds; zero-variance samples give
     their mean, and a resample without spread counts as t* = ±10⁶ (conservative).
 
     A resample enters through its counts c (how often it drew each trial): with the samples
@@ -45,17 +46,19 @@ def mean_upper_bound(
     N = samples.shape[-1]
     if N < MIN_CERTIFICATE_TRIALS:
         return torch.full(samples.shape[:-1], math.nan, dtype=samples.dtype, device=samples.device)
-    flat, row_of = torch.unique(samples.reshape(-1, N), dim=0, return_inverse=True)
+    flat = samples.reshape(-1, N)
+    if flat.requires_grad:  # each row its own (unique has no derivative, and a row's gradient is its own)
+        row_of = torch.arange(flat.shape[0], device=flat.device)
+    else:
+        flat, row_of = torch.unique(flat, dim=0, return_inverse=True)
     mean, se = flat.mean(-1), flat.std(-1) / math.sqrt(N)
     idx = torch.randint(N, (resamples, N), generator=generator, device=samples.device)
     one = torch.ones((), dtype=samples.dtype, device=samples.device).expand(resamples, N)
     counts = torch.zeros(resamples, N, dtype=samples.dtype, device=samples.device).scatter_add_(1, idx, one)
     del idx  # of the size of the counts: not both beside the products
     counts = counts.div_(N).T  # (N, resamples)
-    q = []
-    for part, centre in zip(
-        flat.split(max(1, max_elements // resamples)), mean.split(max(1, max_elements // resamples))
-    ):
+    q, rows = [], max(1, max_elements // resamples)
+    for part, centre in zip(flat.split(rows), mean.split(rows)):
         q.append(torch.quantile(_studentised(part - centre[:, None], counts), 1.0 - level, dim=-1))
     return (mean - torch.cat(q) * se)[row_of].reshape(samples.shape[:-1])
 
