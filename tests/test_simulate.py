@@ -277,6 +277,7 @@ def test_budget_parsing_and_slices():
     assert chunk_slices(10, 3500, 1000) == [slice(i, i + 2) for i in range(0, 10, 2)]  # 700 B ≤ 1000 B each
     assert chunk_slices(5, 5000, 2000) == [slice(0, 2), slice(2, 4), slice(4, 5)]
     assert chunk_slices(3, 10**9, 1) == [slice(0, 1), slice(1, 2), slice(2, 3)]
+    assert chunk_slices(0, 0, 1000) == [slice(0, 0)]  # no elements: one empty slice
 
 
 def test_kept_trajectories_are_the_same_whether_or_not_a_gradient_is_asked(paper):

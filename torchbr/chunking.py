@@ -42,7 +42,8 @@ def parse_budget(budget, name: str = "memory_budget") -> int:
 
 def chunk_slices(length: int, total_bytes: float, budget: int) -> list[slice]:
     """Slices of ``range(length)`` holding at most ``budget`` bytes each when ``total_bytes`` spread
-    evenly over the length; one slice when it all fits, one element each at the least."""
+    evenly over the length; one slice when it all fits (``slice(0, 0)`` for no elements), one
+    element each at the least."""
     per_item = total_bytes / max(length, 1)
-    size = length if per_item <= 0 else max(1, min(length, int(budget // per_item)))
-    return [slice(i, min(i + size, length)) for i in range(0, length, size)]
+    size = max(1, length if per_item <= 0 else min(length, int(budget // per_item)))
+    return [slice(i, min(i + size, length)) for i in range(0, max(length, 1), size)]

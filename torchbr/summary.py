@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from torchbr.chunking import chunk_slices
+
 #: The quantile levels a summary keeps unless told otherwise.
 DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
 
@@ -56,8 +58,8 @@ class CostSummary:
             nan = totals.new_full(totals.shape[:-1], math.nan)
             return cls(0, nan, nan, nan, levels, totals.new_full(totals.shape[:-1] + (len(levels),), math.nan))
         rows = totals.reshape(-1, N)
-        step = max(1, ROW_BYTES // max(N * totals.element_size(), 1))  # a sort's copy of a block of rows
-        parts = [_row_stats(rows[i : i + step], levels) for i in range(0, max(rows.shape[0], 1), step)]
+        blocks = chunk_slices(rows.shape[0], rows.numel() * rows.element_size(), ROW_BYTES)
+        parts = [_row_stats(rows[block], levels) for block in blocks]  # a sort's copy of a block of rows
         mean, std, quantiles = (torch.cat(p).reshape(totals.shape[:-1] + p[0].shape[1:]) for p in zip(*parts))
         return cls(N, mean, std, std / math.sqrt(N), levels, quantiles)
 

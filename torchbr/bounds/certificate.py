@@ -6,6 +6,8 @@ import math
 
 import torch
 
+from torchbr.chunking import chunk_slices
+
 #: Fewer trials than this give no certificate (NaN): the bootstrap-t is unstable on a handful.
 MIN_CERTIFICATE_TRIALS = 20
 
@@ -57,9 +59,10 @@ def mean_upper_bound(
     counts = torch.zeros(resamples, N, dtype=samples.dtype, device=samples.device).scatter_add_(1, idx, one)
     del idx  # of the size of the counts: not both beside the products
     counts = counts.div_(N).T  # (N, resamples)
-    q, rows = [], max(1, max_elements // resamples)
-    for part, centre in zip(flat.split(rows), mean.split(rows)):
-        q.append(torch.quantile(_studentised(part - centre[:, None], counts), 1.0 - level, dim=-1))
+    q = []
+    for rows in chunk_slices(flat.shape[0], flat.shape[0] * resamples, max_elements):
+        t = _studentised(flat[rows] - mean[rows, None], counts)
+        q.append(torch.quantile(t, 1.0 - level, dim=-1))
     return (mean - torch.cat(q) * se)[row_of].reshape(samples.shape[:-1])
 
 
